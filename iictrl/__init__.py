@@ -1,0 +1,38 @@
+"""iictrl: I&I adaptive control with σ-modification for python-control.
+
+Blocks are factories returning python-control `NonlinearIOSystem` objects
+that compose with `control.interconnect`:
+
+- :func:`command_filter`, :func:`reference_prefilter` (filters)
+- :func:`ii_controller` with :class:`StrictFeedbackModel`,
+  :class:`StrictFeedbackStep` and :class:`StepGains` (the method)
+- :func:`mds_plant` (plants)
+- :func:`closed_loop`, :func:`initial_state` (wiring)
+- :func:`simulate` (zero-order-hold inputs, guarded)
+"""
+
+from .adaptive import (StepGains, TheoremAssumptionWarning, ii_beta,
+                       ii_theta_hat_rate)
+from .backstepping import (IIController, StrictFeedbackModel,
+                           StrictFeedbackStep, controller_law, ii_controller,
+                           step_signal_names)
+from .errors import (IictrlError, NonFiniteSignalError, SimulationError,
+                     VanishingEffectivenessError)
+from .filters import command_filter, filter_output_names, reference_prefilter
+from .plants import mds_plant, mds_strict_feedback_model, mds_true_parameters
+from .simulation import simulate
+from .wiring import check_param_collisions, closed_loop, initial_state
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "StepGains", "TheoremAssumptionWarning", "ii_beta", "ii_theta_hat_rate",
+    "IIController", "StrictFeedbackModel", "StrictFeedbackStep",
+    "controller_law", "ii_controller", "step_signal_names",
+    "IictrlError", "NonFiniteSignalError", "SimulationError",
+    "VanishingEffectivenessError",
+    "command_filter", "filter_output_names", "reference_prefilter",
+    "mds_plant", "mds_strict_feedback_model", "mds_true_parameters",
+    "simulate",
+    "check_param_collisions", "closed_loop", "initial_state",
+]

@@ -1,0 +1,120 @@
+"""One-pass, dependency-ordered evaluation of an interconnected system.
+
+python-control 0.10 resolves the signals of an `InterconnectedSystem` by a
+fixed-point iteration: every block's output function is first called with
+the internal signals set to zero, then again until nothing changes. A block
+with direct feedthrough (the I&I controller divides by ĝ, the AHV
+regressors by V) is thereby evaluated at meaningless inputs, which can
+raise spurious errors, and every block is evaluated several times per
+right-hand-side call.
+
+:class:`OrderedInterconnectedSystem` replaces that iteration: blocks
+without direct feedthrough are evaluated first, then the feedthrough blocks
+in topological order of their connections, each exactly once. A block
+declares that it has no feedthrough with :func:`set_feedthrough`; a
+`StateSpace` block has none when D = 0; any other block is assumed to have
+one. A cycle of feedthrough blocks is an algebraic loop and raises
+ValueError when the system is built.
+"""
+
+import numpy as np
+import control as ct
+
+__all__ = ["set_feedthrough", "has_feedthrough",
+           "OrderedInterconnectedSystem", "order_system"]
+
+_ATTR = "_iictrl_feedthrough"
+
+
+def set_feedthrough(sys, feedthrough):
+    """Declare whether the outputs of `sys` depend directly on its inputs."""
+    setattr(sys, _ATTR, bool(feedthrough))
+    return sys
+
+
+def has_feedthrough(sys):
+    """True unless `sys` is known to have outputs independent of inputs."""
+    flag = getattr(sys, _ATTR, None)
+    if flag is not None:
+        return flag
+    if isinstance(sys, ct.StateSpace):
+        return bool(np.any(sys.D))
+    return True
+
+
+class OrderedInterconnectedSystem(ct.InterconnectedSystem):
+    """InterconnectedSystem evaluated block by block in dependency order.
+
+    Created by :func:`order_system` (and so by
+    :func:`~iictrl.wiring.closed_loop`); it behaves like its parent class
+    everywhere else.
+    """
+
+    def _plan(self):
+        plan = getattr(self, "_iictrl_plan", None)
+        if plan is not None:
+            return plan
+        nsys = len(self.syslist)
+        in_sl = [slice(o, o + s.ninputs)
+                 for o, s in zip(self.input_offset, self.syslist)]
+        out_sl = [slice(o, o + s.noutputs)
+                  for o, s in zip(self.output_offset, self.syslist)]
+        st_sl = [slice(o, o + s.nstates)
+                 for o, s in zip(self.state_offset, self.syslist)]
+        feed = [has_feedthrough(s) for s in self.syslist]
+        owner = np.empty(sum(s.noutputs for s in self.syslist), dtype=int)
+        for j, sl in enumerate(out_sl):
+            owner[sl] = j
+        deps = []
+        for j in range(nsys):
+            cols = np.flatnonzero(np.any(self.connect_map[in_sl[j]], axis=0))
+            deps.append({int(owner[c]) for c in cols})
+        order = [j for j in range(nsys) if not feed[j]]
+        done = set(order)
+        pending = [j for j in range(nsys) if feed[j]]
+        while pending:
+            ready = [j for j in pending
+                     if all(d in done or not feed[d] for d in deps[j] - {j})
+                     and (j not in deps[j])]
+            if not ready:
+                names = [self.syslist[j].name for j in pending]
+                raise ValueError(f"algebraic loop among blocks with direct "
+                                 f"feedthrough: {names}")
+            for j in ready:
+                order.append(j)
+                done.add(j)
+                pending.remove(j)
+        plan = [(self.syslist[j], in_sl[j], out_sl[j], st_sl[j],
+                 self.connect_map[in_sl[j]], self.input_map[in_sl[j]])
+                for j in order]
+        self._iictrl_plan = plan
+        return plan
+
+    def _compute_static_io(self, t, x, u):
+        ninputs, noutputs = self.connect_map.shape
+        ylist = np.zeros(noutputs + ninputs)
+        y = ylist[:noutputs]
+        for sys, isl, osl, ssl, cmap, imap in self._plan():
+            y[osl] = np.reshape(
+                sys._out(t, x[ssl], cmap @ y + imap @ u), -1)
+        # inputs of blocks evaluated early (no feedthrough) were not final
+        # when they were evaluated; their dynamics need the final values
+        ulist = self.connect_map @ y + self.input_map @ u
+        ylist[noutputs:] = ulist
+        return ulist, ylist
+
+
+def order_system(sys):
+    """Turn an InterconnectedSystem into an :class:`OrderedInterconnectedSystem`.
+
+    The object is converted in place (its class changes; no data is
+    copied) and returned; the evaluation plan is checked at once, so an
+    algebraic loop raises ValueError here.
+    """
+    if not isinstance(sys, ct.InterconnectedSystem):
+        raise TypeError(f"sys must be an InterconnectedSystem, got "
+                        f"{type(sys).__name__}")
+    sys.__class__ = OrderedInterconnectedSystem
+    sys._iictrl_plan = None
+    sys._plan()
+    return sys

@@ -1,0 +1,56 @@
+"""Exceptions raised by iictrl blocks and simulations."""
+
+__all__ = ["IictrlError", "SimulationError", "NonFiniteSignalError",
+           "VanishingEffectivenessError"]
+
+
+class IictrlError(RuntimeError):
+    """Base class of the run-time errors iictrl raises."""
+
+
+class SimulationError(IictrlError):
+    """A simulation stopped; `t` is the time [s] at which it stopped.
+
+    Attributes
+    ----------
+    t : float
+        Simulation time at which the failure was detected [s].
+    block : str or None
+        Name of the block where it was detected, if known.
+    signal : str or None
+        Name of the offending signal, if known.
+    """
+
+    def __init__(self, message, t=None, block=None, signal=None):
+        super().__init__(message)
+        self.t = t
+        self.block = block
+        self.signal = signal
+
+
+class NonFiniteSignalError(SimulationError):
+    """A state, input or output became NaN or infinite."""
+
+
+class VanishingEffectivenessError(SimulationError):
+    """An estimated control effectiveness ĝ_i came too close to zero.
+
+    The control laws (4), (12), (19) of the paper divide by ĝ_i; the run is
+    stopped instead of returning an unbounded command.
+
+    Attributes
+    ----------
+    step : int
+        1-based index of the backstepping step.
+    value : float
+        The offending value of ĝ_i.
+    g_min : float
+        The guard threshold |ĝ_i| >= g_min that was violated.
+    """
+
+    def __init__(self, message, t=None, block=None, signal=None, step=None,
+                 value=None, g_min=None):
+        super().__init__(message, t=t, block=block, signal=signal)
+        self.step = step
+        self.value = value
+        self.g_min = g_min

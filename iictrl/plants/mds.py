@@ -1,0 +1,124 @@
+"""Mass-damper-spring plant of the paper's §4.1, eqs. (30)-(31).
+
+m ẍ = u + d − k_p x − k_v ẋ + Δ, written as x1 = x, x2 = ẋ::
+
+    ẋ1 = x2
+    ẋ2 = θ_1ᵀφ_1 + θ_2 u + Δ/m,   θ_1 = [k_p/m, k_v/m, d/m],
+                                   φ_1 = [−x1, −x2, 1],  θ_2 = 1/m
+
+Units are consistent SI by convention (m [kg], x [m], u and Δ [N]); the
+paper gives no units.
+"""
+
+import numpy as np
+import control as ct
+
+from .. import _validate as v
+from .._ordered import set_feedthrough
+from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
+
+__all__ = ["mds_plant", "mds_strict_feedback_model", "mds_true_parameters"]
+
+_PARAMS = ("m", "k_p", "k_v", "d")
+
+
+def _mds_update(t, x, u, params):
+    x1, x2 = x
+    force, Delta = u
+    m, k_p, k_v, d = (params[p] for p in _PARAMS)
+    # eq. (30): m ẍ = u + d − k_p x − k_v ẋ + Δ
+    return np.array([x2, (force + d - k_p * x1 - k_v * x2 + Delta) / m])
+
+
+def _mds_output(t, x, u, params):
+    return x
+
+
+def mds_plant(m=5.0, k_p=1.0, k_v=1.0, d=1.0, inputs=("u", "Delta"),
+              name="mds"):
+    """Create the mass-damper-spring plant block, eq. (30).
+
+    Parameters
+    ----------
+    m : float, optional
+        Mass [kg], > 0 (default 5, the paper's value).
+    k_p : float, optional
+        Spring stiffness [N/m] (default 1).
+    k_v : float, optional
+        Damping coefficient [N·s/m] (default 1).
+    d : float, optional
+        Constant disturbance force [N] (default 1).
+    inputs : (str, str), optional
+        Names of the control force u [N] and of the non-parametric force
+        Δ [N] (default ``('u', 'Delta')``).
+    name : str, optional
+        System name (default ``'mds'``).
+
+    Returns
+    -------
+    NonlinearIOSystem
+
+    Notes
+    -----
+    ======== =============================================================
+    Inputs   ``u`` control force [N]; ``Delta`` force uncertainty Δ [N]
+    Outputs  ``x1`` position [m]; ``x2`` velocity [m/s]
+    States   ``x1``, ``x2``
+    Params   ``m`` [kg], ``k_p`` [N/m], ``k_v`` [N·s/m], ``d`` [N]
+    ======== =============================================================
+
+    Examples
+    --------
+    >>> import iictrl
+    >>> plant = iictrl.mds_plant()
+    >>> sorted(plant.params)
+    ['d', 'k_p', 'k_v', 'm']
+    """
+    v.positive(m, "m")
+    for val, nm in ((k_p, "k_p"), (k_v, "k_v"), (d, "d")):
+        v.as_real_array(val, nm)
+    inputs = v.signal_names(inputs, "inputs", count=2)
+    params = dict(m=float(m), k_p=float(k_p), k_v=float(k_v), d=float(d))
+    sys = ct.nlsys(_mds_update, _mds_output, inputs=list(inputs),
+                   outputs=["x1", "x2"], states=["x1", "x2"],
+                   params=params, name=name)
+    return set_feedthrough(sys, False)
+
+
+def mds_true_parameters(m=5.0, k_p=1.0, k_v=1.0, d=1.0):
+    """The true θ of eq. (31) as ``{name: value}``.
+
+    Names match :func:`mds_strict_feedback_model`: ``kp_m`` = k_p/m,
+    ``kv_m`` = k_v/m, ``d_m`` = d/m [1/s², 1/s, m/s²], ``inv_m`` = 1/m
+    [1/kg].
+    """
+    return {"kp_m": k_p / m, "kv_m": k_v / m, "d_m": d / m, "inv_m": 1.0 / m}
+
+
+def _phi_mds(s):
+    # φ_1 = [−x1, −x2, 1], eq. (31)
+    return np.array([-s["x1"], -s["x2"], 1.0])
+
+
+def mds_strict_feedback_model(input="u"):
+    """Strict-feedback description of the MDS, eq. (31), for the builder.
+
+    Step 1 (state ``x1``): ẋ1 = x2 is known, ĝ_1 = 1 (parameter ``g1``,
+    known). Step 2 (state ``x2``): θ_1 = [``kp_m``, ``kv_m``, ``d_m``] with
+    φ_1 = [−x1, −x2, 1], θ_2 = [``inv_m``] with φ_2 = 1.
+
+    Parameters
+    ----------
+    input : str, optional
+        Base name of the plant input (default ``'u'``: the controller
+        outputs ``u_cd`` and reads the filtered command ``u_c``, which is
+        also the applied input).
+
+    Returns
+    -------
+    StrictFeedbackModel
+    """
+    step1 = StrictFeedbackStep(state="x1", theta2=("g1",), known={"g1": 1.0})
+    step2 = StrictFeedbackStep(state="x2", theta1=("kp_m", "kv_m", "d_m"),
+                               phi1=_phi_mds, theta2=("inv_m",))
+    return StrictFeedbackModel(steps=(step1, step2), input=input)
