@@ -1,0 +1,1 @@
+"""The paper's numerical studies, built from iictrl blocks."""

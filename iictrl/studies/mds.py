@@ -1,0 +1,260 @@
+"""The mass-damper-spring study of the paper's §4.1 (Figs. 2 and 3).
+
+Every setting is the one fixed in paper-notes ("Mass-damper-spring study:
+the exact settings"); the paper itself does not state the constraint
+values, filter and prefilter settings or the noise sample time.
+
+The loop, built only from the generic blocks::
+
+              +-----------+  x_d, x_d_dot  +--------------------------+
+     r ------>| prefilter |--------------->|                          |
+              +-----------+                |   ctrl  (ii_controller)  |
+                                   x2_c,   |   states θ̂ (4), ξ1, ξ2   |
+           +-----------+  x2_c_dot         |                          |
+     +---->| x2_filter |------------------>|                          |
+     |     +-----------+                   |                          |
+     +------------------------------ x2_cd-|                          |
+     |     +-----------+   u_c             |                          |
+     +---->| u_filter  |--------+--------->|                          |
+     |     +-----------+        |          +--------------------------+
+     +----------------------------------------- u_cd       ^   ^
+                                |                          |   |
+                                v u      +-----+   x1, x2  |   |
+                     Delta ------------->| mds |-----------+---+
+                                         +-----+
+
+(the filter inputs x2_cd and u_cd come from the controller; u = u_c.)
+"""
+
+from dataclasses import dataclass, asdict, field
+
+import numpy as np
+
+from ..adaptive import StepGains
+from ..backstepping import ii_controller
+from ..filters import command_filter, reference_prefilter
+from ..plants.mds import mds_plant, mds_strict_feedback_model, \
+    mds_true_parameters
+from ..simulation import simulate
+from ..wiring import closed_loop, initial_state
+
+__all__ = ["MDSSettings", "LAWS", "CASES", "mds_closed_loop", "mds_noise",
+           "run_mds", "mds_metrics", "ESTIMATES"]
+
+#: The two adaptive laws compared in the paper.
+LAWS = ("sigma", "pure")
+#: The two cases: Fig. 2 (Δ = 0) and Fig. 3 (Gaussian noise Δ).
+CASES = ("fig2", "fig3")
+#: Names of the estimate outputs, θ_1 (3 entries) then θ_2.
+ESTIMATES = ("est_kp_m", "est_kv_m", "est_d_m", "est_inv_m")
+
+
+@dataclass(frozen=True)
+class MDSSettings:
+    """Settings of the MDS study (paper-notes table); units SI.
+
+    Attributes
+    ----------
+    m, k_p, k_v, d : float
+        Plant (30): mass [kg], stiffness [N/m], damping [N·s/m],
+        disturbance force [N].
+    theta_hat0 : tuple
+        θ̂(0) for [k_p/m, k_v/m, d/m, 1/m].
+    k1, k2 : float
+        Backstepping gains [1/s].
+    r : tuple
+        Diagonal of the adaptation gain over the 4 estimates.
+    sigma : tuple
+        σ per estimate for the σ-modification law (the pure law uses 0).
+    theta_c : tuple
+        σ-centre θ0 (paper: 0).
+    reference : float
+        Unit step amplitude [m].
+    prefilter_omega, prefilter_zeta : float
+        Reference prefilter [rad/s], [-].
+    x2_omega, x2_zeta, x2_limit, x2_rate : float
+        Command filter of x_2c: [rad/s], [-], |x_2c| <= [m/s],
+        |ẋ_2c| <= [m/s²].
+    u_omega, u_zeta, u_limit, u_rate : float
+        Command filter of u_c: [rad/s], [-], |u_c| <= [N], |u̇_c| <= [N/s].
+    horizon : float
+        Simulated time [s].
+    noise_variance : float
+        Variance of Δ in the Fig. 3 case [N²].
+    noise_dt : float
+        Sample-and-hold time of Δ [s]; also the output grid.
+    g_min : float
+        Guard |ĝ_2| >= g_min [1/kg] (the true 1/m is 0.2).
+    rtol, atol : float
+        Solver tolerances (RK45).
+    """
+
+    m: float = 5.0
+    k_p: float = 1.0
+    k_v: float = 1.0
+    d: float = 1.0
+    theta_hat0: tuple = (1.0, 1.0, 1.0, 2.0)
+    k1: float = 10.0
+    k2: float = 5.0
+    r: tuple = (0.1, 0.1, 0.1, 0.01)
+    sigma: tuple = (2.0, 2.0, 2.0, 0.1)
+    theta_c: tuple = (0.0, 0.0, 0.0, 0.0)
+    reference: float = 1.0
+    prefilter_omega: float = 2.0
+    prefilter_zeta: float = 1.0
+    x2_omega: float = 40.0
+    x2_zeta: float = 1.0
+    x2_limit: float = 0.8
+    x2_rate: float = 5.0
+    u_omega: float = 40.0
+    u_zeta: float = 1.0
+    u_limit: float = 3.0
+    u_rate: float = 30.0
+    horizon: float = 30.0
+    noise_variance: float = 500.0
+    noise_dt: float = 1e-3
+    g_min: float = 1e-3
+    rtol: float = 1e-8
+    atol: float = 1e-10
+
+    def limits(self):
+        """``{signal: limit}`` of the constrained signals."""
+        return {"x2_c": self.x2_limit, "x2_c_dot": self.x2_rate,
+                "u_c": self.u_limit, "u_c_dot": self.u_rate}
+
+    def true_parameters(self):
+        """True θ by estimate output name."""
+        theta = mds_true_parameters(self.m, self.k_p, self.k_v, self.d)
+        return {f"est_{p}": val for p, val in theta.items()}
+
+    def to_dict(self):
+        """Plain-dict form (for JSON)."""
+        return asdict(self)
+
+
+def mds_closed_loop(law="sigma", settings=MDSSettings()):
+    """Build the closed MDS loop of Fig. 2/3 for one adaptive law.
+
+    Parameters
+    ----------
+    law : {'sigma', 'pure'}
+        σ-modification (settings.sigma) or pure I&I (σ = 0).
+    settings : MDSSettings, optional
+
+    Returns
+    -------
+    OrderedInterconnectedSystem
+        Inputs ``r`` [m] (raw reference) and ``Delta`` [N]; outputs every
+        block's signals (``x1``, ``x2``, ``x_d``, ``x2_c``, ``u_c``,
+        estimates, ...).
+    """
+    if law not in LAWS:
+        raise ValueError(f"law must be one of {LAWS}, got {law!r}")
+    s = settings
+    sigma = s.sigma if law == "sigma" else 0.0
+    gains = [StepGains(k=s.k1),
+             StepGains(k=s.k2, r=s.r, sigma=sigma, theta_c=s.theta_c,
+                       theta_hat0=s.theta_hat0, g_min=s.g_min)]
+    ctrl = ii_controller(mds_strict_feedback_model(), gains, name="ctrl")
+    blocks = [
+        reference_prefilter(s.prefilter_omega, s.prefilter_zeta),
+        ctrl,
+        command_filter("x2_cd", s.x2_omega, s.x2_zeta, -s.x2_limit,
+                       s.x2_limit, s.x2_rate),
+        command_filter("u_cd", s.u_omega, s.u_zeta, -s.u_limit, s.u_limit,
+                       s.u_rate),
+        mds_plant(s.m, s.k_p, s.k_v, s.d),
+    ]
+    return closed_loop(blocks, aliases={"mds.u": "u_c"}, inputs=["r", "Delta"],
+                       name=f"mds_{law}")
+
+
+def mds_noise(seed, settings=MDSSettings(), horizon=None):
+    """Samples of Δ for the Fig. 3 case, reproducible from `seed`.
+
+    Zero-mean Gaussian, variance ``settings.noise_variance`` [N²], one
+    sample per ``settings.noise_dt`` held constant (zero-order hold).
+
+    Returns
+    -------
+    T : ndarray
+        Sample times 0, dt, ..., horizon [s].
+    Delta : ndarray
+        Δ(T[k]) [N], held on [T[k], T[k+1]).
+    """
+    horizon = settings.horizon if horizon is None else horizon
+    n = int(round(horizon / settings.noise_dt))
+    T = np.arange(n + 1) * settings.noise_dt
+    rng = np.random.default_rng(seed)
+    return T, rng.normal(0.0, np.sqrt(settings.noise_variance), n + 1)
+
+
+def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
+            horizon=None):
+    """Simulate one case of the MDS study.
+
+    Parameters
+    ----------
+    case : {'fig2', 'fig3'}
+        Δ = 0, or Gaussian noise (:func:`mds_noise`).
+    law : {'sigma', 'pure'}
+    seed : int, optional
+        Noise seed (Fig. 3 case only).
+    settings : MDSSettings, optional
+    horizon : float, optional
+        Override of ``settings.horizon`` [s].
+
+    Returns
+    -------
+    TimeResponseData
+        On the grid 0, noise_dt, ..., horizon.
+    """
+    if case not in CASES:
+        raise ValueError(f"case must be one of {CASES}, got {case!r}")
+    sys = mds_closed_loop(law, settings)
+    T, noise = mds_noise(seed, settings, horizon)
+    if case == "fig2":
+        U = {"r": settings.reference}
+        hold = "linear"           # inputs constant: one solver run
+    else:
+        U = {"r": settings.reference, "Delta": noise}
+        hold = "zoh"
+    return simulate(sys, T, U, initial_state(sys), hold=hold,
+                    rtol=settings.rtol, atol=settings.atol)
+
+
+def _total_variation(y):
+    return float(np.sum(np.abs(np.diff(y))))
+
+
+def mds_metrics(resp, settings=MDSSettings(), t_settle=5.0):
+    """Metrics of one MDS run.
+
+    Returns
+    -------
+    dict
+        ``rms_error``, ``max_error`` (of x1 − x_d for t >= `t_settle` [m]),
+        ``tv_u_c`` (total variation of u_c on the output grid [N]),
+        ``tv`` per estimate, ``final`` estimate values, and ``limits``:
+        ``{signal: {'max_abs', 'limit', 'respected'}}`` for x2_c, ẋ2_c,
+        u_c, u̇_c.
+    """
+    t = resp.time
+    y = {name: resp.outputs[name] for name in resp.output_labels}
+    after = t >= t_settle
+    err = (y["x1"] - y["x_d"])[after]
+    out = {
+        "t_settle": t_settle,
+        "rms_error": float(np.sqrt(np.mean(err ** 2))),
+        "max_error": float(np.max(np.abs(err))),
+        "tv_u_c": _total_variation(y["u_c"]),
+        "tv": {p: _total_variation(y[p]) for p in ESTIMATES},
+        "final": {p: float(y[p][-1]) for p in ESTIMATES},
+        "x1_final": float(y["x1"][-1]),
+        "limits": {},
+    }
+    for sig, lim in settings.limits().items():
+        m = float(np.max(np.abs(y[sig])))
+        out["limits"][sig] = {"max_abs": m, "limit": lim,
+                              "respected": bool(m <= lim * (1 + 1e-9))}
+    return out
