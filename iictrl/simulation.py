@@ -85,9 +85,9 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
     params : dict, optional
         Parameter overrides, as in `control.input_output_response`.
     hold : {'linear', 'zoh'}, optional
-        'linear' interpolates inputs between time points (python-control's
-        convention; the run goes through `control.input_output_response`).
-        'zoh' holds U[:, k] on [T[k], T[k+1]) and integrates each interval
+        'linear' interpolates inputs between time points, as
+        `control.input_output_response` does, in one solver run. 'zoh'
+        holds U[:, k] on [T[k], T[k+1]) and integrates each interval
         separately.
     method : str, optional
         `scipy.integrate` method name (default 'RK45').
@@ -104,8 +104,9 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
     Raises
     ------
     NonFiniteSignalError
-        If a state, output or input is NaN or infinite; it names the time
-        and the signal.
+        If a state, state derivative, output or input is NaN or infinite;
+        it names the time and the signal (blocks of iictrl raise it
+        themselves, naming the block).
     SimulationError
         If the solver fails.
     """
@@ -128,49 +129,43 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
     _check_finite("initial state", sys.state_labels, x0[:, None], T[:1],
                   sys.name)
 
+    sys._update_params(params)
+    labels = sys.state_labels
+
+    def guarded(t, x, u):
+        dx = sys._rhs(t, x, u)
+        if not np.isfinite(dx).all():
+            bad = labels[int(np.flatnonzero(~np.isfinite(dx))[0])]
+            raise NonFiniteSignalError(
+                f"simulation of '{sys.name}': derivative of state '{bad}' "
+                f"is not finite at t = {t:.6g} s", t=float(t),
+                block=sys.name, signal=bad)
+        return dx
+
     if hold == "linear":
-        resp = ct.input_output_response(
-            sys, T, Uarr, x0, params=params, return_states=True,
-            solve_ivp_kwargs=dict(method=method, rtol=rtol, atol=atol,
-                                  max_step=max_step))
-        X, Y = resp.states, resp.outputs
-        X = X.reshape(sys.nstates, -1)
-        Y = np.asarray(Y).reshape(sys.noutputs, -1)
+        # one solver run; inputs interpolated linearly between samples
+        # (python-control's convention)
+        def ufun(t):
+            k = min(max(np.searchsorted(T, t, side="left"), 1), len(T) - 1)
+            a = (t - T[k - 1]) / (T[k] - T[k - 1])
+            return Uarr[:, k - 1] * (1 - a) + Uarr[:, k] * a
+        X = _integrate(lambda t, x: guarded(t, x, ufun(t)), T, x0,
+                       _METHODS[method], rtol, atol, max_step, sys.name)
     else:
-        sys._update_params(params)
+        # one solver run per hold interval: no step across a discontinuity
         X = np.empty((sys.nstates, len(T)))
         X[:, 0] = x0
-        solver_cls = _METHODS[method]
         h = None
-        x = x0
         for k in range(len(T) - 1):
             u = Uarr[:, k]
-
-            def rhs(t, xx, u=u):
-                return sys._rhs(t, xx, u)
-
-            span = T[k + 1] - T[k]
-            solver = solver_cls(rhs, T[k], x, T[k + 1], rtol=rtol, atol=atol,
-                                max_step=max_step,
-                                first_step=None if h is None else min(h, span))
-            while solver.status == "running":
-                msg = solver.step()
-                if solver.status == "failed":
-                    raise SimulationError(
-                        f"simulation of '{sys.name}': solver failed at "
-                        f"t = {solver.t:.6g} s: {msg}", t=solver.t,
-                        block=sys.name)
-            x = solver.y
-            # carry the step size over to the next interval (skips the
-            # initial-step search; only explicit RK solvers expose it)
-            h = getattr(solver, "h_abs", None) or None
-            if not np.isfinite(x).all():
-                _check_finite("state", sys.state_labels, x[:, None],
-                              T[k + 1:k + 2], sys.name)
-            X[:, k + 1] = x
-        Y = np.empty((sys.noutputs, len(T)))
-        for k in range(len(T)):
-            Y[:, k] = sys._out(T[k], X[:, k], Uarr[:, k])
+            seg, h = _integrate(lambda t, x, u=u: guarded(t, x, u),
+                                T[k:k + 2], X[:, k], _METHODS[method], rtol,
+                                atol, max_step, sys.name, first_step=h,
+                                return_step=True)
+            X[:, k + 1] = seg[:, -1]
+    Y = np.empty((sys.noutputs, len(T)))
+    for k in range(len(T)):
+        Y[:, k] = sys._out(T[k], X[:, k], Uarr[:, k])
     _check_finite("state", sys.state_labels, X, T, sys.name)
     _check_finite("output", sys.output_labels, Y, T, sys.name)
     return ct.TimeResponseData(
@@ -178,3 +173,49 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
         state_labels=sys.state_labels, input_labels=sys.input_labels,
         title=f"Simulation of {sys.name} (hold={hold})", sysname=sys.name,
         return_x=True)
+
+
+def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
+               first_step=None, return_step=False):
+    """States at the times T (first = start) from one solver run."""
+    span = T[-1] - T[0]
+    solver = solver_cls(fun, T[0], x0, T[-1], rtol=rtol, atol=atol,
+                        max_step=max_step,
+                        first_step=None if first_step is None
+                        else min(first_step, span))
+    X = np.empty((len(x0), len(T)))
+    X[:, 0] = x0
+    k = 1
+    while k < len(T):
+        msg = solver.step()
+        if solver.status == "failed":
+            raise SimulationError(
+                f"simulation of '{name}': the solver failed at t = "
+                f"{solver.t:.6g} s: {msg}", t=float(solver.t), block=name)
+        if not np.isfinite(solver.y).all():
+            raise NonFiniteSignalError(
+                f"simulation of '{name}': the state is not finite at t = "
+                f"{solver.t:.6g} s", t=float(solver.t), block=name)
+        # dense output for the requested times inside this step
+        j = k
+        while j < len(T) and T[j] <= solver.t:
+            j += 1
+        if j > k:
+            if T[j - 1] == solver.t and j - k == 1:
+                X[:, k] = solver.y
+            else:
+                dense = solver.dense_output()
+                X[:, k:j] = dense(T[k:j]).reshape(len(x0), -1)
+                if T[j - 1] == solver.t:
+                    X[:, j - 1] = solver.y
+            k = j
+        if solver.status == "finished" and k < len(T):
+            raise SimulationError(f"simulation of '{name}': solver stopped "
+                                  f"at t = {solver.t:.6g} s before "
+                                  f"t = {T[-1]:.6g} s", t=float(solver.t),
+                                  block=name)
+    if return_step:
+        # carry the step size over to the next interval (skips the
+        # initial-step search; explicit RK solvers expose it)
+        return X, getattr(solver, "h_abs", None) or None
+    return X

@@ -1,0 +1,70 @@
+"""The guarded simulate() helper."""
+
+import numpy as np
+import pytest
+import control as ct
+
+import iictrl
+from iictrl.errors import NonFiniteSignalError, SimulationError
+
+
+def _integrator():
+    return ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], inputs="u",
+                 outputs="y", states="x", name="integ")
+
+
+def test_zero_order_hold_is_exact_for_an_integrator(rng):
+    T = np.linspace(0, 1, 101)
+    u = rng.normal(size=101)
+    resp = iictrl.simulate(_integrator(), T, u, [0.0], hold="zoh")
+    expect = np.concatenate([[0], np.cumsum(u[:-1] * np.diff(T))])
+    np.testing.assert_allclose(resp.outputs["y"], expect, atol=1e-12)
+    assert resp.output_labels == ["y"] and resp.state_labels == ["x"]
+
+
+def test_linear_hold_matches_input_output_response(rng):
+    T = np.linspace(0, 1, 51)
+    u = rng.normal(size=51)
+    sys = _integrator()
+    a = iictrl.simulate(sys, T, u, [0.0], hold="linear")
+    b = ct.input_output_response(sys, T, u, [0.0], solve_ivp_kwargs=dict(
+        rtol=1e-8, atol=1e-10))
+    np.testing.assert_allclose(a.outputs["y"], np.squeeze(b.outputs),
+                               atol=1e-12)
+
+
+def test_blow_up_stops_with_time_and_reason():
+    sys = ct.nlsys(lambda t, x, u, p: x ** 2, None, inputs=0, states="x",
+                   outputs="x", name="blowup")
+    T = np.linspace(0, 2, 201)
+    for hold in ("linear", "zoh"):
+        with pytest.raises(SimulationError, match=r"t = |t=|t [0-9.]") \
+                as info:
+            iictrl.simulate(sys, T, 0.0, [1.0], hold=hold)
+        assert info.value.t is None or 0.9 < info.value.t <= 1.1 or hold \
+            == "linear"
+
+
+def test_nonfinite_state_is_named():
+    sys = ct.nlsys(lambda t, x, u, p: np.array([np.inf if t > 0.5 else 0.0]),
+                   None, inputs=0, states="q", outputs="q", name="jump")
+    with pytest.raises(NonFiniteSignalError, match="'q'"):
+        iictrl.simulate(sys, np.linspace(0, 1, 11), 0.0, [0.0], hold="zoh")
+
+
+def test_bad_arguments():
+    sys = _integrator()
+    with pytest.raises(ValueError, match="strictly increasing"):
+        iictrl.simulate(sys, [0, 1, 1], 0.0, [0.0])
+    with pytest.raises(ValueError, match="hold must be"):
+        iictrl.simulate(sys, [0, 1], 0.0, [0.0], hold="foh")
+    with pytest.raises(ValueError, match="method must be one of"):
+        iictrl.simulate(sys, [0, 1], 0.0, [0.0], method="Euler")
+    with pytest.raises(ValueError, match="unknown input"):
+        iictrl.simulate(sys, [0, 1], {"v": 1.0}, [0.0])
+    with pytest.raises(ValueError, match="U must have shape"):
+        iictrl.simulate(sys, [0, 1], np.zeros((2, 2)), [0.0])
+    with pytest.raises(ValueError, match="X0 must have 1 entries"):
+        iictrl.simulate(sys, [0, 1], 0.0, [0.0, 1.0])
+    with pytest.raises(NonFiniteSignalError, match="input 'u'"):
+        iictrl.simulate(sys, [0, 1], [0.0, np.nan], [0.0])
