@@ -230,6 +230,17 @@ def _total_variation(y):
 def mds_metrics(resp, settings=MDSSettings(), t_settle=5.0):
     """Metrics of one MDS run.
 
+    Parameters
+    ----------
+    resp : TimeResponseData
+        A run of :func:`run_mds`.
+    settings : MDSSettings, optional
+        Gives the limits.
+    t_settle : float, optional
+        Start of the error window [s] (default 5); a run shorter than
+        2·t_settle uses its second half instead (reported as
+        ``t_settle``).
+
     Returns
     -------
     dict
@@ -240,6 +251,7 @@ def mds_metrics(resp, settings=MDSSettings(), t_settle=5.0):
         u_c, u̇_c.
     """
     t = resp.time
+    t_settle = min(float(t_settle), float(t[-1]) / 2)
     y = {name: resp.outputs[name] for name in resp.output_labels}
     after = t >= t_settle
     err = (y["x1"] - y["x_d"])[after]

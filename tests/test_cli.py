@@ -1,0 +1,81 @@
+"""The ``iictrl reproduce`` command: files, columns, metrics, errors."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from iictrl.cli import main
+
+REQUIRED = ["time", "x1", "x2", "x_d", "x2_c", "u_c", "est_kp_m", "est_kv_m",
+            "est_d_m", "est_inv_m"]
+
+
+def _read_csv(path):
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+@pytest.mark.parametrize("fig, horizon", [("fig2", 6.0), ("fig3", 1.0)])
+def test_reproduce_writes_png_csv_and_json(tmp_path, fig, horizon, capsys):
+    out = tmp_path / "res"
+    assert main(["reproduce", fig, "--out", str(out), "--horizon",
+                 str(horizon), "--seed", "4"]) == 0
+    assert (out / f"{fig}.png").stat().st_size > 10_000
+    for law in ("sigma", "pure"):
+        header, data = _read_csv(out / f"{fig}_{law}.csv")
+        for col in REQUIRED:
+            assert col in header, col
+        t = data[:, header.index("time")]
+        assert t[0] == 0 and t[-1] == pytest.approx(horizon)
+        assert np.diff(t).max() <= 0.01 + 1e-12      # every 10 ms or finer
+        assert np.isfinite(data).all()
+    report = json.loads((out / f"{fig}_metrics.json").read_text())
+    assert report["seed"] == 4
+    for law in ("sigma", "pure"):
+        m = report["laws"][law]
+        for key in ("rms_error", "max_error", "tv_u_c", "tv", "limits"):
+            assert key in m
+        assert set(m["tv"]) == {"est_kp_m", "est_kv_m", "est_d_m",
+                                "est_inv_m"}
+        for sig in ("x2_c", "x2_c_dot", "u_c", "u_c_dot"):
+            assert m["limits"][sig]["max_abs"] <= m["limits"][sig]["limit"] \
+                * (1 + 1e-9)
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_fig3_csv_noise_depends_on_seed(tmp_path):
+    cols = {}
+    for seed in (1, 2):
+        out = tmp_path / f"s{seed}"
+        main(["reproduce", "fig3", "--out", str(out), "--horizon", "0.2",
+              "--seed", str(seed)])
+        header, data = _read_csv(out / "fig3_pure.csv")
+        cols[seed] = data[:, header.index("Delta")]
+    assert not np.array_equal(cols[1], cols[2])
+    assert np.abs(cols[1]).max() > 10
+
+
+@pytest.mark.parametrize("argv", [
+    ["reproduce", "fig9", "--out", "x"],
+    ["reproduce", "fig2"],
+    ["reproduce", "fig2", "--out", "x", "--horizon", "-1"],
+    ["reproduce", "fig2", "--out", "x", "--seed", "abc"],
+    ["reproduce", "fig2", "--out", "x", "--horizon", "nan"],
+])
+def test_bad_options_exit_with_code_2(argv, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_module_entry_point_runs():
+    proc = subprocess.run([sys.executable, "-m", "iictrl", "--help"],
+                          capture_output=True, text=True, check=True)
+    assert "reproduce" in proc.stdout
