@@ -26,7 +26,7 @@ The loop, built only from the generic blocks::
 (the filter inputs x2_cd and u_cd come from the controller; u = u_c.)
 """
 
-from dataclasses import dataclass, asdict, field
+from dataclasses import dataclass, asdict
 
 import numpy as np
 
@@ -39,7 +39,8 @@ from ..simulation import simulate
 from ..wiring import closed_loop, initial_state
 
 __all__ = ["MDSSettings", "LAWS", "CASES", "mds_closed_loop", "mds_noise",
-           "run_mds", "mds_metrics", "ESTIMATES"]
+           "run_mds", "mds_metrics", "ESTIMATES", "mds_seed_study",
+           "summarize_metrics"]
 
 #: The two adaptive laws compared in the paper.
 LAWS = ("sigma", "pure")
@@ -270,3 +271,82 @@ def mds_metrics(resp, settings=MDSSettings(), t_settle=5.0):
         out["limits"][sig] = {"max_abs": m, "limit": lim,
                               "respected": bool(m <= lim * (1 + 1e-9))}
     return out
+
+
+def _seed_metrics(args):
+    law, seed, settings, horizon = args
+    resp = run_mds("fig3", law, seed=seed, settings=settings, horizon=horizon)
+    return law, seed, mds_metrics(resp, settings)
+
+
+def mds_seed_study(seeds, laws=LAWS, settings=MDSSettings(), horizon=None,
+                   workers=None):
+    """Fig. 3 case over several noise seeds, for each law.
+
+    Parameters
+    ----------
+    seeds : sequence of int
+        Noise seeds.
+    laws : sequence of str, optional
+        Laws to run (default both).
+    settings : MDSSettings, optional
+    horizon : float, optional
+        Override of the horizon [s].
+    workers : int, optional
+        Worker processes (default: the number of CPUs; 1 runs in this
+        process).
+
+    Returns
+    -------
+    dict
+        ``{law: [metrics per seed, in seed order]}`` (see
+        :func:`mds_metrics`).
+    """
+    import os
+    jobs = [(law, int(seed), settings, horizon) for law in laws
+            for seed in seeds]
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers == 1:
+        results = [_seed_metrics(job) for job in jobs]
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(_seed_metrics, jobs))
+    out = {law: [] for law in laws}
+    for law, seed, metrics in results:
+        metrics["seed"] = seed
+        out[law].append(metrics)
+    return out
+
+
+def summarize_metrics(runs):
+    """Median, 10th and 90th percentile, min and max of scalar metrics.
+
+    Parameters
+    ----------
+    runs : list of dict
+        Metrics of several runs (from :func:`mds_metrics`).
+
+    Returns
+    -------
+    dict
+        ``{metric: {'median', 'p10', 'p90', 'min', 'max'}}`` for
+        ``rms_error``, ``max_error``, ``tv_u_c``, ``tv_<estimate>`` and
+        ``max_abs_<constrained signal>``.
+    """
+    rows = {}
+    for m in runs:
+        flat = {"rms_error": m["rms_error"], "max_error": m["max_error"],
+                "tv_u_c": m["tv_u_c"]}
+        flat.update({f"tv_{p}": val for p, val in m["tv"].items()})
+        flat.update({f"max_abs_{s}": val["max_abs"]
+                     for s, val in m["limits"].items()})
+        for key, val in flat.items():
+            rows.setdefault(key, []).append(val)
+    return {key: {"median": float(np.median(v)),
+                  "p10": float(np.percentile(v, 10)),
+                  "p90": float(np.percentile(v, 90)),
+                  "min": float(np.min(v)), "max": float(np.max(v))}
+            for key, v in rows.items()}
