@@ -12,6 +12,32 @@ def _freqresp(sys, w):
     return np.squeeze(sys(1j * w))
 
 
+def test_filter_dynamics_match_farrell_form_by_hand(rng):
+    """q1' = q2, q2' = 2ζω[S_R(ω/(2ζ)(S_M(x_cd) − q1)) − q2] (1e-12)."""
+    nch = 4
+    wn = rng.uniform(1, 50, nch)
+    zeta = rng.uniform(0.3, 2, nch)
+    lo = -rng.uniform(0.1, 2, nch)
+    hi = rng.uniform(0.1, 2, nch)
+    rate = rng.uniform(0.1, 5, nch)
+    hi[0], rate[1] = np.inf, np.inf        # one-sided / no rate limit too
+    filt = iictrl.command_filter([f"c{j}_cd" for j in range(nch)], wn, zeta,
+                                 lo, hi, rate)
+    for _ in range(50):
+        x = rng.normal(size=2 * nch) * 2
+        u = rng.normal(size=nch) * 3
+        expect = []
+        for j in range(nch):
+            q1, q2 = x[2 * j], x[2 * j + 1]
+            sm = min(max(u[j], lo[j]), hi[j])
+            sr = min(max(wn[j] / (2 * zeta[j]) * (sm - q1), -rate[j]),
+                     rate[j])
+            expect += [q2, 2 * zeta[j] * wn[j] * (sr - q2)]
+        np.testing.assert_allclose(filt.dynamics(0, x, u), expect,
+                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(filt.output(0, x, u), x)
+
+
 def test_filter_linear_region_equals_second_order_tf():
     wn, zeta = 40.0, 0.9
     filt = iictrl.command_filter("x_cd", wn, zeta, lower=-1, upper=1,
