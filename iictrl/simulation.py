@@ -109,6 +109,19 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
         themselves, naming the block).
     SimulationError
         If the solver fails.
+
+    Examples
+    --------
+    The Fig. 3 noise case for one second, Δ held over 1 ms samples:
+
+    >>> import numpy as np, iictrl
+    >>> from iictrl.studies.mds import mds_closed_loop, mds_noise
+    >>> loop = mds_closed_loop('sigma')
+    >>> T, Delta = mds_noise(seed=0, horizon=0.1)
+    >>> resp = iictrl.simulate(loop, T, {'r': 1.0, 'Delta': Delta},
+    ...                        hold='zoh')
+    >>> resp.outputs['x1'].shape
+    (101,)
     """
     from .wiring import initial_state
     T = np.asarray(T, dtype=float)

@@ -66,6 +66,21 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         signal names, whose signals are resolved in one pass in dependency
         order (see :mod:`iictrl._ordered`); a loop of blocks with direct
         feedthrough raises ValueError.
+
+    Examples
+    --------
+    A plant driven through a command filter::
+
+        Delta ------------------------+
+                                      v
+        u_cd --> [u_filter] -- u_c --> [mds] --> x1, x2
+
+    >>> import iictrl
+    >>> loop = iictrl.closed_loop(
+    ...     [iictrl.command_filter('u_cd', 40, lower=-3, upper=3, rate=30),
+    ...      iictrl.mds_plant()], aliases={'mds.u': 'u_c'})
+    >>> loop.input_labels, loop.output_labels
+    (['u_cd', 'Delta'], ['u_c', 'u_c_dot', 'x1', 'x2'])
     """
     blocks = list(blocks)
     names = [b.name for b in blocks]
@@ -138,6 +153,17 @@ def initial_state(sys, values=None):
     -------
     ndarray
         Initial state, ordered as ``sys.state_labels``.
+
+    Examples
+    --------
+    >>> import iictrl
+    >>> from iictrl.studies.mds import mds_closed_loop
+    >>> loop = mds_closed_loop('sigma')
+    >>> x0 = iictrl.initial_state(loop, {'mds.x1': 0.25})
+    >>> float(x0[loop.state_labels.index('mds_x1')])
+    0.25
+    >>> float(x0[loop.state_labels.index('ctrl_thetahat_inv_m')])
+    2.0
     """
     labels = list(sys.state_labels)
     x0 = np.zeros(len(labels))

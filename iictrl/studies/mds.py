@@ -4,26 +4,7 @@ Every setting is the one fixed in paper-notes ("Mass-damper-spring study:
 the exact settings"); the paper itself does not state the constraint
 values, filter and prefilter settings or the noise sample time.
 
-The loop, built only from the generic blocks::
-
-              +-----------+  x_d, x_d_dot  +--------------------------+
-     r ------>| prefilter |--------------->|                          |
-              +-----------+                |   ctrl  (ii_controller)  |
-                                   x2_c,   |   states θ̂ (4), ξ1, ξ2   |
-           +-----------+  x2_c_dot         |                          |
-     +---->| x2_filter |------------------>|                          |
-     |     +-----------+                   |                          |
-     +------------------------------ x2_cd-|                          |
-     |     +-----------+   u_c             |                          |
-     +---->| u_filter  |--------+--------->|                          |
-     |     +-----------+        |          +--------------------------+
-     +----------------------------------------- u_cd       ^   ^
-                                |                          |   |
-                                v u      +-----+   x1, x2  |   |
-                     Delta ------------->| mds |-----------+---+
-                                         +-----+
-
-(the filter inputs x2_cd and u_cd come from the controller; u = u_c.)
+The loop is drawn in :func:`mds_closed_loop`.
 """
 
 from dataclasses import dataclass, asdict
@@ -135,6 +116,27 @@ class MDSSettings:
 
 def mds_closed_loop(law="sigma", settings=MDSSettings()):
     """Build the closed MDS loop of Fig. 2/3 for one adaptive law.
+
+    The loop, built only from the generic blocks::
+
+                  +-----------+  x_d, x_d_dot  +--------------------------+
+         r ------>| prefilter |--------------->|                          |
+                  +-----------+                |   ctrl  (ii_controller)  |
+                                       x2_c,   |   states θ̂ (4), ξ1, ξ2   |
+               +-----------+  x2_c_dot         |                          |
+         +---->| x2_filter |------------------>|                          |
+         |     +-----------+                   |                          |
+         +------------------------------ x2_cd-|                          |
+         |     +-----------+   u_c             |                          |
+         +---->| u_filter  |--------+--------->|                          |
+         |     +-----------+        |          +--------------------------+
+         +----------------------------------------- u_cd       ^   ^
+                                    |                          |   |
+                                    v u      +-----+   x1, x2  |   |
+                         Delta ------------->| mds |-----------+---+
+                                             +-----+
+
+    (the filter inputs x2_cd and u_cd come from the controller; u = u_c.)
 
     Parameters
     ----------
