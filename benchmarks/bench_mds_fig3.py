@@ -109,47 +109,28 @@ def _timed(fn, repeat):
     return statistics.median(times), times, out
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--horizon", type=float, default=S.horizon)
-    parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-
-    T, samples = mds_noise(args.seed, S, args.horizon)
-    opts = dict(method="RK45", rtol=S.rtol, atol=S.atol)
-    U = {"r": S.reference, "Delta": samples}
-    runs = {}
-
-    def record(pair, key, fn, count, x1_of):
-        med, times, out = _timed(fn, args.repeat)
-        runs[key] = dict(pair=pair, median_s=med, runs_s=times,
-                         rhs_calls=count[0] // args.repeat, x1=x1_of(out))
-
-    # linear pair
+def _linear_pair(T, samples, U, x0, i_x1, opts, record):
+    """input_output_response (ordered, stock) against monolithic solve_ivp."""
     for key, stock in (("input_output_response", False),
                        ("input_output_response_stock", True)):
         sys = mds_closed_loop("sigma", S)
         if stock:
             sys.__class__ = ct.InterconnectedSystem
-        x0 = iictrl.initial_state(sys)
         sys._rhs, count = _counted(sys._rhs)
         Uarr = input_array(sys, T, U)
-        record("linear", key, lambda sys=sys, x0=x0, Uarr=Uarr:
+        record("linear", key, lambda sys=sys, Uarr=Uarr:
                ct.input_output_response(sys, T, Uarr, x0,
                                         solve_ivp_kwargs=opts),
                count, lambda r, sys=sys:
                r.outputs[sys.output_labels.index("x1")])
-    sys = mds_closed_loop("sigma", S)
-    x0 = iictrl.initial_state(sys)
-    i_x1 = sys.state_labels.index("mds_x1")
     rhs, count = _counted(_monolithic_rhs(lambda t: np.interp(t, T, samples)))
     record("linear", "monolithic_solve_ivp", lambda: si.solve_ivp(
         rhs, (T[0], T[-1]), x0, t_eval=T, **opts), count,
         lambda sol: sol.y[i_x1])
 
-    # zoh pair
+
+def _zoh_pair(T, samples, U, x0, i_x1, record):
+    """iictrl.simulate(hold='zoh') against the same scheme, monolithic."""
     sys = mds_closed_loop("sigma", S)
     sys._rhs, count = _counted(sys._rhs)
     record("zoh", "iictrl_simulate_zoh", lambda: iictrl.simulate(
@@ -172,10 +153,46 @@ def main(argv=None):
     record("zoh", "monolithic_zoh", monolithic_zoh, count,
            lambda X: X[i_x1])
 
-    base = {"linear": runs["monolithic_solve_ivp"],
-            "zoh": runs["monolithic_zoh"]}
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--horizon", type=float, default=S.horizon)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pairs", default="linear,zoh",
+                        help="comma-separated subset of linear,zoh")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    pairs = set(args.pairs.split(","))
+    if not pairs <= {"linear", "zoh"}:
+        parser.error(f"--pairs must be a subset of linear,zoh, got "
+                     f"{args.pairs}")
+
+    T, samples = mds_noise(args.seed, S, args.horizon)
+    opts = dict(method="RK45", rtol=S.rtol, atol=S.atol)
+    U = {"r": S.reference, "Delta": samples}
+    runs = {}
+
+    def record(pair, key, fn, count, x1_of):
+        med, times, out = _timed(fn, args.repeat)
+        runs[key] = dict(pair=pair, median_s=med, runs_s=times,
+                         rhs_calls=count[0] // args.repeat, x1=x1_of(out))
+
+    sys = mds_closed_loop("sigma", S)
+    x0 = iictrl.initial_state(sys)
+    i_x1 = sys.state_labels.index("mds_x1")
+
+    if "linear" in pairs:
+        _linear_pair(T, samples, U, x0, i_x1, opts, record)
+    if "zoh" in pairs:
+        _zoh_pair(T, samples, U, x0, i_x1, record)
+
+    base = {pair: runs[key] for pair, key in (
+        ("linear", "monolithic_solve_ivp"), ("zoh", "monolithic_zoh"))
+        if key in runs}
     report = {"horizon_s": args.horizon, "seed": args.seed,
               "repeat": args.repeat, "solver": opts, "paths": {}}
+
     for key, res in runs.items():
         ref = base[res["pair"]]
         report["paths"][key] = dict(
