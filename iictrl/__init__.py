@@ -6,7 +6,8 @@ that compose with `control.interconnect`:
 - :func:`command_filter`, :func:`reference_prefilter` (filters)
 - :func:`ii_controller` with :class:`StrictFeedbackModel`,
   :class:`StrictFeedbackStep` and :class:`StepGains` (the method)
-- :func:`mds_plant` (plants)
+- :func:`mds_plant`, :func:`ahv_rigid`, :func:`ahv_flexible`,
+  :func:`ahv_actuators` (plants), :func:`trim`
 - :func:`closed_loop`, :func:`initial_state` (wiring)
 - :func:`simulate` (zero-order-hold inputs, guarded)
 """
@@ -20,6 +21,10 @@ from .errors import (IictrlError, NonFiniteSignalError, SimulationError,
                      VanishingEffectivenessError)
 from .filters import command_filter, filter_output_names, reference_prefilter
 from .plants import mds_plant, mds_strict_feedback_model, mds_true_parameters
+from .plants.ahv import (ahv_actuators, ahv_flexible, ahv_forces, ahv_rigid,
+                         calibrate_flexible)
+from .plants.ahv_params import AHVParameters, FlexibleParameters
+from .trim import TrimError, TrimResult, trim
 from .simulation import simulate
 from .wiring import check_param_collisions, closed_loop, initial_state
 
@@ -34,5 +39,8 @@ __all__ = [
     "command_filter", "filter_output_names", "reference_prefilter",
     "mds_plant", "mds_strict_feedback_model", "mds_true_parameters",
     "simulate",
+    "ahv_actuators", "ahv_flexible", "ahv_forces", "ahv_rigid",
+    "calibrate_flexible", "AHVParameters", "FlexibleParameters",
+    "TrimError", "TrimResult", "trim",
     "check_param_collisions", "closed_loop", "initial_state",
 ]

@@ -1,0 +1,330 @@
+"""Longitudinal AHV models: rigid control-oriented (36a–e), flexible truth.
+
+Forces and moment (paper's dimensionless thrust; δc = k_ec δe)::
+
+    q̄ = ½ ρ(h) V²,  ρ = ρ0 exp(−(h − h0)/hs)
+    L = q̄S [C_L^α α + (C_L^δe + k_ec C_L^δc) δe + C_L^0 + Σ C_L^ηj ηj]
+    D = q̄S [C_D^α² α² + C_D^α α + (C_D^δe² + k_ec² C_D^δc²) δe²
+            + (C_D^δe + k_ec C_D^δc) δe + C_D^0 + Σ C_D^ηj ηj]
+    T = q̄S [(C_T^φα³ α³ + C_T^φα² α² + C_T^φα α + C_T^φ) φ
+            + C_T^3 α³ + C_T^2 α² + C_T^1 α + C_T^0 + Σ C_T^ηj ηj]
+    M = z_T T + q̄S c̄ [C_M^α² α² + C_M^α α + C_M^0
+                      + (C_M^δe + k_ec C_M^δc) δe + Σ C_M^ηj ηj]
+
+Dynamics::
+
+    V̇ = (T cos α − D)/m − g sin γ  (+ w_V)      (36a)
+    ḣ = V sin γ                    (+ w_h)      (36b)
+    γ̇ = (L + T sin α)/(m V) − g cos γ / V       (36c)
+    α̇ = Q − γ̇                                  (36d)
+    Q̇ = M / I_yy                                (36e)
+    η̈_i = −2ζ_iω_i η̇_i − ω_i² η_i + N_i          (36f, truth model only)
+
+The η terms and (36f) are the flexible truth model; their data are
+ILLUSTRATIVE (see :class:`~iictrl.plants.ahv_params.FlexibleParameters`).
+"""
+
+import dataclasses
+
+import numpy as np
+import control as ct
+
+from ..filters import command_filter
+from .ahv_params import ETA0, AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
+
+__all__ = ["ahv_forces", "ahv_rigid", "ahv_flexible", "ahv_actuators",
+           "calibrate_flexible", "RIGID_STATES", "FLEX_STATES",
+           "ACTUATOR_LIMITS"]
+
+RIGID_STATES = ("V", "h", "gamma", "alpha", "Q")
+FLEX_STATES = ("eta1", "eta1_dot", "eta2", "eta2_dot", "eta3", "eta3_dot")
+
+#: Actuator settings (project's choice, documented in the model card):
+#: φ within [0.05, 1.2], the range Parker's thrust fit is used in; δe
+#: within ±30 deg (the trim needs about 12 deg, more with ΔC_M > 0).
+ACTUATOR_LIMITS = {
+    "phi": dict(lower=0.05, upper=1.2, rate=1.0, omega_n=20.0, zeta=1.0),
+    "delta_e": dict(lower=-np.deg2rad(30.0), upper=np.deg2rad(30.0),
+                    rate=np.deg2rad(60.0), omega_n=30.0, zeta=1.0),
+}
+
+
+def ahv_forces(V, h, alpha, phi, delta_e, p, eta=(0.0, 0.0, 0.0)):
+    """Dynamic pressure, lift, drag, thrust and pitching moment.
+
+    Parameters
+    ----------
+    V : float
+        Airspeed [ft/s].
+    h : float
+        Altitude [ft].
+    alpha : float
+        Angle of attack [rad].
+    phi : float
+        Fuel equivalence ratio [-].
+    delta_e : float
+        Elevator deflection [rad].
+    p : AHVParameters
+        Parameters (uncertainty already applied).
+    eta : sequence of 3 float, optional
+        Flexible modal coordinates [-] (0: rigid).
+
+    Returns
+    -------
+    qbar, L, D, T, M : float
+        [lbf/ft²], [lbf/ft] (L, D, T) and [lbf·ft/ft] (M).
+    """
+    c = p.coefficients()
+    f = p.flexible
+    e1, e2, e3 = eta
+    rho = p.rho0 * np.exp(-(h - p.h0) / p.hs)
+    qbar = 0.5 * rho * V * V
+    qS = qbar * p.S
+    a, a2, a3 = alpha, alpha * alpha, alpha ** 3
+    de = delta_e
+    CL = (c["CL_alpha"] * a + (c["CL_de"] + p.k_ec * c["CL_dc"]) * de
+          + c["CL_0"] + f.CL_eta[0] * e1 + f.CL_eta[1] * e2
+          + f.CL_eta[2] * e3)
+    CD = (c["CD_alpha2"] * a2 + c["CD_alpha"] * a
+          + (c["CD_de2"] + p.k_ec ** 2 * c["CD_dc2"]) * de * de
+          + (c["CD_de"] + p.k_ec * c["CD_dc"]) * de + c["CD_0"]
+          + f.CD_eta[0] * e1 + f.CD_eta[1] * e2 + f.CD_eta[2] * e3)
+    CT = ((c["CT_phi_a3"] * a3 + c["CT_phi_a2"] * a2 + c["CT_phi_a1"] * a
+           + c["CT_phi"]) * phi
+          + c["CT_3"] * a3 + c["CT_2"] * a2 + c["CT_1"] * a + c["CT_0"]
+          + f.CT_eta[0] * e1 + f.CT_eta[1] * e2 + f.CT_eta[2] * e3)
+    CM = (c["CM_alpha2"] * a2 + c["CM_alpha"] * a + c["CM_0"]
+          + (c["CM_de"] + p.k_ec * c["CM_dc"]) * de
+          + f.CM_eta[0] * e1 + f.CM_eta[1] * e2 + f.CM_eta[2] * e3)
+    T = qS * CT
+    return qbar, qS * CL, qS * CD, T, p.zT * T + qS * p.cbar * CM
+
+
+def _rigid_rates(x, phi, delta_e, p, eta):
+    V, h, gamma, alpha, Q = x
+    qbar, L, D, T, M = ahv_forces(V, h, alpha, phi, delta_e, p, eta)
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    V_dot = (T * ca - D) / p.m - p.g * np.sin(gamma)              # (36a)
+    h_dot = V * np.sin(gamma)                                     # (36b)
+    gamma_dot = (L + T * sa) / (p.m * V) - p.g * np.cos(gamma) / V  # (36c)
+    alpha_dot = Q - gamma_dot                                     # (36d)
+    Q_dot = M / p.Iyy                                             # (36e)
+    return np.array([V_dot, h_dot, gamma_dot, alpha_dot, Q_dot]), qbar
+
+
+def _rigid_update(t, x, u, params):
+    phi, delta_e = u
+    rates, _ = _rigid_rates(x, phi, delta_e, params["ahv"], (0.0, 0.0, 0.0))
+    return rates
+
+
+def _rigid_output(t, x, u, params):
+    phi, delta_e = u
+    rates, qbar = _rigid_rates(x, phi, delta_e, params["ahv"],
+                               (0.0, 0.0, 0.0))
+    return np.concatenate([x, [rates[2], qbar]])
+
+
+def _flex_update(t, x, u, params):
+    p = params["ahv"]
+    phi, delta_e, w_V, w_h = u
+    rigid, flex = x[:5], x[5:]
+    eta = flex[0::2]
+    eta_dot = flex[1::2]
+    rates, qbar = _rigid_rates(rigid, phi, delta_e, p, eta)
+    rates[0] += w_V
+    rates[1] += w_h
+    f = p.flexible
+    alpha = rigid[3]
+    dflex = np.empty(6)
+    for i in range(3):
+        N = qbar * (f.n_alpha2[i] * alpha ** 2 + f.n_alpha[i] * alpha
+                    + f.n_0[i] + f.n_de[i] * delta_e)
+        dflex[2 * i] = eta_dot[i]
+        dflex[2 * i + 1] = (-2 * f.zeta[i] * f.omega[i] * eta_dot[i]
+                            - f.omega[i] ** 2 * eta[i] + N)       # (36f)
+    return np.concatenate([rates, dflex])
+
+
+def _flex_output(t, x, u, params):
+    p = params["ahv"]
+    phi, delta_e, w_V, w_h = u
+    rates, qbar = _rigid_rates(x[:5], phi, delta_e, p, x[5::2])
+    return np.concatenate([x, [rates[2], qbar]])
+
+
+def _check_params(params):
+    if params is None:
+        return AHVParameters()
+    if not isinstance(params, AHVParameters):
+        raise TypeError(f"params must be an AHVParameters, got "
+                        f"{type(params).__name__}")
+    return params
+
+
+def ahv_rigid(params=None, name="ahv"):
+    """Create the rigid control-oriented AHV model (36a–e).
+
+    Parameters
+    ----------
+    params : AHVParameters, optional
+        Default: nominal. Stored as the block's only parameter ``'ahv'``,
+        so a run can swap it: ``params={'ahv': p.with_uncertainty('paper')}``.
+    name : str, optional
+        System name (default ``'ahv'``).
+
+    Returns
+    -------
+    NonlinearIOSystem
+
+    Notes
+    -----
+    ======== ================================================================
+    Inputs   ``phi`` fuel equivalence ratio [-]; ``delta_e`` elevator [rad]
+    Outputs  ``V`` [ft/s], ``h`` [ft], ``gamma`` [rad], ``alpha`` [rad],
+             ``Q`` [rad/s]; ``gamma_dot`` [rad/s] (direct feedthrough from
+             φ and δe through T and L); ``qbar`` dynamic pressure [lbf/ft²]
+    States   ``V``, ``h``, ``gamma``, ``alpha``, ``Q``
+    Params   ``ahv`` (AHVParameters)
+    ======== ================================================================
+
+    Examples
+    --------
+    >>> import iictrl
+    >>> ahv = iictrl.ahv_rigid()
+    >>> ahv.output_labels
+    ['V', 'h', 'gamma', 'alpha', 'Q', 'gamma_dot', 'qbar']
+    """
+    params = _check_params(params)
+    return ct.nlsys(_rigid_update, _rigid_output, inputs=["phi", "delta_e"],
+                    outputs=list(RIGID_STATES) + ["gamma_dot", "qbar"],
+                    states=list(RIGID_STATES), params={"ahv": params},
+                    name=name)
+
+
+def ahv_flexible(params=None, name="ahv"):
+    """Create the flexible AHV truth model: (36a–f) with η couplings.
+
+    The flexible data are ILLUSTRATIVE (not published; see the model
+    card). With every coupling of
+    :class:`~iictrl.plants.ahv_params.FlexibleParameters` at zero the rigid
+    states evolve exactly as in :func:`ahv_rigid`.
+
+    Parameters
+    ----------
+    params : AHVParameters, optional
+        Default: nominal, with the flexible data calibrated by
+        :func:`calibrate_flexible` (static η at the nominal trim = the
+        paper's η0). Stored as the block parameter ``'ahv'``.
+    name : str, optional
+        System name (default ``'ahv'``).
+
+    Returns
+    -------
+    NonlinearIOSystem
+
+    Notes
+    -----
+    ======== ================================================================
+    Inputs   ``phi`` [-], ``delta_e`` [rad]; process noise ``w_V`` added to
+             V̇ [ft/s²] and ``w_h`` added to ḣ [ft/s]
+    Outputs  the rigid outputs (``V``, ``h``, ``gamma``, ``alpha``, ``Q``,
+             ``gamma_dot``, ``qbar``) and ``eta1``, ``eta1_dot``, ...,
+             ``eta3_dot`` (modal coordinates [-] and their rates [1/s])
+    States   rigid states, then ``eta1``, ``eta1_dot``, ``eta2``,
+             ``eta2_dot``, ``eta3``, ``eta3_dot``
+    Params   ``ahv`` (AHVParameters)
+    ======== ================================================================
+    """
+    params = calibrate_flexible() if params is None else \
+        _check_params(params)
+    states = list(RIGID_STATES) + list(FLEX_STATES)
+    outputs = list(RIGID_STATES) + list(FLEX_STATES) + ["gamma_dot", "qbar"]
+    return ct.nlsys(_flex_update, _flex_output,
+                    inputs=["phi", "delta_e", "w_V", "w_h"], outputs=outputs,
+                    states=states, params={"ahv": params}, name=name)
+
+
+def calibrate_flexible(params=None, V=NOMINAL_TRIM_V, h=NOMINAL_TRIM_H,
+                       eta0=ETA0[0::2]):
+    """Set the constants n_i^0 so that the nominal trim has η = η0.
+
+    The truth model is trimmed with η held at `eta0` (the η couplings act
+    on the forces there); then n_i^0 is chosen so that the static
+    deflection N_i/ω_i² at that trim equals η0_i. A trim of the calibrated
+    truth model then returns η = η0 exactly (tested).
+
+    Parameters
+    ----------
+    params : AHVParameters, optional
+        Nominal parameters (default).
+    V, h : float, optional
+        Trim condition [ft/s], [ft] (default: the paper's nominal).
+    eta0 : sequence of 3 float, optional
+        Target static deflection (default: the paper's η0 positions).
+
+    Returns
+    -------
+    AHVParameters
+        With ``flexible.n_0`` set.
+    """
+    from ..trim import trim_rigid_fixed_eta
+    params = _check_params(params)
+    eta0 = np.asarray(eta0, dtype=float)
+    op = trim_rigid_fixed_eta(params, V, h, eta0)
+    alpha, delta_e = op["alpha"], op["delta_e"]
+    qbar = op["qbar"]
+    f = params.flexible
+    n0 = tuple(float(f.omega[i] ** 2 * eta0[i] / qbar
+                     - (f.n_alpha2[i] * alpha ** 2 + f.n_alpha[i] * alpha
+                        + f.n_de[i] * delta_e)) for i in range(3))
+    return dataclasses.replace(params, flexible=dataclasses.replace(
+        f, n_0=n0))
+
+
+def ahv_actuators(limits=None, name="actuators"):
+    """Second-order φ and δe actuators with magnitude and rate limits.
+
+    The same constrained second-order form as
+    :func:`~iictrl.filters.command_filter` (Farrell), with ζ = 1 so the
+    magnitude limits hold.
+
+    Parameters
+    ----------
+    limits : dict, optional
+        ``{'phi': {...}, 'delta_e': {...}}`` with keys ``lower``, ``upper``,
+        ``rate``, ``omega_n``, ``zeta``; default :data:`ACTUATOR_LIMITS`
+        (φ in [0.05, 1.2], |φ̇| <= 1 /s, ω_n = 20 rad/s; δe within ±30 deg,
+        |δ̇e| <= 60 deg/s, ω_n = 30 rad/s).
+    name : str, optional
+        System name.
+
+    Returns
+    -------
+    NonlinearIOSystem
+
+    Notes
+    -----
+    ======== ===========================================================
+    Inputs   ``phi_c`` [-], ``delta_e_c`` [rad] (commands)
+    Outputs  ``phi`` [-], ``phi_dot`` [1/s], ``delta_e`` [rad],
+             ``delta_e_dot`` [rad/s] (no direct feedthrough)
+    States   the same names as the outputs
+    Params   none
+    ======== ===========================================================
+    """
+    lim = {k: dict(v) for k, v in ACTUATOR_LIMITS.items()}
+    for key, val in (limits or {}).items():
+        if key not in lim:
+            raise ValueError(f"limits: unknown actuator {key!r}; allowed "
+                             f"{list(lim)}")
+        lim[key].update(val)
+    keys = ("phi", "delta_e")
+    return command_filter(
+        ["phi_c", "delta_e_c"],
+        omega_n=[lim[k]["omega_n"] for k in keys],
+        zeta=[lim[k]["zeta"] for k in keys],
+        lower=[lim[k]["lower"] for k in keys],
+        upper=[lim[k]["upper"] for k in keys],
+        rate=[lim[k]["rate"] for k in keys],
+        outputs=["phi", "phi_dot", "delta_e", "delta_e_dot"], name=name)

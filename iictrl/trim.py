@@ -1,0 +1,217 @@
+"""Trim of the AHV models in level flight, on `control.find_operating_point`.
+
+Level flight at (V, h): γ = 0, Q = 0 (and η̇ = 0 for the truth model) are
+fixed; α, φ, δe (and η) are solved so that V̇ = γ̇ = Q̇ = 0 (and η̈ = 0).
+α̇ = Q − γ̇ vanishes with γ̇, and ḣ = V sin γ with γ. To make the
+constraint count match the unknowns python-control expects, h is left
+free and pinned by the output constraint h = h_trim.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize as so
+import control as ct
+
+from .errors import IictrlError
+from .plants.ahv import FLEX_STATES, _rigid_rates
+from .plants.ahv_params import AHVParameters
+
+__all__ = ["trim", "TrimResult", "TrimError", "trim_rigid_fixed_eta"]
+
+
+class TrimError(IictrlError):
+    """Trim did not converge; carries the best point found.
+
+    Attributes
+    ----------
+    residual : float
+        Scaled residual of the best point (see :class:`TrimResult`).
+    best : dict
+        States and inputs of the best point, by name.
+    """
+
+    def __init__(self, message, residual=None, best=None):
+        super().__init__(message)
+        self.residual = residual
+        self.best = best
+
+
+@dataclass
+class TrimResult:
+    """Result of :func:`trim`.
+
+    Attributes
+    ----------
+    op : OperatingPoint
+        python-control operating point: ``op.states``, ``op.inputs``,
+        ``op.outputs`` (system order).
+    states : dict
+        ``{state name: value}`` (SI-free US units: ft, ft/s, rad, rad/s).
+    inputs : dict
+        ``{input name: value}`` (φ [-], δe [rad], noise inputs 0).
+    residual : float
+        max_i |ẋ_i| / s_i over the constrained derivatives, where s_i is
+        the largest magnitude of the terms that cancel in ẋ_i (for
+        example max(|T cos α|, |D|)/m for V̇) [-].
+    residuals : dict
+        ``{state name: ẋ_i}`` of the constrained derivatives (own units).
+    """
+
+    op: object
+    states: dict
+    inputs: dict
+    residual: float
+    residuals: dict
+
+    def as_dict(self):
+        """JSON-ready dict: states, inputs, residual (angles in rad)."""
+        return {"states": {k: float(v) for k, v in self.states.items()},
+                "inputs": {k: float(v) for k, v in self.inputs.items()},
+                "residual": float(self.residual),
+                "residuals": {k: float(v) for k, v in
+                              self.residuals.items()}}
+
+
+def _scales(p, x, u, labels):
+    """Size of the terms that cancel in each trimmed derivative."""
+    from .plants.ahv import ahv_forces
+    s = dict(zip(labels, x))
+    eta = [s.get(n, 0.0) for n in FLEX_STATES[0::2]]
+    phi, delta_e = u[0], u[1]
+    qbar, L, D, T, M = ahv_forces(s["V"], s["h"], s["alpha"], phi, delta_e,
+                                  p, eta)
+    a, V, g = s["alpha"], s["V"], p.g
+    out = {"V": max(abs(T * np.cos(a)), abs(D)) / p.m,
+           "gamma": max(abs(L), abs(T * np.sin(a)), p.m * g) / (p.m * V),
+           "Q": abs(p.zT * T) / p.Iyy + abs(M) / p.Iyy}
+    f = p.flexible
+    for i, n in enumerate(FLEX_STATES[1::2]):
+        if n in s:
+            out[n] = max(f.omega[i] ** 2 * abs(eta[i]), 1e-300)
+    return out
+
+
+def trim(sys, V, h, params=None, alpha0=0.03, phi0=0.2, delta_e0=0.2,
+         tol=1e-8):
+    """Trim an AHV model in level flight at (V, h).
+
+    Parameters
+    ----------
+    sys : NonlinearIOSystem
+        :func:`~iictrl.ahv_rigid` or :func:`~iictrl.ahv_flexible`.
+    V : float
+        Airspeed [ft/s], > 0.
+    h : float
+        Altitude [ft], > 0.
+    params : AHVParameters, optional
+        Model parameters (uncertainty applied); default: the block's own.
+    alpha0, phi0, delta_e0 : float, optional
+        Initial guesses: α [rad], φ [-], δe [rad].
+    tol : float, optional
+        Largest accepted scaled residual (default 1e-8).
+
+    Returns
+    -------
+    TrimResult
+
+    Raises
+    ------
+    TrimError
+        If the solver fails or the scaled residual exceeds `tol`; the error
+        reports the residual and the best point found.
+
+    Examples
+    --------
+    >>> import iictrl
+    >>> res = iictrl.trim(iictrl.ahv_rigid(), V=7846.4, h=85000.0)
+    >>> round(res.residual, 12) <= 1e-8
+    True
+    """
+    for name, val in (("V", V), ("h", h)):
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or \
+                not np.isfinite(val):
+            raise ValueError(f"{name} must be a finite number, got {val!r}")
+        if val <= 0:
+            raise ValueError(f"{name} must be > 0, got {val!r}")
+    p = sys.params["ahv"] if params is None else params
+    if not isinstance(p, AHVParameters):
+        raise TypeError(f"params must be an AHVParameters, got "
+                        f"{type(p).__name__}")
+    labels = list(sys.state_labels)
+    inputs = list(sys.input_labels)
+    ix_name = {n: j for j, n in enumerate(labels)}
+    flexible = "eta1" in ix_name
+    x0 = np.zeros(len(labels))
+    x0[ix_name["V"]] = V
+    x0[ix_name["h"]] = h
+    x0[ix_name["alpha"]] = alpha0
+    u0 = np.zeros(len(inputs))
+    u0[inputs.index("phi")] = phi0
+    u0[inputs.index("delta_e")] = delta_e0
+    fixed_states = ["V", "gamma", "Q"] + (list(FLEX_STATES[1::2])
+                                          if flexible else [])
+    constrained = ["V", "gamma", "Q"] + (list(FLEX_STATES[1::2])
+                                         if flexible else [])
+    fixed_inputs = [j for j, n in enumerate(inputs)
+                    if n not in ("phi", "delta_e")]
+    y0 = np.zeros(sys.noutputs)
+    y0[sys.output_labels.index("h")] = h
+    kwargs = dict(
+        ix=[ix_name[n] for n in fixed_states],
+        idx=[ix_name[n] for n in constrained],
+        iy=[sys.output_labels.index("h")], return_result=True,
+        params={"ahv": p}, root_kwargs={"tol": 1e-13})
+    if fixed_inputs:
+        kwargs["iu"] = fixed_inputs
+    op = ct.find_operating_point(sys, x0, u0, y0, **kwargs)
+    x, u = np.asarray(op.states, float), np.asarray(op.inputs, float)
+    dx = sys.dynamics(0.0, x, u, params={"ahv": p})
+    residuals = {n: float(dx[ix_name[n]]) for n in constrained}
+    if not np.isfinite(x).all() or not np.isfinite(u).all():
+        scaled = np.inf
+    else:
+        scales = _scales(p, x, u, labels)
+        scaled = max(abs(residuals[n]) / scales[n] for n in constrained)
+        scaled = max(scaled, abs(x[ix_name["h"]] - h) / h)
+    best = {**dict(zip(labels, x)), **dict(zip(inputs, u))}
+    if not op.result.success or not scaled <= tol:
+        raise TrimError(
+            f"trim at V = {V} ft/s, h = {h} ft did not converge: scaled "
+            f"residual {scaled:.3g} (tolerance {tol:g}); solver: "
+            f"{op.result.message}; best point: "
+            + ", ".join(f"{k} = {v:.6g}" for k, v in best.items()),
+            residual=scaled, best=best)
+    return TrimResult(op=op, states=dict(zip(labels, x)),
+                      inputs=dict(zip(inputs, u)), residual=float(scaled),
+                      residuals=residuals)
+
+
+def trim_rigid_fixed_eta(params, V, h, eta):
+    """Level-flight trim with the modal coordinates held at `eta`.
+
+    Used to calibrate the flexible data: solves V̇ = γ̇ = Q̇ = 0 for
+    (α, φ, δe) at γ = Q = 0 with the η couplings acting at `eta`.
+
+    Returns
+    -------
+    dict
+        ``alpha`` [rad], ``phi`` [-], ``delta_e`` [rad], ``qbar`` [psf].
+    """
+    def residual(z):
+        alpha, phi, delta_e = z
+        rates, _ = _rigid_rates([V, h, 0.0, alpha, 0.0], phi, delta_e,
+                                params, eta)
+        return [rates[0], rates[2], rates[4]]
+
+    sol = so.root(residual, [0.03, 0.2, 0.2], tol=1e-12)
+    worst = np.max(np.abs(residual(sol.x)))
+    # V̇, γ̇, Q̇ are O(1e-3..10) per unit change of the unknowns here
+    if not worst < 1e-10:
+        raise TrimError(f"trim with η fixed at {list(eta)} did not "
+                        f"converge: residual {worst:.3g}; {sol.message}",
+                        residual=worst)
+    alpha, phi, delta_e = sol.x
+    _, qbar = _rigid_rates([V, h, 0.0, alpha, 0.0], phi, delta_e, params,
+                           eta)
+    return {"alpha": alpha, "phi": phi, "delta_e": delta_e, "qbar": qbar}
