@@ -56,6 +56,9 @@ class TrimResult:
         example max(|T cos α|, |D|)/m for V̇) [-].
     residuals : dict
         ``{state name: ẋ_i}`` of the constrained derivatives (own units).
+    params : dict
+        ``{'ahv': AHVParameters}`` the trim was computed with (pass it on
+        to `linearize` or simulations).
     """
 
     op: object
@@ -63,6 +66,7 @@ class TrimResult:
     inputs: dict
     residual: float
     residuals: dict
+    params: dict
 
     def as_dict(self):
         """JSON-ready dict: states, inputs, residual (angles in rad)."""
@@ -182,9 +186,11 @@ def trim(sys, V, h, params=None, alpha0=0.03, phi0=0.2, delta_e0=0.2,
             f"{op.result.message}; best point: "
             + ", ".join(f"{k} = {v:.6g}" for k, v in best.items()),
             residual=scaled, best=best)
-    return TrimResult(op=op, states=dict(zip(labels, x)),
-                      inputs=dict(zip(inputs, u)), residual=float(scaled),
-                      residuals=residuals)
+    return TrimResult(op=op, states={k: float(val) for k, val in
+                                     zip(labels, x)},
+                      inputs={k: float(val) for k, val in zip(inputs, u)},
+                      residual=float(scaled), residuals=residuals,
+                      params={"ahv": p})
 
 
 def trim_rigid_fixed_eta(params, V, h, eta):
