@@ -45,7 +45,87 @@ def build_parser():
                      help="noise seed (default 0)")
     rep.add_argument("--horizon", type=_positive_float, default=None,
                      help="simulated time [s] (default: the paper's 30 s)")
+    tr = sub.add_parser(
+        "trim", help="trim an AHV model in level flight, linearize, and "
+                     "print trim values, poles and zeros")
+    tr.add_argument("--model", choices=["rigid", "flexible"], default="rigid",
+                    help="rigid control-oriented model or flexible truth "
+                         "model (ILLUSTRATIVE flexible data)")
+    tr.add_argument("--V", type=_positive_float, default=7846.4,
+                    help="airspeed [ft/s] (default 7846.4)")
+    tr.add_argument("--h", type=_positive_float, default=85000.0,
+                    help="altitude [ft] (default 85000)")
+    tr.add_argument("--uncertainty", choices=["none", "paper"],
+                    default="none", help="paper: ΔC_L = ΔC_T = -0.4, "
+                                         "ΔC_D = ΔC_M = +0.4")
+    tr.add_argument("--params", default=None,
+                    help="coefficient file (.json or .toml) replacing the "
+                         "defaults")
+    tr.add_argument("--json", action="store_true",
+                    help="print JSON (angles in rad)")
     return parser
+
+
+def _trim_report(args):
+    import math
+    from .openloop import linearize_trim, open_loop_analysis
+    from .plants.ahv import ahv_flexible, ahv_rigid, calibrate_flexible
+    from .plants.ahv_params import AHVParameters
+    from .trim import trim
+    base = AHVParameters.load(args.params) if args.params else \
+        AHVParameters()
+    if args.model == "flexible":
+        base = calibrate_flexible(base)
+    p = base.with_uncertainty("paper") if args.uncertainty == "paper" \
+        else base
+    sys = (ahv_flexible if args.model == "flexible" else ahv_rigid)(p)
+    res = trim(sys, args.V, args.h)
+    lin = linearize_trim(sys, res)
+    ana = open_loop_analysis(lin)
+
+    def cplx(z):
+        return [z.real, z.imag]
+    report = {
+        "model": args.model, "uncertainty": args.uncertainty,
+        "V": args.V, "h": args.h,
+        "flexible_data": "illustrative" if args.model == "flexible"
+        else None,
+        "trim": {**{k: v for k, v in res.states.items()
+                    if k in ("alpha",) or k.startswith("eta")},
+                 "phi": res.inputs["phi"], "delta_e": res.inputs["delta_e"]},
+        "residual": res.residual,
+        "poles": [dict(re=m["eigenvalue"].real, im=m["eigenvalue"].imag,
+                       mode=m["mode"], stability=m["stability"])
+                  for m in ana["modes"]],
+        "zeros": {k: [cplx(z) for z in v] for k, v in ana["zeros"].items()},
+        "unstable_real_poles": ana["unstable_real_poles"],
+        "rhp_zeros_h_delta_e": [z.real for z in ana["rhp_zeros_h_delta_e"]],
+    }
+    if args.json:
+        import json
+        print(json.dumps(report, indent=2))
+        return
+    t = report["trim"]
+    print(f"AHV {args.model} model, uncertainty {args.uncertainty}, level "
+          f"flight at V = {args.V:g} ft/s, h = {args.h:g} ft"
+          + (" (flexible data ILLUSTRATIVE)" if args.model == "flexible"
+             else ""))
+    print(f"  alpha   = {t['alpha']:.6f} rad ({math.degrees(t['alpha']):.4f}"
+          f" deg)")
+    print(f"  delta_e = {t['delta_e']:.6f} rad "
+          f"({math.degrees(t['delta_e']):.4f} deg)")
+    print(f"  phi     = {t['phi']:.6f}")
+    for k in ("eta1", "eta2", "eta3"):
+        if k in t:
+            print(f"  {k}    = {t[k]:.6f}")
+    print(f"  scaled residual = {res.residual:.3g}")
+    print("open-loop poles [1/s]:")
+    for m in ana["modes"]:
+        lam = m["eigenvalue"]
+        print(f"  {lam.real:+.6g} {lam.imag:+.6g}j  {m['mode']} "
+              f"({m['stability']})")
+    print("zeros of h/delta_e [1/s]: " + ", ".join(
+        f"{z.real:+.6g}{z.imag:+.4g}j" for z in ana["zeros"]["h/delta_e"]))
 
 
 def main(argv=None):
@@ -59,6 +139,13 @@ def main(argv=None):
             reproduce_mds(fig, args.out, seed=args.seed,
                           horizon=args.horizon)
         print(f"wrote {', '.join(figs)} to {args.out}")
+    elif args.command == "trim":
+        from .trim import TrimError
+        try:
+            _trim_report(args)
+        except (TrimError, ValueError, TypeError, OSError) as exc:
+            print(f"iictrl trim: error: {exc}", file=sys.stderr)
+            return 2
     return 0
 
 

@@ -66,7 +66,8 @@ def classify_modes(lin, marginal_tol=1e-6):
         Per eigenvalue: ``eigenvalue`` (complex), ``mode`` name,
         ``stability`` ('stable', 'unstable', 'marginal'), ``frequency``
         |λ| [rad/s], ``damping`` −Re λ/|λ|, ``participation``
-        ``{state: weight}`` (scaled, max 1).
+        ``{state: weight}`` (scaled, max 1). Damping is None for a
+        marginal (zero) eigenvalue.
     """
     A = np.asarray(lin.A)
     w, v = np.linalg.eig(A)
@@ -97,8 +98,8 @@ def classify_modes(lin, marginal_tol=1e-6):
             stab = "unstable" if lam.real > 0 else "stable"
         out.append({"eigenvalue": complex(lam), "mode": mode,
                     "stability": stab, "frequency": float(abs(lam)),
-                    "damping": float(-lam.real / abs(lam)) if abs(lam) > 0
-                    else 0.0,
+                    "damping": None if stab == "marginal"
+                    else float(-lam.real / abs(lam)),
                     "participation": {n: float(val) for n, val in
                                       part.items()}})
     return out

@@ -183,7 +183,7 @@ def trim(sys, V, h, params=None, alpha0=0.03, phi0=0.2, delta_e0=0.2,
         raise TrimError(
             f"trim at V = {V} ft/s, h = {h} ft did not converge: scaled "
             f"residual {scaled:.3g} (tolerance {tol:g}); solver: "
-            f"{op.result.message}; best point: "
+            f"{' '.join(str(op.result.message).split())}; best point: "
             + ", ".join(f"{k} = {v:.6g}" for k, v in best.items()),
             residual=scaled, best=best)
     return TrimResult(op=op, states={k: float(val) for k, val in

@@ -334,8 +334,9 @@ class AHVParameters:
             if bad:
                 raise ValueError(f"{source}: unknown flexible parameter(s) "
                                  f"{sorted(bad)}")
-            kwargs["flexible"] = FlexibleParameters(**flex)
         try:
+            if "flexible" in kwargs:
+                kwargs["flexible"] = FlexibleParameters(**kwargs["flexible"])
             return cls(**kwargs)
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"{source}: {exc}") from None
