@@ -178,7 +178,8 @@ def test_truth_model_modes_and_noise_inputs(rng):
     qbar = dict(zip(flex.output_labels, flex.output(0, x, u)))["qbar"]
     for i in range(3):
         N = qbar * (f.n_alpha2[i] * pt["alpha"] ** 2 + f.n_alpha[i]
-                    * pt["alpha"] + f.n_0[i] + f.n_de[i] * pt["delta_e"])
+                    * pt["alpha"] + f.n_0[i] + f.n_de[i] * pt["delta_e"]
+                    + sum(f.n_eta[i][j] * eta[2 * j] for j in range(3)))
         e, ed = eta[2 * i], eta[2 * i + 1]
         assert d[f"eta{i + 1}"] == ed
         assert d[f"eta{i + 1}_dot"] == pytest.approx(
@@ -227,6 +228,7 @@ def test_parameters_round_trip_through_json_and_toml(tmp_path):
     ('{"Iyy": "big"}', "Iyy must be a real number"),
     ('{"flexible": {"omega": [1, 2]}}', "flexible.omega must be 3"),
     ('{"flexible": {"omegas": [1, 2, 3]}}', "unknown flexible parameter"),
+    ('{"flexible": {"n_eta": [1, 2, 3]}}', "n_eta must be 3 rows"),
     ('{"scale": {"CX": 1.0}}', "unknown coefficient 'CX'"),
     ('{"m": NaN}', "m must be finite"),
     ('[1, 2]', "expected a table"),

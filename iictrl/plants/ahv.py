@@ -19,6 +19,7 @@ Dynamics::
     α̇ = Q − γ̇                                  (36d)
     Q̇ = M / I_yy                                (36e)
     η̈_i = −2ζ_iω_i η̇_i − ω_i² η_i + N_i          (36f, truth model only)
+    N_i = q̄ (n_i^α² α² + n_i^α α + n_i^0 + n_i^δe δe + Σ_j n_ij^η η_j)
 
 The η terms and (36f) are the flexible truth model; their data are
 ILLUSTRATIVE (see :class:`~iictrl.plants.ahv_params.FlexibleParameters`).
@@ -139,7 +140,9 @@ def _flex_update(t, x, u, params):
     dflex = np.empty(6)
     for i in range(3):
         N = qbar * (f.n_alpha2[i] * alpha ** 2 + f.n_alpha[i] * alpha
-                    + f.n_0[i] + f.n_de[i] * delta_e)
+                    + f.n_0[i] + f.n_de[i] * delta_e
+                    + f.n_eta[i][0] * eta[0] + f.n_eta[i][1] * eta[1]
+                    + f.n_eta[i][2] * eta[2])
         dflex[2 * i] = eta_dot[i]
         dflex[2 * i + 1] = (-2 * f.zeta[i] * f.omega[i] * eta_dot[i]
                             - f.omega[i] ** 2 * eta[i] + N)       # (36f)
@@ -277,7 +280,8 @@ def calibrate_flexible(params=None, V=NOMINAL_TRIM_V, h=NOMINAL_TRIM_H,
     f = params.flexible
     n0 = tuple(float(f.omega[i] ** 2 * eta0[i] / qbar
                      - (f.n_alpha2[i] * alpha ** 2 + f.n_alpha[i] * alpha
-                        + f.n_de[i] * delta_e)) for i in range(3))
+                        + f.n_de[i] * delta_e + np.dot(f.n_eta[i], eta0)))
+               for i in range(3))
     return dataclasses.replace(params, flexible=dataclasses.replace(
         f, n_0=n0))
 

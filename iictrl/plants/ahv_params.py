@@ -66,8 +66,8 @@ class FlexibleParameters:
     :func:`~iictrl.plants.ahv.calibrate_flexible`).
 
     Modes: η̈_i = −2ζ_iω_i η̇_i − ω_i² η_i + N_i with the generalized force
-    N_i = q̄ (n_i^α² α² + n_i^α α + n_i^0 + n_i^δe δe) [1/s²]; η_i is a
-    modal coordinate [-]. Couplings add Σ_j C_X^ηj η_j to the coefficient
+    N_i = q̄ (n_i^α² α² + n_i^α α + n_i^0 + n_i^δe δe + Σ_j n_ij^η η_j)
+    [1/s²]; η_i is a modal coordinate [-]. Couplings add Σ_j C_X^ηj η_j to the coefficient
     C_X of lift (L), drag (D), moment (M) and thrust (T, added to the
     φ-independent part of the dimensionless thrust).
 
@@ -80,6 +80,8 @@ class FlexibleParameters:
     n_alpha2, n_alpha, n_0, n_de : tuple of 3 float
         Generalized-force coefficients [1/(s²·psf)], per rad², rad, 1,
         rad of δe (psf = lbf/ft²).
+    n_eta : tuple of 3 tuples of 3 float
+        Aerodynamic stiffness n_ij^η [1/(s²·psf)]: row i, column j.
     CL_eta, CD_eta, CM_eta, CT_eta : tuple of 3 float
         Couplings of η_j into C_L, C_D, C_M, C_T [-].
     """
@@ -90,13 +92,27 @@ class FlexibleParameters:
     n_alpha: tuple = (2.4, -1.6, -1.1)
     n_0: tuple = (0.0, 0.0, 0.0)
     n_de: tuple = (0.5, -0.3, -0.2)
+    n_eta: tuple = ((-0.01, 0.0, 0.0), (0.0, -0.005, 0.0),
+                    (0.0, 0.0, -0.002))
     CL_eta: tuple = (0.004, -0.002, 0.002)
     CD_eta: tuple = (0.0005, 0.0002, 0.0002)
     CM_eta: tuple = (0.002, -0.001, 0.001)
     CT_eta: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
+        try:
+            rows = tuple(tuple(float(x) for x in row) for row in self.n_eta)
+        except (TypeError, ValueError):
+            raise TypeError(f"flexible.n_eta must be 3 rows of 3 real "
+                            f"numbers, got {self.n_eta!r}") from None
+        if len(rows) != 3 or any(len(r) != 3 for r in rows) or not all(
+                math.isfinite(x) for r in rows for x in r):
+            raise ValueError(f"flexible.n_eta must be 3 rows of 3 finite "
+                             f"numbers, got {self.n_eta!r}")
+        object.__setattr__(self, "n_eta", rows)
         for f in fields(self):
+            if f.name == "n_eta":
+                continue
             val = getattr(self, f.name)
             try:
                 arr = tuple(float(x) for x in val)
@@ -308,8 +324,9 @@ class AHVParameters:
         """Plain-dict form (JSON/TOML-ready)."""
         out = {f.name: getattr(self, f.name) for f in fields(self)
                if f.name not in ("flexible", "scale")}
-        out["flexible"] = {k: list(v) for k, v in
-                           dataclasses.asdict(self.flexible).items()}
+        out["flexible"] = {
+            k: [list(r) for r in v] if k == "n_eta" else list(v)
+            for k, v in dataclasses.asdict(self.flexible).items()}
         out["scale"] = dict(self.scale)
         return out
 
