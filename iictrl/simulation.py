@@ -12,6 +12,7 @@ import scipy.integrate as si
 import control as ct
 
 from .errors import NonFiniteSignalError, SimulationError
+from .wiring import initial_state
 
 __all__ = ["simulate", "input_array"]
 
@@ -123,7 +124,6 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
     >>> resp.outputs['x1'].shape
     (101,)
     """
-    from .wiring import initial_state
     T = np.asarray(T, dtype=float)
     if T.ndim != 1 or len(T) < 2 or not (np.diff(T) > 0).all():
         raise ValueError("T must be a 1-D array of at least 2 strictly "

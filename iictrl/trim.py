@@ -47,7 +47,8 @@ class TrimResult:
         python-control operating point: ``op.states``, ``op.inputs``,
         ``op.outputs`` (system order).
     states : dict
-        ``{state name: value}`` (SI-free US units: ft, ft/s, rad, rad/s).
+        ``{state name: value}`` (US units: ft, ft/s, rad, rad/s; η [-],
+        η̇ [1/s]).
     inputs : dict
         ``{input name: value}`` (φ [-], δe [rad], noise inputs 0).
     residual : float

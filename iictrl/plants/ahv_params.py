@@ -296,24 +296,20 @@ class AHVParameters:
         spec = dict(deltas or {})
         spec.update(families)
         per = {}
-        for key, val in spec.items():
-            val = _check(f"ΔC[{key!r}]", val)
+        # families first, so that a coefficient named explicitly overrides
+        for key in sorted(spec, key=lambda k: k not in COEFFICIENT_FAMILIES):
+            val = _check(f"ΔC[{key!r}]", spec[key])
             if val <= -1:
                 raise ValueError(f"ΔC[{key!r}] must be > -1 (C_j keeps its "
                                  f"sign), got {val}")
             if key in COEFFICIENT_FAMILIES:
-                for name in COEFFICIENT_FAMILIES[key]:
-                    per.setdefault(name, val)
+                per.update(dict.fromkeys(COEFFICIENT_FAMILIES[key], val))
             elif key in self.coefficient_names():
                 per[key] = val
             else:
                 raise ValueError(f"ΔC: unknown coefficient or family {key!r};"
                                  f" allowed {list(COEFFICIENT_FAMILIES)} or "
                                  f"{self.coefficient_names()}")
-        # coefficient names override families
-        for key, val in spec.items():
-            if key not in COEFFICIENT_FAMILIES:
-                per[key] = _check(f"ΔC[{key!r}]", val)
         scale = dict(self.scale)
         for name, val in per.items():
             scale[name] = scale.get(name, 1.0) * (1.0 + val)
