@@ -1,0 +1,178 @@
+"""The paper's AHV flight controller (§4.2, eqs. (37)–(62), Fig. 4).
+
+Both loops are built with the generic builder
+:func:`~iictrl.backstepping.ii_controller` (no second copy of the law):
+
+* velocity loop (37)–(43): one step, state V, input φ, regressors φ_v1 (9)
+  and φ_v2 (4), known drift −g sin γ;
+* altitude loop (44)–(62): a command converter h → γ_c, then three steps
+  γ → α → Q → δe; the middle step has known dynamics α̇ = Q − γ̇ (drift −γ̇
+  from the measured γ̇, ĝ = 1).
+
+Parameter names carry a loop prefix (``v_``, ``g_``, ``q_``), see
+:mod:`iictrl.plants.ahv_regressors`.
+"""
+
+import numpy as np
+import control as ct
+
+from . import _validate as v
+from .backstepping import StrictFeedbackModel, StrictFeedbackStep
+from .plants import ahv_regressors as R
+
+__all__ = ["velocity_model", "altitude_model", "command_converter",
+           "gains_from_scales"]
+
+
+class _Drift:
+    """Known drift terms (picklable)."""
+
+    def __init__(self, g):
+        self.g = g
+
+    def velocity(self, s):
+        # V̇ = θ_v1ᵀφ_v1 + θ_v2ᵀφ_v2 φ − g sin γ      (37)
+        return -self.g * np.sin(s["gamma"])
+
+    def flight_path(self, s):
+        # γ̇ = θ_γ1ᵀφ_γ1 + θ_γ2 φ_γ2 α − g cos γ / V   (44)
+        return -self.g * np.cos(s["gamma"]) / s["V"]
+
+    @staticmethod
+    def angle_of_attack(s):
+        # α̇ = Q − γ̇                                  (44)
+        return -s["gamma_dot"]
+
+
+def velocity_model(params):
+    """Strict-feedback description of the velocity subsystem (37).
+
+    Parameters
+    ----------
+    params : AHVParameters
+        Gives the known constants m, S, g (not the coefficients).
+
+    Returns
+    -------
+    StrictFeedbackModel
+        One step, state ``V`` [ft/s], input ``phi`` (desired ``phi_cd``,
+        filtered ``phi_c``, applied ``phi`` = actuator output).
+    """
+    reg = R.VelocityRegressors(params)
+    drift = _Drift(params.g)
+    step = StrictFeedbackStep(
+        state="V", theta1=R.THETA_V1, phi1=reg.phi1, theta2=R.THETA_V2,
+        phi2=reg.phi2, drift=drift.velocity,
+        signals=("alpha", "delta_e", "qbar", "gamma"))
+    return StrictFeedbackModel(steps=[step], input="phi", applied="phi")
+
+
+def altitude_model(params):
+    """Strict-feedback description of the γ → α → Q chain (44).
+
+    Returns
+    -------
+    StrictFeedbackModel
+        Steps ``gamma`` [rad], ``alpha`` [rad] (known dynamics,
+        parameter ``a_g`` = 1 known), ``Q`` [rad/s]; input ``delta_e``
+        (desired ``delta_e_cd``, filtered ``delta_e_c``, applied
+        ``delta_e`` = actuator output).
+    """
+    fpa, pitch = R.FlightPathRegressors(params), R.PitchRegressors(params)
+    drift = _Drift(params.g)
+    steps = [
+        StrictFeedbackStep(state="gamma", theta1=R.THETA_G1, phi1=fpa.phi1,
+                           theta2=R.THETA_G2, phi2=fpa.phi2,
+                           drift=drift.flight_path,
+                           signals=("V", "delta_e", "phi", "qbar")),
+        StrictFeedbackStep(state="alpha", theta2=("a_g",), known={"a_g": 1.0},
+                           drift=drift.angle_of_attack,
+                           signals=("gamma_dot",)),
+        StrictFeedbackStep(state="Q", theta1=R.THETA_Q1, phi1=pitch.phi1,
+                           theta2=R.THETA_Q2, phi2=pitch.phi2,
+                           signals=("phi", "qbar")),
+    ]
+    return StrictFeedbackModel(steps=steps, input="delta_e",
+                               applied="delta_e")
+
+
+class _Converter:
+    def __init__(self, k_h, gamma_max):
+        self.k_h = k_h
+        self.sin_max = np.sin(gamma_max)
+
+    def __call__(self, t, x, u, params):
+        h, V, h_ref, h_ref_dot = u
+        s = (-self.k_h * (h - h_ref) + h_ref_dot) / V
+        # documented limit |γ_c| <= γ_max (asin needs |s| <= 1 anyway)
+        return np.array([np.arcsin(np.clip(s, -self.sin_max, self.sin_max))])
+
+
+def command_converter(k_h, gamma_max, name="converter"):
+    """Altitude-to-flight-path-angle command converter.
+
+    γ_cd = asin(sat((−k_h (h − h_ref) + ḣ_ref)/V)), where sat limits the
+    argument to ±sin γ_max, so |γ_cd| <= γ_max (a documented saturation,
+    like a command filter's magnitude limit).
+
+    Parameters
+    ----------
+    k_h : float
+        Altitude error gain [1/s], > 0.
+    gamma_max : float
+        Flight-path-angle command limit [rad], in (0, π/2).
+    name : str, optional
+
+    Returns
+    -------
+    NonlinearIOSystem
+        Static block. Inputs ``h`` [ft], ``V`` [ft/s], ``h_ref`` [ft],
+        ``h_ref_dot`` [ft/s]; output ``gamma_cd`` [rad]; no states,
+        no params.
+    """
+    k_h = float(v.positive(k_h, "k_h"))
+    gamma_max = v.real_scalar(gamma_max, "gamma_max", low=0, high=np.pi / 2,
+                              low_open=True, high_open=True)
+    return ct.nlsys(None, _Converter(k_h, gamma_max),
+                    inputs=["h", "V", "h_ref", "h_ref_dot"],
+                    outputs=["gamma_cd"], name=name)
+
+
+def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,
+                      tau):
+    """Per-entry adaptation gain r and σ from physical scales.
+
+    r_j = κ |θ_j| / (|Φ_j| k e_ref): a compensated error e_ref held for one
+    second moves θ̂_j by the fraction κ of its nominal size; σ_j = 1/(τ r_j):
+    the leakage toward the σ-centre has time constant τ.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Estimated parameter names.
+    theta_nominal : mapping
+        Nominal value per name.
+    regressor_scale : mapping
+        Typical |Φ_j| at the operating point per name (nonzero).
+    k : float
+        The step's gain k_i [1/s].
+    kappa : float
+        Fraction of |θ_j| per second per e_ref [-].
+    e_ref : float
+        Reference compensated error [unit of x_i].
+    tau : float or None
+        Leakage time constant [s]; None gives σ = 0 (pure I&I).
+
+    Returns
+    -------
+    r, sigma : ndarray
+    """
+    r = np.array([kappa * abs(theta_nominal[n])
+                  / (abs(regressor_scale[n]) * k * e_ref) for n in names])
+    if (r <= 0).any() or not np.isfinite(r).all():
+        bad = [n for n, val in zip(names, r) if not (val > 0 and
+                                                    np.isfinite(val))]
+        raise ValueError(f"gains_from_scales: zero nominal value or "
+                         f"regressor scale for {bad}")
+    sigma = np.zeros_like(r) if tau is None else 1.0 / (tau * r)
+    return r, sigma

@@ -1,0 +1,289 @@
+"""The hypersonic-vehicle study of the paper's §4.2 (Figs. 5 and 6).
+
+WORK IN PROGRESS (issue 4): the loop below is assembled as the paper's
+Fig. 4, but with the settings in :class:`AHVSettings` it is NOT stable,
+not even with exact parameters and adaptation off: its linearization at
+the nominal trim has eigenvalues +4.09 and +20.3 1/s. The flight-path
+step uses the instantaneous δe in φ_γ1 (the lift of the elevator), so
+the γ → α → Q → δe chain inverts the non-minimum-phase zero of γ/δe
+(+3.56 1/s). Not exported, not used by the command line, not tested;
+see the issue notes before using it.
+
+Settings not given by the paper (gains, filters, limits, manoeuvre, noise
+sample time) are the project's choices, fixed in :class:`AHVSettings`.
+The loop (paper Fig. 4) is drawn in :func:`ahv_closed_loop`.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..adaptive import StepGains
+from ..ahv_control import (altitude_model, command_converter,
+                           gains_from_scales, velocity_model)
+from ..backstepping import controller_law, ii_controller
+from ..filters import command_filter, reference_prefilter
+from ..plants import ahv_regressors as R
+from ..plants.ahv import ACTUATOR_LIMITS, ahv_actuators, ahv_flexible, \
+    ahv_rigid, calibrate_flexible
+from ..plants.ahv_params import AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
+from ..simulation import simulate
+from ..trim import trim
+from ..wiring import closed_loop, initial_state
+
+__all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state"]
+
+LAWS = ("sigma", "pure")
+CASES = ("fig5", "fig6")
+
+
+@dataclass(frozen=True)
+class AHVSettings:
+    """Settings of the AHV study (US units; angles in rad).
+
+    Attributes
+    ----------
+    V0, h0 : float
+        Trim condition [ft/s], [ft].
+    dV, dh : float
+        Manoeuvre: climb and accelerate by dV [ft/s] and dh [ft].
+    V_omega, h_omega : float
+        Reference prefilters (ζ = 1) [rad/s].
+    horizon : float
+        Simulated time [s].
+    k_V, k_h, k_gamma, k_alpha, k_Q : float
+        Loop gains [1/s] (k_h of the command converter).
+    gamma_max : float
+        Limit of the flight-path-angle command [rad].
+    kappa, e_ref, tau : dict
+        Per loop ('V', 'gamma', 'Q'): adaptation scales for
+        :func:`~iictrl.ahv_control.gains_from_scales` (fraction per second
+        [-], reference error [ft/s, rad, rad/s], leakage time constant [s]).
+    filters : dict
+        Command filters: ``{name: (omega_n [rad/s], lower, upper, rate)}``
+        for gamma, alpha, Q, phi, delta_e (units of the signal).
+    uncertainty : dict or str
+        ΔC of the truth model (default the paper's hard case).
+    noise_variance : float
+        Variance of the process noise on V̇ [ft²/s⁴] and ḣ [ft²/s²] (Fig. 6).
+    noise_dt : float
+        Sample-and-hold time of the noise [s].
+    rtol, atol : float
+        Solver tolerances.
+    """
+
+    V0: float = NOMINAL_TRIM_V
+    h0: float = NOMINAL_TRIM_H
+    dV: float = 100.0
+    dh: float = 1000.0
+    V_omega: float = 0.1
+    h_omega: float = 0.1
+    horizon: float = 150.0
+    k_V: float = 2.0
+    k_h: float = 0.3
+    k_gamma: float = 2.0
+    k_alpha: float = 4.0
+    k_Q: float = 8.0
+    gamma_max: float = np.deg2rad(3.0)
+    kappa: dict = field(default_factory=lambda: {"V": 0.005,
+                                                 "gamma": 0.005,
+                                                 "Q": 0.005})
+    e_ref: dict = field(default_factory=lambda: {"V": 1.0, "gamma": 1e-3,
+                                                 "Q": 1e-3})
+    tau: dict = field(default_factory=lambda: {"V": 50.0, "gamma": 50.0,
+                                               "Q": 50.0})
+    filters: dict = field(default_factory=lambda: {
+        "gamma": (5.0, -np.deg2rad(3.0), np.deg2rad(3.0), np.deg2rad(1.0)),
+        "alpha": (20.0, -np.deg2rad(5.0), np.deg2rad(10.0), np.deg2rad(10.0)),
+        "Q": (30.0, -np.deg2rad(10.0), np.deg2rad(10.0), np.deg2rad(30.0)),
+        "phi": (20.0, 0.05, 1.2, 1.0),
+        "delta_e": (40.0, -np.deg2rad(30.0), np.deg2rad(30.0),
+                    np.deg2rad(60.0)),
+    })
+    uncertainty: object = "paper"
+    noise_variance: float = 100.0
+    noise_dt: float = 0.01
+    rtol: float = 1e-7
+    atol: float = 1e-9
+
+
+def _regressor_scales(p, point):
+    """|Φ_j| at an operating point, by estimated-parameter name."""
+    vel, fpa, pitch = (R.VelocityRegressors(p), R.FlightPathRegressors(p),
+                       R.PitchRegressors(p))
+    out = {}
+    out.update(zip(R.THETA_V1, np.abs(vel.phi1(point))))
+    out.update(zip(R.THETA_V2, np.abs(vel.phi2(point) * point["phi"])))
+    out.update(zip(R.THETA_G1, np.abs(fpa.phi1(point))))
+    out.update(zip(R.THETA_G2, np.abs(fpa.phi2(point) * point["alpha"])))
+    out.update(zip(R.THETA_Q1, np.abs(pitch.phi1(point))))
+    out.update(zip(R.THETA_Q2, np.abs(pitch.phi2(point) * point["delta_e"])))
+    return out
+
+
+def _loop_gains(s, law, nominal, point):
+    theta0 = R.true_theta(nominal)
+    scale = _regressor_scales(nominal, point)
+
+    def step(loop, names, k):
+        tau = None if law == "pure" else s.tau[loop]
+        r, sigma = gains_from_scales(names, theta0, scale, k, s.kappa[loop],
+                                     s.e_ref[loop], tau)
+        th = [theta0[n] for n in names]
+        g_min = 1e-3 * abs(theta0[names[-1]]) * scale[names[-1]] / max(
+            abs(point[{"V": "phi", "gamma": "alpha",
+                       "Q": "delta_e"}[loop]]), 1e-12)
+        return StepGains(k=k, r=r, sigma=sigma, theta_c=th, theta_hat0=th,
+                         g_min=g_min)
+
+    vel = [step("V", R.THETA_V1 + R.THETA_V2, s.k_V)]
+    alt = [step("gamma", R.THETA_G1 + R.THETA_G2, s.k_gamma),
+           StepGains(k=s.k_alpha),
+           step("Q", R.THETA_Q1 + R.THETA_Q2, s.k_Q)]
+    return vel, alt
+
+
+def _truth_parameters(s):
+    base = calibrate_flexible()
+    return base, base.with_uncertainty(s.uncertainty)
+
+
+def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible"):
+    """Build the AHV flight-control loop of the paper's Fig. 4.
+
+    ::
+
+        V_r -> [V prefilter] -V_ref, V_ref_dot-> [V ctrl] -phi_cd-> [phi filter]
+                                                    ^          -phi_c-> [actuators] -phi->
+        h_r -> [h prefilter] -h_ref, h_ref_dot-> [converter] -gamma_cd-> [gamma filter]
+           -gamma_c, gamma_c_dot-> [altitude ctrl] -alpha_cd-> [alpha filter] -alpha_c->
+           [altitude ctrl] -Q_cd-> [Q filter] -Q_c-> [altitude ctrl] -delta_e_cd->
+           [delta_e filter] -delta_e_c-> [actuators] -delta_e-> [AHV plant]
+        [AHV plant] -> V, h, gamma, alpha, Q, gamma_dot, qbar (, eta) -> controllers
+        w_V, w_h (process noise) -> [AHV plant]   (truth model only)
+
+    Parameters
+    ----------
+    law : {'sigma', 'pure'}
+        σ-modification (centre: nominal θ) or pure I&I (σ = 0).
+    settings : AHVSettings, optional
+    plant : {'flexible', 'rigid'}
+        The truth model (with ΔC, noise inputs) or the rigid design model
+        (with ΔC).
+
+    Returns
+    -------
+    OrderedInterconnectedSystem
+        Inputs ``V_r`` [ft/s], ``h_r`` [ft] (raw references) and, for the
+        truth model, ``w_V`` [ft/s²], ``w_h`` [ft/s].
+    """
+    if law not in LAWS:
+        raise ValueError(f"law must be one of {LAWS}, got {law!r}")
+    if plant not in ("flexible", "rigid"):
+        raise ValueError(f"plant must be 'flexible' or 'rigid', got "
+                         f"{plant!r}")
+    s = settings
+    nominal, truth = _truth_parameters(s)
+    nominal_trim = trim(ahv_rigid(nominal), s.V0, s.h0)
+    point = {**nominal_trim.states, **nominal_trim.inputs,
+             "qbar": nominal.qbar_ref}
+    vel_gains, alt_gains = _loop_gains(s, law, nominal, point)
+    v_ctrl = ii_controller(velocity_model(nominal), vel_gains,
+                           reference=("V_ref", "V_ref_dot"), name="vctrl")
+    h_ctrl = ii_controller(altitude_model(nominal), alt_gains,
+                           reference=("gamma_c", "gamma_c_dot"),
+                           name="hctrl")
+    filt = {}
+    for key in ("gamma", "alpha", "Q", "phi", "delta_e"):
+        w, lo, hi, rate = s.filters[key]
+        filt[key] = command_filter(f"{key}_cd", w, 1.0, lo, hi, rate)
+    body = ahv_flexible(truth) if plant == "flexible" else ahv_rigid(
+        dataclasses.replace(truth, flexible=truth.flexible))
+    blocks = [
+        reference_prefilter(s.V_omega, input="V_r",
+                            outputs=["V_ref", "V_ref_dot"], name="V_pre"),
+        reference_prefilter(s.h_omega, input="h_r",
+                            outputs=["h_ref", "h_ref_dot"], name="h_pre"),
+        command_converter(s.k_h, s.gamma_max), v_ctrl, h_ctrl,
+        *filt.values(), ahv_actuators(), body]
+    inputs = ["V_r", "h_r"] + (["w_V", "w_h"] if plant == "flexible" else [])
+    return closed_loop(blocks, inputs=inputs, name=f"ahv_{law}_{plant}")
+
+
+def ahv_initial_state(sys, settings=AHVSettings()):
+    """Closed-loop initial state: the nominal trim at (V0, h0).
+
+    The plant starts at the trim of the *nominal* vehicle (what the
+    controller believes: its estimates start at the nominal θ), every
+    command filter and actuator at rest on the nominal trim values, the
+    prefilters at (V0, h0), ξ = 0. The compensated errors are then 0 and
+    the desired commands equal the filter states; the truth model, with
+    its ΔC, is not in equilibrium there, which is the mismatch the
+    adaptation has to remove.
+
+    Returns
+    -------
+    x0 : ndarray
+        By ``sys.state_labels``.
+    trim_result : TrimResult
+        The nominal trim used.
+    """
+    s = settings
+    body = sys.syslist[-1]
+    nominal, _ = _truth_parameters(s)
+    res = trim(body, s.V0, s.h0, params=nominal)
+    vals = {f"{body.name}.{k}": v for k, v in res.states.items()}
+    vals.update({"V_pre.V_ref": s.V0, "h_pre.h_ref": s.h0,
+                 "alpha_filter.alpha_c": res.states["alpha"],
+                 "phi_filter.phi_c": res.inputs["phi"],
+                 "delta_e_filter.delta_e_c": res.inputs["delta_e"],
+                 "actuators.phi": res.inputs["phi"],
+                 "actuators.delta_e": res.inputs["delta_e"]})
+    return initial_state(sys, vals), res
+
+
+def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
+            horizon=None, plant="flexible", dt=0.05):
+    """Simulate one case of the AHV study.
+
+    Parameters
+    ----------
+    case : {'fig5', 'fig6'}
+        Hard-case ΔC without noise, or with Gaussian process noise.
+    law : {'sigma', 'pure'}
+    seed : int
+        Noise seed (fig6).
+    settings : AHVSettings
+    horizon : float, optional
+        Override of the horizon [s].
+    plant : {'flexible', 'rigid'}
+    dt : float
+        Output grid [s] (fig6: the noise sample time).
+
+    Returns
+    -------
+    TimeResponseData
+    """
+    if case not in CASES:
+        raise ValueError(f"case must be one of {CASES}, got {case!r}")
+    s = settings
+    horizon = s.horizon if horizon is None else horizon
+    sys = ahv_closed_loop(law, s, plant)
+    x0, _ = ahv_initial_state(sys, s)
+    if case == "fig6":
+        dt = s.noise_dt
+    n = int(round(horizon / dt))
+    T = np.arange(n + 1) * dt
+    U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
+    hold = "linear"
+    if case == "fig6":
+        if plant != "flexible":
+            raise ValueError("fig6 needs the flexible truth model (noise "
+                             "inputs)")
+        rng = np.random.default_rng(seed)
+        std = np.sqrt(s.noise_variance)
+        U["w_V"] = rng.normal(0.0, std, n + 1)
+        U["w_h"] = rng.normal(0.0, std, n + 1)
+        hold = "zoh"
+    return simulate(sys, T, U, x0, hold=hold, rtol=s.rtol, atol=s.atol)

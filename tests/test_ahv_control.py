@@ -1,0 +1,129 @@
+"""AHV controllers from the generic builder against eqs. (39), (47), (53), (58).
+
+Pointwise: the desired commands of the velocity loop and of the γ → α → Q
+chain equal the paper's control laws written out by hand (with x̄ in the
+coupling terms, paper-notes), at random states and estimates (1e-12).
+"""
+
+import numpy as np
+import pytest
+
+import iictrl
+from iictrl.ahv_control import (altitude_model, command_converter,
+                                gains_from_scales, velocity_model)
+from iictrl.plants import ahv_regressors as R
+
+P = iictrl.AHVParameters()
+
+
+def _signals(rng):
+    return dict(V=rng.uniform(7000, 9000), gamma=rng.uniform(-0.03, 0.03),
+                alpha=rng.uniform(0.0, 0.08), Q=rng.uniform(-0.05, 0.05),
+                phi=rng.uniform(0.1, 1.0), delta_e=rng.uniform(-0.3, 0.3),
+                qbar=rng.uniform(1500, 2500), gamma_dot=rng.uniform(-0.01,
+                                                                      0.01))
+
+
+def test_velocity_law_is_eq39(rng):
+    k = 1.7
+    n = len(R.THETA_V1) + len(R.THETA_V2)
+    ctrl = iictrl.ii_controller(velocity_model(P), [iictrl.StepGains(
+        k=k, r=rng.uniform(1e-6, 1e-4, n))], reference=("V_ref",
+                                                        "V_ref_dot"))
+    reg = R.VelocityRegressors(P)
+    for _ in range(10):
+        s = _signals(rng)
+        s.update(V_ref=s["V"] + rng.normal(), V_ref_dot=rng.normal(),
+                 phi_c=s["phi"] + 0.01)
+        th = np.array(list(R.true_theta(P).values()))[:n] \
+            * rng.uniform(0.8, 1.2, n)
+        xi = rng.normal()
+        x = np.r_[th, xi]
+        u = np.array([s[name] for name in ctrl.input_labels])
+        law = iictrl.controller_law(ctrl)
+        q = law.evaluate(0.0, x, u)[0]
+        est = q["theta"]
+        Vt = s["V"] - s["V_ref"]
+        phi_cd = (-k * Vt - est[:9] @ reg.phi1(s) + P.g * np.sin(s["gamma"])
+                  + s["V_ref_dot"]) / (est[9:] @ reg.phi2(s))
+        y = dict(zip(ctrl.output_labels, ctrl.output(0.0, x, u)))
+        assert y["phi_cd"] == pytest.approx(phi_cd, rel=1e-12)
+        # β uses Φ_v = [φ_v1; φ_v2 φ] at the applied φ
+        Phi = np.r_[reg.phi1(s), reg.phi2(s) * s["phi"]]
+        np.testing.assert_allclose(q["Phi"], Phi, rtol=1e-14)
+
+
+def test_altitude_chain_is_eqs_47_53_58(rng):
+    kg, ka, kq = 1.5, 3.0, 6.0
+    n1 = len(R.THETA_G1) + 1
+    n3 = len(R.THETA_Q1) + 1
+    ctrl = iictrl.ii_controller(altitude_model(P), [
+        iictrl.StepGains(k=kg, r=rng.uniform(1e-6, 1e-4, n1)),
+        iictrl.StepGains(k=ka),
+        iictrl.StepGains(k=kq, r=rng.uniform(1e-6, 1e-4, n3))],
+        reference=("gamma_c", "gamma_c_dot"))
+    fpa, pitch = R.FlightPathRegressors(P), R.PitchRegressors(P)
+    theta = R.true_theta(P)
+    for _ in range(10):
+        s = _signals(rng)
+        s.update(gamma_c=s["gamma"] + 1e-3 * rng.normal(),
+                 gamma_c_dot=1e-3 * rng.normal(),
+                 alpha_c=s["alpha"] + 1e-3 * rng.normal(),
+                 alpha_c_dot=1e-3 * rng.normal(),
+                 Q_c=s["Q"] + 1e-3 * rng.normal(),
+                 Q_c_dot=1e-3 * rng.normal(),
+                 delta_e_c=s["delta_e"] + 1e-3)
+        thg = np.array([theta[p] for p in R.THETA_G1 + R.THETA_G2])
+        thq = np.array([theta[p] for p in R.THETA_Q1 + R.THETA_Q2])
+        xi = rng.normal(size=3) * 1e-3
+        x = np.r_[thg * rng.uniform(0.8, 1.2, n1),
+                  thq * rng.uniform(0.8, 1.2, n3), xi]
+        u = np.array([s[name] for name in ctrl.input_labels])
+        steps = iictrl.controller_law(ctrl).evaluate(0.0, x, u)
+        eg, eq = steps[0]["theta"], steps[2]["theta"]
+        gt, at, Qt = (s["gamma"] - s["gamma_c"], s["alpha"] - s["alpha_c"],
+                      s["Q"] - s["Q_c"])
+        gb, ab = gt - xi[0], at - xi[1]
+        g_gamma = eg[-1] * fpa.phi2(s)[0]
+        g_Q = eq[-1] * pitch.phi2(s)[0]
+        alpha_cd = (-kg * gt - eg[:-1] @ fpa.phi1(s)
+                    + P.g * np.cos(s["gamma"]) / s["V"]
+                    + s["gamma_c_dot"]) / g_gamma                     # (47)
+        Q_cd = (-ka * at + s["gamma_dot"] + s["alpha_c_dot"]
+                - g_gamma * gb)                                      # (53)
+        de_cd = (-kq * Qt - eq[:-1] @ pitch.phi1(s) + s["Q_c_dot"]
+                 - 1.0 * ab) / g_Q                                   # (58)
+        y = dict(zip(ctrl.output_labels, ctrl.output(0.0, x, u)))
+        assert y["alpha_cd"] == pytest.approx(alpha_cd, rel=1e-12)
+        assert y["Q_cd"] == pytest.approx(Q_cd, rel=1e-12, abs=1e-15)
+        assert y["delta_e_cd"] == pytest.approx(de_cd, rel=1e-12)
+        assert "thetahat_a_g" not in ctrl.state_labels
+
+
+def test_command_converter():
+    conv = command_converter(0.3, np.deg2rad(3.0))
+    h, V, h_ref, h_ref_dot = 85010.0, 7800.0, 85000.0, 5.0
+    expect = np.arcsin((-0.3 * (h - h_ref) + h_ref_dot) / V)
+    assert conv.output(0, [], [h, V, h_ref, h_ref_dot])[0] == \
+        pytest.approx(expect, rel=1e-14)
+    # the documented limit |γ_cd| <= γ_max
+    big = conv.output(0, [], [80000.0, V, h_ref, 0.0])[0]
+    assert big == pytest.approx(np.deg2rad(3.0), rel=1e-14)
+    with pytest.raises(ValueError, match="k_h"):
+        command_converter(0.0, 0.05)
+    with pytest.raises(ValueError, match="gamma_max"):
+        command_converter(0.3, 2.0)
+
+
+def test_gains_from_scales():
+    r, sigma = gains_from_scales(["a", "b"], {"a": 2.0, "b": -0.5},
+                                 {"a": 10.0, "b": 0.1}, k=2.0, kappa=0.01,
+                                 e_ref=0.5, tau=20.0)
+    np.testing.assert_allclose(r, [0.01 * 2 / (10 * 2 * 0.5),
+                                   0.01 * 0.5 / (0.1 * 2 * 0.5)])
+    np.testing.assert_allclose(r * sigma, 1 / 20.0)
+    _, s0 = gains_from_scales(["a"], {"a": 1.0}, {"a": 1.0}, 1.5, 0.1, 1.0,
+                              None)
+    assert s0[0] == 0
+    with pytest.raises(ValueError, match="zero nominal value"):
+        gains_from_scales(["a"], {"a": 0.0}, {"a": 1.0}, 1.5, 0.1, 1.0, 1.0)
