@@ -67,8 +67,22 @@ def velocity_model(params):
     return StrictFeedbackModel(steps=[step], input="phi", applied="phi")
 
 
-def altitude_model(params):
+def altitude_model(params, delta_e_ref=None):
     """Strict-feedback description of the γ → α → Q chain (44).
+
+    Parameters
+    ----------
+    params : AHVParameters
+        Gives the known constants m, S, c̄, z_T, I_yy, g.
+    delta_e_ref : float, optional
+        Elevator deflection [rad] at which the elevator lift C_L^δe δe of
+        φ_γ1 is evaluated. None uses the measured δe, as in the paper's
+        (44); then the chain γ → α → Q → δe inverts the non-minimum-phase
+        zero of γ/δe (lift from δe acts on γ̇ directly) and the loop has a
+        fast unstable real pole (measured +16 to +19 1/s for every gain
+        set tried, exact parameters, adaptation off). Freezing the entry
+        at the trim δe removes it; the remainder C_L^δe q̄S/(mV)(δe −
+        δe_ref) acts as non-parametric uncertainty Δ_γ.
 
     Returns
     -------
@@ -78,13 +92,15 @@ def altitude_model(params):
         (desired ``delta_e_cd``, filtered ``delta_e_c``, applied
         ``delta_e`` = actuator output).
     """
-    fpa, pitch = R.FlightPathRegressors(params), R.PitchRegressors(params)
+    fpa = R.FlightPathRegressors(params, delta_e_ref)
+    pitch = R.PitchRegressors(params)
     drift = _Drift(params.g)
     steps = [
         StrictFeedbackStep(state="gamma", theta1=R.THETA_G1, phi1=fpa.phi1,
                            theta2=R.THETA_G2, phi2=fpa.phi2,
                            drift=drift.flight_path,
-                           signals=("V", "delta_e", "phi", "qbar")),
+                           signals=("V", "phi", "qbar")
+                           + (("delta_e",) if delta_e_ref is None else ())),
         StrictFeedbackStep(state="alpha", theta2=("a_g",), known={"a_g": 1.0},
                            drift=drift.angle_of_attack,
                            signals=("gamma_dot",)),

@@ -91,10 +91,27 @@ class VelocityRegressors(_Known):
 
 
 class FlightPathRegressors(_Known):
-    """φ_γ1(s) and φ_γ2(s) of eq. (44)."""
+    """φ_γ1(s) and φ_γ2(s) of eq. (44).
+
+    Parameters
+    ----------
+    params : AHVParameters
+        Known constants.
+    delta_e_ref : float, optional
+        If given [rad], the elevator-lift entry of φ_γ1 uses this constant
+        instead of the measured δe (see
+        :func:`iictrl.ahv_control.altitude_model`); the difference
+        C_L^δe q̄S/(mV)·(δe − δe_ref) is then non-parametric uncertainty.
+    """
+
+    def __init__(self, params, delta_e_ref=None):
+        super().__init__(params)
+        self.delta_e_ref = None if delta_e_ref is None else float(
+            delta_e_ref)
 
     def phi1(self, s):
-        a, de, phi = s["alpha"], s["delta_e"], s["phi"]
+        a, phi = s["alpha"], s["phi"]
+        de = s["delta_e"] if self.delta_e_ref is None else self.delta_e_ref
         sa = np.sin(a)
         k = s["qbar"] * self.S / (self.m * s["V"])
         return k * np.array([de, 1.0, a ** 3 * phi * sa, a ** 2 * phi * sa,

@@ -81,9 +81,9 @@ class AHVSettings:
     h_omega: float = 0.1
     horizon: float = 150.0
     k_V: float = 2.0
-    k_h: float = 0.3
-    k_gamma: float = 2.0
-    k_alpha: float = 4.0
+    k_h: float = 0.1
+    k_gamma: float = 0.3
+    k_alpha: float = 2.0
     k_Q: float = 8.0
     gamma_max: float = np.deg2rad(3.0)
     kappa: dict = field(default_factory=lambda: {"V": 0.005,
@@ -191,7 +191,9 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible"):
     vel_gains, alt_gains = _loop_gains(s, law, nominal, point)
     v_ctrl = ii_controller(velocity_model(nominal), vel_gains,
                            reference=("V_ref", "V_ref_dot"), name="vctrl")
-    h_ctrl = ii_controller(altitude_model(nominal), alt_gains,
+    h_ctrl = ii_controller(altitude_model(nominal,
+                                          nominal_trim.inputs["delta_e"]),
+                           alt_gains,
                            reference=("gamma_c", "gamma_c_dot"),
                            name="hctrl")
     filt = {}
