@@ -39,12 +39,16 @@ def build_parser():
         "reproduce", help="run a figure of the paper and write PNG, CSV "
                           "and JSON files")
     rep.add_argument("figure", choices=list(FIGURES) + ["all"],
-                     help="fig2: MDS, Δ = 0; fig3: MDS, Gaussian Δ; all")
+                     help="fig2: MDS, Δ = 0; fig3: MDS, Gaussian Δ; fig5: "
+                          "AHV, hard-case ΔC; fig6: AHV, ΔC + process "
+                          "noise; all")
     rep.add_argument("--out", required=True, help="output folder")
     rep.add_argument("--seed", type=_seed, default=0,
                      help="noise seed (default 0)")
     rep.add_argument("--horizon", type=_positive_float, default=None,
-                     help="simulated time [s] (default: the paper's 30 s)")
+                     help="simulated time [s] (default: the study's, 30 s "
+                          "MDS, 150 s AHV; a shorter run skips the AHV "
+                          "600 s hold check)")
     tr = sub.add_parser(
         "trim", help="trim an AHV model in level flight, linearize, and "
                      "print trim values, poles and zeros")
@@ -133,11 +137,11 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command == "reproduce":
-        from .reproduce import FIGURES, reproduce_mds
+        from .reproduce import FIGURES, reproduce_ahv, reproduce_mds
         figs = FIGURES if args.figure == "all" else (args.figure,)
         for fig in figs:
-            reproduce_mds(fig, args.out, seed=args.seed,
-                          horizon=args.horizon)
+            run = reproduce_mds if fig in ("fig2", "fig3") else reproduce_ahv
+            run(fig, args.out, seed=args.seed, horizon=args.horizon)
         print(f"wrote {', '.join(figs)} to {args.out}")
     elif args.command == "trim":
         from .trim import TrimError

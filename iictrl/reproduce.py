@@ -9,10 +9,10 @@ import numpy as np
 
 from .studies import mds as mds_study
 
-__all__ = ["reproduce_mds", "FIGURES", "write_csv"]
+__all__ = ["reproduce_mds", "reproduce_ahv", "FIGURES", "write_csv"]
 
 #: Figures ``iictrl reproduce`` knows.
-FIGURES = ("fig2", "fig3")
+FIGURES = ("fig2", "fig3", "fig5", "fig6")
 
 #: Output grid of the CSV files [s] (the simulation grid is 1 ms).
 CSV_DT = 0.01
@@ -103,6 +103,85 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None):
     fg = plot_mds_figure(responses, settings,
                          title=f"MDS, {fig}: {what}")
     fg.savefig(os.path.join(out, f"{fig}.png"), dpi=110)
+    plt.close(fg)
+    with open(os.path.join(out, f"{fig}_metrics.json"), "w") as fh:
+        json.dump(report, fh, indent=2)
+    return report
+
+
+def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
+                  hold_check=True):
+    """Run one AHV figure (fig5, fig6) for both laws and write its files.
+
+    Writes ``<fig>.png``, ``<fig>_sigma.csv``, ``<fig>_pure.csv`` (every
+    50 ms, or every noise sample in fig6 thinned to 50 ms) and
+    ``<fig>_metrics.json`` (metrics per law; for fig5 also the estimate
+    drift over a 600 s hold at the final condition).
+
+    Parameters
+    ----------
+    fig : {'fig5', 'fig6'}
+    out : str
+    seed : int, optional
+        Noise seed (fig6).
+    settings : AHVSettings, optional
+    horizon : float, optional
+        Shorter horizon [s] (not the study's; for quick looks).
+    hold_check : bool, optional
+        Run the 600 s hold of the fig5 acceptance (default True).
+
+    Returns
+    -------
+    dict
+        The metrics written.
+    """
+    import dataclasses
+    import warnings
+    from .adaptive import TheoremAssumptionWarning
+    from .studies import ahv as study
+    settings = settings or study.AHVSettings()
+    os.makedirs(out, exist_ok=True)
+    report = {"figure": fig, "seed": seed,
+              "case": {"fig5": "paper hard case, no noise",
+                       "fig6": "paper hard case + process noise"}[fig],
+              "settings": {k: (v if not isinstance(v, (np.ndarray,))
+                               else v.tolist()) for k, v in
+                           dataclasses.asdict(settings).items()},
+              "flexible_data": "illustrative", "laws": {}}
+    responses = {}
+    with warnings.catch_warnings():
+        # k_gamma < 1 (documented in the study): warn once, not per run
+        warnings.simplefilter("ignore", TheoremAssumptionWarning)
+        for law in study.LAWS:
+            t0 = time.perf_counter()
+            resp = study.run_ahv(fig, law, seed=seed, settings=settings,
+                                 horizon=horizon)
+            elapsed = time.perf_counter() - t0
+            responses[law] = resp
+            m = study.ahv_metrics(resp, settings)
+            m["wall_time_s"] = elapsed
+            if fig == "fig5" and hold_check and horizon is None:
+                t0 = time.perf_counter()
+                m["hold_check"] = study.ahv_hold_check(law, settings)
+                m["hold_check"]["wall_time_s"] = time.perf_counter() - t0
+            report["laws"][law] = m
+            every = max(1, int(round(0.05 / (resp.time[1] - resp.time[0]))))
+            write_csv(os.path.join(out, f"{fig}_{law}.csv"), resp,
+                      every=every)
+            _log(f"{fig} {law}: RMS |V - V_ref| = "
+                 f"{m['V_error']['rms']:.4g} ft/s, RMS |h - h_ref| = "
+                 f"{m['h_error']['rms']:.4g} ft, last 30 s max "
+                 f"{m['V_error']['max_last']:.3g} ft/s / "
+                 f"{m['h_error']['max_last']:.3g} ft  [{elapsed:.1f} s]")
+    from .plotting import plot_ahv_figure
+    import matplotlib.pyplot as plt
+    what = ("ΔC_L = ΔC_T = −40 %, ΔC_D = ΔC_M = +40 %" if fig == "fig5" else
+            f"same ΔC + process noise on V̇, ḣ (variance "
+            f"{settings.noise_variance:g}, held {settings.noise_dt:g} s, "
+            f"seed {seed})")
+    fg = plot_ahv_figure(responses, settings, title=f"AHV, {fig}: {what}; "
+                         f"flexible data ILLUSTRATIVE")
+    fg.savefig(os.path.join(out, f"{fig}.png"), dpi=100)
     plt.close(fg)
     with open(os.path.join(out, f"{fig}_metrics.json"), "w") as fh:
         json.dump(report, fh, indent=2)

@@ -1,17 +1,22 @@
 """The hypersonic-vehicle study of the paper's §4.2 (Figs. 5 and 6).
 
-WORK IN PROGRESS (issue 4): the loop below is assembled as the paper's
-Fig. 4, but with the settings in :class:`AHVSettings` it is NOT stable,
-not even with exact parameters and adaptation off: its linearization at
-the nominal trim has eigenvalues +4.09 and +20.3 1/s. The flight-path
-step uses the instantaneous δe in φ_γ1 (the lift of the elevator), so
-the γ → α → Q → δe chain inverts the non-minimum-phase zero of γ/δe
-(+3.56 1/s). Not exported, not used by the command line, not tested;
-see the issue notes before using it.
-
 Settings not given by the paper (gains, filters, limits, manoeuvre, noise
 sample time) are the project's choices, fixed in :class:`AHVSettings`.
 The loop (paper Fig. 4) is drawn in :func:`ahv_closed_loop`.
+
+Two findings shaped the gains (measured with `control.linearize` on the
+closed loop at the nominal trim, exact parameters, adaptation off):
+
+* with the paper's φ_γ1, which contains the instantaneous δe, the
+  γ → α → Q → δe chain inverts the non-minimum-phase zero of γ/δe
+  (+3.56 1/s) and has a fast unstable real pole (+16 to +19 1/s for every
+  gain set tried); the elevator-lift entry is therefore evaluated at the
+  trim deflection (:func:`~iictrl.ahv_control.altitude_model`);
+* the achievable γ bandwidth is below that zero: k_γ = 0.3 (k_γ = 1.2
+  gives a pole at +1.7 ± 5.1j), k_α = 2, and k_Q = 2 (k_Q = 8 leaves a
+  mode at ζ = 0.16, 7 rad/s, which the 60 deg/s elevator rate limit turns
+  into a divergence). k_γ < 1 violates Theorem 1's k_j > 1 (a
+  TheoremAssumptionWarning says so).
 """
 
 import dataclasses
@@ -32,7 +37,8 @@ from ..simulation import simulate
 from ..trim import trim
 from ..wiring import closed_loop, initial_state
 
-__all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state"]
+__all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
+           "ahv_metrics", "ahv_hold_check", "LAWS", "CASES"]
 
 LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
@@ -81,10 +87,10 @@ class AHVSettings:
     h_omega: float = 0.1
     horizon: float = 150.0
     k_V: float = 2.0
-    k_h: float = 0.1
+    k_h: float = 0.6
     k_gamma: float = 0.3
     k_alpha: float = 2.0
-    k_Q: float = 8.0
+    k_Q: float = 2.0
     gamma_max: float = np.deg2rad(3.0)
     kappa: dict = field(default_factory=lambda: {"V": 0.005,
                                                  "gamma": 0.005,
@@ -289,3 +295,99 @@ def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
         U["w_h"] = rng.normal(0.0, std, n + 1)
         hold = "zoh"
     return simulate(sys, T, U, x0, hold=hold, rtol=s.rtol, atol=s.atol)
+
+
+def _limits(settings):
+    lim = {"phi": ACTUATOR_LIMITS["phi"], "delta_e": ACTUATOR_LIMITS[
+        "delta_e"]}
+    return {k: dict(lower=float(v["lower"]), upper=float(v["upper"]),
+                    rate=float(v["rate"])) for k, v in lim.items()}
+
+
+def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
+    """Metrics of one AHV run.
+
+    Returns
+    -------
+    dict
+        ``V_error``/``h_error``: ``{'rms', 'max', 'rms_last', 'max_last'}``
+        [ft/s], [ft] over the whole run and over the last `last` seconds;
+        ``alpha_peak`` [rad] (with the α command limits);
+        ``actuators``: per φ and δe, ``min``, ``max``, ``peak_rate`` beside
+        the limits, and ``time_saturated`` [s] (at a magnitude limit or at
+        the rate limit, within 1e-6 relative); ``eta_peak`` per mode [-];
+        ``tv`` (total variation) and ``final_deviation`` ((θ̂ + β − θ0)/|θ0|
+        at the end) per estimate.
+    """
+    t = resp.time
+    y = {n: resp.outputs[n] for n in resp.output_labels}
+    tail = t >= t[-1] - last
+    out = {"last_s": last}
+    for sig in ("V", "h"):
+        e = y[sig] - y[sig + "_ref"]
+        out[f"{sig}_error"] = {
+            "rms": float(np.sqrt(np.mean(e ** 2))),
+            "max": float(np.max(np.abs(e))),
+            "rms_last": float(np.sqrt(np.mean(e[tail] ** 2))),
+            "max_last": float(np.max(np.abs(e[tail])))}
+    w, lo, hi, rate = settings.filters["alpha"]
+    out["alpha_peak"] = {"max": float(np.max(y["alpha"])),
+                         "min": float(np.min(y["alpha"])),
+                         "command_limits": [float(lo), float(hi)]}
+    dt = np.diff(t, append=t[-1])
+    out["actuators"] = {}
+    for name, lim in _limits(settings).items():
+        x, xd = y[name], y[name + "_dot"]
+        span = lim["upper"] - lim["lower"]
+        at_mag = (x >= lim["upper"] - 1e-6 * span) | \
+            (x <= lim["lower"] + 1e-6 * span)
+        at_rate = np.abs(xd) >= lim["rate"] * (1 - 1e-6)
+        out["actuators"][name] = {
+            "min": float(x.min()), "max": float(x.max()),
+            "lower": lim["lower"], "upper": lim["upper"],
+            "peak_rate": float(np.abs(xd).max()), "rate_limit": lim["rate"],
+            "time_saturated": float(np.sum(dt[at_mag | at_rate])),
+            "within_limits": bool(x.max() <= lim["upper"] + 1e-9 * span
+                                  and x.min() >= lim["lower"] - 1e-9 * span
+                                  and np.abs(xd).max()
+                                  <= lim["rate"] * (1 + 1e-9))}
+    out["eta_peak"] = {k: float(np.max(np.abs(y[k])))
+                       for k in ("eta1", "eta2", "eta3") if k in y}
+    nominal = R.true_theta(calibrate_flexible())
+    est = [n for n in resp.output_labels if n.startswith("est_")]
+    out["tv"] = {n: float(np.sum(np.abs(np.diff(y[n])))) for n in est}
+    out["final_deviation"] = {
+        n: float((y[n][-1] - nominal[n[4:]]) / abs(nominal[n[4:]]))
+        for n in est}
+    return out
+
+
+def ahv_hold_check(law="sigma", settings=AHVSettings(), hold=600.0,
+                   window=100.0):
+    """Estimate drift over a long hold at the final condition.
+
+    Runs the Fig. 5 case for ``settings.horizon + hold`` seconds (the
+    references stay at their final values) and reports, per estimate, how
+    far it moves in the last `window` seconds as a fraction of its range
+    over the whole run.
+
+    Returns
+    -------
+    dict
+        ``horizon`` [s], ``worst`` fraction and its estimate name,
+        ``fractions`` per estimate.
+    """
+    resp = run_ahv("fig5", law, settings=settings,
+                   horizon=settings.horizon + hold, dt=0.5)
+    t = resp.time
+    tail = t >= t[-1] - window
+    fr = {}
+    for n in resp.output_labels:
+        if n.startswith("est_"):
+            y = resp.outputs[n]
+            rng = float(y.max() - y.min())
+            move = float(y[tail].max() - y[tail].min())
+            fr[n] = move / rng if rng > 0 else 0.0
+    worst = max(fr, key=fr.get)
+    return {"horizon": float(t[-1]), "window": window, "worst": fr[worst],
+            "worst_estimate": worst, "fractions": fr}
