@@ -150,7 +150,8 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
               "flexible_data": "illustrative", "laws": {}}
     responses = {}
     with warnings.catch_warnings():
-        # k_gamma < 1 (documented in the study): warn once, not per run
+        # k_gamma < 1 violates Theorem 1; the study and the README say so,
+        # the warning is not repeated for every run here
         warnings.simplefilter("ignore", TheoremAssumptionWarning)
         for law in study.LAWS:
             t0 = time.perf_counter()
