@@ -119,6 +119,10 @@ def test_short_fig5_tracks_and_respects_limits(short_fig5):
         assert act["within_limits"], name
     for k, val in m["eta_peak"].items():
         assert np.isfinite(val) and val < 5.0, k
+    # no sustained oscillation at the end (the pure law of the full Fig. 5
+    # swings φ over 0.53 there)
+    assert m["late_peak_to_peak"]["phi"] < 0.01
+    assert m["late_peak_to_peak"]["delta_e"] < np.deg2rad(0.1)
 
 
 def test_short_fig5_estimates_settle(short_fig5):

@@ -316,8 +316,10 @@ def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
         ``actuators``: per φ and δe, ``min``, ``max``, ``peak_rate`` beside
         the limits, and ``time_saturated`` [s] (at a magnitude limit or at
         the rate limit, within 1e-6 relative); ``eta_peak`` per mode [-];
-        ``tv`` (total variation) and ``final_deviation`` ((θ̂ + β − θ0)/|θ0|
-        at the end) per estimate.
+        ``late_peak_to_peak`` of φ [-], δe, α [rad] and Q [rad/s] over the
+        last 60 s (a sustained oscillation shows here); ``tv`` (total
+        variation) and ``final_deviation`` ((θ̂ + β − θ0)/|θ0| at the end)
+        per estimate.
     """
     t = resp.time
     y = {n: resp.outputs[n] for n in resp.output_labels}
@@ -353,6 +355,10 @@ def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
                                   <= lim["rate"] * (1 + 1e-9))}
     out["eta_peak"] = {k: float(np.max(np.abs(y[k])))
                        for k in ("eta1", "eta2", "eta3") if k in y}
+    # sustained oscillation at the end: peak-to-peak over the last 60 s
+    late = t >= t[-1] - 60.0
+    out["late_peak_to_peak"] = {k: float(np.ptp(y[k][late]))
+                                for k in ("phi", "delta_e", "alpha", "Q")}
     nominal = R.true_theta(calibrate_flexible())
     est = [n for n in resp.output_labels if n.startswith("est_")]
     out["tv"] = {n: float(np.sum(np.abs(np.diff(y[n])))) for n in est}
