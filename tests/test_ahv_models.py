@@ -1,13 +1,12 @@
 """AHV models: parameters, regressors (37)/(44), truth model, actuators."""
 
 import dataclasses
-import json
 
 import numpy as np
 import pytest
 
 import iictrl
-from iictrl.plants.ahv import ahv_forces, RIGID_STATES, FLEX_STATES
+from iictrl.plants.ahv import ahv_forces, RIGID_STATES
 from iictrl.plants.ahv_params import (AHVParameters, COEFFICIENT_FAMILIES,
                                       PAPER_HARD_CASE, THRUST_COEFFICIENTS)
 from iictrl.plants import ahv_regressors as R

@@ -2,13 +2,11 @@
 
 import dataclasses
 import json
-import warnings
 
 import numpy as np
 import pytest
 
 import iictrl
-from iictrl.adaptive import TheoremAssumptionWarning
 from iictrl.plants import ahv_regressors as R
 from iictrl.studies import ahv as study
 

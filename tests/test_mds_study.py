@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-import iictrl
 from iictrl.studies.mds import (ESTIMATES, MDSSettings, mds_closed_loop,
                                 mds_metrics, mds_noise, run_mds)
 

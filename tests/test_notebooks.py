@@ -1,6 +1,5 @@
 """Execute the notebooks (with the fast switch IICTRL_FAST=1)."""
 
-import os
 import pathlib
 
 import pytest

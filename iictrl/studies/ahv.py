@@ -19,7 +19,6 @@ closed loop at the nominal trim, exact parameters, adaptation off):
   TheoremAssumptionWarning says so).
 """
 
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,12 +26,12 @@ import numpy as np
 from ..adaptive import StepGains
 from ..ahv_control import (altitude_model, command_converter,
                            gains_from_scales, velocity_model)
-from ..backstepping import controller_law, ii_controller
+from ..backstepping import ii_controller
 from ..filters import command_filter, reference_prefilter
 from ..plants import ahv_regressors as R
 from ..plants.ahv import ACTUATOR_LIMITS, ahv_actuators, ahv_flexible, \
     ahv_rigid, calibrate_flexible
-from ..plants.ahv_params import AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
+from ..plants.ahv_params import NOMINAL_TRIM_H, NOMINAL_TRIM_V
 from ..simulation import simulate
 from ..trim import trim
 from ..wiring import closed_loop, initial_state
@@ -137,6 +136,8 @@ def _loop_gains(s, law, nominal, point):
         r, sigma = gains_from_scales(names, theta0, scale, k, s.kappa[loop],
                                      s.e_ref[loop], tau)
         th = [theta0[n] for n in names]
+        # guard: |ĝ| >= 1e-3 of the nominal ĝ's constant term (θ_j φ_j at
+        # trim for the last θ_i2 entry; Φ_j = φ_j u there)
         g_min = 1e-3 * abs(theta0[names[-1]]) * scale[names[-1]] / max(
             abs(point[{"V": "phi", "gamma": "alpha",
                        "Q": "delta_e"}[loop]]), 1e-12)
@@ -206,8 +207,7 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible"):
     for key in ("gamma", "alpha", "Q", "phi", "delta_e"):
         w, lo, hi, rate = s.filters[key]
         filt[key] = command_filter(f"{key}_cd", w, 1.0, lo, hi, rate)
-    body = ahv_flexible(truth) if plant == "flexible" else ahv_rigid(
-        dataclasses.replace(truth, flexible=truth.flexible))
+    body = ahv_flexible(truth) if plant == "flexible" else ahv_rigid(truth)
     blocks = [
         reference_prefilter(s.V_omega, input="V_r",
                             outputs=["V_ref", "V_ref_dot"], name="V_pre"),
