@@ -108,12 +108,17 @@ def order_system(sys):
     """Turn an InterconnectedSystem into an :class:`OrderedInterconnectedSystem`.
 
     The object is converted in place (its class changes; no data is
-    copied) and returned; the evaluation plan is checked at once, so an
+    copied) and returned (a linear interconnection, a `LinearICSystem`, is
+    returned unchanged); the evaluation plan is checked at once, so an
     algebraic loop raises ValueError here.
     """
     if not isinstance(sys, ct.InterconnectedSystem):
         raise TypeError(f"sys must be an InterconnectedSystem, got "
                         f"{type(sys).__name__}")
+    if isinstance(sys, ct.StateSpace):
+        # all blocks linear: python-control already holds the exact
+        # (A, B, C, D) of the interconnection; nothing to reorder
+        return sys
     sys.__class__ = OrderedInterconnectedSystem
     sys._iictrl_plan = None
     sys._plan()

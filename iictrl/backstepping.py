@@ -280,6 +280,8 @@ class IIController:
         self.outputs = v.signal_names(outputs, "controller outputs")
         self._cache_key = None
         self._cache = None
+        self.freeze = None           # None, 'integrators' or 'estimates'
+        self.frozen_estimates = None
 
     # -- python-control callbacks -------------------------------------------
     def initial_state(self):
@@ -347,6 +349,8 @@ class IIController:
             Phi_est = Phi[st.mask]
             beta = ii_beta(st.r, Phi_est, xbar)
             theta_est = x[st.sl_theta] + beta
+            if self.freeze == "estimates":
+                theta_est = self.frozen_estimates[st.index]
             theta[st.mask] = theta_est
             ghat = float(theta[st.p1:] @ phi2)
             drift = 0.0 if spec.drift is None else float(spec.drift(sig))
@@ -381,6 +385,8 @@ class IIController:
                 - q["ghat"] * xbar_next
             th_dot = ii_theta_hat_rate(st.r, q["Phi"][st.mask], coupling,
                                        st.sigma, q["theta_est"], st.theta_c)
+            if self.freeze is not None:
+                th_dot = np.zeros_like(th_dot)
             q.update(desired=desired, xi_dot=xi_dot, coupling=coupling,
                      theta_hat_dot=th_dot)
             dx[st.sl_theta] = th_dot

@@ -34,7 +34,7 @@ def check_param_collisions(blocks):
 
 
 def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
-                name="closed_loop", **kwargs):
+                name="closed_loop", cut=None, **kwargs):
     """Interconnect blocks by signal name and return the closed loop.
 
     Parameters
@@ -56,6 +56,11 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         order).
     name : str, optional
         Name of the closed-loop system.
+    cut : dict, optional
+        ``{'block.input': 'external_name'}``: drive these block inputs
+        from new external inputs instead of their usual signal (a broken
+        loop, for loop transfer functions); the external names are added
+        to `inputs` when `inputs` is given.
     **kwargs
         Passed on to `control.interconnect` (for example `params`).
 
@@ -99,10 +104,23 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         if sig not in source:
             raise ValueError(f"aliases[{key!r}] = {sig!r} is not an output "
                              f"of any block")
+    cut = dict(cut or {})
+    known_inputs = {f"{b.name}.{i}" for b in blocks for i in b.input_labels}
+    bad = [k for k in cut if k not in known_inputs]
+    if bad:
+        raise ValueError(f"cut: unknown block input(s) {bad}")
+    for ext in cut.values():
+        if ext in source:
+            raise ValueError(f"cut: external name {ext!r} is already a "
+                             f"block output")
     connections, external = [], {}
     for blk in blocks:
         for inp in blk.input_labels:
-            sig = aliases.get(f"{blk.name}.{inp}", aliases.get(inp, inp))
+            key = f"{blk.name}.{inp}"
+            if key in cut:
+                external.setdefault(cut[key], []).append(key)
+                continue
+            sig = aliases.get(key, aliases.get(inp, inp))
             if sig in source:
                 connections.append([f"{blk.name}.{inp}",
                                     f"{source[sig]}.{sig}"])
@@ -111,7 +129,8 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
     if inputs is None:
         inputs = list(external)
     else:
-        inputs = list(inputs)
+        inputs = list(inputs) + [c for c in dict.fromkeys(cut.values())
+                                 if c not in inputs]
         missing = [s for s in external if s not in inputs]
         if missing:
             raise ValueError(
@@ -131,7 +150,11 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         inplist=[external[s] for s in inputs], inputs=inputs,
         outlist=[f"{source[s]}.{s}" for s in outputs], outputs=list(outputs),
         name=name, **kwargs)
-    return order_system(sys)
+    sys = order_system(sys)
+    # kept so that analysis can rebuild the same loop (frozen, broken)
+    sys._iictrl_wiring = {"aliases": aliases, "inputs": list(inputs),
+                          "cut": cut}
+    return sys
 
 
 def initial_state(sys, values=None):

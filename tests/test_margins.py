@@ -1,0 +1,138 @@
+"""Frozen-parameter loop analysis (issue 5, first part)."""
+
+import numpy as np
+import pytest
+import control as ct
+
+import iictrl
+from iictrl.margins import (FREEZINGS, disk_margin, freeze_at, frozen_loop,
+                            loop_margins, loop_transfer)
+from iictrl.studies.mds import MDSSettings, mds_closed_loop
+
+
+@pytest.fixture(scope="module")
+def mds_point():
+    s = MDSSettings()
+    sys = mds_closed_loop("sigma", s)
+    resp = iictrl.simulate(sys, np.linspace(0, 30, 301), {"r": 1.0})
+    return sys, resp.states[:, -1], np.array([1.0, 0.0])
+
+
+def test_siso_disk_margin_equals_python_control():
+    L = ct.ss(ct.tf([4], [1, 2, 1]) * ct.tf([1], [0.1, 1]))
+    w = np.logspace(-3, 3, 4000)
+    dm, dgm_db, dpm = ct.disk_margins(L, w)
+    m = loop_margins(L, w)
+    assert m["disk_margin"] == pytest.approx(dm, rel=1e-12)
+    assert m["disk_gain_margin_dB"] == pytest.approx(dgm_db, rel=1e-12)
+    assert m["disk_phase_margin"] == pytest.approx(dpm, rel=1e-12)
+    gm, pm, _, _, wgc, _ = ct.stability_margins(L)
+    assert m["gain_margin"] == pytest.approx(gm, rel=1e-9)
+    assert m["phase_margin"] == pytest.approx(pm, rel=1e-9)
+    assert m["delay_margin"] == pytest.approx(np.deg2rad(pm) / wgc, rel=1e-9)
+
+
+def test_mimo_disk_margin_of_decoupled_loops_is_the_worst_channel():
+    w = np.logspace(-3, 3, 3000)
+    L1 = ct.ss(ct.tf([4], [1, 2, 1]))
+    L2 = ct.ss(ct.tf([2], [1, 1]) * ct.tf([1], [0.05, 1]))
+    L = ct.append(L1, L2)
+    assert disk_margin(L, w) == pytest.approx(
+        min(disk_margin(L1, w), disk_margin(L2, w)), rel=1e-12)
+
+
+def test_freezings_hold_the_right_things(mds_point, rng):
+    sys, x_op, u_op = mds_point
+    ctrl = sys.syslist[1]
+    so = sys.state_offset[1]
+    xc = x_op[so:so + ctrl.nstates]
+    ulist, _ = sys._compute_static_io(0.0, x_op, u_op)
+    uc = ulist[sys.input_offset[1]:sys.input_offset[1] + ctrl.ninputs]
+    est = [ctrl.output_labels.index(f"est_{p}") for p in
+           ("kp_m", "kv_m", "d_m", "inv_m")]
+    nth = 4
+    for mode in FREEZINGS:
+        f = freeze_at(ctrl, mode, xc, uc)
+        du = uc.copy()
+        du[ctrl.input_labels.index("x2")] += 0.05      # moves x̄2, so β
+        dx = f.dynamics(0.0, xc, du)
+        assert np.all(dx[:nth] == 0.0)                 # θ̂ held
+        moved = f.output(0.0, xc, du)[est] - f.output(0.0, xc, uc)[est]
+        if mode == "integrators":
+            assert np.abs(moved).max() > 1e-6          # β stays in the loop
+        else:
+            assert np.all(moved == 0.0)                # θ̂ + β held
+        # ξ dynamics: untouched at the operating point; away from it only
+        # the held-estimate variant differs (ĝ and u_cd use held θ̂ + β)
+        np.testing.assert_allclose(f.dynamics(0.0, xc, uc)[nth:],
+                                   ctrl.dynamics(0.0, xc, uc)[nth:],
+                                   rtol=1e-12)
+        if mode == "integrators":
+            np.testing.assert_allclose(dx[nth:],
+                                       ctrl.dynamics(0.0, xc, du)[nth:],
+                                       rtol=1e-12)
+
+
+def _linear_blocks_route(sys, x_op, u_op, mode, cut):
+    """Route 2: linearize every block separately, then interconnect."""
+    frozen, xo, uo = frozen_loop(sys, x_op, u_op, mode, cut=cut)
+    ulist, _ = frozen._compute_static_io(0.0, xo, uo)
+    lin_blocks = []
+    for blk, io, so in zip(frozen.syslist, frozen.input_offset,
+                           frozen.state_offset):
+        lb = ct.linearize(blk, xo[so:so + blk.nstates],
+                          ulist[io:io + blk.ninputs], copy_names=True,
+                          name=blk.name)
+        lin_blocks.append(lb)
+    wiring = frozen._iictrl_wiring
+    lin = iictrl.closed_loop(lin_blocks, aliases=wiring["aliases"],
+                             inputs=wiring["inputs"], cut=cut)
+    return lin
+
+
+@pytest.mark.parametrize("mode", FREEZINGS)
+def test_two_routes_to_the_mds_loop_transfer_agree(mds_point, mode):
+    sys, x_op, u_op = mds_point
+    cut = {"mds.u": "u_in"}
+    fr, xo, uo = frozen_loop(sys, x_op, u_op, mode, cut=cut)
+    L1 = loop_transfer(fr, xo, uo, ["u_in"], ["u_c"])
+    lin = _linear_blocks_route(sys, x_op, u_op, mode, cut)
+    i = lin.input_labels.index("u_in")
+    o = lin.output_labels.index("u_c")
+    w = np.logspace(-2, 3, 200)
+    H1 = np.squeeze(L1(1j * w))
+    H2 = -np.array([lin(1j * wk)[o, i] for wk in w])
+    # the issue's tolerance; measured agreement is 2.9e-11 relative
+    np.testing.assert_allclose(H1, H2, rtol=1e-8)
+
+
+@pytest.mark.parametrize("mode", FREEZINGS)
+def test_frozen_closed_loop_poles_are_those_of_the_broken_loop(mds_point,
+                                                               mode):
+    sys, x_op, u_op = mds_point
+    fr, xo, uo = frozen_loop(sys, x_op, u_op, mode, cut={"mds.u": "u_in"})
+    L = loop_transfer(fr, xo, uo, ["u_in"], ["u_c"])
+    closed, xc, uc = frozen_loop(sys, x_op, u_op, mode)
+    A = ct.linearize(closed, xc, uc).A
+    p1 = np.sort_complex(np.linalg.eigvals(A))
+    p2 = np.sort_complex(ct.feedback(L, 1).poles())
+    np.testing.assert_allclose(p1, p2, atol=1e-6 * np.abs(p1).max())
+
+
+def test_mds_margins_are_finite_and_stable(mds_point):
+    sys, x_op, u_op = mds_point
+    for mode in FREEZINGS:
+        fr, xo, uo = frozen_loop(sys, x_op, u_op, mode, cut={"mds.u": "u_in"})
+        m = loop_margins(loop_transfer(fr, xo, uo, ["u_in"], ["u_c"]))
+        assert m["gain_margin"] > 1 and m["phase_margin"] > 0
+        assert 0 < m["delay_margin"] < 10 and 0 < m["disk_margin"] < 2
+
+
+def test_frozen_loop_needs_an_iictrl_loop():
+    with pytest.raises(TypeError, match="made by iictrl.closed_loop"):
+        frozen_loop(ct.interconnect([iictrl.mds_plant()], inplist=["u"],
+                                    outlist=["x1"]), [0, 0], [0],
+                    "integrators")
+    with pytest.raises(ValueError, match="mode must be one of"):
+        freeze_at(mds_closed_loop().syslist[1], "all", np.zeros(6),
+                  np.zeros(7))
