@@ -67,7 +67,97 @@ def build_parser():
                          "defaults")
     tr.add_argument("--json", action="store_true",
                     help="print JSON (angles in rad)")
+    mg = sub.add_parser(
+        "margins", help="frozen-parameter loop margins at the actuator "
+                        "inputs (gain, phase, delay, disk; MIMO disk)")
+    mg.add_argument("--system", choices=["ahv", "mds"], default="ahv")
+    mg.add_argument("--case", choices=["nominal", "paper"],
+                    default="nominal",
+                    help="AHV uncertainty case (MDS: ignored)")
+    mg.add_argument("--freeze", choices=["integrators", "estimates"],
+                    default="integrators",
+                    help="hold dθ̂/dt = 0 (β stays) or hold θ̂ + β")
+    mg.add_argument("--law", choices=["sigma", "pure"], default="sigma")
+    mg.add_argument("--json", action="store_true")
+    mg.add_argument("--plot", default=None, metavar="DIR",
+                    help="save Bode and Nyquist plots with margins marked")
     return parser
+
+
+def _margins_report(args):
+    import json
+    import warnings
+    from .adaptive import TheoremAssumptionWarning
+    from .margins import frozen_loop, loop_margins, loop_transfer
+    warnings.simplefilter("ignore", TheoremAssumptionWarning)
+    loops = {}
+    if args.system == "mds":
+        import numpy as np
+        from .simulation import simulate
+        from .studies.mds import MDSSettings, mds_closed_loop
+        s = MDSSettings()
+        sys_ = mds_closed_loop(args.law, s)
+        resp = simulate(sys_, np.linspace(0, s.horizon, 301),
+                        {"r": s.reference})
+        x_op, u_op = resp.states[:, -1], np.array([s.reference, 0.0])
+        fr, xo, uo = frozen_loop(sys_, x_op, u_op, args.freeze,
+                                 cut={"mds.u": "u_in"})
+        loops["u"] = loop_transfer(fr, xo, uo, ["u_in"], ["u_c"])
+        point = "end of the Fig. 2 run (t = 30 s)"
+    else:
+        import dataclasses
+        from .studies import ahv as study
+        s = dataclasses.replace(study.AHVSettings(), uncertainty={} if
+                                args.case == "nominal" else "paper")
+        sys_, x_op, u_op, res = study.ahv_operating_point(args.law, s)
+        for name, (cut, inj, ret) in study.AHV_BREAKS.items():
+            fr, xo, uo = frozen_loop(sys_, x_op, u_op, args.freeze, cut=cut)
+            loops[name] = loop_transfer(fr, xo, uo, inj, ret)
+        point = (f"level flight at V0, h0 after 300 s (residual {res:.2g})")
+    table = {name: loop_margins(L) for name, L in loops.items()}
+    report = {"system": args.system, "case": args.case, "law": args.law,
+              "freeze": args.freeze, "operating_point": point,
+              "margins": table}
+    if args.plot:
+        import os
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        import control as ct
+        os.makedirs(args.plot, exist_ok=True)
+        for name, L in loops.items():
+            if L.ninputs != 1:
+                continue
+            plt.figure()
+            ct.bode_plot(L, display_margins=True,
+                         title=f"{args.system} loop at {name} "
+                               f"({args.freeze} frozen)")
+            plt.savefig(os.path.join(args.plot, f"bode_{name}.png"), dpi=100)
+            plt.close("all")
+            plt.figure()
+            ct.nyquist_plot(L, title=f"Nyquist, {args.system} loop at "
+                                     f"{name}")
+            plt.savefig(os.path.join(args.plot, f"nyquist_{name}.png"),
+                        dpi=100)
+            plt.close("all")
+    if args.json:
+        print(json.dumps(report, indent=2, default=float))
+        return
+    print(f"{args.system} frozen-loop margins ({args.freeze} frozen, law "
+          f"{args.law}, case {args.case}); operating point: {point}")
+    keys = [("gain_margin_dB", "GM [dB]"), ("phase_margin", "PM [deg]"),
+            ("delay_margin", "DM [s]"), ("disk_margin", "disk α"),
+            ("disk_gain_margin_dB", "disk GM [dB]"),
+            ("disk_phase_margin", "disk PM [deg]"),
+            ("closed_loop_max_real_pole", "max Re cl")]
+    print(f"{'loop':8s} " + " ".join(f"{h:>13s}" for _, h in keys))
+    for name, m in table.items():
+        cells = []
+        for k, _ in keys:
+            v = m.get(k)
+            cells.append(f"{v:13.4g}" if isinstance(v, (int, float))
+                         else f"{'-':>13s}")
+        print(f"{name:8s} " + " ".join(cells))
 
 
 def _trim_report(args):
@@ -143,6 +233,8 @@ def main(argv=None):
             run = reproduce_mds if fig in ("fig2", "fig3") else reproduce_ahv
             run(fig, args.out, seed=args.seed, horizon=args.horizon)
         print(f"wrote {', '.join(figs)} to {args.out}")
+    elif args.command == "margins":
+        _margins_report(args)
     elif args.command == "trim":
         from .trim import TrimError
         try:

@@ -105,9 +105,13 @@ def loop_margins(L, omega=None):
     Returns
     -------
     dict
-        SISO: ``gain_margin`` [-] (and ``gain_margin_dB``), ``phase_margin``
+        ``open_loop_unstable_poles`` (count) and
+        ``closed_loop_max_real_pole`` [1/s] (the margins below describe a
+        stable loop only when it is < 0). SISO: ``gain_margin`` [-] (and
+        ``gain_margin_dB``), ``phase_margin``
         [deg], ``gain_crossover`` and ``phase_crossover`` [rad/s],
-        ``delay_margin`` [s] = min over gain crossovers of PM_k/ω_k,
+        ``delay_margin`` [s] = min over gain crossovers of PM_k/ω_k (0
+        if the closed loop is unstable or some PM_k <= 0),
         ``disk_margin`` α (balanced, :func:`disk_margin`),
         ``disk_gain_margin`` [-] (and in dB), ``disk_phase_margin``
         [deg]. MIMO: the
@@ -115,6 +119,16 @@ def loop_margins(L, omega=None):
     """
     omega = np.logspace(-3, 3, 2000) if omega is None else np.asarray(omega)
     out = {}
+    # margins only mean something for a loop that is stable when closed;
+    # with open-loop unstable poles (the AHV short period) the Nyquist
+    # count, not the crossing values alone, decides
+    p_open = np.linalg.eigvals(np.asarray(L.A)) if L.nstates else []
+    cl = ct.feedback(L, np.eye(L.ninputs) if L.ninputs > 1 else 1)
+    p_cl = cl.poles()
+    out["open_loop_unstable_poles"] = int(np.sum(np.real(p_open) > 1e-9))
+    out["closed_loop_max_real_pole"] = float(np.max(np.real(p_cl))) \
+        if len(p_cl) else -np.inf
+    stable = out["closed_loop_max_real_pole"] < 1e-9
     if L.ninputs == 1 and L.noutputs == 1:
         gm, pm, sm, wpc, wgc, wms = ct.stability_margins(L, returnall=True)
         gm, pm = np.atleast_1d(gm), np.atleast_1d(pm)
@@ -127,9 +141,14 @@ def loop_margins(L, omega=None):
         k = int(np.argmin(np.abs(pm))) if pm.size else None
         out["phase_margin"] = float(pm[k]) if k is not None else np.inf
         out["gain_crossover"] = [float(w) for w in wgc]
-        delays = [np.deg2rad(p) / w for p, w in zip(pm, wgc)
-                  if w > 0 and np.deg2rad(p) > 0]
-        out["delay_margin"] = float(min(delays)) if delays else np.inf
+        # a crossover with PM_k <= 0 (or an unstable closed loop) leaves
+        # no delay margin
+        delays = [max(np.deg2rad(p), 0.0) / w for p, w in zip(pm, wgc)
+                  if w > 0]
+        if not stable:
+            out["delay_margin"] = 0.0
+        else:
+            out["delay_margin"] = float(min(delays)) if delays else np.inf
     dm = disk_margin(L, omega)
     out["disk_margin"] = dm
     # balanced (skew 0) disk: gains in [(1−α/2)/(1+α/2), (1+α/2)/(1−α/2)]

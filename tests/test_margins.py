@@ -136,3 +136,43 @@ def test_frozen_loop_needs_an_iictrl_loop():
     with pytest.raises(ValueError, match="mode must be one of"):
         freeze_at(mds_closed_loop().syslist[1], "all", np.zeros(6),
                   np.zeros(7))
+
+
+def test_margins_cli_mds(tmp_path, capsys):
+    import json
+    from iictrl.cli import main
+    assert main(["margins", "--system", "mds", "--json", "--plot",
+                 str(tmp_path)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    m = rep["margins"]["u"]
+    assert m["gain_margin"] > 1 and m["delay_margin"] > 0
+    assert (tmp_path / "bode_u.png").exists()
+    assert (tmp_path / "nyquist_u.png").exists()
+
+
+@pytest.mark.filterwarnings("ignore::iictrl.adaptive.TheoremAssumptionWarning")
+def test_ahv_breaks_at_an_exact_equilibrium():
+    """Rigid nominal loop at its trim (an exact equilibrium): the three
+    breaks give named loop transfers whose closed loops are the frozen
+    closed loop."""
+    import dataclasses
+    from iictrl.studies import ahv as study
+    s = dataclasses.replace(study.AHVSettings(), uncertainty={})
+    sys = study.ahv_closed_loop("sigma", s, plant="rigid")
+    x0, _ = study.ahv_initial_state(sys, s)
+    u0 = np.array([s.V0, s.h0])
+    assert np.abs(sys.dynamics(0, x0, u0)).max() < 1e-9
+    out = study.ahv_margins("sigma", s, "integrators", (sys, x0, u0, 0.0))
+    for name in ("delta_e", "phi", "mimo"):
+        assert out[name]["closed_loop_max_real_pole"] < 1e-9, name
+        assert 0 < out[name]["disk_margin"] < 2
+    assert out["delta_e"]["open_loop_unstable_poles"] >= 1   # short period
+    closed, xc, uc = frozen_loop(sys, x0, u0, "integrators")
+    A = ct.linearize(closed, xc, uc).A
+    fr, xo, uo = frozen_loop(sys, x0, u0, "integrators",
+                             cut=study.AHV_BREAKS["mimo"][0])
+    L = loop_transfer(fr, xo, uo, *study.AHV_BREAKS["mimo"][1:])
+    assert L.input_labels == ["phi_in", "delta_e_in"]
+    p1 = np.sort_complex(np.linalg.eigvals(A))
+    p2 = np.sort_complex(ct.feedback(L, np.eye(2)).poles())
+    np.testing.assert_allclose(p1, p2, atol=1e-6 * np.abs(p1).max())

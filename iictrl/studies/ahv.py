@@ -397,3 +397,78 @@ def ahv_hold_check(law="sigma", settings=AHVSettings(), hold=600.0,
     worst = max(fr, key=fr.get)
     return {"horizon": float(t[-1]), "window": window, "worst": fr[worst],
             "worst_estimate": worst, "fractions": fr}
+
+
+#: Loop breaks of the AHV loop: name -> (cut, injected, returned).
+AHV_BREAKS = {
+    "delta_e": ({"actuators.delta_e_c": "delta_e_in"}, ["delta_e_in"],
+                ["delta_e_c"]),
+    "phi": ({"actuators.phi_c": "phi_in"}, ["phi_in"], ["phi_c"]),
+    "mimo": ({"actuators.phi_c": "phi_in",
+              "actuators.delta_e_c": "delta_e_in"},
+             ["phi_in", "delta_e_in"], ["phi_c", "delta_e_c"]),
+}
+
+
+def ahv_operating_point(law="sigma", settings=AHVSettings(), settle=300.0,
+                        plant="flexible"):
+    """Closed-loop state after flying level at (V0, h0) for `settle` s.
+
+    With adaptation the loop has no unique equilibrium; this is the state
+    the adaptive loop itself settles to (for the hard case the plant is
+    not trimmed at the nominal point), at which the estimates are then
+    frozen.
+
+    Returns
+    -------
+    sys : OrderedInterconnectedSystem
+    x_op, u_op : ndarray
+    residual : float
+        max |ẋ| of the non-adaptive states there (how close to an
+        equilibrium the point is).
+    """
+    sys = ahv_closed_loop(law, settings, plant)
+    x0, _ = ahv_initial_state(sys, settings)
+    u_op = np.zeros(sys.ninputs)
+    u_op[sys.input_labels.index("V_r")] = settings.V0
+    u_op[sys.input_labels.index("h_r")] = settings.h0
+    T = np.linspace(0.0, settle, int(settle / 0.5) + 1)
+    resp = simulate(sys, T, {"V_r": settings.V0, "h_r": settings.h0}, x0,
+                    rtol=settings.rtol, atol=settings.atol)
+    x_op = resp.states[:, -1]
+    dx = sys.dynamics(0.0, x_op, u_op)
+    keep = [j for j, n in enumerate(sys.state_labels) if "thetahat" not in n]
+    return sys, x_op, u_op, float(np.max(np.abs(dx[keep])))
+
+
+def ahv_margins(law="sigma", settings=AHVSettings(), freeze="integrators",
+                point=None):
+    """Frozen-loop margins of the AHV loop at each actuator input and MIMO.
+
+    Parameters
+    ----------
+    law : {'sigma', 'pure'}
+    settings : AHVSettings
+        ``settings.uncertainty`` selects the case (``{}`` nominal,
+        ``'paper'`` the hard case).
+    freeze : {'integrators', 'estimates'}
+    point : tuple, optional
+        ``(sys, x_op, u_op, residual)`` from :func:`ahv_operating_point`
+        (computed if not given).
+
+    Returns
+    -------
+    dict
+        ``{break: margins}`` for 'delta_e', 'phi' (the other loop closed)
+        and 'mimo' (see :func:`~iictrl.margins.loop_margins`), plus
+        ``operating_point_residual``.
+    """
+    from ..margins import frozen_loop, loop_margins, loop_transfer
+    sys, x_op, u_op, residual = point or ahv_operating_point(law, settings)
+    out = {"operating_point_residual": residual, "freeze": freeze,
+           "law": law}
+    for name, (cut, inject, returned) in AHV_BREAKS.items():
+        fr, xo, uo = frozen_loop(sys, x_op, u_op, freeze, cut=cut)
+        L = loop_transfer(fr, xo, uo, inject, returned)
+        out[name] = loop_margins(L)
+    return out
