@@ -10,9 +10,11 @@ disk and delay margins at the actuator inputs. Two freezings:
 * ``'estimates'``: θ̂ + β held at its operating-point value: the
   certainty-equivalence controller with fixed parameters.
 
-(Work in progress for issue 5: MDS and AHV loop breaking and margins are
-here; the notebook, plots and the delay-margin check by simulation are
-not.)
+Loops are broken by name (:func:`~iictrl.wiring.closed_loop`, ``cut=``)
+and linearized with `control.linearize`; :func:`loop_margins` reads the
+margins. (Issue 5 is not finished: the delay-margin check by simulation,
+the margin sweep over σ and r with its notebook, and the closed-form MDS
+check are still to come.)
 """
 
 import copy
