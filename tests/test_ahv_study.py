@@ -178,3 +178,19 @@ def test_bad_study_arguments():
         study.ahv_closed_loop("sigma", plant="elastic")
     with pytest.raises(ValueError, match="case must be one of"):
         study.run_ahv("fig7")
+
+
+def test_delayed_loop_starts_at_rest_and_rejects_bad_tau():
+    s = study.AHVSettings()
+    sys, x0 = study.ahv_delayed_loop(0.02, "sigma", s)
+    base = study.ahv_closed_loop("sigma", s)
+    xb, _ = study.ahv_initial_state(base, s)
+    u = np.array([s.V0, s.h0, 0.0, 0.0])
+    d = dict(zip(sys.state_labels, sys.dynamics(0.0, x0, u)))
+    d0 = dict(zip(base.state_labels, base.dynamics(0.0, xb, u)))
+    # the delay block at rest on δe_c(0) changes nothing at t = 0
+    assert max(abs(d[k] - d0[k]) for k in d0) < 1e-12
+    assert max(abs(d[k]) for k in d if k.startswith("delay_")) < 1e-12
+    assert len([k for k in d if k.startswith("delay_")]) == 3
+    with pytest.raises(ValueError, match="tau must be > 0"):
+        study.ahv_delayed_loop(0.0)

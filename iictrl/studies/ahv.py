@@ -472,3 +472,105 @@ def ahv_margins(law="sigma", settings=AHVSettings(), freeze="integrators",
         L = loop_transfer(fr, xo, uo, inject, returned)
         out[name] = loop_margins(L)
     return out
+
+
+def ahv_delayed_loop(tau, law="sigma", settings=AHVSettings(), order=3):
+    """The Fig. 5 loop with an input delay of `tau` seconds at δe.
+
+    A Padé approximation of the given order sits between the elevator
+    command filter and the elevator actuator.
+
+    Returns
+    -------
+    sys : OrderedInterconnectedSystem
+    x0 : ndarray
+        The usual initial state, the delay block at rest on δe_c(0).
+    """
+    import control as ct
+    if not tau > 0:
+        raise ValueError(f"tau must be > 0 [s], got {tau!r}")
+    base = ahv_closed_loop(law, settings)
+    num, den = ct.pade(float(tau), int(order))
+    delay = ct.ss(ct.tf(num, den), inputs="delta_e_c",
+                  outputs="delta_e_c_delayed", name="delay")
+    delay = ct.ss(delay.A, delay.B, delay.C, delay.D, inputs="delta_e_c",
+                  outputs="delta_e_c_delayed",
+                  states=[f"d{k}" for k in range(delay.nstates)],
+                  name="delay")
+    wiring = base._iictrl_wiring
+    aliases = dict(wiring["aliases"])
+    aliases["actuators.delta_e_c"] = "delta_e_c_delayed"
+    blocks = list(base.syslist)
+    blocks.insert(-1, delay)
+    sys = closed_loop(blocks, aliases=aliases, inputs=wiring["inputs"],
+                      name=f"{base.name}_delay")
+    x0_base, _ = ahv_initial_state(base, settings)
+    vals = {}
+    for blk, so in zip(base.syslist, base.state_offset):
+        for k, st in enumerate(blk.state_labels):
+            vals[f"{blk.name}.{st}"] = x0_base[so + k]
+    u0 = vals["delta_e_filter.delta_e_c"]
+    xd = -np.linalg.solve(np.asarray(delay.A), np.asarray(delay.B)[:, 0]) \
+        * u0
+    for k in range(delay.nstates):
+        vals[f"delay.d{k}"] = xd[k]
+    return sys, initial_state(sys, vals)
+
+
+def ahv_delay_margin_by_simulation(law="sigma", settings=AHVSettings(),
+                                   tau_max=0.2, iterations=7, order=3,
+                                   method="LSODA"):
+    """Largest δe input delay the nonlinear Fig. 5 run tolerates.
+
+    Bisection on τ in (0, tau_max]: a run "keeps stability" when it
+    finishes (no non-finite signal, no vanishing ĝ), its errors over the
+    last 30 s stay within 10x the undelayed run's bounds (1 ft/s and
+    10 ft, the acceptance values) and δe does not oscillate (peak to peak
+    over the last 60 s below 1 deg).
+
+    The Padé poles (about 2·order/τ) make the loop stiff for small τ,
+    hence the default LSODA.
+
+    Returns
+    -------
+    dict
+        ``stable_up_to`` and ``unstable_from`` [s] (the bracket), the
+        ``runs`` (τ, verdict, reason), the Padé ``order``.
+    """
+    import warnings
+
+    def verdict(tau):
+        sys, x0 = ahv_delayed_loop(tau, law, settings, order)
+        T = np.arange(0, settings.horizon + 1e-9, 0.05)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                resp = simulate(sys, T, {"V_r": settings.V0 + settings.dV,
+                                         "h_r": settings.h0 + settings.dh},
+                                x0, method=method, rtol=settings.rtol,
+                                atol=settings.atol)
+        except Exception as exc:          # a lost loop stops the run
+            return False, f"{type(exc).__name__}: {str(exc)[:120]}"
+        m = ahv_metrics(resp, settings)
+        ok = (m["V_error"]["max_last"] < 10.0
+              and m["h_error"]["max_last"] < 100.0
+              and m["late_peak_to_peak"]["delta_e"] < np.deg2rad(1.0))
+        return ok, (f"last 30 s max |dV| {m['V_error']['max_last']:.3g}, "
+                    f"|dh| {m['h_error']['max_last']:.3g}, δe p-p "
+                    f"{np.degrees(m['late_peak_to_peak']['delta_e']):.3g} "
+                    f"deg")
+
+    runs = []
+    ok, why = verdict(tau_max)
+    runs.append((tau_max, ok, why))
+    if ok:
+        return {"stable_up_to": tau_max, "unstable_from": None,
+                "runs": runs, "order": order}
+    lo, hi = 0.0, tau_max
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        ok, why = verdict(mid)
+        runs.append((mid, ok, why))
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    return {"stable_up_to": lo, "unstable_from": hi, "runs": runs,
+            "order": order}
