@@ -12,9 +12,8 @@ disk and delay margins at the actuator inputs. Two freezings:
 
 Loops are broken by name (:func:`~iictrl.wiring.closed_loop`, ``cut=``)
 and linearized with `control.linearize`; :func:`loop_margins` reads the
-margins. (Issue 5 is not finished: the delay-margin check by simulation,
-the margin sweep over σ and r with its notebook, and the closed-form MDS
-check are still to come.)
+margins. (Issue 5 is not finished: the margin sweep over σ and r with its
+notebook is still to come.)
 """
 
 import copy

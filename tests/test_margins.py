@@ -176,3 +176,53 @@ def test_ahv_breaks_at_an_exact_equilibrium():
     p1 = np.sort_complex(np.linalg.eigvals(A))
     p2 = np.sort_complex(ct.feedback(L, np.eye(2)).poles())
     np.testing.assert_allclose(p1, p2, atol=1e-6 * np.abs(p1).max())
+
+
+def test_mds_margins_match_the_hand_written_linear_loop():
+    """Adaptation off (θ̂ + β held at the true θ), exact parameters, the
+    equilibrium x1 = r = 1: the loop broken at u is, in the filters'
+    linear region, the linear system written out below from (30)–(34)
+    (paper-notes' reading). Its margins must be iictrl's."""
+    s = MDSSettings()
+    m, kp, kv = s.m, s.k_p, s.k_v
+    k1, k2 = s.k1, s.k2
+    wx, zx, wu, zu = s.x2_omega, s.x2_zeta, s.u_omega, s.u_zeta
+    # states [x1, x2, q1 (x2_c), q2 (x2_c'), xi1, xi2, p1 (u_c), p2 (u_c')]
+    # x2cd = −k1 x1;  u_cd = m(−k2 (x2 − q1) + (kp x1 + kv x2)/m + q2
+    #                         − (x1 − xi1))
+    ucd = np.array([kp - m, kv - m * k2, m * k2, m, m, 0.0, 0.0, 0.0])
+    A = np.zeros((8, 8))
+    B = np.zeros((8, 1))
+    A[0, 1] = 1.0
+    A[1, 0], A[1, 1], B[1, 0] = -kp / m, -kv / m, 1.0 / m
+    A[2, 3] = 1.0
+    A[3, 0], A[3, 2], A[3, 3] = -wx ** 2 * k1, -wx ** 2, -2 * zx * wx
+    A[4, 0], A[4, 2], A[4, 4], A[4, 5] = k1, 1.0, -k1, 1.0
+    A[5, :] = -ucd / m
+    A[5, 5] += -k2
+    A[5, 6] += 1.0 / m
+    A[6, 7] = 1.0
+    A[7, :] = wu ** 2 * ucd
+    A[7, 6] += -wu ** 2
+    A[7, 7] += -2 * zu * wu
+    C = np.zeros((1, 8))
+    C[0, 6] = -1.0                       # L = −u_c/u_in
+    L_hand = ct.ss(A, B, C, 0)
+
+    sys = mds_closed_loop("pure", s)
+    truth = s.true_parameters()
+    x_op = iictrl.initial_state(sys, {
+        "prefilter.x_d": 1.0, "mds.x1": 1.0,
+        **{f"ctrl.thetahat_{p[4:]}": v for p, v in truth.items()}})
+    u_op = np.array([1.0, 0.0])
+    assert np.abs(sys.dynamics(0.0, x_op, u_op)).max() < 1e-12
+    fr, xo, uo = frozen_loop(sys, x_op, u_op, "estimates",
+                             cut={"mds.u": "u_in"})
+    L = loop_transfer(fr, xo, uo, ["u_in"], ["u_c"])
+    w = np.logspace(-2, 3, 300)
+    np.testing.assert_allclose(np.squeeze(L(1j * w)),
+                               np.squeeze(L_hand(1j * w)), rtol=1e-7)
+    a, b = loop_margins(L), loop_margins(L_hand)
+    for key in ("gain_margin", "phase_margin", "delay_margin",
+                "disk_margin"):
+        assert a[key] == pytest.approx(b[key], rel=1e-6), key
