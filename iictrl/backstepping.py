@@ -486,10 +486,16 @@ def ii_controller(model, gains, reference=("x_d", "x_d_dot"), name="ctrl"):
     return sys
 
 
+def find_law(sys):
+    """The :class:`IIController` behind a block, or None for other blocks."""
+    law = getattr(getattr(sys, "updfcn", None), "__self__", None)
+    return law if isinstance(law, IIController) else None
+
+
 def controller_law(sys):
     """The :class:`IIController` behind a block made by :func:`ii_controller`."""
-    law = getattr(sys.updfcn, "__self__", None)
-    if not isinstance(law, IIController):
+    law = find_law(sys)
+    if law is None:
         raise TypeError(f"{getattr(sys, 'name', sys)!r} was not made by "
                         f"iictrl.ii_controller")
     return law

@@ -110,9 +110,7 @@ def _margins_report(args):
         s = dataclasses.replace(study.AHVSettings(), uncertainty={} if
                                 args.case == "nominal" else "paper")
         sys_, x_op, u_op, res = study.ahv_operating_point(args.law, s)
-        for name, (cut, inj, ret) in study.AHV_BREAKS.items():
-            fr, xo, uo = frozen_loop(sys_, x_op, u_op, args.freeze, cut=cut)
-            loops[name] = loop_transfer(fr, xo, uo, inj, ret)
+        loops = study.ahv_loop_transfers(sys_, x_op, u_op, args.freeze)
         point = (f"level flight at V0, h0 after 300 s (residual {res:.2g})")
     table = {name: loop_margins(L) for name, L in loops.items()}
     report = {"system": args.system, "case": args.case, "law": args.law,

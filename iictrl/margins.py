@@ -21,7 +21,7 @@ import copy
 import numpy as np
 import control as ct
 
-from .backstepping import controller_law
+from .backstepping import controller_law, find_law
 
 __all__ = ["freeze_at", "frozen_loop", "loop_transfer", "loop_margins",
            "disk_margin", "FREEZINGS"]
@@ -216,11 +216,10 @@ def frozen_loop(sys, x_op, u_op, mode, cut=None, t=0.0):
     ulist, ylist = sys._compute_static_io(t, x_op, u_op)
     blocks = []
     for blk, io, so in zip(sys.syslist, sys.input_offset, sys.state_offset):
-        law = getattr(getattr(blk, "updfcn", None), "__self__", None)
-        if law is not None and type(law).__name__ == "IIController":
+        if find_law(blk) is not None:
+            # a new nlsys: direct feedthrough by default, like the original
             blk = freeze_at(blk, mode, x_op[so:so + blk.nstates],
                             ulist[io:io + blk.ninputs])
-            blk._iictrl_feedthrough = True
         blocks.append(blk)
     cut = dict(cut or {})
     frozen = closed_loop(blocks, aliases=wiring["aliases"],

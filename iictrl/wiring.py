@@ -11,7 +11,7 @@ import numpy as np
 import control as ct
 
 from ._ordered import order_system
-from .backstepping import IIController
+from .backstepping import find_law
 
 __all__ = ["closed_loop", "initial_state", "check_param_collisions"]
 
@@ -198,9 +198,8 @@ def initial_state(sys, values=None):
         prefixes = [blk.name + delim for blk in blocks]
     dotted = {}
     for blk, pre in zip(blocks, prefixes):
-        law = getattr(getattr(blk, "updfcn", None), "__self__", None)
-        defaults = law.initial_state() if isinstance(law, IIController) \
-            else {}
+        law = find_law(blk)
+        defaults = law.initial_state() if law is not None else {}
         for st in blk.state_labels:
             dotted[f"{blk.name}.{st}"] = pre + st
             if st in defaults:

@@ -37,7 +37,10 @@ from ..trim import trim
 from ..wiring import closed_loop, initial_state
 
 __all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
-           "ahv_metrics", "ahv_hold_check", "LAWS", "CASES"]
+           "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
+           "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
+           "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
+           "AHV_BREAKS"]
 
 LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
@@ -463,14 +466,28 @@ def ahv_margins(law="sigma", settings=AHVSettings(), freeze="integrators",
         and 'mimo' (see :func:`~iictrl.margins.loop_margins`), plus
         ``operating_point_residual``.
     """
-    from ..margins import frozen_loop, loop_margins, loop_transfer
+    from ..margins import loop_margins
     sys, x_op, u_op, residual = point or ahv_operating_point(law, settings)
     out = {"operating_point_residual": residual, "freeze": freeze,
            "law": law}
+    for name, L in ahv_loop_transfers(sys, x_op, u_op, freeze).items():
+        out[name] = loop_margins(L)
+    return out
+
+
+def ahv_loop_transfers(sys, x_op, u_op, freeze="integrators"):
+    """Frozen loop transfers L(s) of the AHV loop at each break.
+
+    Returns
+    -------
+    dict
+        ``{'delta_e', 'phi', 'mimo': StateSpace}`` (see :data:`AHV_BREAKS`).
+    """
+    from ..margins import frozen_loop, loop_transfer
+    out = {}
     for name, (cut, inject, returned) in AHV_BREAKS.items():
         fr, xo, uo = frozen_loop(sys, x_op, u_op, freeze, cut=cut)
-        L = loop_transfer(fr, xo, uo, inject, returned)
-        out[name] = loop_margins(L)
+        out[name] = loop_transfer(fr, xo, uo, inject, returned)
     return out
 
 
