@@ -74,13 +74,24 @@ def build_parser():
     mg.add_argument("--case", choices=["nominal", "paper"],
                     default="nominal",
                     help="AHV uncertainty case (MDS: ignored)")
-    mg.add_argument("--freeze", choices=["integrators", "estimates"],
+    mg.add_argument("--freeze", choices=["integrators", "estimates", "none"],
                     default="integrators",
-                    help="hold dθ̂/dt = 0 (β stays) or hold θ̂ + β")
+                    help="integrators: hold dθ̂/dt = 0 (β stays); "
+                         "estimates: hold θ̂ + β; none: the adaptive loop "
+                         "itself, linearized")
     mg.add_argument("--law", choices=["sigma", "pure"], default="sigma")
-    mg.add_argument("--json", action="store_true")
+    mg.add_argument("--at", choices=["settled", "trim"], default="settled",
+                    help="AHV operating point: after 300 s of level flight "
+                         "(default) or the nominal trim with the estimates "
+                         "at the nominal θ")
+    mg.add_argument("--plant", choices=["flexible", "rigid"],
+                    default="flexible",
+                    help="AHV truth model (flexible data ILLUSTRATIVE)")
+    mg.add_argument("--json", action="store_true",
+                    help="print JSON (infinite margins as \"inf\")")
     mg.add_argument("--plot", default=None, metavar="DIR",
-                    help="save Bode and Nyquist plots with margins marked")
+                    help="save Bode and Nyquist plots with margins marked "
+                         "(MIMO: σ̄(½(S − T)) with the disk margin)")
     return parser
 
 
@@ -88,58 +99,49 @@ def _margins_report(args):
     import json
     import warnings
     from .adaptive import TheoremAssumptionWarning
-    from .margins import frozen_loop, loop_margins, loop_transfer
+    from .margins import jsonable, loop_margins, margins_table
     warnings.simplefilter("ignore", TheoremAssumptionWarning)
-    loops = {}
     if args.system == "mds":
-        import numpy as np
-        from .simulation import simulate
-        from .studies.mds import MDSSettings, mds_closed_loop
-        s = MDSSettings()
-        sys_ = mds_closed_loop(args.law, s)
-        resp = simulate(sys_, np.linspace(0, s.horizon, 301),
-                        {"r": s.reference})
-        x_op, u_op = resp.states[:, -1], np.array([s.reference, 0.0])
-        fr, xo, uo = frozen_loop(sys_, x_op, u_op, args.freeze,
-                                 cut={"mds.u": "u_in"})
-        loops["u"] = loop_transfer(fr, xo, uo, ["u_in"], ["u_c"])
-        point = "end of the Fig. 2 run (t = 30 s)"
+        from .studies import mds as study
+        sys_, x_op, u_op, res = study.mds_operating_point(args.law)
+        loops = {"u": study.mds_loop_transfer(sys_, x_op, u_op,
+                                              args.freeze)}
+        point = (f"end of the Fig. 2 run (t = 30 s, residual {res:.2g})")
+        note = ""
     else:
         import dataclasses
         from .studies import ahv as study
         s = dataclasses.replace(study.AHVSettings(), uncertainty={} if
                                 args.case == "nominal" else "paper")
-        sys_, x_op, u_op, res = study.ahv_operating_point(args.law, s)
+        sys_, x_op, u_op, res = study.ahv_operating_point(
+            args.law, s, plant=args.plant, at=args.at)
         loops = study.ahv_loop_transfers(sys_, x_op, u_op, args.freeze)
-        point = (f"level flight at V0, h0 after 300 s (residual {res:.2g})")
-    table = {name: loop_margins(L) for name, L in loops.items()}
+        point = ("level flight at V0, h0 after 300 s" if args.at ==
+                 "settled" else "nominal trim, estimates at nominal θ") + \
+            f" (residual {res:.2g})"
+        note = "truth model with ILLUSTRATIVE flexible data" if \
+            args.plant == "flexible" else "rigid truth model"
+    margins = {name: loop_margins(L) for name, L in loops.items()}
     report = {"system": args.system, "case": args.case, "law": args.law,
               "freeze": args.freeze, "operating_point": point,
-              "margins": table}
+              "operating_point_residual": res, "margins": margins}
     if args.plot:
         import os
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-        import control as ct
+        from .plotting import plot_loop_margins
         os.makedirs(args.plot, exist_ok=True)
         for name, L in loops.items():
-            if L.ninputs != 1:
-                continue
-            plt.figure()
-            ct.bode_plot(L, display_margins=True,
-                         title=f"{args.system} loop at {name} "
-                               f"({args.freeze} frozen)")
-            plt.savefig(os.path.join(args.plot, f"bode_{name}.png"), dpi=100)
-            plt.close("all")
-            plt.figure()
-            ct.nyquist_plot(L, title=f"Nyquist, {args.system} loop at "
-                                     f"{name}")
-            plt.savefig(os.path.join(args.plot, f"nyquist_{name}.png"),
+            fig = plot_loop_margins(
+                L, margins[name], title=f"{args.system} loop broken at "
+                f"{name}, {args.freeze} frozen, law {args.law}, case "
+                f"{args.case}", note=note)
+            fig.savefig(os.path.join(args.plot, f"margins_{name}.png"),
                         dpi=100)
-            plt.close("all")
+            plt.close(fig)
     if args.json:
-        print(json.dumps(report, indent=2, default=float))
+        print(json.dumps(jsonable(report), indent=2, allow_nan=False))
         return
     print(f"{args.system} frozen-loop margins ({args.freeze} frozen, law "
           f"{args.law}, case {args.case}); operating point: {point}")
@@ -149,13 +151,10 @@ def _margins_report(args):
             ("disk_phase_margin", "disk PM [deg]"),
             ("closed_loop_max_real_pole", "max Re cl")]
     print(f"{'loop':8s} " + " ".join(f"{h:>13s}" for _, h in keys))
-    for name, m in table.items():
-        cells = []
-        for k, _ in keys:
-            v = m.get(k)
-            cells.append(f"{v:13.4g}" if isinstance(v, (int, float))
-                         else f"{'-':>13s}")
-        print(f"{name:8s} " + " ".join(cells))
+    for row in margins_table(margins):
+        cells = [f"{row[k]:13.4g}" for k, _ in keys]
+        print(f"{row['loop']:8s} " + " ".join(
+            c if c.strip() != "nan" else f"{'-':>13s}" for c in cells))
 
 
 def _trim_report(args):

@@ -10,23 +10,39 @@ disk and delay margins at the actuator inputs. Two freezings:
 * ``'estimates'``: θ̂ + β held at its operating-point value: the
   certainty-equivalence controller with fixed parameters.
 
+A third linearization, ``'none'``, freezes nothing: the adaptive loop
+itself, θ̂ dynamics included, linearized at an equilibrium. With σ > 0 the
+equilibrium is isolated (σ pulls θ̂ + β towards θ0) and this is the local
+margin of the adaptive loop; with σ = 0 the equilibria form a continuum
+and the linearization has zero eigenvalues along it. It is the only one of
+the three on which σ acts directly.
+
 Loops are broken by name (:func:`~iictrl.wiring.closed_loop`, ``cut=``)
 and linearized with `control.linearize`; :func:`loop_margins` reads the
-margins. (Issue 5 is not finished: the margin sweep over σ and r with its
-notebook is still to come.)
+margins; :func:`margins_table` flattens them into rows (one per loop
+break, ready for ``pandas.DataFrame``) and :func:`jsonable` makes them
+valid JSON.
 """
 
 import copy
+import math
 
 import numpy as np
 import control as ct
 
 from .backstepping import controller_law, find_law
+from .errors import SimulationError
 
 __all__ = ["freeze_at", "frozen_loop", "loop_transfer", "loop_margins",
-           "disk_margin", "FREEZINGS"]
+           "disk_margin", "crossovers", "margins_table", "jsonable", "state_at",
+           "refine_equilibrium", "sweep_configurations", "FREEZINGS",
+           "LINEARIZATIONS"]
 
+#: The two freezings of the adaptation (see the module docstring).
 FREEZINGS = ("integrators", "estimates")
+#: Every linearization :func:`frozen_loop` knows: the two freezings and
+#: ``'none'``, the live adaptive loop.
+LINEARIZATIONS = FREEZINGS + ("none",)
 
 
 def freeze_at(block, mode, x_block, u_block):
@@ -93,7 +109,7 @@ def loop_transfer(sys_open, x_op, u_op, inject, returned):
     return G
 
 
-def loop_margins(L, omega=None):
+def loop_margins(L, omega=None, crossover_omega=None):
     """Gain, phase, disk and delay margins of a loop transfer function.
 
     Parameters
@@ -102,6 +118,9 @@ def loop_margins(L, omega=None):
         SISO (loop-at-a-time) or MIMO loop transfer function.
     omega : array_like, optional
         Frequency grid [rad/s] for the disk margins (default 1e-3..1e3).
+    crossover_omega : array_like, optional
+        Grid [rad/s] on which crossovers are bracketed before refinement
+        (default :func:`crossovers`').
 
     Returns
     -------
@@ -109,10 +128,16 @@ def loop_margins(L, omega=None):
         ``open_loop_unstable_poles`` (count) and
         ``closed_loop_max_real_pole`` [1/s] (the margins below describe a
         stable loop only when it is < 0). SISO: ``gain_margin`` [-] (and
-        ``gain_margin_dB``), ``phase_margin``
+        ``gain_margin_dB``), the one nearest to 1 of
+        ``gain_margin_lower`` (largest destabilizing gain factor below 1;
+        0 if none) and ``gain_margin_upper`` (smallest above 1; inf if
+        none), ``phase_margin``
         [deg], ``gain_crossover`` and ``phase_crossover`` [rad/s],
-        ``delay_margin`` [s] = min over gain crossovers of PM_k/ω_k (0
-        if the closed loop is unstable or some PM_k <= 0),
+        ``delay_margin`` [s] = min over gain crossovers ω_k of
+        (PM_k mod 360°)/ω_k (0 if the closed loop is unstable; a crossover
+        with PM_k < 0 of a stable, conditionally stable loop counts with
+        PM_k + 360°) and ``delay_margin_frequency`` [rad/s], the crossover
+        that sets it,
         ``disk_margin`` α (balanced, :func:`disk_margin`),
         ``disk_gain_margin`` [-] (and in dB), ``disk_phase_margin``
         [deg]. MIMO: the
@@ -131,25 +156,41 @@ def loop_margins(L, omega=None):
         if len(p_cl) else -np.inf
     stable = out["closed_loop_max_real_pole"] < 1e-9
     if L.ninputs == 1 and L.noutputs == 1:
-        gm, pm, sm, wpc, wgc, wms = ct.stability_margins(L, returnall=True)
-        gm, pm = np.atleast_1d(gm), np.atleast_1d(pm)
-        wpc, wgc = np.atleast_1d(wpc), np.atleast_1d(wgc)
-        gmin = float(np.min(gm)) if gm.size else np.inf
-        out["gain_margin"] = gmin
-        out["gain_margin_dB"] = float(20 * np.log10(gmin)) if np.isfinite(
-            gmin) and gmin > 0 else None
+        wgc, pm, wpc, gm = crossovers(L, crossover_omega)
+        # a conditionally stable loop (the AHV short period) has gain
+        # margins on both sides of 1: a gain reduction (GM < 1) and a gain
+        # increase (GM > 1) that destabilize; the binding one is the
+        # nearest to 1 on a log scale
+        low, high = gm[(gm > 0) & (gm < 1)], gm[gm >= 1]
+        out["gain_margin_lower"] = float(np.max(low)) if low.size else 0.0
+        out["gain_margin_upper"] = float(np.min(high)) if high.size \
+            else np.inf
+        near = gm[gm > 0]
+        gbind = float(near[np.argmin(np.abs(np.log(near)))]) if near.size \
+            else np.inf
+        out["gain_margin"] = gbind
+        out["gain_margin_dB"] = float(20 * np.log10(gbind)) if np.isfinite(
+            gbind) else np.inf
         out["phase_crossover"] = [float(w) for w in wpc]
         k = int(np.argmin(np.abs(pm))) if pm.size else None
         out["phase_margin"] = float(pm[k]) if k is not None else np.inf
         out["gain_crossover"] = [float(w) for w in wgc]
-        # a crossover with PM_k <= 0 (or an unstable closed loop) leaves
-        # no delay margin
-        delays = [max(np.deg2rad(p), 0.0) / w for p, w in zip(pm, wgc)
+        # a delay τ turns L(jω_k) clockwise by ω_k τ; the closed loop is
+        # lost when a gain crossover reaches −1, i.e. after a turn of
+        # PM_k mod 360° (a crossover with PM_k < 0 in a stable,
+        # conditionally stable loop needs PM_k + 360°)
+        delays = [(np.deg2rad(p % 360.0) / w, w) for p, w in zip(pm, wgc)
                   if w > 0]
         if not stable:
             out["delay_margin"] = 0.0
+            out["delay_margin_frequency"] = None
+        elif delays:
+            dm, wk = min(delays)
+            out["delay_margin"] = float(dm)
+            out["delay_margin_frequency"] = float(wk)
         else:
-            out["delay_margin"] = float(min(delays)) if delays else np.inf
+            out["delay_margin"] = np.inf
+            out["delay_margin_frequency"] = None
     dm = disk_margin(L, omega)
     out["disk_margin"] = dm
     # balanced (skew 0) disk: gains in [(1−α/2)/(1+α/2), (1+α/2)/(1−α/2)]
@@ -160,6 +201,83 @@ def loop_margins(L, omega=None):
     out["disk_gain_margin_dB"] = float(20 * np.log10(dgm))
     out["disk_phase_margin"] = float(np.degrees(2 * np.arctan(half)))
     return out
+
+
+def crossovers(L, omega=None):
+    """Gain and phase crossovers of a SISO loop, from its frequency response.
+
+    Sign changes of log|L(jω)| (gain crossovers) and of Im L(jω) with
+    Re L < 0 (phase crossovers, including ω = 0 when L(0) is finite and
+    negative) are bracketed on the grid and refined with Brent's method
+    on the state-space frequency response.
+
+    `control.stability_margins` on a StateSpace works on a polynomial
+    form; on the AHV's 60-state frozen loops it reports spurious phase
+    crossovers (five at 0–0.08 rad/s where L(jω) is far from real, for
+    the φ loop at the rigid trim with adaptation live), so iictrl uses
+    this instead (equal to `stability_margins` on low-order loops,
+    tested).
+
+    Parameters
+    ----------
+    L : StateSpace or TransferFunction
+        SISO.
+    omega : array_like, optional
+        Bracketing grid [rad/s], increasing (default 4000 points,
+        1e-4..1e4); two crossings within one grid cell are not resolved.
+
+    Returns
+    -------
+    w_gc : ndarray
+        Gain crossovers [rad/s].
+    pm : ndarray
+        Phase margins there, 180° + ∠L wrapped to (−180°, 180°] [deg].
+    w_pc : ndarray
+        Phase crossovers [rad/s].
+    gm : ndarray
+        Gain margins there, 1/|L(jω)| [-].
+    """
+    from scipy.optimize import brentq
+    w = np.logspace(-4, 4, 4000) if omega is None else np.asarray(omega,
+                                                                  float)
+    if w.ndim != 1 or w.size < 2 or not np.all(np.diff(w) > 0) or w[0] <= 0:
+        raise ValueError("omega must be an increasing 1-D grid of positive "
+                         "frequencies [rad/s] with at least 2 points")
+
+    def resp(x):                      # x = log ω
+        return complex(np.squeeze(L(1j * np.exp(x))))
+    H = np.squeeze(np.asarray(L(1j * w)))
+    x = np.log(w)
+    lm = np.log(np.abs(H))
+    w_gc = []
+    for k in np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]:
+        if np.isfinite(lm[k]) and np.isfinite(lm[k + 1]):
+            w_gc.append(np.exp(brentq(lambda z: np.log(abs(resp(z))),
+                                      x[k], x[k + 1], xtol=1e-14)))
+    w_pc = []
+    im = H.imag
+    for k in np.nonzero(np.sign(im[:-1]) != np.sign(im[1:]))[0]:
+        if H.real[k] < 0 or H.real[k + 1] < 0:
+            z = brentq(lambda z: resp(z).imag, x[k], x[k + 1], xtol=1e-14)
+            if resp(z).real < 0:
+                w_pc.append(np.exp(z))
+    import warnings
+    try:
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            h0 = complex(np.squeeze(L(0.0)))
+        if np.isfinite(h0) and h0.real < 0 and abs(h0.imag) <= 1e-12 * abs(
+                h0):
+            w_pc.insert(0, 0.0)
+    except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+        pass                         # a pole at s = 0: no DC crossing
+    w_gc, w_pc = np.array(w_gc), np.array(w_pc)
+    pm = np.array([(np.degrees(np.angle(complex(np.squeeze(L(1j * wk)))))
+                    + 360.0) % 360.0 - 180.0 for wk in w_gc])
+    pm = np.where(pm <= -180.0, pm + 360.0, pm)
+    gm = np.array([1.0 / abs(complex(np.squeeze(L(1j * wk))))
+                   for wk in w_pc])
+    return w_gc, pm, w_pc, gm
 
 
 def disk_margin(L, omega):
@@ -191,8 +309,9 @@ def frozen_loop(sys, x_op, u_op, mode, cut=None, t=0.0):
         A loop made by :func:`~iictrl.wiring.closed_loop`.
     x_op, u_op : array_like
         Operating point of `sys` (states, inputs).
-    mode : {'integrators', 'estimates'}
-        Freezing of every I&I controller block.
+    mode : {'integrators', 'estimates', 'none'}
+        Freezing of every I&I controller block (``'none'``: the blocks are
+        left adaptive).
     cut : dict, optional
         ``{'block.input': 'injected name'}`` to break the loop there.
     t : float, optional
@@ -211,12 +330,15 @@ def frozen_loop(sys, x_op, u_op, mode, cut=None, t=0.0):
     if wiring is None:
         raise TypeError("sys must be made by iictrl.closed_loop")
     from .wiring import closed_loop
+    if mode not in LINEARIZATIONS:
+        raise ValueError(f"mode must be one of {LINEARIZATIONS}, got "
+                         f"{mode!r}")
     x_op = np.asarray(x_op, float)
     u_op = np.asarray(u_op, float)
     ulist, ylist = sys._compute_static_io(t, x_op, u_op)
     blocks = []
     for blk, io, so in zip(sys.syslist, sys.input_offset, sys.state_offset):
-        if find_law(blk) is not None:
+        if mode != "none" and find_law(blk) is not None:
             # a new nlsys: direct feedthrough by default, like the original
             blk = freeze_at(blk, mode, x_op[so:so + blk.nstates],
                             ulist[io:io + blk.ninputs])
@@ -233,3 +355,232 @@ def frozen_loop(sys, x_op, u_op, mode, cut=None, t=0.0):
         extra.append(ulist[sys.input_offset[j] + blk.input_labels.index(inp)])
     u_new = np.concatenate([u_op, extra]) if extra else u_op
     return frozen, x_op, u_new
+
+
+def state_at(resp, t):
+    """Closed-loop state and input of a simulated response at time `t`.
+
+    Use it to linearize at a point of a run (for example after the Fig. 5
+    manoeuvre has converged) rather than at a trim.
+
+    Parameters
+    ----------
+    resp : TimeResponseData
+        From :func:`~iictrl.simulation.simulate` or
+        `control.input_output_response`.
+    t : float
+        Time [s], within the simulated interval.
+
+    Returns
+    -------
+    x, u : ndarray
+        States and inputs at `t`, linearly interpolated between samples
+        (exact at a sample time).
+    """
+    T = np.asarray(resp.time, float)
+    t = float(t)
+    if not T[0] <= t <= T[-1]:
+        raise ValueError(f"t must lie in [{T[0]:g}, {T[-1]:g}] s (the "
+                         f"simulated interval), got {t!r}")
+    X = np.atleast_2d(resp.states)
+    U = np.atleast_2d(resp.inputs)
+    x = np.array([np.interp(t, T, row) for row in X])
+    u = np.array([np.interp(t, T, row) for row in U])
+    return x, u
+
+
+def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):
+    """Equilibrium of `sys` near `x_guess` with the inputs held at `u_op`.
+
+    A Newton-type solve (`control.find_operating_point`) from a guess, for
+    example a simulated state (:func:`state_at`) or the equilibrium of a
+    neighbouring design: much cheaper than simulating until the loop
+    settles. With σ > 0 the adaptive loop's equilibrium is isolated; with
+    σ = 0 the solver returns one point of the continuum.
+
+    Parameters
+    ----------
+    sys : InputOutputSystem
+    x_guess, u_op : array_like
+        Initial guess of the states; inputs, held fixed.
+    tol : float, optional
+        Accepted max |ẋ| at the result [state units / s].
+    passes : int, optional
+        Solver restarts from the previous result before giving up.
+
+    Returns
+    -------
+    x_eq : ndarray
+    residual : float
+        max |ẋ| at `x_eq`.
+
+    Raises
+    ------
+    ValueError
+        If the solve ends with max |ẋ| above `tol` (names the worst state).
+    """
+    x_guess = np.asarray(x_guess, float)
+    u_op = np.asarray(u_op, float)
+    x_eq = x_guess
+    for _ in range(passes):
+        # find_operating_point stops at its solver's default tolerance;
+        # restarting from its result tightens the residual
+        try:
+            # inputs held at u_op: a root of the dynamics only
+            op = ct.find_operating_point(sys, x_eq, u_op)
+        except SimulationError as exc:
+            raise ValueError(f"no equilibrium of {sys.name} found near "
+                             f"x_guess: the solver stepped where the loop "
+                             f"is not defined ({exc})") from exc
+        if op.states is None:
+            # python-control returns no point when its solver fails
+            msg = " ".join(str(getattr(op.result, "message", "")).split())
+            raise ValueError(f"no equilibrium of {sys.name} found near "
+                             f"x_guess: the solver failed ({msg})")
+        x_eq = np.asarray(op.states, float)
+        dx = np.asarray(sys.dynamics(0.0, x_eq, u_op), float)
+        res = float(np.max(np.abs(dx))) if dx.size else 0.0
+        if res <= tol:
+            break
+    if not res <= tol:
+        j = int(np.argmax(np.abs(dx)))
+        raise ValueError(
+            f"no equilibrium of {sys.name} found near x_guess: max |dx/dt| "
+            f"= {res:.3g} > tol = {tol:g} (state {sys.state_labels[j]!r})")
+    return x_eq, res
+
+
+#: Column order of :func:`margins_table` (after ``loop`` and the labels).
+TABLE_COLUMNS = ("gain_margin_dB", "gain_margin_lower_dB",
+                 "gain_margin_upper_dB", "phase_margin", "delay_margin",
+                 "disk_margin", "disk_gain_margin_dB", "disk_phase_margin",
+                 "gain_crossover_max", "phase_crossover_min",
+                 "open_loop_unstable_poles", "closed_loop_max_real_pole",
+                 "closed_loop_stable")
+
+
+def margins_table(margins, **labels):
+    """Flatten margins into rows, one per loop break.
+
+    Parameters
+    ----------
+    margins : dict
+        ``{loop name: dict from loop_margins}`` (other entries, for
+        example ``operating_point_residual``, are skipped).
+    **labels
+        Constant columns prepended to every row (case, freezing, σ, ...).
+
+    Returns
+    -------
+    list of dict
+        Rows with keys ``loop``, the labels, then :data:`TABLE_COLUMNS`:
+        ``gain_margin_dB`` (binding), ``gain_margin_lower_dB`` and
+        ``gain_margin_upper_dB`` [dB] (−inf / inf when there is none),
+        ``phase_margin`` [deg],
+        ``delay_margin`` [s], disk margins (α [-], [dB], [deg]),
+        ``gain_crossover_max`` [rad/s] (the highest gain crossover) and
+        ``phase_crossover_min`` [rad/s] (the lowest phase crossover; NaN
+        when there is none or the loop is MIMO), the open-loop unstable
+        pole count, the largest real part of the closed-loop poles [1/s]
+        and whether it is < 0. ``pandas.DataFrame(rows)`` gives a table.
+    """
+    rows = []
+    for name, m in margins.items():
+        if not isinstance(m, dict) or "disk_margin" not in m:
+            continue
+        row = {"loop": name, **labels}
+        gc, pc = m.get("gain_crossover") or [], m.get("phase_crossover") or []
+        vals = {
+            "gain_margin_dB": m.get("gain_margin_dB"),
+            "gain_margin_lower_dB": _db(m.get("gain_margin_lower")),
+            "gain_margin_upper_dB": _db(m.get("gain_margin_upper")),
+            "phase_margin": m.get("phase_margin"),
+            "delay_margin": m.get("delay_margin"),
+            "disk_margin": m["disk_margin"],
+            "disk_gain_margin_dB": m["disk_gain_margin_dB"],
+            "disk_phase_margin": m["disk_phase_margin"],
+            "gain_crossover_max": max(gc) if gc else math.nan,
+            "phase_crossover_min": min(pc) if pc else math.nan,
+            "open_loop_unstable_poles": m["open_loop_unstable_poles"],
+            "closed_loop_max_real_pole": m["closed_loop_max_real_pole"],
+            "closed_loop_stable": bool(m["closed_loop_max_real_pole"] < 1e-9),
+        }
+        for k in TABLE_COLUMNS:
+            v = vals[k]
+            row[k] = math.nan if v is None else v
+        rows.append(row)
+    return rows
+
+
+def _db(gain):
+    """20 log10 of a gain factor; 0 -> -inf; None stays None (MIMO)."""
+    if gain is None:
+        return None
+    return -math.inf if gain == 0 else 20.0 * math.log10(gain)
+
+
+def jsonable(obj):
+    """Copy of `obj` that `json.dumps` writes as standard JSON.
+
+    JSON has no infinities or NaN: ±inf becomes the string ``"inf"`` /
+    ``"-inf"`` and NaN becomes ``null``; numpy scalars and arrays become
+    Python numbers and lists; complex numbers ``{"re": .., "im": ..}``.
+    """
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (complex, np.complexfloating)):
+        return {"re": jsonable(obj.real), "im": jsonable(obj.imag)}
+    if isinstance(obj, (float, np.floating)):
+        x = float(obj)
+        if math.isnan(x):
+            return None
+        if math.isinf(x):
+            return "inf" if x > 0 else "-inf"
+        return x
+    return obj
+
+
+def sweep_configurations(sigma_scales, r_scales, freezes, grid=False):
+    """(sigma_scale, r_scale) pairs of a σ/r margin sweep, validated.
+
+    Parameters
+    ----------
+    sigma_scales : sequence of float
+        Factors on σ, each finite and >= 0 (0: the pure law).
+    r_scales : sequence of float
+        Factors on r, each finite and > 0.
+    freezes : sequence of str
+        Each from :data:`LINEARIZATIONS` (checked here).
+    grid : bool
+        False: one factor at a time around (1, 1); True: the full grid.
+
+    Returns
+    -------
+    list of tuple
+    """
+    for fz in freezes:
+        if fz not in LINEARIZATIONS:
+            raise ValueError(f"freezes: each must be one of "
+                             f"{LINEARIZATIONS}, got {fz!r}")
+    for val in sigma_scales:
+        if not (np.isfinite(val) and val >= 0):
+            raise ValueError(f"sigma_scales: each must be finite and >= 0, "
+                             f"got {val!r}")
+    for val in r_scales:
+        if not (np.isfinite(val) and val > 0):
+            raise ValueError(f"r_scales: each must be finite and > 0, got "
+                             f"{val!r}")
+    if grid:
+        return [(float(a), float(b)) for a in sigma_scales for b in r_scales]
+    configs = [(float(a), 1.0) for a in sigma_scales]
+    configs += [(1.0, float(b)) for b in r_scales
+                if (1.0, float(b)) not in configs]
+    return configs

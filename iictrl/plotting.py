@@ -2,7 +2,8 @@
 
 import numpy as np
 
-__all__ = ["plot_mds_figure", "plot_ahv_figure"]
+__all__ = ["plot_mds_figure", "plot_ahv_figure", "plot_loop_margins",
+           "plot_margin_sweep"]
 
 _LAW_STYLE = {"sigma": dict(color="C0", label="I&I with σ-modification"),
               "pure": dict(color="C1", label="pure I&I", linestyle="--")}
@@ -166,5 +167,194 @@ def plot_ahv_figure(responses, settings, title=""):
     ax[0, 2].legend(handles=handles, loc="center", fontsize=11)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def _balanced_disk(alpha):
+    """Centre and radius of the region of the L-plane a balanced disk
+    margin α excludes: the disk through −1/g and −g, g = (1+α/2)/(1−α/2)."""
+    half = alpha / 2
+    g = (1 + half) / (1 - half) if half < 1 else np.inf
+    if not np.isfinite(g):
+        return None
+    return -(g + 1 / g) / 2, (g - 1 / g) / 2
+
+
+def plot_loop_margins(L, margins, title="", omega=None, note=""):
+    """Bode and Nyquist plots of a loop transfer with its margins marked.
+
+    SISO: magnitude [dB] and phase [deg] with the gain crossovers (phase
+    margins) and phase crossovers (gain margins) marked, and the Nyquist
+    curve near −1 with the unit circle and the region the disk margin
+    excludes. MIMO: σ̄(½(S − T)) [-] against frequency with the level 1/α
+    that sets the disk margin α.
+
+    Parameters
+    ----------
+    L : StateSpace
+        Loop transfer (negative-feedback convention, closed loop
+        L/(1 + L)).
+    margins : dict
+        From :func:`~iictrl.margins.loop_margins`.
+    title : str, optional
+    omega : array_like, optional
+        Frequency grid [rad/s] (default 1e-3..1e3).
+    note : str, optional
+        Extra line under the title (e.g. "ILLUSTRATIVE flexible data").
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    w = np.logspace(-3, 3, 3000) if omega is None else np.asarray(omega)
+    H = np.asarray(L(1j * w)).reshape(L.noutputs, L.ninputs, -1)
+    stab = ("stable" if margins["closed_loop_max_real_pole"] < 1e-9 else
+            f"UNSTABLE (pole at {margins['closed_loop_max_real_pole']:+.3g}"
+            " 1/s)")
+    head = f"{title}\nclosed loop {stab}; open-loop unstable poles: " \
+           f"{margins['open_loop_unstable_poles']}" + (
+               f"\n{note}" if note else "")
+    if L.ninputs > 1:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        n = H.shape[0]
+        vals = []
+        for k in range(H.shape[2]):
+            S = np.linalg.inv(np.eye(n) + H[:, :, k])
+            vals.append(np.linalg.norm(0.5 * (S - H[:, :, k] @ S), 2))
+        ax.loglog(w, vals, label="σ̄(½(S − T))")
+        a = margins["disk_margin"]
+        ax.axhline(1 / a, color="C3", ls="--",
+                   label=f"1/α, disk margin α = {a:.3g} "
+                         f"(±{margins['disk_gain_margin_dB']:.2g} dB, "
+                         f"±{margins['disk_phase_margin']:.2g}°)")
+        ax.set(xlabel="ω [rad/s]", ylabel="[-]", title=head)
+        ax.legend(fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+        fig.tight_layout()
+        return fig
+    Lw = H[0, 0]
+    fig = plt.figure(figsize=(12, 5.5))
+    gs = fig.add_gridspec(2, 2, width_ratios=[1.3, 1])
+    ax_m = fig.add_subplot(gs[0, 0])
+    ax_p = fig.add_subplot(gs[1, 0], sharex=ax_m)
+    ax_n = fig.add_subplot(gs[:, 1])
+    mag_db = 20 * np.log10(np.abs(Lw))
+    phase = np.degrees(np.unwrap(np.angle(Lw)))
+    ax_m.semilogx(w, mag_db)
+    ax_m.axhline(0.0, color="k", lw=0.6)
+    ax_p.semilogx(w, phase)
+    for k in range(-3, 3):
+        ref = -180 + 360 * k
+        if phase.min() - 30 < ref < phase.max() + 30:
+            ax_p.axhline(ref, color="k", lw=0.6)
+    inside = [wc for wc in margins.get("gain_crossover", [])
+              if w[0] <= wc <= w[-1]]
+    for wc in inside:
+        ax_m.axvline(wc, color="C2", ls=":", lw=1)
+        ax_p.axvline(wc, color="C2", ls=":", lw=1)
+        ph = np.degrees(np.angle(complex(np.squeeze(L(1j * wc)))))
+        pm_k = (ph + 180.0 + 180.0) % 360.0 - 180.0
+        ax_p.annotate(f"PM {pm_k:.3g}° @ {wc:.3g}", (wc, np.interp(
+            wc, w, phase)), fontsize=7, color="C2")
+    for wc in [wc for wc in margins.get("phase_crossover", [])
+               if w[0] <= wc <= w[-1]]:
+        ax_m.axvline(wc, color="C3", ls="--", lw=1)
+        g = abs(complex(np.squeeze(L(1j * wc))))
+        if np.isclose(-20 * np.log10(g), margins["gain_margin_dB"],
+                      atol=1e-6):      # label the binding one only
+            ax_m.annotate(f"GM {-20 * np.log10(g):.3g} dB @ {wc:.3g}",
+                          (wc, 20 * np.log10(g)), fontsize=7, color="C3")
+    ax_m.set(ylabel="|L| [dB]", title=head, xlim=(w[0], w[-1]))
+    dm = margins.get("delay_margin")
+    ax_p.set(xlabel="ω [rad/s]", ylabel="∠L [deg]",
+             title=f"delay margin {dm:.3g} s" if dm is not None else "")
+    ax_m.grid(True, which="both", alpha=0.3)
+    ax_p.grid(True, which="both", alpha=0.3)
+    # Nyquist near −1
+    ax_n.plot(Lw.real, Lw.imag, "C0", label="L(jω), ω > 0")
+    ax_n.plot(Lw.real, -Lw.imag, "C0", ls="--", lw=0.8, label="ω < 0")
+    th = np.linspace(0, 2 * np.pi, 400)
+    ax_n.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8,
+              label="unit circle")
+    disk = _balanced_disk(margins["disk_margin"])
+    if disk is not None:
+        c, r = disk
+        ax_n.fill(c + r * np.cos(th), r * np.sin(th), color="C3", alpha=0.2,
+                  label=f"excluded by disk margin α = "
+                        f"{margins['disk_margin']:.3g}")
+    ax_n.plot([-1], [0], "r+", ms=12, mew=2)
+    ax_n.set(xlim=(-3, 1), ylim=(-2, 2), aspect="equal", xlabel="Re L",
+             ylabel="Im L", title="Nyquist, near −1")
+    ax_n.legend(fontsize=7, loc="lower right")
+    ax_n.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+_SWEEP_COLUMNS = (("phase_margin", "PM [deg]"),
+                  ("delay_margin", "delay margin [s]"),
+                  ("disk_margin", "disk margin α [-]"))
+
+
+def plot_margin_sweep(rows, loop, title=""):
+    """Margins against the σ and r factors of a sweep.
+
+    Parameters
+    ----------
+    rows : list of dict
+        From :func:`~iictrl.studies.ahv.ahv_margin_sweep` or
+        :func:`~iictrl.studies.mds.mds_margin_sweep` (one factor at a
+        time around (1, 1)).
+    loop : str
+        The break to plot ('delta_e', 'phi', 'mimo', 'u'). MIMO rows have
+        only the disk margin.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two columns (σ factor at r factor 1, r factor at σ factor 1), one
+        row per margin, a line per freezing; unstable frozen loops are
+        drawn as open markers at 0, unsettled points as crosses.
+    """
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    sel = [r for r in rows if r.get("loop") == loop]
+    freezes = sorted({r["freeze"] for r in sel})
+    fig, axes = plt.subplots(len(_SWEEP_COLUMNS), 2, figsize=(11, 8),
+                             sharex="col", squeeze=False)
+    for col, (key, other) in enumerate((("sigma_scale", "r_scale"),
+                                        ("r_scale", "sigma_scale"))):
+        for j, fz in enumerate(freezes):
+            pts = sorted((r for r in sel if r["freeze"] == fz
+                          and r[other] == 1.0), key=lambda r: r[key])
+            for i, (m, lab) in enumerate(_SWEEP_COLUMNS):
+                ax = axes[i, col]
+                x = np.array([r[key] for r in pts], float)
+                y = np.array([r.get(m, np.nan) for r in pts], float)
+                ok = np.array([r["closed_loop_stable"] for r in pts], bool)
+                settled = np.array([r.get("status", "ok") == "ok"
+                                    for r in pts], bool)
+                y = np.where(ok, y, 0.0)
+                ax.plot(x, y, "-", color=f"C{j}", label=fz)
+                ax.plot(x[ok & settled], y[ok & settled], "o",
+                        color=f"C{j}")
+                ax.plot(x[~ok], y[~ok], "o", mfc="none", color=f"C{j}")
+                ax.plot(x[~settled], y[~settled], "x", color=f"C{j}")
+                ax.set_ylabel(lab)
+                ax.grid(True, alpha=0.3)
+        axes[-1, col].set_xlabel({"sigma_scale": "σ factor (r factor 1)",
+                                  "r_scale": "r factor (σ factor 1)"}[key])
+        axes[-1, col].set_xscale("symlog", linthresh=0.1)
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"{title}\nloop broken at {loop}; open marker: frozen "
+                 "closed loop unstable (drawn at 0); x: not settled")
     fig.tight_layout()
     return fig

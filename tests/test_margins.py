@@ -146,8 +146,7 @@ def test_margins_cli_mds(tmp_path, capsys):
     rep = json.loads(capsys.readouterr().out)
     m = rep["margins"]["u"]
     assert m["gain_margin"] > 1 and m["delay_margin"] > 0
-    assert (tmp_path / "bode_u.png").exists()
-    assert (tmp_path / "nyquist_u.png").exists()
+    assert (tmp_path / "margins_u.png").stat().st_size > 10_000
 
 
 @pytest.mark.filterwarnings("ignore::iictrl.adaptive.TheoremAssumptionWarning")
@@ -226,3 +225,232 @@ def test_mds_margins_match_the_hand_written_linear_loop():
     for key in ("gain_margin", "phase_margin", "delay_margin",
                 "disk_margin"):
         assert a[key] == pytest.approx(b[key], rel=1e-6), key
+
+
+# --- margins read correctly: delay and gain margins hit the boundary ------
+
+def _closes_stable(L):
+    return bool(np.max(ct.feedback(L, 1).poles().real) < 1e-9)
+
+
+def test_delay_margin_counts_a_negative_phase_crossover_with_a_full_turn():
+    """A stable loop with two gain crossovers, PM = −43.6° at 0.49 rad/s
+    and +113° at 12.8 rad/s: the delay margin is set by the second; the
+    closed loop with a Padé delay is stable just below it and unstable
+    just above."""
+    L = ct.ss(ct.tf(13.2 * np.poly([-0.1, 0.3]), np.poly([-1.5, -0.7,
+                                                          -2.8])))
+    _, pm, _, _, wgc, _ = ct.stability_margins(L, returnall=True)
+    assert min(pm) < -40 and len(wgc) == 2
+    m = loop_margins(L)
+    expected = min(np.deg2rad(p % 360) / w for p, w in zip(pm, wgc))
+    assert m["delay_margin"] == pytest.approx(expected, rel=1e-12)
+    assert m["delay_margin_frequency"] == pytest.approx(max(wgc))
+    for f, stable in ((0.97, True), (1.03, False)):
+        num, den = ct.pade(f * m["delay_margin"], 10)
+        assert _closes_stable(L * ct.tf(num, den)) is stable, f
+
+
+@pytest.fixture(scope="module")
+def ahv_rigid_trim():
+    """Rigid nominal AHV loop at its trim: an exact equilibrium for every
+    σ and r (x̄ = 0, θ̂ = θ0), so no settling run is needed."""
+    import dataclasses
+    import warnings
+    from iictrl.studies import ahv as study
+    s = dataclasses.replace(study.AHVSettings(), uncertainty={})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        point = study.ahv_operating_point("sigma", s, plant="rigid",
+                                          at="trim")
+    assert point[3] < 1e-9
+    return s, point
+
+
+@pytest.mark.filterwarnings("ignore::iictrl.adaptive.TheoremAssumptionWarning")
+@pytest.mark.parametrize("freeze", ["integrators", "none"])
+def test_ahv_margins_are_where_stability_is_lost(ahv_rigid_trim, freeze):
+    """Scaling L by its gain margins, or delaying it by its delay margin
+    (±3 %), moves the frozen closed loop across the stability boundary."""
+    from iictrl.studies import ahv as study
+    _, point = ahv_rigid_trim
+    loops = study.ahv_loop_transfers(*point[:3], freeze)
+    for name in ("delta_e", "phi"):
+        L = loops[name]
+        m = loop_margins(L)
+        assert _closes_stable(L), name
+        for g in (m["gain_margin_lower"], m["gain_margin_upper"]):
+            if 0 < g < np.inf:
+                inside = g * (1.03 if g < 1 else 0.97)
+                outside = g * (0.97 if g < 1 else 1.03)
+                assert _closes_stable(inside * L), (name, g)
+                assert not _closes_stable(outside * L), (name, g)
+        for f, stable in ((0.97, True), (1.03, False)):
+            num, den = ct.pade(f * m["delay_margin"], 8)
+            assert _closes_stable(L * ct.tf(num, den)) is stable, (name, f)
+
+
+@pytest.mark.filterwarnings("ignore::iictrl.adaptive.TheoremAssumptionWarning")
+def test_unfrozen_linearization_is_the_adaptive_loop(ahv_rigid_trim):
+    """freeze='none' leaves the controllers as they are: the closed loop's
+    Jacobian is the original loop's, and the poles of feedback(L) are its
+    eigenvalues. With σ > 0 every θ̂ direction decays (no zero
+    eigenvalue); the integrator freezing has one zero per estimate."""
+    from iictrl.studies import ahv as study
+    s, (sys, x0, u0, _) = ahv_rigid_trim
+    A0 = ct.linearize(sys, x0, u0).A
+    closed, xc, uc = frozen_loop(sys, x0, u0, "none")
+    np.testing.assert_allclose(ct.linearize(closed, xc, uc).A, A0,
+                               atol=1e-9 * np.abs(A0).max())
+    L = study.ahv_loop_transfers(sys, x0, u0, "none")["mimo"]
+    p1 = np.sort_complex(np.linalg.eigvals(A0))
+    p2 = np.sort_complex(ct.feedback(L, np.eye(2)).poles())
+    np.testing.assert_allclose(p1, p2, atol=1e-6 * np.abs(p1).max())
+    n_theta = sum("thetahat" in n for n in sys.state_labels)
+    assert n_theta > 0
+    assert np.max(np.real(p1)) < 0
+    fr, xi, ui = frozen_loop(sys, x0, u0, "integrators")
+    ev = np.linalg.eigvals(ct.linearize(fr, xi, ui).A)
+    assert np.sum(np.abs(ev) < 1e-9) >= n_theta
+
+
+@pytest.mark.filterwarnings("ignore::iictrl.adaptive.TheoremAssumptionWarning")
+def test_margin_sweep_at_trim_depends_on_what_each_freezing_keeps(
+        ahv_rigid_trim):
+    """At the trim x̄ = 0: held estimates are θ0 whatever σ and r are, so
+    the 'estimates' loop does not change; σ does not enter with the
+    integrators frozen (only r, through β = rΦx̄); the live loop
+    ('none') depends on both."""
+    from iictrl.studies import ahv as study
+    s, _ = ahv_rigid_trim
+    rows = study.ahv_margin_sweep((0.25, 4.0), (0.25, 4.0), s,
+                                  plant="rigid", at="trim", grid=True)
+    assert len(rows) == 4 * 3 * 3
+    assert {r["status"] for r in rows} == {"ok"}
+
+    def col(fz, key, loop="delta_e"):
+        return {(r["sigma_scale"], r["r_scale"]): r[key] for r in rows
+                if r["freeze"] == fz and r["loop"] == loop}
+    est = col("estimates", "disk_margin")
+    assert max(est.values()) - min(est.values()) < 1e-9
+    integ = col("integrators", "disk_margin")
+    for rs in (0.25, 4.0):
+        assert integ[(0.25, rs)] == pytest.approx(integ[(4.0, rs)],
+                                                  rel=1e-9)
+    assert abs(integ[(1 / 4, 0.25)] - integ[(1 / 4, 4.0)]) > 1e-3
+    live = col("none", "disk_margin")
+    assert len({round(v, 6) for v in live.values()}) == 4
+    with pytest.raises(ValueError, match="r_scales"):
+        study.ahv_margin_sweep((1.0,), (0.0,), s, plant="rigid", at="trim")
+    with pytest.raises(ValueError, match="freezes"):
+        study.ahv_margin_sweep((1.0,), (1.0,), s, plant="rigid", at="trim",
+                               freezes=("all",))
+
+
+def test_mds_margin_sweep_rows():
+    from iictrl.studies.mds import mds_margin_sweep
+    rows = mds_margin_sweep(sigma_scales=(1.0,), r_scales=(1.0, 4.0))
+    assert [(r["sigma_scale"], r["r_scale"], r["freeze"]) for r in rows] \
+        == [(1.0, 1.0, "integrators"), (1.0, 1.0, "estimates"),
+            (1.0, 4.0, "integrators"), (1.0, 4.0, "estimates")]
+    assert all(r["loop"] == "u" and r["closed_loop_stable"] for r in rows)
+    # a 4x adaptation gain costs gain margin (β = rΦx̄ acts faster)
+    assert rows[2]["gain_margin_dB"] < rows[0]["gain_margin_dB"] - 3
+
+
+# --- operating points -----------------------------------------------------
+
+def test_state_at_interpolates_a_response(mds_point):
+    sys = mds_closed_loop("sigma", MDSSettings())
+    T = np.linspace(0, 2, 21)
+    resp = iictrl.simulate(sys, T, {"r": 1.0})
+    x, u = iictrl.margins.state_at(resp, T[7])
+    np.testing.assert_array_equal(x, resp.states[:, 7])
+    np.testing.assert_array_equal(u, resp.inputs[:, 7])
+    x, _ = iictrl.margins.state_at(resp, 0.5 * (T[3] + T[4]))
+    np.testing.assert_allclose(x, 0.5 * (resp.states[:, 3]
+                                         + resp.states[:, 4]))
+    with pytest.raises(ValueError, match=r"t must lie in \[0, 2\] s"):
+        iictrl.margins.state_at(resp, 2.5)
+
+
+@pytest.mark.filterwarnings("ignore::iictrl.adaptive.TheoremAssumptionWarning")
+def test_refine_equilibrium_returns_to_the_trim(ahv_rigid_trim, rng):
+    from iictrl.margins import refine_equilibrium
+    _, (sys, x0, u0, _) = ahv_rigid_trim
+    scale = np.maximum(np.abs(x0), 1e-3)
+    guess = x0 + 1e-6 * scale * rng.standard_normal(x0.size)
+    x_eq, res = refine_equilibrium(sys, guess, u0)
+    assert res < 1e-8
+    np.testing.assert_allclose(x_eq, x0, atol=1e-6 * scale.max())
+    with pytest.raises(ValueError, match="no equilibrium of"):
+        refine_equilibrium(sys, x0 + 0.3 * scale, u0, passes=1, tol=1e-30)
+
+
+# --- table, JSON, plots, CLI ------------------------------------------------
+
+def test_margins_table_is_flat_and_json_is_standard():
+    import json
+    from iictrl.margins import TABLE_COLUMNS, jsonable, margins_table
+    L1 = ct.ss(ct.tf([4], [1, 2, 1]))            # no phase crossover
+    m = {"a": loop_margins(L1), "b": loop_margins(ct.append(L1, L1)),
+         "operating_point_residual": 0.0}
+    rows = margins_table(m, case="x")
+    assert [r["loop"] for r in rows] == ["a", "b"]
+    assert list(rows[0]) == ["loop", "case", *TABLE_COLUMNS]
+    assert rows[0]["gain_margin_upper_dB"] == np.inf
+    assert np.isnan(rows[1]["phase_margin"])      # MIMO: disk margins only
+    text = json.dumps(jsonable(rows), allow_nan=False)
+    back = json.loads(text)
+    assert back[0]["gain_margin_upper_dB"] == "inf"
+    assert back[1]["phase_margin"] is None
+    assert jsonable(np.array([1 + 2j])) == [{"re": 1.0, "im": 2.0}]
+
+
+def test_loop_margin_plots(tmp_path):
+    import matplotlib
+    matplotlib.use("Agg")
+    from iictrl.plotting import plot_loop_margins
+    L1 = ct.ss(ct.tf([4], [1, 2, 1]) * ct.tf([1], [0.1, 1]))
+    for L in (L1, ct.append(L1, L1)):
+        fig = plot_loop_margins(L, loop_margins(L), title="t")
+        fig.savefig(tmp_path / "f.png")
+        assert len(fig.axes) == (3 if L.ninputs == 1 else 1)
+
+
+@pytest.mark.filterwarnings("ignore::iictrl.adaptive.TheoremAssumptionWarning")
+def test_margins_cli_ahv_at_trim(tmp_path, capsys):
+    import json
+    from iictrl.cli import main
+    assert main(["margins", "--plant", "rigid", "--at", "trim", "--freeze",
+                 "none", "--json", "--plot", str(tmp_path)]) == 0
+    rep = json.loads(capsys.readouterr().out,
+                     parse_constant=lambda c: pytest.fail(c))
+    assert set(rep["margins"]) == {"delta_e", "phi", "mimo"}
+    assert rep["margins"]["delta_e"]["closed_loop_max_real_pole"] < 0
+    for name in ("delta_e", "phi", "mimo"):
+        assert (tmp_path / f"margins_{name}.png").exists()
+    assert main(["margins", "--plant", "rigid", "--at", "trim"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[1].split()[:3] == ["loop", "GM", "[dB]"]
+
+
+@pytest.mark.parametrize("L", [
+    ct.tf(13.2 * np.poly([-0.1, 0.3]), np.poly([-1.5, -0.7, -2.8])),
+    ct.tf([4], [1, 2, 1]) * ct.tf([1], [0.1, 1]),
+    ct.tf([20, 40, 20], [1, 0.5, 0.1, 0]) * ct.tf([1], [0.1, 1])
+    * ct.tf([1], [1, -0.2]),
+    ct.tf([2], [1, -1]) * ct.tf([1], [0.05, 1]) ** 2,
+], ids=["two-gain-crossovers", "lag", "integrator-unstable", "unstable-pole"])
+def test_crossovers_equal_stability_margins_on_low_order_loops(L):
+    from iictrl.margins import crossovers
+    gm, pm, _, wpc, wgc, _ = ct.stability_margins(L, returnall=True)
+    w_gc, pm2, w_pc, gm2 = crossovers(ct.ss(L))
+    keep = np.asarray(wpc) > 0          # iictrl reports ω = 0 only for L(0) < 0
+    np.testing.assert_allclose(np.sort(w_gc), np.sort(wgc), rtol=1e-8)
+    np.testing.assert_allclose(np.sort(pm2), np.sort(pm), rtol=1e-7,
+                               atol=1e-7)
+    np.testing.assert_allclose(np.sort(w_pc[w_pc > 0]),
+                               np.sort(np.asarray(wpc)[keep]), rtol=1e-8)
+    np.testing.assert_allclose(np.sort(gm2[w_pc > 0]),
+                               np.sort(np.asarray(gm)[keep]), rtol=1e-7)

@@ -40,7 +40,7 @@ __all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
-           "AHV_BREAKS"]
+           "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep"]
 
 LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
@@ -414,13 +414,30 @@ AHV_BREAKS = {
 
 
 def ahv_operating_point(law="sigma", settings=AHVSettings(), settle=300.0,
-                        plant="flexible"):
-    """Closed-loop state after flying level at (V0, h0) for `settle` s.
+                        plant="flexible", at="settled"):
+    """Closed-loop operating point at which to freeze and linearize.
 
-    With adaptation the loop has no unique equilibrium; this is the state
-    the adaptive loop itself settles to (for the hard case the plant is
-    not trimmed at the nominal point), at which the estimates are then
-    frozen.
+    With adaptation the loop has no unique equilibrium, so the estimates
+    at the point are fixed explicitly by how the point is found:
+
+    * ``at='settled'``: the state after flying level at (V0, h0) for
+      `settle` s, i.e. where the adaptive loop itself settles (for the
+      hard case the plant is not trimmed at the nominal point);
+    * ``at='trim'``: the nominal trim of :func:`ahv_initial_state`, with
+      the estimates at the nominal θ. It is an exact equilibrium only
+      when the truth model is the design model (``plant='rigid'``,
+      ``settings.uncertainty={}``); the residual says how far it is.
+
+    For a point of a simulated run use :func:`~iictrl.margins.state_at`.
+
+    Parameters
+    ----------
+    law : {'sigma', 'pure'}
+    settings : AHVSettings
+    settle : float
+        Level-flight time [s] for ``at='settled'``.
+    plant : {'flexible', 'rigid'}
+    at : {'settled', 'trim'}
 
     Returns
     -------
@@ -428,17 +445,30 @@ def ahv_operating_point(law="sigma", settings=AHVSettings(), settle=300.0,
     x_op, u_op : ndarray
     residual : float
         max |ẋ| of the non-adaptive states there (how close to an
-        equilibrium the point is).
+        equilibrium the point is) [state units / s].
+
+    Raises
+    ------
+    SimulationError
+        If the loop is lost while settling (non-finite signal, vanishing
+        ĝ).
     """
+    if at not in ("settled", "trim"):
+        raise ValueError(f"at must be 'settled' or 'trim', got {at!r}")
+    if at == "settled" and not settle > 0:
+        raise ValueError(f"settle must be > 0 [s], got {settle!r}")
     sys = ahv_closed_loop(law, settings, plant)
     x0, _ = ahv_initial_state(sys, settings)
     u_op = np.zeros(sys.ninputs)
     u_op[sys.input_labels.index("V_r")] = settings.V0
     u_op[sys.input_labels.index("h_r")] = settings.h0
-    T = np.linspace(0.0, settle, int(settle / 0.5) + 1)
-    resp = simulate(sys, T, {"V_r": settings.V0, "h_r": settings.h0}, x0,
-                    rtol=settings.rtol, atol=settings.atol)
-    x_op = resp.states[:, -1]
+    if at == "trim":
+        x_op = x0
+    else:
+        T = np.linspace(0.0, settle, int(settle / 0.5) + 1)
+        resp = simulate(sys, T, {"V_r": settings.V0, "h_r": settings.h0},
+                        x0, rtol=settings.rtol, atol=settings.atol)
+        x_op = resp.states[:, -1]
     dx = sys.dynamics(0.0, x_op, u_op)
     keep = [j for j, n in enumerate(sys.state_labels) if "thetahat" not in n]
     return sys, x_op, u_op, float(np.max(np.abs(dx[keep])))
@@ -454,10 +484,12 @@ def ahv_margins(law="sigma", settings=AHVSettings(), freeze="integrators",
     settings : AHVSettings
         ``settings.uncertainty`` selects the case (``{}`` nominal,
         ``'paper'`` the hard case).
-    freeze : {'integrators', 'estimates'}
+    freeze : {'integrators', 'estimates', 'none'}
+        See :mod:`iictrl.margins` (``'none'``: the adaptive loop itself).
     point : tuple, optional
         ``(sys, x_op, u_op, residual)`` from :func:`ahv_operating_point`
-        (computed if not given).
+        (computed if not given), or any point of `sys`, for example from
+        :func:`~iictrl.margins.state_at`.
 
     Returns
     -------
@@ -489,6 +521,103 @@ def ahv_loop_transfers(sys, x_op, u_op, freeze="integrators"):
         fr, xo, uo = frozen_loop(sys, x_op, u_op, freeze, cut=cut)
         out[name] = loop_transfer(fr, xo, uo, inject, returned)
     return out
+
+
+def scaled_adaptation(settings, sigma_scale=1.0, r_scale=1.0):
+    """Settings with every adaptation gain r and every σ scaled.
+
+    In :class:`AHVSettings` r_j ∝ κ and σ_j = 1/(τ r_j) (see
+    :func:`~iictrl.ahv_control.gains_from_scales`), so r → r_scale·r and
+    σ → sigma_scale·σ is κ → r_scale·κ and τ → τ/(sigma_scale·r_scale).
+
+    Parameters
+    ----------
+    settings : AHVSettings
+    sigma_scale : float
+        >= 0; 0 is σ = 0, which is the pure law (``law='pure'``, which
+        ignores τ): τ is then left unchanged.
+    r_scale : float
+        > 0.
+
+    Returns
+    -------
+    AHVSettings
+    """
+    import dataclasses
+    if not (np.isfinite(sigma_scale) and sigma_scale >= 0):
+        raise ValueError(f"sigma_scale must be finite and >= 0, got "
+                         f"{sigma_scale!r}")
+    if not (np.isfinite(r_scale) and r_scale > 0):
+        raise ValueError(f"r_scale must be finite and > 0, got {r_scale!r}")
+    kappa = {k: v * r_scale for k, v in settings.kappa.items()}
+    # sigma_scale 0: τ is left as it is; the pure law does not read it
+    tau = {k: (v / (sigma_scale * r_scale) if sigma_scale > 0 else v)
+           for k, v in settings.tau.items()}
+    return dataclasses.replace(settings, kappa=kappa, tau=tau)
+
+
+def ahv_margin_sweep(sigma_scales=(0.25, 0.5, 1.0, 2.0, 4.0),
+                     r_scales=(0.5, 1.0, 2.0), settings=AHVSettings(),
+                     plant="flexible", at="settled", settle=150.0,
+                     freezes=("integrators", "estimates", "none"),
+                     grid=False, settled_tol=1e-3):
+    """Frozen-loop margins as σ and the adaptation gains r change.
+
+    Every configuration (σ·sigma_scale, r·r_scale; see
+    :func:`scaled_adaptation`; sigma_scale 0 is the pure law) gets its
+    own operating point (:func:`ahv_operating_point` with `at` and
+    `settle`), then the margins of every break under every freezing.
+
+    Parameters
+    ----------
+    sigma_scales, r_scales : sequence of float
+    settings : AHVSettings
+        The base design (and the case, ``settings.uncertainty``).
+    plant : {'flexible', 'rigid'}
+    at : {'settled', 'trim'}
+        ``'trim'`` needs no simulation and is an exact equilibrium for
+        every σ and r with ``plant='rigid'`` and ``uncertainty={}``.
+    settle : float
+        Level-flight time [s] for ``at='settled'``.
+    freezes : sequence of str
+        From :data:`~iictrl.margins.LINEARIZATIONS`.
+    grid : bool
+        False: one factor at a time around (1, 1); True: the full grid.
+    settled_tol : float
+        An operating point whose residual max |ẋ| exceeds this is
+        reported with status ``'not settled'`` (the loop is still moving:
+        a slow transient or a limit cycle) [state units / s].
+
+    Returns
+    -------
+    list of dict
+        Rows of :func:`~iictrl.margins.margins_table` with the columns
+        ``sigma_scale``, ``r_scale``, ``freeze``, ``status`` ('ok', 'not
+        settled' or 'lost') and ``residual``; a lost configuration (the
+        run stopped while settling) has one row with loop None and the
+        ``reason``.
+    """
+    from ..errors import SimulationError
+    from ..margins import margins_table, sweep_configurations
+    configs = sweep_configurations(sigma_scales, r_scales, freezes, grid)
+    rows = []
+    for ss, rs in configs:
+        law = "sigma" if ss > 0 else "pure"
+        s2 = scaled_adaptation(settings, ss, rs)
+        labels = {"sigma_scale": float(ss), "r_scale": float(rs)}
+        try:
+            point = ahv_operating_point(law, s2, settle, plant, at)
+        except SimulationError as exc:
+            rows.append({"loop": None, **labels, "freeze": None,
+                         "status": "lost", "residual": np.nan,
+                         "reason": str(exc)})
+            continue
+        status = "ok" if point[3] <= settled_tol else "not settled"
+        for fz in freezes:
+            m = ahv_margins(law, s2, fz, point)
+            rows += margins_table(m, **labels, freeze=fz, status=status,
+                                  residual=point[3])
+    return rows
 
 
 def ahv_delayed_loop(tau, law="sigma", settings=AHVSettings(), order=3):

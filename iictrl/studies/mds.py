@@ -21,7 +21,8 @@ from ..wiring import closed_loop, initial_state
 
 __all__ = ["MDSSettings", "LAWS", "CASES", "mds_closed_loop", "mds_noise",
            "run_mds", "mds_metrics", "ESTIMATES", "mds_seed_study",
-           "summarize_metrics"]
+           "summarize_metrics", "mds_operating_point", "mds_loop_transfer",
+           "mds_margins", "mds_margin_sweep"]
 
 #: The two adaptive laws compared in the paper.
 LAWS = ("sigma", "pure")
@@ -352,3 +353,110 @@ def summarize_metrics(runs):
                   "p90": float(np.percentile(v, 90)),
                   "min": float(np.min(v)), "max": float(np.max(v))}
             for key, v in rows.items()}
+
+
+def mds_operating_point(law="sigma", settings=MDSSettings(), t=None):
+    """Closed-loop point at which to freeze and linearize the MDS loop.
+
+    The state of the Fig. 2 run (Δ = 0, unit step) at time `t` (default
+    the end of the horizon). It is not an exact equilibrium of the
+    adaptive loop: θ̂ still moves slowly, and with the paper's θ0 = 0 the
+    σ-law's own equilibrium would have ĝ_2 = 0 (see the tests); the
+    residual reports max |ẋ| of the non-adaptive states.
+
+    Returns
+    -------
+    sys : OrderedInterconnectedSystem
+    x_op, u_op : ndarray
+    residual : float
+        [state units / s].
+    """
+    from ..margins import state_at
+    s = settings
+    t = s.horizon if t is None else float(t)
+    if not 0 < t <= s.horizon:
+        raise ValueError(f"t must lie in (0, {s.horizon:g}] s (the "
+                         f"horizon), got {t!r}")
+    sys = mds_closed_loop(law, s)
+    resp = simulate(sys, np.linspace(0.0, t, max(int(t * 10), 2) + 1),
+                    {"r": s.reference}, rtol=s.rtol, atol=s.atol)
+    x_op, _ = state_at(resp, t)
+    u_op = np.zeros(sys.ninputs)
+    u_op[sys.input_labels.index("r")] = s.reference
+    dx = sys.dynamics(t, x_op, u_op)
+    keep = [j for j, n in enumerate(sys.state_labels) if "thetahat" not in n]
+    return sys, x_op, u_op, float(np.max(np.abs(dx[keep])))
+
+
+def mds_loop_transfer(sys, x_op, u_op, freeze="integrators"):
+    """Frozen loop transfer L(s) of the MDS loop broken at the plant input u.
+
+    Returns
+    -------
+    StateSpace
+        Input ``u_in`` (injected at u), output ``u_c`` (what the loop
+        would have applied), L = −G.
+    """
+    from ..margins import frozen_loop, loop_transfer
+    fr, xo, uo = frozen_loop(sys, x_op, u_op, freeze, cut={"mds.u": "u_in"})
+    return loop_transfer(fr, xo, uo, ["u_in"], ["u_c"])
+
+
+def mds_margins(law="sigma", settings=MDSSettings(), freeze="integrators",
+                point=None):
+    """Frozen-loop margins of the MDS loop broken at u.
+
+    Parameters
+    ----------
+    law : {'sigma', 'pure'}
+    settings : MDSSettings
+    freeze : {'integrators', 'estimates', 'none'}
+    point : tuple, optional
+        ``(sys, x_op, u_op, residual)`` (default
+        :func:`mds_operating_point`).
+
+    Returns
+    -------
+    dict
+        ``{'u': margins}`` (:func:`~iictrl.margins.loop_margins`), plus
+        ``operating_point_residual``, ``freeze`` and ``law``.
+    """
+    from ..margins import loop_margins
+    sys, x_op, u_op, residual = point or mds_operating_point(law, settings)
+    return {"operating_point_residual": residual, "freeze": freeze,
+            "law": law, "u": loop_margins(mds_loop_transfer(
+                sys, x_op, u_op, freeze))}
+
+
+def mds_margin_sweep(sigma_scales=(0.0, 0.25, 1.0, 4.0),
+                     r_scales=(0.25, 1.0, 4.0), settings=MDSSettings(),
+                     freezes=("integrators", "estimates"), grid=False):
+    """MDS frozen-loop margins as σ and r are scaled.
+
+    Each configuration (σ·sigma_scale, r·r_scale, every entry; 0 is the
+    pure law) is flown through Fig. 2 and frozen at its end
+    (:func:`mds_operating_point`). Arguments as
+    :func:`~iictrl.margins.sweep_configurations`.
+
+    Returns
+    -------
+    list of dict
+        Rows of :func:`~iictrl.margins.margins_table` with the columns
+        ``sigma_scale``, ``r_scale``, ``freeze`` and ``residual``.
+    """
+    import dataclasses
+    from ..margins import margins_table, sweep_configurations
+    configs = sweep_configurations(sigma_scales, r_scales, freezes, grid)
+    rows = []
+    for ss, rs in configs:
+        s2 = dataclasses.replace(
+            settings, r=tuple(v * rs for v in settings.r),
+            sigma=tuple(v * ss for v in settings.sigma))
+        law = "sigma" if ss > 0 else "pure"
+        point = mds_operating_point(law, s2)
+        for fz in freezes:
+            m = mds_margins(law, s2, fz, point)
+            rows += margins_table(m, sigma_scale=float(ss),
+                                  r_scale=float(rs), freeze=fz,
+                                  residual=point[3])
+    return rows
