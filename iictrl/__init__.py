@@ -10,6 +10,7 @@ that compose with `control.interconnect`:
   :func:`ahv_actuators` (plants), :func:`trim`
 - :func:`closed_loop`, :func:`initial_state` (wiring)
 - :func:`simulate` (zero-order-hold inputs, guarded)
+- :mod:`iictrl.margins` (frozen-parameter loops and their margins)
 """
 
 from .adaptive import (StepGains, TheoremAssumptionWarning, ii_beta,
@@ -26,6 +27,7 @@ from .plants.ahv import (ahv_actuators, ahv_flexible, ahv_forces, ahv_rigid,
 from .plants.ahv_params import AHVParameters, FlexibleParameters
 from .trim import TrimError, TrimResult, trim
 from .simulation import simulate
+from . import margins  # noqa: F401  (iictrl.margins)
 from .wiring import check_param_collisions, closed_loop, initial_state
 
 __version__ = "0.1.0"
