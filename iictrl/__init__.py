@@ -10,6 +10,8 @@ that compose with `control.interconnect`:
   :func:`ahv_actuators` (plants), :func:`trim`
 - :func:`closed_loop`, :func:`initial_state` (wiring)
 - :func:`simulate` (zero-order-hold inputs, guarded)
+- :func:`compile_system`, :func:`simulate_batch` (fast single runs,
+  batches of cases)
 - :mod:`iictrl.margins` (frozen-parameter loops and their margins)
 """
 
@@ -27,6 +29,7 @@ from .plants.ahv import (ahv_actuators, ahv_flexible, ahv_forces, ahv_rigid,
 from .plants.ahv_params import AHVParameters, FlexibleParameters
 from .trim import TrimError, TrimResult, trim
 from .simulation import simulate
+from .compiled import compile_system, simulate_batch
 from . import margins  # noqa: F401  (iictrl.margins)
 from .wiring import check_param_collisions, closed_loop, initial_state
 
@@ -40,7 +43,7 @@ __all__ = [
     "VanishingEffectivenessError",
     "command_filter", "filter_output_names", "reference_prefilter",
     "mds_plant", "mds_strict_feedback_model", "mds_true_parameters",
-    "simulate",
+    "simulate", "compile_system", "simulate_batch",
     "ahv_actuators", "ahv_flexible", "ahv_forces", "ahv_rigid",
     "calibrate_flexible", "AHVParameters", "FlexibleParameters",
     "TrimError", "TrimResult", "trim",

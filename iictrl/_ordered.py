@@ -20,10 +20,11 @@ ValueError when the system is built.
 import numpy as np
 import control as ct
 
-__all__ = ["set_feedthrough", "has_feedthrough",
+__all__ = ["set_feedthrough", "has_feedthrough", "set_batch", "batch_functions",
            "OrderedInterconnectedSystem", "order_system"]
 
 _ATTR = "_iictrl_feedthrough"
+_BATCH = "_iictrl_batch"
 
 
 def set_feedthrough(sys, feedthrough):
@@ -40,6 +41,47 @@ def has_feedthrough(sys):
     if isinstance(sys, ct.StateSpace):
         return bool(np.any(sys.D))
     return True
+
+
+def set_batch(sys, functions=True):
+    """Declare that a block can be evaluated for a batch of cases at once.
+
+    The compiled simulation path (:mod:`iictrl.compiled`) then calls the
+    block once per right-hand side for all N cases, with states of shape
+    (nstates, N) and inputs of shape (ninputs, N), and expects (nstates, N)
+    and (noutputs, N) back; parameter values may be arrays of shape (N,)
+    (one value per case). Blocks without the declaration are evaluated
+    case by case (the safe path).
+
+    Parameters
+    ----------
+    sys : NonlinearIOSystem
+    functions : True or (update, output)
+        True: the block's own ``updfcn``/``outfcn`` broadcast over a
+        trailing batch axis. A pair: batch versions with the signature
+        ``(t, X, U, params)`` (either may be None for a block without
+        states or with outputs equal to its states).
+
+    Returns
+    -------
+    sys
+    """
+    if functions is not True:
+        upd, out = functions
+        functions = (upd, out)
+    setattr(sys, _BATCH, functions)
+    return sys
+
+
+def batch_functions(sys):
+    """The batch (update, output) pair of a block, or None (see
+    :func:`set_batch`)."""
+    flag = getattr(sys, _BATCH, None)
+    if flag is None:
+        return None
+    if flag is True:
+        return (getattr(sys, "updfcn", None), getattr(sys, "outfcn", None))
+    return flag
 
 
 class OrderedInterconnectedSystem(ct.InterconnectedSystem):

@@ -17,6 +17,7 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
+from ._ordered import set_batch
 from .backstepping import StrictFeedbackModel, StrictFeedbackStep
 from .plants import ahv_regressors as R
 
@@ -64,7 +65,8 @@ def velocity_model(params):
         state="V", theta1=R.THETA_V1, phi1=reg.phi1, theta2=R.THETA_V2,
         phi2=reg.phi2, drift=drift.velocity,
         signals=("alpha", "delta_e", "qbar", "gamma"))
-    return StrictFeedbackModel(steps=[step], input="phi", applied="phi")
+    return StrictFeedbackModel(steps=[step], input="phi", applied="phi",
+                               vectorized=True)
 
 
 def altitude_model(params, delta_e_ref=None):
@@ -109,7 +111,7 @@ def altitude_model(params, delta_e_ref=None):
                            signals=("phi", "qbar")),
     ]
     return StrictFeedbackModel(steps=steps, input="delta_e",
-                               applied="delta_e")
+                               applied="delta_e", vectorized=True)
 
 
 class _Converter:
@@ -149,9 +151,9 @@ def command_converter(k_h, gamma_max, name="converter"):
     k_h = float(v.positive(k_h, "k_h"))
     gamma_max = v.real_scalar(gamma_max, "gamma_max", low=0, high=np.pi / 2,
                               low_open=True, high_open=True)
-    return ct.nlsys(None, _Converter(k_h, gamma_max),
-                    inputs=["h", "V", "h_ref", "h_ref_dot"],
-                    outputs=["gamma_cd"], name=name)
+    return set_batch(ct.nlsys(None, _Converter(k_h, gamma_max),
+                              inputs=["h", "V", "h_ref", "h_ref_dot"],
+                              outputs=["gamma_cd"], name=name))
 
 
 def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,

@@ -33,6 +33,7 @@ import control as ct
 from . import _validate as v
 from .adaptive import StepGains, ii_beta, ii_theta_hat_rate
 from .errors import NonFiniteSignalError, VanishingEffectivenessError
+from ._ordered import set_batch
 from .filters import filter_output_names
 
 __all__ = ["StrictFeedbackStep", "StrictFeedbackModel", "ii_controller",
@@ -136,11 +137,21 @@ class StrictFeedbackModel:
         Name of the measured applied input used in Φ_n (default
         ``input + '_c'``, i.e. u = u_c; name an actuator output here when
         there are actuator dynamics).
+    vectorized : bool, optional
+        True if every regressor and drift callable also accepts signal
+        values that are arrays of shape (N,) (one per case) and then
+        returns arrays of shape (k, N) (regressors) or (N,) (drifts):
+        plain numpy expressions do, constants must be broadcast (e.g.
+        ``np.ones_like(x)`` instead of ``1.0`` in a list). The controller
+        then declares batch support to the compiled simulation path
+        (:mod:`iictrl.compiled`); otherwise that path evaluates it case by
+        case. Default False.
     """
 
     steps: Sequence[StrictFeedbackStep]
     input: str
     applied: Optional[str] = None
+    vectorized: bool = False
 
     def __post_init__(self):
         steps = tuple(self.steps)
@@ -326,6 +337,107 @@ class IIController:
         res = self._evaluate(t, np.asarray(x, float), np.asarray(u, float))
         return res["_steps"]
 
+    # -- batch evaluation (compiled path) ----------------------------------
+    def batch_update(self, t, X, U, params=None):
+        """State derivatives for a batch: X (nstates, N), U (ninputs, N)."""
+        return self._evaluate_batch(t, X, U)[0]
+
+    def batch_output(self, t, X, U, params=None):
+        """Outputs for a batch: (noutputs, N)."""
+        return self._evaluate_batch(t, X, U)[1]
+
+    def _evaluate_batch(self, t, X, U):
+        """The law of :meth:`_evaluate` for N cases at once (same
+        formulas, elementwise over the last axis).
+
+        Raises VanishingEffectivenessError / NonFiniteSignalError if any
+        case fails; the compiled path then finds the failing cases by
+        evaluating them one at a time.
+        """
+        key = (t, X.tobytes(), U.tobytes())
+        cache = self.__dict__.get("_batch_cache")
+        if cache is not None and cache[0] == key:
+            return cache[1]
+        n = X.shape[1]
+        if not np.isfinite(U).all():
+            j = int(np.flatnonzero(~np.isfinite(U).all(axis=1))[0])
+            raise NonFiniteSignalError(
+                f"controller '{self.name}': input '{self.inputs[j]}' is not "
+                f"finite at t = {t:.6g} s", t=t, block=self.name,
+                signal=self.inputs[j])
+        sig = {name: U[j] for j, name in enumerate(self.measured)}
+        per = []
+        for st in self.steps:
+            spec = st.spec
+            xi = X[st.i_xi]
+            xtilde = U[st.i_state] - U[st.i_cmd]
+            xbar = xtilde - xi
+            phi1 = _regressor_batch(spec.phi1, sig, st.p1, n, st, "phi1", t)
+            phi2 = _regressor_batch(spec.phi2, sig, st.p2, n, st, "phi2", t)
+            Phi = np.concatenate([phi1, phi2 * U[st.i_next_state]])
+            Phi_est = Phi[st.mask]
+            beta = ii_beta(st.r[:, None], Phi_est, xbar)
+            theta_est = X[st.sl_theta] + beta
+            if self.freeze == "estimates":
+                theta_est = np.repeat(np.asarray(self.frozen_estimates[
+                    st.index], float)[:, None], n, axis=1)
+            theta = np.repeat(st.theta_fixed[:, None], n, axis=1)
+            theta[st.mask] = theta_est
+            ghat = _rowdot(theta[st.p1:], phi2)
+            drift = 0.0 if spec.drift is None else spec.drift(sig)
+            fhat = drift + _rowdot(theta[:st.p1], phi1)
+            bad = ~(np.abs(ghat) >= st.g_min)
+            if bad.any():
+                c = int(np.flatnonzero(bad)[0])
+                raise VanishingEffectivenessError(
+                    f"controller '{self.name}', {st.label}: estimated "
+                    f"control effectiveness ĝ = {ghat[c]:.3g} has |ĝ| < "
+                    f"g_min = {st.g_min:.3g} at t = {t:.6g} s (batch case "
+                    f"{c}); the control law divides by ĝ, so the run is "
+                    f"stopped", t=t, block=self.name,
+                    signal=f"ghat_{spec.state}", step=st.index + 1,
+                    value=float(ghat[c]), g_min=st.g_min)
+            per.append((st, xtilde, xbar, xi, Phi_est, theta_est, ghat, fhat,
+                        U[st.i_cmd_dot], U[st.i_next_cmd]))
+        m = len(per)
+        dX = np.empty((len(self.states), n))
+        desired_all, xbars, ghats = [], [], []
+        zero = np.zeros(n)
+        for i, (st, xtilde, xbar, xi, Phi_est, theta_est, ghat, fhat,
+                cdot, ncmd) in enumerate(per):
+            g_prev = per[i - 1][6] if i > 0 else zero
+            xbar_prev = per[i - 1][2] if i > 0 else zero
+            xbar_next = per[i + 1][2] if i < m - 1 else zero
+            xi_next = per[i + 1][3] if i < m - 1 else zero
+            desired = (-st.k * xtilde - fhat + cdot - g_prev * xbar_prev) \
+                / ghat
+            xi_dot = -st.k * xi + ghat * (ncmd - desired + xi_next)
+            coupling = st.k * xbar + g_prev * xbar_prev - ghat * xbar_next
+            th_dot = ii_theta_hat_rate(st.r[:, None], Phi_est, coupling,
+                                       st.sigma[:, None], theta_est,
+                                       st.theta_c[:, None])
+            if self.freeze is not None:
+                th_dot = np.zeros_like(th_dot)
+            dX[st.sl_theta] = th_dot
+            dX[st.i_xi] = xi_dot
+            desired_all.append(desired)
+            xbars.append(xbar)
+            ghats.append(ghat)
+        Y = np.concatenate([np.array(desired_all)]
+                           + [q[5] for q in per]
+                           + [np.array(xbars), np.array(ghats)])
+        if not (np.isfinite(dX).all() and np.isfinite(Y).all()):
+            names = list(self.states) + list(self.outputs)
+            rows = np.concatenate([np.isfinite(dX).all(axis=1),
+                                   np.isfinite(Y).all(axis=1)])
+            bad = names[int(np.flatnonzero(~rows)[0])]
+            raise NonFiniteSignalError(
+                f"controller '{self.name}': '{bad}' is not finite at "
+                f"t = {t:.6g} s", t=t, block=self.name, signal=bad)
+        res = (dX, Y)
+        self.__dict__["_batch_cache"] = (key, res)
+        return res
+
     def _evaluate(self, t, x, u):
         key = (t, x.tobytes(), u.tobytes())
         if key == self._cache_key:
@@ -407,6 +519,34 @@ class IIController:
         return res
 
 
+def _rowdot(a, b):
+    """Σ_k a[k] b[k] over the rows of (k, N) arrays, accumulated row by
+    row: the same order of additions for every N, so a case gives
+    bit-identical results alone and in a batch (einsum and sum choose
+    their summation order by shape)."""
+    acc = np.zeros(a.shape[1])
+    for k in range(a.shape[0]):
+        acc = acc + a[k] * b[k]
+    return acc
+
+
+def _regressor_batch(fun, sig, size, n, st, which, t):
+    """Evaluate a regressor over a batch: shape (size, n)."""
+    if fun is None:
+        return np.ones((size, n))
+    val = np.asarray(fun(sig), dtype=float)
+    if val.ndim == 1:                 # a regressor constant over the cases
+        val = val[:, None]
+    if val.ndim != 2 or val.shape[0] != size or val.shape[1] not in (1, n):
+        raise ValueError(
+            f"{st.label}: {which} must return an array of shape ({size}, "
+            f"{n}) for a batch of {n} cases (one row per entry of "
+            f"{'theta1' if which == 'phi1' else 'theta2'}), returned shape "
+            f"{val.shape} at t = {t:.6g} s; is the model really "
+            f"vectorized?")
+    return np.broadcast_to(val, (size, n))
+
+
 def _regressor(fun, sig, size, st, which, t):
     """Evaluate a regressor and check its length."""
     if fun is None:
@@ -483,6 +623,8 @@ def ii_controller(model, gains, reference=("x_d", "x_d_dot"), name="ctrl"):
     sys = ct.nlsys(law.update, law.output, inputs=list(law.inputs),
                    outputs=list(law.outputs), states=list(law.states),
                    name=name)
+    if model.vectorized:
+        set_batch(sys, (law.batch_update, law.batch_output))
     return sys
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
-from ._ordered import set_feedthrough
+from ._ordered import set_batch, set_feedthrough
 from .errors import NonFiniteSignalError
 
 __all__ = ["command_filter", "reference_prefilter", "filter_output_names"]
@@ -52,11 +52,19 @@ class _FarrellDynamics:
                 f"at t = {t:.6g} s", t=t, block=self.name, signal=bad)
         q1 = x[0::2]
         q2 = x[1::2]
-        x_cd = np.clip(u, self.lower, self.upper)                   # S_M
-        rate_cmd = np.clip(self.gain * (x_cd - q1), -self.rate, self.rate)
+        lower, upper, rate, gain, pole = (self.lower, self.upper, self.rate,
+                                          self.gain, self.pole)
+        if np.ndim(u) == 2:
+            # a batch (channels x cases): per-channel constants as columns
+            lower, upper, rate, gain, pole = (
+                np.reshape(c, (-1, 1)) if np.ndim(c) else c
+                for c in (lower, upper, rate, gain, pole))
+        # np.minimum/maximum: the same as np.clip, with less overhead
+        x_cd = np.minimum(np.maximum(u, lower), upper)               # S_M
+        rate_cmd = np.minimum(np.maximum(gain * (x_cd - q1), -rate), rate)
         dx = np.empty_like(x, dtype=float)
         dx[0::2] = q2
-        dx[1::2] = self.pole * (rate_cmd - q2)                      # S_R
+        dx[1::2] = pole * (rate_cmd - q2)                            # S_R
         return dx
 
 
@@ -140,7 +148,7 @@ def command_filter(inputs, omega_n, zeta=1.0, lower=-np.inf, upper=np.inf,
                                 rate)
     sys = ct.nlsys(dynamics, _states_output, inputs=list(inputs),
                    outputs=list(outputs), states=list(outputs), name=name)
-    return set_feedthrough(sys, False)
+    return set_batch(set_feedthrough(sys, False))
 
 
 def reference_prefilter(omega_n, zeta=1.0, input="r", outputs=None,

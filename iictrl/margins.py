@@ -65,6 +65,7 @@ def freeze_at(block, mode, x_block, u_block):
     law = controller_law(block)
     frozen = copy.copy(law)
     frozen._cache_key = None
+    frozen.__dict__.pop("_batch_cache", None)
     frozen.freeze = mode
     steps = law.evaluate(0.0, np.asarray(x_block, float),
                          np.asarray(u_block, float))

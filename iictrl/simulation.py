@@ -135,7 +135,9 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
                          f"{method!r}")
     Uarr = input_array(sys, T, U)
     _check_finite("input", sys.input_labels, Uarr, T, sys.name)
-    x0 = initial_state(sys) if X0 is None else np.asarray(X0, float)
+    # a CompiledSystem (iictrl.compiled) keeps its source in .system
+    x0 = initial_state(getattr(sys, "system", sys)) if X0 is None else \
+        np.asarray(X0, float)
     if x0.shape != (sys.nstates,):
         raise ValueError(f"X0 must have {sys.nstates} entries, got "
                          f"{x0.shape}")

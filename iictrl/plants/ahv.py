@@ -30,6 +30,7 @@ import dataclasses
 import numpy as np
 import control as ct
 
+from .._ordered import set_batch
 from ..filters import command_filter
 from .ahv_params import ETA0, AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
 
@@ -137,7 +138,7 @@ def _flex_update(t, x, u, params):
     rates[1] += w_h
     f = p.flexible
     alpha = rigid[3]
-    dflex = np.empty(6)
+    dflex = np.empty((6,) + np.shape(alpha))     # (6,) or (6, N) batch
     for i in range(3):
         N = qbar * (f.n_alpha2[i] * alpha ** 2 + f.n_alpha[i] * alpha
                     + f.n_0[i] + f.n_de[i] * delta_e
@@ -199,10 +200,10 @@ def ahv_rigid(params=None, name="ahv"):
     ['V', 'h', 'gamma', 'alpha', 'Q', 'gamma_dot', 'qbar']
     """
     params = _check_params(params)
-    return ct.nlsys(_rigid_update, _rigid_output, inputs=["phi", "delta_e"],
-                    outputs=list(RIGID_STATES) + ["gamma_dot", "qbar"],
-                    states=list(RIGID_STATES), params={"ahv": params},
-                    name=name)
+    return set_batch(ct.nlsys(
+        _rigid_update, _rigid_output, inputs=["phi", "delta_e"],
+        outputs=list(RIGID_STATES) + ["gamma_dot", "qbar"],
+        states=list(RIGID_STATES), params={"ahv": params}, name=name))
 
 
 def ahv_flexible(params=None, name="ahv"):
@@ -243,9 +244,9 @@ def ahv_flexible(params=None, name="ahv"):
         _check_params(params)
     states = list(RIGID_STATES) + list(FLEX_STATES)
     outputs = list(RIGID_STATES) + list(FLEX_STATES) + ["gamma_dot", "qbar"]
-    return ct.nlsys(_flex_update, _flex_output,
-                    inputs=["phi", "delta_e", "w_V", "w_h"], outputs=outputs,
-                    states=states, params={"ahv": params}, name=name)
+    return set_batch(ct.nlsys(
+        _flex_update, _flex_output, inputs=["phi", "delta_e", "w_V", "w_h"],
+        outputs=outputs, states=states, params={"ahv": params}, name=name))
 
 
 def calibrate_flexible(params=None, V=NOMINAL_TRIM_V, h=NOMINAL_TRIM_H,

@@ -17,6 +17,7 @@ Provenance (see ``docs/ahv-model-card.md``):
 Units are US customary, per foot of span: slug, ft, s, lbf, rad.
 """
 
+import copy
 import dataclasses
 import json
 import math
@@ -267,8 +268,60 @@ class AHVParameters:
         return base * self.scale.get(name, 1.0)
 
     def coefficients(self):
-        """``{name: value}`` of every coefficient, uncertainty applied."""
-        return {n: self.coefficient(n) for n in self.coefficient_names()}
+        """``{name: value}`` of every coefficient, uncertainty applied.
+
+        Computed once per object (the object is frozen) and cached: the
+        force model reads it on every right-hand-side call.
+        """
+        cache = self.__dict__.get("_coefficients")
+        if cache is None:
+            cache = {n: self.coefficient(n) for n in self.coefficient_names()}
+            object.__setattr__(self, "_coefficients", cache)
+        return cache
+
+    def with_uncertainty_batch(self, deltas):
+        """Parameters for a batch of N cases, one ΔC draw per case.
+
+        For the batched simulation path (:mod:`iictrl.compiled`) only: the
+        uncertainty factors become arrays of shape (N,), which the force
+        model broadcasts over; every other use needs scalar parameters
+        (:meth:`with_uncertainty`).
+
+        Parameters
+        ----------
+        deltas : sequence of dict
+            N draws ``{coefficient name or family: ΔC}`` (as for
+            :meth:`with_uncertainty`; each ΔC > −1).
+
+        Returns
+        -------
+        AHVParameters
+            A copy whose ``scale`` maps every coefficient to an (N,) array
+            of (1 + ΔC_j) factors, compounded with this object's.
+        """
+        deltas = list(deltas)
+        if not deltas:
+            raise ValueError("deltas must hold at least one draw")
+        names = self.coefficient_names()
+        per_case = [self.with_uncertainty(d).scale for d in deltas]
+        scale = {n: np.array([sc.get(n, 1.0) for sc in per_case])
+                 for n in names}
+        out = copy.copy(self)
+        out.__dict__.pop("_coefficients", None)
+        object.__setattr__(out, "scale", scale)
+        return out
+
+    def take_cases(self, idx):
+        """The cases `idx` of a batch made by :meth:`with_uncertainty_batch`
+        (unchanged if this object is not a batch)."""
+        if not any(isinstance(v, np.ndarray) for v in self.scale.values()):
+            return self
+        out = copy.copy(self)
+        out.__dict__.pop("_coefficients", None)
+        object.__setattr__(out, "scale", {
+            k: (v[idx] if isinstance(v, np.ndarray) else v)
+            for k, v in self.scale.items()})
+        return out
 
     # -- uncertainty ------------------------------------------------------------
     def with_uncertainty(self, deltas=None, **families):

@@ -63,6 +63,16 @@ def true_theta(params):
     return {n: float(eff[n[2:]]) for n in names}
 
 
+def _stack(*entries):
+    """Regressor entries as one array: (k,) for scalar signals, (k, N)
+    when the signals are arrays over N cases (constants broadcast)."""
+    try:
+        # all scalars, or all arrays over the same cases: the fast path
+        return np.array(entries, dtype=float)
+    except ValueError:            # constants mixed with per-case arrays
+        return np.stack(np.broadcast_arrays(*entries))
+
+
 class _Known:
     """Known constants of the regressors (picklable callable base)."""
 
@@ -81,13 +91,13 @@ class VelocityRegressors(_Known):
         a, de = s["alpha"], s["delta_e"]
         ca = np.cos(a)
         k = s["qbar"] * self.S / self.m
-        return k * np.array([a ** 3 * ca, a ** 2 * ca, a * ca, ca, -a ** 2,
-                             -a, -de ** 2, -de, -1.0])
+        return k * _stack(a ** 3 * ca, a ** 2 * ca, a * ca, ca, -a ** 2,
+                          -a, -de ** 2, -de, -1.0)
 
     def phi2(self, s):
         a = s["alpha"]
         k = s["qbar"] * self.S * np.cos(a) / self.m
-        return k * np.array([a ** 3, a ** 2, a, 1.0])
+        return k * _stack(a ** 3, a ** 2, a, 1.0)
 
 
 class FlightPathRegressors(_Known):
@@ -114,12 +124,12 @@ class FlightPathRegressors(_Known):
         de = s["delta_e"] if self.delta_e_ref is None else self.delta_e_ref
         sa = np.sin(a)
         k = s["qbar"] * self.S / (self.m * s["V"])
-        return k * np.array([de, 1.0, a ** 3 * phi * sa, a ** 2 * phi * sa,
-                             a * phi * sa, phi * sa, a ** 3 * sa,
-                             a ** 2 * sa, a * sa, sa])
+        return k * _stack(de, 1.0, a ** 3 * phi * sa, a ** 2 * phi * sa,
+                          a * phi * sa, phi * sa, a ** 3 * sa,
+                          a ** 2 * sa, a * sa, sa)
 
     def phi2(self, s):
-        return np.array([s["qbar"] * self.S / (self.m * s["V"])])
+        return _stack(s["qbar"] * self.S / (self.m * s["V"]))
 
 
 class PitchRegressors(_Known):
@@ -129,9 +139,9 @@ class PitchRegressors(_Known):
         a, phi = s["alpha"], s["phi"]
         zT, c = self.zT, self.cbar
         k = s["qbar"] * self.S / self.Iyy
-        return k * np.array([zT * phi * a ** 3, zT * phi * a ** 2,
-                             zT * phi * a, zT * phi, zT * a ** 3,
-                             zT * a ** 2, zT * a, zT, c * a ** 2, c * a, c])
+        return k * _stack(zT * phi * a ** 3, zT * phi * a ** 2,
+                          zT * phi * a, zT * phi, zT * a ** 3,
+                          zT * a ** 2, zT * a, zT, c * a ** 2, c * a, c)
 
     def phi2(self, s):
-        return np.array([s["qbar"] * self.cbar * self.S / self.Iyy])
+        return _stack(s["qbar"] * self.cbar * self.S / self.Iyy)

@@ -14,7 +14,7 @@ import numpy as np
 import control as ct
 
 from .. import _validate as v
-from .._ordered import set_feedthrough
+from .._ordered import set_batch, set_feedthrough
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 
 __all__ = ["mds_plant", "mds_strict_feedback_model", "mds_true_parameters"]
@@ -82,7 +82,7 @@ def mds_plant(m=5.0, k_p=1.0, k_v=1.0, d=1.0, inputs=("u", "Delta"),
     sys = ct.nlsys(_mds_update, _mds_output, inputs=list(inputs),
                    outputs=["x1", "x2"], states=["x1", "x2"],
                    params=params, name=name)
-    return set_feedthrough(sys, False)
+    return set_batch(set_feedthrough(sys, False))
 
 
 def mds_true_parameters(m=5.0, k_p=1.0, k_v=1.0, d=1.0):
@@ -97,7 +97,8 @@ def mds_true_parameters(m=5.0, k_p=1.0, k_v=1.0, d=1.0):
 
 def _phi_mds(s):
     # φ_1 = [−x1, −x2, 1], eq. (31)
-    return np.array([-s["x1"], -s["x2"], 1.0])
+    x1, x2 = s["x1"], s["x2"]
+    return np.array([-x1, -x2, np.ones_like(x1)])     # batch-safe
 
 
 def mds_strict_feedback_model(input="u"):
@@ -121,4 +122,5 @@ def mds_strict_feedback_model(input="u"):
     step1 = StrictFeedbackStep(state="x1", theta2=("g1",), known={"g1": 1.0})
     step2 = StrictFeedbackStep(state="x2", theta1=("kp_m", "kv_m", "d_m"),
                                phi1=_phi_mds, theta2=("inv_m",))
-    return StrictFeedbackModel(steps=(step1, step2), input=input)
+    return StrictFeedbackModel(steps=(step1, step2), input=input,
+                               vectorized=True)

@@ -1,0 +1,652 @@
+"""Compiled and batched simulation of interconnected systems.
+
+`control.input_output_response` on an `InterconnectedSystem` goes, on every
+right-hand-side call, through python-control's per-block wrappers (array
+conversions, parameter merging, a connection matrix product per block).
+:func:`compile_system` resolves the wiring once, from the system's own
+connection maps, into index gathers, and evaluates each block once per call
+in dependency order (the order of
+:class:`~iictrl._ordered.OrderedInterconnectedSystem`), calling the block's
+own update and output functions directly.
+
+The result, a :class:`CompiledSystem`, serves two paths:
+
+* a single deterministic run: ``simulate(compiled, ...)`` (any
+  `scipy.integrate` method, the same guards and results as
+  :func:`~iictrl.simulation.simulate`);
+* a **batch** of N cases (parameter sets, initial states, noise
+  realizations) integrated together by :func:`simulate_batch`, a
+  fixed-step RK4 with zero-order-hold inputs, vectorized over the cases.
+
+Blocks declare batch support with :func:`~iictrl._ordered.set_batch` (every
+iictrl block does; `StateSpace` blocks need nothing). A block without the
+declaration is evaluated case by case in the batch path: slower, still
+correct.
+"""
+
+import copy
+import time
+
+import numpy as np
+import control as ct
+
+from ._ordered import (OrderedInterconnectedSystem, batch_functions,
+                       order_system)
+from .errors import IictrlError, NonFiniteSignalError
+
+__all__ = ["CompiledSystem", "compile_system", "simulate_batch",
+           "BatchResult"]
+
+#: Errors that stop one case of a batch (the others go on): iictrl's
+#: guards and floating-point traps. Anything else is a bug and propagates.
+_CASE_ERRORS = (IictrlError, FloatingPointError, ZeroDivisionError,
+                OverflowError)
+
+
+class _Block:
+    """One block of a compiled system (internal)."""
+
+    def __init__(self, sys, isl, osl, ssl, cmap, imap, nout, nin, zero):
+        self.sys = sys
+        self.name = sys.name
+        self.isl, self.osl, self.ssl = isl, osl, ssl
+        self.nstates = sys.nstates
+        self.noutputs = sys.noutputs
+        # wiring as a gather from Z = [block outputs; external inputs; 0]
+        rows = cmap.shape[0]
+        src = np.full(rows, zero)
+        gain = np.ones(rows)
+        simple = True
+        for r in range(rows):
+            c = np.flatnonzero(cmap[r])
+            i = np.flatnonzero(imap[r])
+            if len(c) + len(i) > 1:
+                simple = False
+                break
+            if len(c):
+                src[r], gain[r] = c[0], cmap[r, c[0]]
+            elif len(i):
+                src[r], gain[r] = nout + i[0], imap[r, i[0]]
+        self.src = src if simple else None
+        self.gain = None if not simple or np.all(gain == 1.0) else gain[:,
+                                                                       None]
+        self.gain1 = None if self.gain is None else gain
+        self.M = None if simple else np.hstack(
+            [cmap, imap, np.zeros((rows, 1))])
+        if isinstance(sys, ct.StateSpace):
+            self.kind = "ss"
+            self.A, self.B = np.asarray(sys.A), np.asarray(sys.B)
+            self.C, self.D = np.asarray(sys.C), np.asarray(sys.D)
+            self.batch = True
+        elif isinstance(sys, ct.NonlinearIOSystem):
+            self.kind = "nl"
+            self.params = dict(getattr(sys, "params", {}) or {})
+            pair = batch_functions(sys)
+            self.batch = pair is not None
+            self.upd = pair[0] if pair else sys.updfcn
+            self.out = pair[1] if pair else sys.outfcn
+            self.upd1, self.out1 = sys.updfcn, sys.outfcn
+        else:
+            raise TypeError(f"block '{sys.name}' of type "
+                            f"{type(sys).__name__} cannot be compiled")
+
+    def inputs(self, Z):
+        if self.src is not None:
+            u = Z[self.src]
+            return u if self.gain is None else self.gain * u
+        return _matvec(self.M, Z)
+
+    def inputs1(self, z):
+        if self.src is not None:
+            u = z[self.src]
+            return u if self.gain1 is None else self.gain1 * u
+        return self.M @ z
+
+    def output1(self, t, x, u, params):
+        """One case, 1-D arrays: the block's own functions, no wrappers."""
+        if self.kind == "ss":
+            return self.C @ x + self.D @ u
+        if self.out1 is None:
+            return x
+        return self.out1(t, x, u, params)
+
+    def update1(self, t, x, u, params):
+        if self.kind == "ss":
+            return self.A @ x + self.B @ u
+        return self.upd1(t, x, u, params)
+
+    def _call(self, fun, fun1, t, x, u, params, rows):
+        if self.batch:
+            return np.asarray(fun(t, x, u, params), float).reshape(
+                rows, x.shape[1] if x.ndim == 2 else u.shape[1])
+        # the safe path: one case at a time
+        n = u.shape[1]
+        out = np.empty((rows, n))
+        for k in range(n):
+            out[:, k] = np.reshape(fun1(t, x[:, k], u[:, k], params), -1)
+        return out
+
+    def output(self, t, x, u, params):
+        if self.kind == "ss":
+            return _matvec(self.C, x) + _matvec(self.D, u)
+        if self.out is None:
+            return x
+        return self._call(self.out, self.out1, t, x, u, params,
+                          self.noutputs)
+
+    def update(self, t, x, u, params):
+        if self.kind == "ss":
+            return _matvec(self.A, x) + _matvec(self.B, u)
+        return self._call(self.upd, self.upd1, t, x, u, params,
+                          self.nstates)
+
+
+class CompiledSystem:
+    """An interconnected system with its wiring resolved (see module doc).
+
+    Made by :func:`compile_system`. It has the signal names, sizes and
+    ``name`` of the system it was compiled from, and the methods
+    :meth:`dynamics` and :meth:`output` for a single case (1-D state) or a
+    batch (state of shape (nstates, N)). ``iictrl.simulate`` accepts it in
+    place of the system (the fast single-run path); :func:`simulate_batch`
+    runs batches.
+
+    Attributes
+    ----------
+    system : InterconnectedSystem
+        The source system.
+    batch_blocks, safe_blocks : list of str
+        Blocks evaluated for all cases at once, and case by case.
+    """
+
+    def __init__(self, sys):
+        if not isinstance(sys, ct.InterconnectedSystem) or isinstance(
+                sys, ct.StateSpace):
+            raise TypeError(f"sys must be a nonlinear InterconnectedSystem "
+                            f"(e.g. from iictrl.closed_loop), got "
+                            f"{type(sys).__name__}")
+        ordered = sys if isinstance(sys, OrderedInterconnectedSystem) else \
+            order_system(copy.copy(sys))
+        self.system = sys
+        self.name = sys.name
+        self.nstates, self.ninputs = sys.nstates, sys.ninputs
+        self.noutputs = sys.noutputs
+        self.state_labels = list(sys.state_labels)
+        self.input_labels = list(sys.input_labels)
+        self.output_labels = list(sys.output_labels)
+        nout = ordered.connect_map.shape[1]
+        self._nout, self._nz = nout, nout + sys.ninputs + 1
+        zero = nout + sys.ninputs
+        self.blocks = [_Block(blk, isl, osl, ssl, cmap, imap, nout,
+                              sys.ninputs, zero)
+                       for blk, isl, osl, ssl, cmap, imap in ordered._plan()]
+        self._dynamic = [b for b in self.blocks if b.nstates]
+        self.batch_blocks = [b.name for b in self.blocks if b.batch]
+        self.safe_blocks = [b.name for b in self.blocks if not b.batch]
+        # system outputs from [block outputs; block inputs]
+        omap = np.asarray(ordered.output_map)
+        ninp = omap.shape[1] - nout
+        self._omap = omap
+        # outputs that each select one signal (the usual case): a gather
+        nz = np.count_nonzero(omap, axis=1)
+        cols = np.argmax(omap != 0, axis=1)
+        self._ogather = cols if np.all(nz == 1) and np.all(
+            omap[np.arange(len(cols)), cols] == 1.0) else None
+        self._in_rows = ninp
+        self._state_owner = []
+        for b in self.blocks:
+            self._state_owner += [(b.name, s) for s in b.sys.state_labels]
+        self.set_params(None)
+
+    # -- parameters ---------------------------------------------------------
+    def set_params(self, params=None):
+        """Per-block parameter overrides ``{block name: {name: value}}``.
+
+        In a batch, a value may be an array over the cases (shape (N,))
+        for blocks that declare batch support; e.g. the AHV plant's
+        ``{'ahv': {'ahv': AHVParameters.with_uncertainty_batch(draws)}}``.
+        """
+        params = dict(params or {})
+        names = {b.name for b in self.blocks}
+        unknown = set(params) - names
+        if unknown:
+            raise ValueError(f"params: unknown block(s) {sorted(unknown)}; "
+                             f"blocks are {sorted(names)}")
+        self._params = {b.name: {**b.params, **params.get(b.name, {})}
+                        for b in self.blocks if b.kind == "nl"}
+
+    def _update_params(self, params=None):
+        # what iictrl.simulate calls (python-control's name): system-level
+        # parameters are passed to every block, as python-control does
+        if params:
+            self.set_params({b.name: dict(params) for b in self.blocks
+                             if b.kind == "nl"})
+        else:
+            self.set_params(None)
+
+    # -- evaluation ---------------------------------------------------------
+    def _signals(self, t, X, U):
+        n = X.shape[1]
+        Z = np.empty((self._nz, n))
+        Z[self._nout:self._nout + self.ninputs] = U
+        Z[-1] = 0.0
+        params = self._params
+        for b in self.blocks:
+            u = b.inputs(Z)
+            Z[b.osl] = b.output(t, X[b.ssl], u, params.get(b.name))
+        return Z
+
+    def _rhs2(self, t, X, U):
+        Z = self._signals(t, X, U)
+        dX = np.empty_like(X)
+        params = self._params
+        for b in self._dynamic:
+            dX[b.ssl] = b.update(t, X[b.ssl], b.inputs(Z), params.get(
+                b.name))
+        return dX
+
+    def _out2(self, t, X, U):
+        Z = self._signals(t, X, U)
+        ulist = np.concatenate([b.inputs(Z) for b in self.blocks]) if \
+            self._in_rows else np.zeros((0, X.shape[1]))
+        full = np.concatenate([Z[:self._nout], ulist])
+        if self._ogather is not None:
+            return full[self._ogather]
+        return _matvec(self._omap, full)
+
+    def dynamics(self, t, x, u):
+        """dx/dt; `x` (nstates,) and `u` (ninputs,), or a batch with a
+        trailing case axis."""
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        if x.ndim == 1:
+            return self._rhs(t, x, u.reshape(-1))
+        return self._rhs2(t, x, u)
+
+    def output(self, t, x, u):
+        """System outputs (same shapes as :meth:`dynamics`)."""
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        if x.ndim == 1:
+            return self._out(t, x, u.reshape(-1))
+        return self._out2(t, x, u)
+
+    # one case (1-D arrays): the blocks' scalar functions, called directly;
+    # these are the names iictrl.simulate (and python-control) use
+    def _signals1(self, t, x, u):
+        z = np.empty(self._nz)
+        z[self._nout:self._nout + self.ninputs] = u
+        z[-1] = 0.0
+        params = self._params
+        for b in self.blocks:
+            z[b.osl] = b.output1(t, x[b.ssl], b.inputs1(z),
+                                 params.get(b.name))
+        return z
+
+    def _rhs(self, t, x, u):
+        z = self._signals1(t, x, u)
+        dx = np.empty(self.nstates)
+        params = self._params
+        for b in self._dynamic:
+            dx[b.ssl] = b.update1(t, x[b.ssl], b.inputs1(z),
+                                  params.get(b.name))
+        return dx
+
+    def _out(self, t, x, u):
+        z = self._signals1(t, x, u)
+        ulist = np.concatenate([b.inputs1(z) for b in self.blocks]) if \
+            self._in_rows else np.zeros(0)
+        return self._omap @ np.concatenate([z[:self._nout], ulist])
+
+    def signal_owner(self, state_index):
+        """``(block, state)`` names of a state index."""
+        return self._state_owner[state_index]
+
+
+def compile_system(sys):
+    """Compile an interconnected system for fast and batched simulation.
+
+    Parameters
+    ----------
+    sys : InterconnectedSystem
+        Typically from :func:`~iictrl.wiring.closed_loop`; any nonlinear
+        python-control interconnection of `NonlinearIOSystem` and
+        `StateSpace` blocks without algebraic loops works.
+
+    Returns
+    -------
+    CompiledSystem
+
+    Examples
+    --------
+    >>> import numpy as np, iictrl
+    >>> from iictrl.studies.mds import mds_closed_loop
+    >>> loop = mds_closed_loop('sigma')
+    >>> fast = iictrl.compile_system(loop)
+    >>> fast.safe_blocks          # every block is batch-capable
+    []
+    >>> x0 = iictrl.initial_state(loop)
+    >>> bool(np.allclose(fast.dynamics(0.0, x0, [1.0, 0.0]),
+    ...                  loop.dynamics(0.0, x0, [1.0, 0.0])))
+    True
+    """
+    return CompiledSystem(sys)
+
+
+class BatchResult:
+    """Outcome of :func:`simulate_batch`.
+
+    Attributes
+    ----------
+    time : ndarray
+        Output times [s].
+    states, outputs, inputs : ndarray
+        Shapes (N, nstates, nt), (N, noutputs, nt), (N, ninputs, nt);
+        after a case failed, its samples are NaN.
+    status : list of str
+        Per case: ``'ok'`` or ``'failed'``.
+    errors : list
+        Per case: None or the exception that stopped it (with its time).
+    failed_at : ndarray
+        Per case: time of the failure [s] (NaN if none).
+    elapsed : float
+        Wall time [s].
+    """
+
+    def __init__(self, sys, T, X, Y, U, status, errors, failed_at, elapsed):
+        self._sys = sys
+        self.time = T
+        self.states, self.outputs, self.inputs = X, Y, U
+        self.status, self.errors = status, errors
+        self.failed_at = failed_at
+        self.elapsed = elapsed
+
+    def __len__(self):
+        return len(self.status)
+
+    def response(self, k):
+        """Case `k` as a `control.TimeResponseData` with the signal names
+        (samples up to its failure only, for a failed case)."""
+        n = len(self.time)
+        if self.status[k] != "ok":
+            n = int(np.searchsorted(self.time, self.failed_at[k],
+                                    side="right"))
+            n = max(n, 1)
+        s = self._sys
+        return ct.TimeResponseData(
+            self.time[:n], self.outputs[k][:, :n], self.states[k][:, :n],
+            self.inputs[k][:, :n], issiso=False,
+            output_labels=s.output_labels, state_labels=s.state_labels,
+            input_labels=s.input_labels, sysname=s.name, return_x=True,
+            title=f"Batch case {k} of {s.name} ({self.status[k]})")
+
+    def responses(self):
+        """Every case as `TimeResponseData` (see :meth:`response`)."""
+        return [self.response(k) for k in range(len(self))]
+
+
+def _per_case(arr, shape_one, n, what):
+    """Broadcast a shared value or a per-case stack to (n, *shape_one)."""
+    arr = np.asarray(arr, float)
+    if arr.shape == tuple(shape_one):
+        return np.broadcast_to(arr, (n,) + tuple(shape_one))
+    if arr.shape == (n,) + tuple(shape_one):
+        return arr
+    raise ValueError(f"{what} must have shape {tuple(shape_one)} (shared) "
+                     f"or {(n,) + tuple(shape_one)} (per case), got "
+                     f"{arr.shape}")
+
+
+def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
+                   record_states=True):
+    """Simulate N cases of one system together (fixed-step RK4, ZOH inputs).
+
+    Parameters
+    ----------
+    sys : CompiledSystem or InterconnectedSystem
+        Compiled on the fly if needed.
+    T : array_like
+        Output times [s], increasing; inputs are held over [T_k, T_k+1).
+    U : float, array_like or dict, optional
+        Inputs: as :func:`~iictrl.simulation.input_array` (shared by all
+        cases), or an array of shape (N, ninputs, len(T)), or a dict whose
+        values are scalars, arrays over T, or arrays of shape (N, len(T)).
+    X0 : array_like, optional
+        (nstates,) shared or (N, nstates) per case (default the system's
+        :func:`~iictrl.wiring.initial_state`).
+    n : int, optional
+        Number of cases N (default from the shapes of U, X0).
+    params : dict, optional
+        ``{block name: {param: value}}``; values of batch-capable blocks
+        may be per-case arrays (see :meth:`CompiledSystem.set_params`).
+    dt : float, optional
+        RK4 step [s]; each output interval is split into
+        ceil((T_k+1 − T_k)/dt) equal steps (default: one step per
+        interval).
+    record_states : bool, optional
+        Keep the state trajectories (default True).
+
+    Returns
+    -------
+    BatchResult
+        A failed case (a guard raised for it: non-finite signal, vanishing
+        ĝ, ...) stops alone: its error and time are recorded, its
+        trajectory is kept up to the failure, and the others go on.
+    """
+    from .simulation import input_array
+    from .wiring import initial_state
+    t0 = time.perf_counter()
+    cs = sys if isinstance(sys, CompiledSystem) else compile_system(sys)
+    T = np.asarray(T, float)
+    if T.ndim != 1 or len(T) < 2 or not (np.diff(T) > 0).all():
+        raise ValueError("T must be a 1-D array of at least 2 strictly "
+                         "increasing time points")
+    if dt is not None and not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be > 0 [s], got {dt!r}")
+    nt = len(T)
+    # --- number of cases and per-case arrays
+    sizes = set()
+    if n is not None:
+        if not (isinstance(n, (int, np.integer)) and n >= 1):
+            raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        sizes.add(int(n))
+    Uin = U
+    if isinstance(U, dict):
+        for key, val in U.items():
+            a = np.asarray(val)
+            if a.ndim == 2:
+                sizes.add(a.shape[0])
+    else:
+        a = np.asarray(U)
+        if a.ndim == 3:
+            sizes.add(a.shape[0])
+    if X0 is not None and np.ndim(X0) == 2:
+        sizes.add(np.shape(X0)[0])
+    if len(sizes) > 1:
+        raise ValueError(f"inconsistent number of cases in n, U and X0: "
+                         f"{sorted(sizes)}")
+    N = sizes.pop() if sizes else 1
+    if isinstance(Uin, dict):
+        unknown = set(Uin) - set(cs.input_labels)
+        if unknown:
+            raise ValueError(f"U: unknown input(s) {sorted(unknown)}; inputs "
+                             f"are {cs.input_labels}")
+        Uarr = np.zeros((N, cs.ninputs, nt))
+        for key, val in Uin.items():
+            a = np.asarray(val, float)
+            j = cs.input_labels.index(key)
+            Uarr[:, j, :] = a if a.ndim == 2 else np.broadcast_to(a, (nt,))
+    else:
+        a = np.asarray(Uin, float)
+        Uarr = a if a.ndim == 3 else np.broadcast_to(
+            input_array(cs, T, Uin), (N, cs.ninputs, nt))
+        if Uarr.shape != (N, cs.ninputs, nt):
+            raise ValueError(f"U must have shape ({N}, {cs.ninputs}, {nt}), "
+                             f"got {Uarr.shape}")
+    if not np.isfinite(Uarr).all():
+        k, j, i = np.argwhere(~np.isfinite(Uarr))[0]
+        raise NonFiniteSignalError(
+            f"simulate_batch: input '{cs.input_labels[j]}' of case {k} is "
+            f"not finite at t = {T[i]:.6g} s", t=float(T[i]), block=cs.name,
+            signal=cs.input_labels[j])
+    x0 = initial_state(cs.system) if X0 is None else X0
+    X = np.array(_per_case(x0, (cs.nstates,), N, "X0"), float).T.copy()
+    if not np.isfinite(X).all():
+        raise ValueError("X0 must be finite")
+    cs.set_params(params)
+    batch_params = cs._params
+
+    # --- storage
+    Xs = np.full((N, cs.nstates, nt), np.nan) if record_states else None
+    Ys = np.full((N, cs.noutputs, nt), np.nan)
+    status = ["ok"] * N
+    errors = [None] * N
+    failed_at = np.full(N, np.nan)
+    alive = np.arange(N)
+
+    def case_params(idx):
+        # per-case slice of array-valued parameters (for the safe path)
+        out = {}
+        for b, vals in batch_params.items():
+            out[b] = {k: _slice_param(v, idx, N) for k, v in vals.items()}
+        return out
+
+    def evaluate(fun, t, Xa, Ua, idx):
+        """fun over the live cases; cases whose evaluation raises are
+        dropped (recorded) and the rest re-evaluated."""
+        try:
+            return fun(t, Xa, Ua), None
+        except _CASE_ERRORS as exc:
+            if len(idx) == 1:
+                return None, [(0, exc)]
+            first_exc = exc
+        # isolate the failing cases, one at a time
+        bad = []
+        for k in range(len(idx)):
+            cs._params = case_params(idx[k:k + 1])
+            try:
+                fun(t, Xa[:, k:k + 1], Ua[:, k:k + 1])
+            except _CASE_ERRORS as exc:
+                bad.append((k, exc))
+        cs._params = batch_params_for(idx)
+        if not bad:           # the batch failed but no case alone: rethrow
+            raise first_exc
+        return None, bad
+
+    param_cache = {}
+
+    def batch_params_for(idx):
+        key = (len(idx), idx.tobytes())
+        if key not in param_cache:
+            param_cache.clear()
+            param_cache[key] = case_params(idx) if len(idx) != N else \
+                batch_params
+        return param_cache[key]
+
+    def kill(bad, t, idx):
+        nonlocal alive
+        for k, exc in bad:
+            c = int(idx[k])
+            status[c] = "failed"
+            errors[c] = exc
+            failed_at[c] = t
+        keep = np.ones(len(idx), bool)
+        keep[[k for k, _ in bad]] = False
+        return keep
+
+    def finite_check(Xa, t, idx):
+        ok = np.isfinite(Xa).all(axis=0)
+        if ok.all():
+            return None
+        bad = []
+        for k in np.flatnonzero(~ok):
+            j = int(np.flatnonzero(~np.isfinite(Xa[:, k]))[0])
+            blk, st = cs.signal_owner(j)
+            bad.append((int(k), NonFiniteSignalError(
+                f"simulate_batch: state '{st}' of block '{blk}' is not "
+                f"finite at t = {t:.6g} s (case {int(idx[k])})", t=float(t),
+                block=blk, signal=st)))
+        return bad
+
+    # outputs at T[0]
+    def record(i, t, Xa, idx):
+        Ua = Uarr[idx, :, i].T
+        while len(idx):
+            cs._params = batch_params_for(idx)
+            Y, bad = evaluate(cs._out2, t, Xa, Ua, idx)
+            if bad is None:
+                Ys[idx, :, i] = Y.T
+                if Xs is not None:
+                    Xs[idx, :, i] = Xa.T
+                return Xa, idx
+            keep = kill(bad, t, idx)
+            Xa, idx, Ua = Xa[:, keep], idx[keep], Ua[:, keep]
+        return Xa, idx
+
+    Xa, alive = record(0, T[0], X, alive)
+    for i in range(nt - 1):
+        if not len(alive):
+            break
+        span = T[i + 1] - T[i]
+        m = 1 if dt is None else max(1, int(np.ceil(span / dt - 1e-9)))
+        h = span / m
+        for s in range(m):
+            t = T[i] + s * h
+            while True:
+                Ua = Uarr[alive, :, i].T
+                cs._params = batch_params_for(alive)
+                step, bad = _rk4(cs._rhs2, t, Xa, Ua, h, evaluate, alive)
+                if bad is None:
+                    bad = finite_check(step, t + h, alive)
+                    if bad is None:
+                        Xa = step
+                        break
+                keep = kill(bad, t, alive)
+                Xa, alive = Xa[:, keep], alive[keep]
+                if not len(alive):
+                    break
+            if not len(alive):
+                break
+        if len(alive):
+            Xa, alive = record(i + 1, T[i + 1], Xa, alive)
+    cs._params = batch_params
+    if Xs is None:
+        Xs = np.full((N, cs.nstates, 1), np.nan)
+    return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status, errors,
+                       failed_at, time.perf_counter() - t0)
+
+
+def _rk4(f, t, X, U, h, evaluate, idx):
+    k1, bad = evaluate(f, t, X, U, idx)
+    if bad is not None:
+        return None, bad
+    k2, bad = evaluate(f, t + h / 2, X + (h / 2) * k1, U, idx)
+    if bad is not None:
+        return None, bad
+    k3, bad = evaluate(f, t + h / 2, X + (h / 2) * k2, U, idx)
+    if bad is not None:
+        return None, bad
+    k4, bad = evaluate(f, t + h, X + h * k3, U, idx)
+    if bad is not None:
+        return None, bad
+    return X + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+
+def _matvec(A, X):
+    """A @ X for a batch X (n, N), summed column by column in a fixed
+    order, so that every case gives the same bits alone and in a batch
+    (BLAS picks kernels, and FMA use, by shape)."""
+    acc = np.zeros((A.shape[0], X.shape[1]))
+    for j in np.flatnonzero(np.any(A != 0, axis=0)):
+        acc = acc + A[:, j:j + 1] * X[j]
+    return acc
+
+
+def _slice_param(value, idx, n):
+    """The cases `idx` of a parameter that may hold per-case arrays: an
+    (N, ...) array, or an object with a ``take_cases(idx)`` method."""
+    if isinstance(value, np.ndarray) and value.ndim >= 1 and \
+            value.shape[0] == n:
+        return value[idx]
+    take = getattr(value, "take_cases", None)
+    if callable(take):           # e.g. a batched AHVParameters
+        return take(idx)
+    return value
