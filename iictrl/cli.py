@@ -92,7 +92,90 @@ def build_parser():
     mg.add_argument("--plot", default=None, metavar="DIR",
                     help="save Bode and Nyquist plots with margins marked "
                          "(MIMO: σ̄(½(S − T)) with the disk margin)")
+    mc = sub.add_parser(
+        "montecarlo", help="Monte Carlo campaign over ΔC (uniform ±40 %% per "
+                           "coefficient) into an SQLite store; resumable")
+    mc.add_argument("--scenario", choices=["ahv-fig5", "ahv-fig6"],
+                    default="ahv-fig5",
+                    help="the Fig. 5 manoeuvre, or with Fig. 6 noise")
+    mc.add_argument("--n", type=_count, required=True, help="cases")
+    mc.add_argument("--seed", type=_seed, default=0)
+    mc.add_argument("--store", required=True, help="SQLite file")
+    mc.add_argument("--workers", type=_count, default=None,
+                    help="local worker processes (default: CPU count)")
+    mc.add_argument("--executor", choices=["process", "dask"],
+                    default="process")
+    mc.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="dask scheduler address (default: a LocalCluster)")
+    mc.add_argument("--chunk", type=_count, default=None,
+                    help="cases per batch (default 8..64)")
+    mc.add_argument("--horizon", type=_positive_float, default=150.0,
+                    help="simulated time [s], > 60 (default 150)")
+    mc.add_argument("--resume", action="store_true",
+                    help="continue a store of the same campaign")
+    mc.add_argument("--json", action="store_true", help="print the summary "
+                                                         "as JSON")
     return parser
+
+
+def _count(text):
+    try:
+        val = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
+    if val < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {val}")
+    return val
+
+
+def _montecarlo(args):
+    import json
+    from .campaign import run_campaign
+    from .margins import jsonable
+    executor, cluster = None, None
+    if args.executor == "dask":
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise ValueError("--executor dask needs the optional extra: pip "
+                             "install 'iictrl[dask]'")
+        if args.scheduler:
+            executor = Client(args.scheduler)
+        else:
+            cluster = LocalCluster(n_workers=args.workers or 2,
+                                   threads_per_worker=1,
+                                   processes=True, dashboard_address=None)
+            executor = Client(cluster)
+    try:
+        out = run_campaign(args.store, args.scenario, args.n, args.seed,
+                           workers=args.workers, executor=executor,
+                           chunk=args.chunk, resume=args.resume,
+                           horizon=args.horizon)
+    finally:
+        if executor is not None:
+            executor.close()
+        if cluster is not None:
+            cluster.close()
+    if args.json:
+        print(json.dumps(jsonable(out), indent=2, allow_nan=False))
+        return
+    print(f"campaign {args.scenario}, {out['cases']} cases (seed "
+          f"{args.seed}) in {args.store}; ran {out['ran']} now in "
+          f"{out['wall_time']:.1f} s")
+    print("status: " + ", ".join(f"{k} {v}" for k, v in
+                                 sorted(out["status"].items())))
+    print(f"success rate {out['success_rate']:.3f}, tracking rate (Fig. 5 "
+          f"bounds) {out['tracking_rate']:.3f}")
+    print(f"{'metric (ok cases)':26s} {'p5':>10s} {'p50':>10s} {'p95':>10s} "
+          f"{'max':>10s}")
+    for m, p in out["percentiles"].items():
+        print(f"{m:26s} " + " ".join(f"{p[k]:10.4g}" for k in
+                                     ("p5", "p50", "p95", "max")))
+    for w in out["worst"]:
+        print(f"worst: case {w['case']}: last-30-s |dh| "
+              f"{w['metrics']['h_err_max_last']:.3g} ft")
+    for f in out["failed"][:5]:
+        print(f"{f['status']}: case {f['case']}: {f['reason'][:100]}")
 
 
 def _margins_report(args):
@@ -232,6 +315,12 @@ def main(argv=None):
         print(f"wrote {', '.join(figs)} to {args.out}")
     elif args.command == "margins":
         _margins_report(args)
+    elif args.command == "montecarlo":
+        try:
+            _montecarlo(args)
+        except (ValueError, OSError) as exc:
+            print(f"iictrl montecarlo: error: {exc}", file=sys.stderr)
+            return 2
     elif args.command == "trim":
         from .trim import TrimError
         try:

@@ -217,12 +217,11 @@ class CompiledSystem:
 
     def _update_params(self, params=None):
         # what iictrl.simulate calls (python-control's name): system-level
-        # parameters are passed to every block, as python-control does
+        # parameters go to every block, as in python-control; None keeps
+        # what set_params set
         if params:
             self.set_params({b.name: dict(params) for b in self.blocks
                              if b.kind == "nl"})
-        else:
-            self.set_params(None)
 
     # -- evaluation ---------------------------------------------------------
     def _signals(self, t, X, U):
@@ -371,11 +370,14 @@ class BatchResult:
                                     side="right"))
             n = max(n, 1)
         s = self._sys
+        have_x = self.states.shape[-1] == len(self.time)
         return ct.TimeResponseData(
-            self.time[:n], self.outputs[k][:, :n], self.states[k][:, :n],
+            self.time[:n], self.outputs[k][:, :n],
+            self.states[k][:, :n] if have_x else None,
             self.inputs[k][:, :n], issiso=False,
-            output_labels=s.output_labels, state_labels=s.state_labels,
-            input_labels=s.input_labels, sysname=s.name, return_x=True,
+            output_labels=s.output_labels,
+            state_labels=s.state_labels if have_x else None,
+            input_labels=s.input_labels, sysname=s.name, return_x=have_x,
             title=f"Batch case {k} of {s.name} ({self.status[k]})")
 
     def responses(self):
@@ -491,8 +493,19 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
     X = np.array(_per_case(x0, (cs.nstates,), N, "X0"), float).T.copy()
     if not np.isfinite(X).all():
         raise ValueError("X0 must be finite")
+    saved = cs._params
     cs.set_params(params)
     batch_params = cs._params
+    try:
+        return _simulate_batch(cs, T, Uarr, X, N, dt, record_states,
+                               batch_params, t0)
+    finally:
+        cs._params = saved
+
+
+def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
+                    t0):
+    nt = len(T)
 
     # --- storage
     Xs = np.full((N, cs.nstates, nt), np.nan) if record_states else None
@@ -581,7 +594,23 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
             Xa, idx, Ua = Xa[:, keep], idx[keep], Ua[:, keep]
         return Xa, idx
 
-    Xa, alive = record(0, T[0], X, alive)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        # overflow and NaN are caught per case by the guards below
+        Xa, alive = _march(T, Uarr, dt, Xa0=X, alive=alive, record=record,
+                           kill=kill, finite_check=finite_check,
+                           evaluate=evaluate, cs=cs,
+                           batch_params_for=batch_params_for)
+    if Xs is None:
+        Xs = np.full((N, cs.nstates, 1), np.nan)
+    return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status, errors,
+                       failed_at, time.perf_counter() - t0)
+
+
+def _march(T, Uarr, dt, Xa0, alive, record, kill, finite_check, evaluate,
+           cs, batch_params_for):
+    """The time loop of :func:`simulate_batch`."""
+    nt = len(T)
+    Xa, alive = record(0, T[0], Xa0, alive)
     for i in range(nt - 1):
         if not len(alive):
             break
@@ -607,11 +636,7 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
                 break
         if len(alive):
             Xa, alive = record(i + 1, T[i + 1], Xa, alive)
-    cs._params = batch_params
-    if Xs is None:
-        Xs = np.full((N, cs.nstates, 1), np.nan)
-    return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status, errors,
-                       failed_at, time.perf_counter() - t0)
+    return Xa, alive
 
 
 def _rk4(f, t, X, U, h, evaluate, idx):

@@ -1,0 +1,220 @@
+"""Benchmarks of the compiled and batched paths (issue 6), side by side.
+
+Measured in one run, medians of --repeat:
+
+1. Fig. 5 single run (AHV, 150 s, RK45 rtol 1e-7, atol 1e-9):
+   ``control.input_output_response`` on iictrl's loop against
+   ``iictrl.simulate`` on the compiled loop, with the same solver and
+   tolerances. The two take the same steps, and the table gives the
+   largest output difference relative to each signal's range.
+2. Fig. 3 noise run (MDS, one seed, --fig3-horizon seconds, Δ held over
+   1 ms): ``iictrl.simulate(hold='zoh')`` on the loop and on the compiled
+   loop, the batched RK4 path for one case, and the hand-written
+   monolithic right-hand side (the floor, from ``bench_mds_fig3.py``).
+3. Throughput on the Fig. 5 manoeuvre with ±40 % ΔC draws. The sequential
+   baseline is ``input_output_response``, measured on --sequential runs and
+   scaled to one case. Against it, one batch of --batch cases through
+   ``simulate_batch``, RK4 at 0.01 s. Cases whose loop is lost stop early
+   in both.
+4. Optionally (--campaign-n N), the wall time of an N-case campaign with
+   local processes (--workers).
+
+Usage::
+
+    python benchmarks/run.py [--repeat 3] [--sequential 5] [--batch 64]
+                             [--campaign-n 1000] [--json FILE]
+"""
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+import warnings
+
+import numpy as np
+import control as ct
+
+import iictrl
+from iictrl.campaign import _setup, draw_uncertainty, run_campaign
+from iictrl.compiled import compile_system, simulate_batch
+from iictrl.simulation import input_array
+from iictrl.studies import ahv as study
+from iictrl.studies.mds import MDSSettings, mds_closed_loop, mds_noise
+
+sys.path.insert(0, os.path.dirname(__file__))
+from bench_mds_fig3 import _monolithic_rhs  # noqa: E402
+
+warnings.simplefilter("ignore")
+
+
+def _median(fn, repeat):
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def _rel(a, b):
+    rng = np.ptp(b, axis=1)[:, None]
+    return float(np.max(np.abs(a - b) / np.where(rng > 0, rng, 1.0)))
+
+
+def fig5_single(repeat):
+    s = study.AHVSettings()
+    sys_ = study.ahv_closed_loop("sigma", s)
+    x0, _ = study.ahv_initial_state(sys_, s)
+    T = np.arange(0, s.horizon + 1e-9, 0.05)
+    U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
+    Uarr = input_array(sys_, T, U)
+    cs = compile_system(sys_)
+    t_io, r_io = _median(lambda: ct.input_output_response(
+        sys_, T, Uarr, x0, solve_ivp_kwargs=dict(rtol=s.rtol,
+                                                 atol=s.atol)), repeat)
+    t_c, r_c = _median(lambda: iictrl.simulate(cs, T, U, x0, rtol=s.rtol,
+                                               atol=s.atol), repeat)
+    return {"input_output_response_s": t_io, "compiled_s": t_c,
+            "speedup": t_io / t_c,
+            "max_rel_difference": _rel(r_c.outputs, r_io.outputs)}
+
+
+def fig3_noise(repeat, horizon):
+    import scipy.integrate as si
+    from iictrl.simulation import _integrate
+    S = MDSSettings()
+    T, D = mds_noise(0, S, horizon=horizon)
+    U = {"r": S.reference, "Delta": D}
+    sys_ = mds_closed_loop("sigma", S)
+    cs = compile_system(sys_)
+    x0 = iictrl.initial_state(sys_)
+    out = {}
+    out["simulate_zoh_s"], r0 = _median(lambda: iictrl.simulate(
+        sys_, T, U, hold="zoh", rtol=S.rtol, atol=S.atol), repeat)
+    out["compiled_zoh_s"], r1 = _median(lambda: iictrl.simulate(
+        cs, T, U, hold="zoh", rtol=S.rtol, atol=S.atol), repeat)
+    out["batch_rk4_one_case_s"], r2 = _median(lambda: simulate_batch(
+        cs, T, U, x0, dt=2.5e-4), repeat)
+    rhs = _monolithic_rhs(None)
+
+    def mono():
+        X = np.empty((len(x0), len(T)))
+        X[:, 0] = x0
+        h = None
+        for k in range(len(T) - 1):
+            fun = lambda t, x, d=D[k]: rhs(t, x, d)  # noqa: E731
+            seg, h = _integrate(fun, T[k:k + 2], X[:, k], si.RK45, S.rtol,
+                                S.atol, np.inf, "mono", first_step=h,
+                                return_step=True)
+            X[:, k + 1] = seg[:, -1]
+        return X
+    out["monolithic_zoh_s"], _ = _median(mono, repeat)
+    out["compiled_vs_simulate"] = out["simulate_zoh_s"] / out[
+        "compiled_zoh_s"]
+    out["compiled_vs_monolithic"] = out["compiled_zoh_s"] / out[
+        "monolithic_zoh_s"]
+    out["max_rel_difference_compiled"] = _rel(r1.outputs, r0.outputs)
+    out["max_rel_difference_rk4"] = _rel(r2.outputs[0], r0.outputs)
+    out["horizon_s"] = horizon
+    return out
+
+
+def throughput(sequential, batch):
+    s, sys_, cs, x0, T, _, base = _setup("ahv-fig5", 150.0)
+    U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
+    Uarr = input_array(sys_, T, U)
+    times, ok = [], 0
+    for c in range(sequential):
+        p = base.with_uncertainty(draw_uncertainty(0, c))
+        t0 = time.perf_counter()
+        try:
+            ct.input_output_response(sys_, T, Uarr, x0, params={"ahv": p},
+                                     solve_ivp_kwargs=dict(rtol=s.rtol,
+                                                           atol=s.atol))
+            ok += 1
+        except iictrl.IictrlError:
+            pass
+        times.append(time.perf_counter() - t0)
+    draws = [draw_uncertainty(0, c) for c in range(batch)]
+    t0 = time.perf_counter()
+    res = simulate_batch(cs, T, U, x0, n=batch, dt=0.01,
+                         record_states=False, params={
+                             "ahv": {"ahv": base.with_uncertainty_batch(
+                                 draws)}})
+    t_batch = time.perf_counter() - t0
+    per_seq = float(np.mean(times))
+    per_batch = t_batch / batch
+    return {"sequential_runs": sequential, "sequential_ok": ok,
+            "sequential_per_case_s": per_seq,
+            "sequential_median_s": statistics.median(times),
+            "batch_cases": batch,
+            "batch_ok": res.status.count("ok"),
+            "batch_wall_s": t_batch, "batch_per_case_s": per_batch,
+            "throughput_ratio": per_seq / per_batch}
+
+
+def campaign(n, workers):
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        out = run_campaign(os.path.join(tmp, "c.sqlite"), n=n, seed=0,
+                           workers=workers, progress=False)
+        wall = time.perf_counter() - t0
+    return {"cases": n, "workers": workers, "wall_s": wall,
+            "success_rate": out["success_rate"],
+            "tracking_rate": out["tracking_rate"]}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sequential", type=int, default=5)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--fig3-horizon", type=float, default=3.0)
+    ap.add_argument("--campaign-n", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--skip", default="", help="comma list of parts to "
+                    "skip: fig5,fig3,throughput")
+    ap.add_argument("--json", default=None, metavar="FILE")
+    args = ap.parse_args(argv)
+    skip = set(filter(None, args.skip.split(",")))
+    out = {"repeat": args.repeat, "machine_cpus": os.cpu_count()}
+    if "fig5" not in skip:
+        out["fig5_single"] = fig5_single(args.repeat)
+        f = out["fig5_single"]
+        print(f"Fig. 5 single run: input_output_response "
+              f"{f['input_output_response_s']:.2f} s, compiled "
+              f"{f['compiled_s']:.2f} s, speed-up {f['speedup']:.2f}x "
+              f"(max output difference {f['max_rel_difference']:.1e} of "
+              f"range)", flush=True)
+    if "fig3" not in skip:
+        out["fig3_noise"] = f = fig3_noise(args.repeat, args.fig3_horizon)
+        print(f"Fig. 3 noise run ({f['horizon_s']:g} s): simulate "
+              f"{f['simulate_zoh_s']:.2f} s, compiled "
+              f"{f['compiled_zoh_s']:.2f} s "
+              f"({f['compiled_vs_simulate']:.2f}x), batch RK4 one case "
+              f"{f['batch_rk4_one_case_s']:.2f} s, monolithic floor "
+              f"{f['monolithic_zoh_s']:.2f} s (compiled/monolithic "
+              f"{f['compiled_vs_monolithic']:.2f})", flush=True)
+    if "throughput" not in skip:
+        out["throughput"] = f = throughput(args.sequential, args.batch)
+        print(f"Throughput, Fig. 5 with ±40 % ΔC: sequential "
+              f"input_output_response {f['sequential_per_case_s']:.2f} s per "
+              f"case ({f['sequential_runs']} runs, {f['sequential_ok']} "
+              f"kept the loop); batch of {f['batch_cases']} in "
+              f"{f['batch_wall_s']:.1f} s = {f['batch_per_case_s']:.3f} s "
+              f"per case; ratio {f['throughput_ratio']:.0f}x", flush=True)
+    if args.campaign_n:
+        out["campaign"] = f = campaign(args.campaign_n, args.workers)
+        print(f"Campaign of {f['cases']} cases, {f['workers']} workers: "
+              f"{f['wall_s']:.0f} s wall", flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return out
+
+
+if __name__ == "__main__":
+    main()

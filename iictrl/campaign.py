@@ -1,0 +1,405 @@
+"""Monte Carlo robustness campaigns over the AHV aerodynamic uncertainty.
+
+A campaign flies one scenario (the Fig. 5 manoeuvre, optionally with the
+Fig. 6 process noise) for N cases. Case k draws every aerodynamic and
+thrust coefficient's ΔC_j independently and uniformly in ±`spread`
+(default ±40 %, the paper's robustness claim; the thrust β_j through
+C_T = β/(q̄0 S)), from its own generator ``default_rng([seed, k])``, so a
+case's draw and result do not depend on how cases are chunked or which
+worker runs them. Cases run in chunks through
+:func:`~iictrl.compiled.simulate_batch` (fixed-step RK4, 0.01 s) on any
+`concurrent.futures.Executor` (default: local processes; a
+dask.distributed ``Client`` works through its ``get_executor()``), and
+each finished chunk is written to an SQLite store in one transaction: an
+interrupted campaign resumes (``resume=True``) without losing or
+duplicating a case.
+
+Statuses: ``ok``; ``diverged`` (a guard stopped the run: non-finite
+signal, vanishing ĝ; or the last-30-s error exceeds 100 ft/s or 1000 ft);
+``limit violated`` (an actuator left its magnitude or rate limits). The
+``tracks`` metric says whether the Fig. 5 acceptance bounds (last 30 s:
+|V − V_ref| <= 1 ft/s, |h − h_ref| <= 10 ft) hold.
+"""
+
+import concurrent.futures as cf
+import json
+import math
+import os
+import sqlite3
+import sys
+import time
+
+import numpy as np
+
+__all__ = ["SCENARIOS", "draw_uncertainty", "run_chunk", "CampaignStore",
+           "run_campaign", "summarize", "METRICS"]
+
+#: Scenarios: name -> (noise on, output grid [s]).
+SCENARIOS = {"ahv-fig5": (False, 0.05), "ahv-fig6": (True, 0.01)}
+
+#: Flat metrics stored per case (units in :func:`_case_metrics`).
+METRICS = ("V_err_rms", "V_err_max_last", "h_err_rms", "h_err_max_last",
+           "alpha_max_deg", "alpha_min_deg", "delta_e_peak_rate_deg_s",
+           "phi_peak_rate", "delta_e_time_saturated", "delta_e_late_pp_deg",
+           "eta1_peak", "tracks")
+
+_VERSION = 1
+_CASE_COLUMNS = ("case_id", "draw", "status", "reason", "metrics",
+                 "elapsed")
+_CACHE = {}
+
+
+def draw_uncertainty(seed, case, spread=0.4):
+    """The ΔC draw of one case: ``{coefficient: ΔC}``, each uniform in
+    [−spread, spread] (the canard coefficients, 0 nominally, are left
+    out)."""
+    from .plants.ahv_params import AHVParameters
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if not 0 <= spread < 1:
+        raise ValueError(f"spread must be in [0, 1), got {spread!r}")
+    names = [n for n in AHVParameters.coefficient_names()
+             if not n.endswith("_dc") and not n.endswith("_dc2")]
+    rng = np.random.default_rng([int(seed), int(case)])
+    return {n: float(v) for n, v in zip(names, rng.uniform(
+        -spread, spread, len(names)))}
+
+
+def _setup(scenario, horizon):
+    """Loop, time grid and inputs of a scenario (cached per process)."""
+    key = (scenario, horizon)
+    if key not in _CACHE:
+        import warnings
+        from .adaptive import TheoremAssumptionWarning
+        from .compiled import compile_system
+        from .plants.ahv import calibrate_flexible
+        from .studies import ahv as study
+        warnings.simplefilter("ignore", TheoremAssumptionWarning)
+        s = study.AHVSettings()
+        sys_ = study.ahv_closed_loop("sigma", s)
+        x0, _ = study.ahv_initial_state(sys_, s)
+        noise, grid = SCENARIOS[scenario]
+        T = np.arange(int(round(horizon / grid)) + 1) * grid
+        _CACHE.clear()
+        _CACHE[key] = (s, sys_, compile_system(sys_), x0, T, noise,
+                       calibrate_flexible())
+    return _CACHE[key]
+
+
+def _case_metrics(resp, settings):
+    """Flat metrics of one run: errors [ft/s, ft], α [deg], rates [deg/s,
+    1/s], saturation time [s], late δe peak-to-peak [deg], η1 peak [-],
+    tracks (1/0)."""
+    from .studies.ahv import ahv_metrics
+    m = ahv_metrics(resp, settings)
+    act = m["actuators"]
+    return {
+        "V_err_rms": m["V_error"]["rms"],
+        "V_err_max_last": m["V_error"]["max_last"],
+        "h_err_rms": m["h_error"]["rms"],
+        "h_err_max_last": m["h_error"]["max_last"],
+        "alpha_max_deg": math.degrees(m["alpha_peak"]["max"]),
+        "alpha_min_deg": math.degrees(m["alpha_peak"]["min"]),
+        "delta_e_peak_rate_deg_s": math.degrees(act["delta_e"]["peak_rate"]),
+        "phi_peak_rate": act["phi"]["peak_rate"],
+        "delta_e_time_saturated": act["delta_e"]["time_saturated"],
+        "delta_e_late_pp_deg": math.degrees(
+            m["late_peak_to_peak"]["delta_e"]),
+        "eta1_peak": m["eta_peak"].get("eta1", float("nan")),
+        "tracks": float(m["V_error"]["max_last"] <= 1.0
+                        and m["h_error"]["max_last"] <= 10.0),
+    }, all(a["within_limits"] for a in act.values())
+
+
+def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01):
+    """Run some cases of a campaign together (what a worker executes).
+
+    Returns
+    -------
+    list of dict
+        Per case: ``case``, ``draw``, ``status``, ``reason``, ``metrics``,
+        ``elapsed`` [s] (the chunk's wall time divided by its size).
+    """
+    from .compiled import simulate_batch
+    s, _, cs, x0, T, noise, base = _setup(scenario, horizon)
+    cases = [int(c) for c in cases]
+    draws = [draw_uncertainty(seed, c, spread) for c in cases]
+    U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
+    if noise:
+        std = math.sqrt(s.noise_variance)
+        wv, wh = [], []
+        for c in cases:
+            rng = np.random.default_rng([int(seed), c, 1])
+            wv.append(rng.normal(0.0, std, len(T)))
+            wh.append(rng.normal(0.0, std, len(T)))
+        U["w_V"], U["w_h"] = np.array(wv), np.array(wh)
+    t0 = time.perf_counter()
+    res = simulate_batch(cs, T, U, x0, n=len(cases), dt=dt,
+                         record_states=False, params={
+                             "ahv": {"ahv": base.with_uncertainty_batch(
+                                 draws)}})
+    rows = []
+    for k, c in enumerate(cases):
+        if res.status[k] != "ok":
+            exc = res.errors[k]
+            rows.append(dict(case=c, draw=draws[k], status="diverged",
+                             reason=f"{type(exc).__name__}: {exc}",
+                             metrics={}))
+            continue
+        metrics, within = _case_metrics(res.response(k), s)
+        status, reason = "ok", ""
+        if metrics["V_err_max_last"] > 100 or \
+                metrics["h_err_max_last"] > 1000:
+            status = "diverged"
+            reason = (f"lost track: last-30-s max |dV| "
+                      f"{metrics['V_err_max_last']:.3g} ft/s, |dh| "
+                      f"{metrics['h_err_max_last']:.3g} ft")
+        elif not within:
+            status, reason = "limit violated", "an actuator left its limits"
+        rows.append(dict(case=c, draw=draws[k], status=status, reason=reason,
+                         metrics=metrics))
+    per = (time.perf_counter() - t0) / max(len(cases), 1)
+    for r in rows:
+        r["elapsed"] = per
+    return rows
+
+
+class CampaignStore:
+    """SQLite store of a campaign's cases (one row per case).
+
+    Parameters
+    ----------
+    path : str
+        File; created if missing.
+    meta : dict
+        Scenario, n, seed, spread, horizon, dt. An existing store must
+        have been made with the same values (else ValueError).
+    """
+
+    def __init__(self, path, meta):
+        self.path = path
+        self.meta = {k: meta[k] for k in sorted(meta)}
+        self.con = sqlite3.connect(path, timeout=30)
+        try:
+            self.con.execute("PRAGMA journal_mode=WAL")
+            self.con.executescript(
+                "CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, "
+                "value TEXT NOT NULL);"
+                "CREATE TABLE IF NOT EXISTS cases (case_id INTEGER PRIMARY "
+                "KEY, draw TEXT NOT NULL, status TEXT NOT NULL, reason TEXT "
+                "NOT NULL, metrics TEXT NOT NULL, elapsed REAL NOT NULL);")
+        except sqlite3.DatabaseError as exc:
+            self.con.close()
+            raise ValueError(f"store {path!r} is not an iictrl campaign "
+                             f"store ({exc})") from exc
+        cols = [r[1] for r in self.con.execute("PRAGMA table_info(cases)")]
+        mcols = [r[1] for r in self.con.execute("PRAGMA table_info(meta)")]
+        if cols != list(_CASE_COLUMNS) or mcols != ["key", "value"]:
+            self.con.close()
+            raise ValueError(f"store {path!r} is not an iictrl campaign "
+                             f"store (its tables have other columns)")
+        stored = dict(self.con.execute("SELECT key, value FROM meta"))
+        want = {k: json.dumps(v) for k, v in self.meta.items()}
+        want["version"] = json.dumps(_VERSION)
+        if stored and stored != want:
+            diff = sorted(k for k in set(stored) | set(want)
+                          if stored.get(k) != want.get(k))
+            self.con.close()
+            raise ValueError(f"store {path!r} belongs to another campaign "
+                             f"(differs in {diff}); use another file")
+        if not stored:
+            with self.con:
+                self.con.executemany("INSERT INTO meta VALUES (?, ?)",
+                                     want.items())
+
+    def done(self):
+        """Case ids already stored."""
+        return {r[0] for r in self.con.execute("SELECT case_id FROM cases")}
+
+    def write(self, rows):
+        """Store finished cases in one transaction (all or none)."""
+        with self.con:
+            self.con.executemany(
+                "INSERT INTO cases VALUES (?, ?, ?, ?, ?, ?)",
+                [(r["case"], json.dumps(r["draw"]), r["status"], r["reason"],
+                  json.dumps(r["metrics"]), r["elapsed"]) for r in rows])
+
+    def rows(self):
+        """Every stored case as a dict, by case id."""
+        out = []
+        for cid, draw, status, reason, metrics, el in self.con.execute(
+                "SELECT * FROM cases ORDER BY case_id"):
+            out.append(dict(case=cid, draw=json.loads(draw), status=status,
+                            reason=reason, metrics=json.loads(metrics),
+                            elapsed=el))
+        return out
+
+    def close(self):
+        self.con.close()
+
+
+def _progress(done, total, t0, stream):
+    rate = done / max(time.perf_counter() - t0, 1e-9)
+    eta = (total - done) / rate if rate > 0 else float("inf")
+    width = 30
+    fill = int(width * done / max(total, 1))
+    stream.write(f"\r[{'#' * fill}{' ' * (width - fill)}] {done}/{total} "
+                 f"cases, {rate:.2f}/s, ETA {eta:.0f} s ")
+    stream.flush()
+
+
+def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
+                 executor=None, chunk=None, resume=False, horizon=150.0,
+                 spread=0.4, dt=0.01, progress=None):
+    """Run (or resume) a Monte Carlo campaign into an SQLite store.
+
+    Parameters
+    ----------
+    store : str
+        SQLite file.
+    scenario : {'ahv-fig5', 'ahv-fig6'}
+    n : int
+        Number of cases (>= 1).
+    seed : int
+        Campaign seed (>= 0).
+    workers : int, optional
+        Local worker processes (default: the CPU count).
+    executor : concurrent.futures.Executor or dask Client, optional
+        Where chunks run (default a local ProcessPoolExecutor).
+    chunk : int, optional
+        Cases per chunk (default: about n / (4·workers), 8..64).
+    resume : bool
+        Continue a store that already holds cases of this campaign
+        (without it, a non-empty store is an error: nothing is
+        overwritten).
+    horizon, spread, dt : float
+        Simulated time [s], ΔC half-width [-], RK4 step [s].
+    progress : bool, optional
+        Progress bar on stderr (default: when stderr is a terminal).
+
+    Returns
+    -------
+    dict
+        :func:`summarize` of the store.
+    """
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {sorted(SCENARIOS)}, got "
+                         f"{scenario!r}")
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if not (horizon > 60):
+        raise ValueError(f"horizon must be > 60 s (the metrics use the last "
+                         f"60 s), got {horizon!r}")
+    workers = workers or os.cpu_count() or 1
+    if not (isinstance(workers, (int, np.integer)) and workers >= 1):
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    meta = dict(scenario=scenario, n=int(n), seed=int(seed),
+                spread=float(spread), horizon=float(horizon), dt=float(dt))
+    st = CampaignStore(store, meta)
+    try:
+        done = st.done()
+        if done and not resume:
+            raise ValueError(f"store {store!r} already holds {len(done)} "
+                             f"cases of this campaign; pass resume=True "
+                             f"(--resume) to continue it")
+        todo = [c for c in range(n) if c not in done]
+        if chunk is None:
+            chunk = int(min(64, max(8, math.ceil(len(todo) / (4 * workers)))))
+        chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
+        show = sys.stderr.isatty() if progress is None else progress
+        t0 = time.perf_counter()
+        own = executor is None
+        ex = cf.ProcessPoolExecutor(workers) if own else (
+            executor.get_executor() if hasattr(executor, "get_executor")
+            else executor)
+        count = len(done)
+        try:
+            futures = [ex.submit(run_chunk, scenario, seed, c, horizon,
+                                 spread, dt) for c in chunks]
+            first_error = None
+            for fut in cf.as_completed(futures):
+                try:
+                    rows = fut.result()
+                except Exception as exc:     # keep the other chunks' work
+                    first_error = first_error or exc
+                    continue
+                st.write(rows)
+                count += len(rows)
+                if show:
+                    _progress(count - len(done), len(todo), t0, sys.stderr)
+            if first_error is not None:
+                # the finished chunks are stored; --resume reruns the rest
+                raise first_error
+        finally:
+            if own:
+                ex.shutdown(cancel_futures=True)
+        if show:
+            sys.stderr.write("\n")
+        out = summarize(st)
+        out["wall_time"] = time.perf_counter() - t0
+        out["ran"] = len(todo)
+        return out
+    finally:
+        st.close()
+
+
+def summarize(store, worst=5):
+    """Success rate, metric percentiles and the worst cases of a store.
+
+    Parameters
+    ----------
+    store : CampaignStore or str
+    worst : int
+        How many worst cases (by last-30-s altitude error) to list.
+
+    Returns
+    -------
+    dict
+        ``meta``, ``cases``, ``status`` counts, ``success_rate`` (status
+        ok), ``tracking_rate`` (ok and within the Fig. 5 bounds),
+        ``percentiles`` {metric: {p5, p50, p95, max}} over ok cases,
+        ``worst`` (case, status, reason, metrics, draw) and ``failed``
+        (the non-ok cases with their reasons).
+    """
+    own = isinstance(store, str)
+    if own:
+        con = sqlite3.connect(store)
+        meta = {k: json.loads(v) for k, v in con.execute(
+            "SELECT key, value FROM meta")}
+        con.close()
+        st = CampaignStore(store, {k: v for k, v in meta.items()
+                                   if k != "version"})
+    else:
+        st = store
+    try:
+        rows = st.rows()
+        meta = dict(st.meta)
+    finally:
+        if own:
+            st.close()
+    counts = {}
+    for r in rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    ok = [r for r in rows if r["status"] == "ok"]
+    pct = {}
+    for m in METRICS:
+        vals = np.array([r["metrics"][m] for r in ok], float)
+        if vals.size:
+            pct[m] = {"p5": float(np.percentile(vals, 5)),
+                      "p50": float(np.percentile(vals, 50)),
+                      "p95": float(np.percentile(vals, 95)),
+                      "max": float(np.max(vals))}
+    ranked = sorted(ok, key=lambda r: -r["metrics"]["h_err_max_last"])
+    n = len(rows)
+    return {"meta": meta, "cases": n, "status": counts,
+            "success_rate": len(ok) / n if n else float("nan"),
+            "tracking_rate": (sum(r["metrics"]["tracks"] for r in ok) / n
+                              if n else float("nan")),
+            "percentiles": pct,
+            "worst": [{k: r[k] for k in ("case", "status", "metrics",
+                                         "draw")} for r in ranked[:worst]],
+            "failed": [{k: r[k] for k in ("case", "status", "reason",
+                                          "draw")}
+                       for r in rows if r["status"] != "ok"]}
