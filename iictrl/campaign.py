@@ -267,7 +267,8 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     executor : concurrent.futures.Executor or dask Client, optional
         Where chunks run (default a local ProcessPoolExecutor).
     chunk : int, optional
-        Cases per chunk (default: about n / (4·workers), 8..64).
+        Cases per chunk (default: about n / (2·workers), 8..256; memory
+        about 2.7 MB per case for the 150 s Fig. 5 run).
     resume : bool
         Continue a store that already holds cases of this campaign
         (without it, a non-empty store is an error: nothing is
@@ -306,7 +307,11 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                              f"(--resume) to continue it")
         todo = [c for c in range(n) if c not in done]
         if chunk is None:
-            chunk = int(min(64, max(8, math.ceil(len(todo) / (4 * workers)))))
+            # large batches amortize numpy's per-operation overhead (256
+            # cases: about 1 µs per case per right-hand side); two chunks
+            # per worker keep the workers busy to the end
+            chunk = int(min(256, max(8, math.ceil(len(todo) /
+                                                  (2 * workers)))))
         chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
         show = sys.stderr.isatty() if progress is None else progress
         t0 = time.perf_counter()

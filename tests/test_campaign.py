@@ -121,3 +121,33 @@ def test_montecarlo_cli_refuses_to_overwrite(tmp_path, capsys):
                  "--horizon", str(HORIZON)]) == 2
     err = capsys.readouterr().err
     assert "another campaign" in err and "Traceback" not in err
+
+
+def test_dask_executor_gives_the_serial_results(tmp_path):
+    """A dask.distributed LocalCluster (through Client.get_executor), with
+    the three cases in one batch instead of one per chunk, stores
+    identical results: neither the executor nor the chunking changes a
+    case."""
+    distributed = pytest.importorskip("distributed")
+    serial = tmp_path / "serial.sqlite"
+    viadask = tmp_path / "dask.sqlite"
+    run_campaign(str(serial), n=3, seed=0, executor=SerialExecutor(),
+                 chunk=1, horizon=HORIZON, progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1,
+                                  processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        run_campaign(str(viadask), n=3, seed=0, executor=client, chunk=3,
+                     horizon=HORIZON, progress=False)
+    meta = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
+            "horizon": HORIZON, "dt": 0.01}
+    a, b = CampaignStore(str(serial), meta), CampaignStore(str(viadask),
+                                                          meta)
+    ra = [{k: r[k] for k in ("case", "draw", "status", "reason", "metrics")}
+          for r in a.rows()]
+    rb = [{k: r[k] for k in ("case", "draw", "status", "reason", "metrics")}
+          for r in b.rows()]
+    a.close()
+    b.close()
+    assert len(ra) == 3 and json.dumps(ra) == json.dumps(rb)
+    assert {r["status"] for r in ra} == {"ok", "diverged"}
