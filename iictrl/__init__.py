@@ -11,7 +11,8 @@ that compose with `control.interconnect`:
 - :func:`closed_loop`, :func:`initial_state` (wiring)
 - :func:`simulate` (zero-order-hold inputs, guarded)
 - :func:`compile_system`, :func:`simulate_batch` (fast single runs,
-  batches of cases)
+  batches of cases); blocks declare :func:`set_feedthrough` and
+  :func:`set_batch`
 - :mod:`iictrl.margins` (frozen-parameter loops and their margins)
 """
 
@@ -30,6 +31,7 @@ from .plants.ahv_params import AHVParameters, FlexibleParameters
 from .trim import TrimError, TrimResult, trim
 from .simulation import simulate
 from .compiled import compile_system, simulate_batch
+from ._ordered import set_batch, set_feedthrough
 from . import margins  # noqa: F401  (iictrl.margins)
 from .wiring import check_param_collisions, closed_loop, initial_state
 
@@ -43,7 +45,8 @@ __all__ = [
     "VanishingEffectivenessError",
     "command_filter", "filter_output_names", "reference_prefilter",
     "mds_plant", "mds_strict_feedback_model", "mds_true_parameters",
-    "simulate", "compile_system", "simulate_batch",
+    "simulate", "compile_system", "simulate_batch", "set_batch",
+    "set_feedthrough",
     "ahv_actuators", "ahv_flexible", "ahv_forces", "ahv_rigid",
     "calibrate_flexible", "AHVParameters", "FlexibleParameters",
     "TrimError", "TrimResult", "trim",

@@ -544,7 +544,7 @@ def _regressor_batch(fun, sig, size, n, st, which, t):
             f"{'theta1' if which == 'phi1' else 'theta2'}), returned shape "
             f"{val.shape} at t = {t:.6g} s; is the model really "
             f"vectorized?")
-    return np.broadcast_to(val, (size, n))
+    return val if val.shape[1] == n else np.broadcast_to(val, (size, n))
 
 
 def _regressor(fun, sig, size, st, which, t):

@@ -71,12 +71,14 @@ class _Block:
         self.gain = None if not simple or np.all(gain == 1.0) else gain[:,
                                                                        None]
         self.gain1 = None if self.gain is None else gain
-        self.M = None if simple else np.hstack(
-            [cmap, imap, np.zeros((rows, 1))])
+        self.M = None if simple else _Mat(np.hstack(
+            [cmap, imap, np.zeros((rows, 1))]))
         if isinstance(sys, ct.StateSpace):
             self.kind = "ss"
             self.A, self.B = np.asarray(sys.A), np.asarray(sys.B)
             self.C, self.D = np.asarray(sys.C), np.asarray(sys.D)
+            self.mA, self.mB = _Mat(self.A), _Mat(self.B)
+            self.mC, self.mD = _Mat(self.C), _Mat(self.D)
             self.batch = True
         elif isinstance(sys, ct.NonlinearIOSystem):
             self.kind = "nl"
@@ -94,13 +96,13 @@ class _Block:
         if self.src is not None:
             u = Z[self.src]
             return u if self.gain is None else self.gain * u
-        return _matvec(self.M, Z)
+        return self.M(Z)
 
     def inputs1(self, z):
         if self.src is not None:
             u = z[self.src]
             return u if self.gain1 is None else self.gain1 * u
-        return self.M @ z
+        return self.M.A @ z
 
     def output1(self, t, x, u, params):
         """One case, 1-D arrays: the block's own functions, no wrappers."""
@@ -128,7 +130,7 @@ class _Block:
 
     def output(self, t, x, u, params):
         if self.kind == "ss":
-            return _matvec(self.C, x) + _matvec(self.D, u)
+            return self.mC(x) + self.mD(u)
         if self.out is None:
             return x
         return self._call(self.out, self.out1, t, x, u, params,
@@ -136,7 +138,7 @@ class _Block:
 
     def update(self, t, x, u, params):
         if self.kind == "ss":
-            return _matvec(self.A, x) + _matvec(self.B, u)
+            return self.mA(x) + self.mB(u)
         return self._call(self.upd, self.upd1, t, x, u, params,
                           self.nstates)
 
@@ -192,6 +194,7 @@ class CompiledSystem:
         cols = np.argmax(omap != 0, axis=1)
         self._ogather = cols if np.all(nz == 1) and np.all(
             omap[np.arange(len(cols)), cols] == 1.0) else None
+        self._omat = _Mat(omap)
         self._in_rows = ninp
         self._state_owner = []
         for b in self.blocks:
@@ -251,7 +254,7 @@ class CompiledSystem:
         full = np.concatenate([Z[:self._nout], ulist])
         if self._ogather is not None:
             return full[self._ogather]
-        return _matvec(self._omap, full)
+        return self._omat(full)
 
     def dynamics(self, t, x, u):
         """dx/dt; `x` (nstates,) and `u` (ninputs,), or a batch with a
@@ -531,14 +534,24 @@ def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
             if len(idx) == 1:
                 return None, [(0, exc)]
             first_exc = exc
-        # isolate the failing cases, one at a time
+        # isolate the failing cases by bisection: about 2 log2(N)
+        # sub-batch evaluations per failing case
         bad = []
-        for k in range(len(idx)):
-            cs._params = case_params(idx[k:k + 1])
+
+        def search(pos):
+            cs._params = case_params(idx[pos])
             try:
-                fun(t, Xa[:, k:k + 1], Ua[:, k:k + 1])
+                fun(t, Xa[:, pos], Ua[:, pos])
+                return
             except _CASE_ERRORS as exc:
-                bad.append((k, exc))
+                if len(pos) == 1:
+                    bad.append((int(pos[0]), exc))
+                    return
+            half = len(pos) // 2
+            search(pos[:half])
+            search(pos[half:])
+        search(np.arange(len(idx)))
+        bad.sort(key=lambda item: item[0])
         cs._params = batch_params_for(idx)
         if not bad:           # the batch failed but no case alone: rethrow
             raise first_exc
@@ -655,14 +668,21 @@ def _rk4(f, t, X, U, h, evaluate, idx):
     return X + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4), None
 
 
-def _matvec(A, X):
-    """A @ X for a batch X (n, N), summed column by column in a fixed
-    order, so that every case gives the same bits alone and in a batch
-    (BLAS picks kernels, and FMA use, by shape)."""
-    acc = np.zeros((A.shape[0], X.shape[1]))
-    for j in np.flatnonzero(np.any(A != 0, axis=0)):
-        acc = acc + A[:, j:j + 1] * X[j]
-    return acc
+class _Mat:
+    """A matrix applied to a batch X (n, N) as A @ X, summed column by
+    column in a fixed order, so that every case gives the same bits alone
+    and in a batch (BLAS picks its kernels, and FMA use, by shape)."""
+
+    def __init__(self, A):
+        self.A = np.asarray(A, float)
+        self.cols = [(j, self.A[:, j:j + 1]) for j in
+                     np.flatnonzero(np.any(self.A != 0, axis=0))]
+
+    def __call__(self, X):
+        acc = np.zeros((self.A.shape[0], X.shape[1]))
+        for j, col in self.cols:
+            acc = acc + col * X[j]
+        return acc
 
 
 def _slice_param(value, idx, n):

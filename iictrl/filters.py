@@ -43,6 +43,10 @@ class _FarrellDynamics:
         self.rate = rate
         self.gain = omega_n / (2.0 * zeta)     # rate command per unit error
         self.pole = 2.0 * zeta * omega_n       # rate-loop bandwidth [rad/s]
+        # the same constants as columns, for a batch (channels x cases)
+        self._columns = tuple(np.reshape(c, (-1, 1)) if np.ndim(c) else c
+                              for c in (lower, upper, rate, self.gain,
+                                        self.pole))
 
     def __call__(self, t, x, u, params):
         if not np.isfinite(u).all():
@@ -52,13 +56,11 @@ class _FarrellDynamics:
                 f"at t = {t:.6g} s", t=t, block=self.name, signal=bad)
         q1 = x[0::2]
         q2 = x[1::2]
-        lower, upper, rate, gain, pole = (self.lower, self.upper, self.rate,
-                                          self.gain, self.pole)
-        if np.ndim(u) == 2:
-            # a batch (channels x cases): per-channel constants as columns
-            lower, upper, rate, gain, pole = (
-                np.reshape(c, (-1, 1)) if np.ndim(c) else c
-                for c in (lower, upper, rate, gain, pole))
+        if u.ndim == 2:          # a batch: per-channel constants as columns
+            lower, upper, rate, gain, pole = self._columns
+        else:
+            lower, upper, rate, gain, pole = (self.lower, self.upper,
+                                              self.rate, self.gain, self.pole)
         # np.minimum/maximum: the same as np.clip, with less overhead
         x_cd = np.minimum(np.maximum(u, lower), upper)               # S_M
         rate_cmd = np.minimum(np.maximum(gain * (x_cd - q1), -rate), rate)
