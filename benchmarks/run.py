@@ -21,7 +21,7 @@ Measured in one run, medians of --repeat:
 
 Usage::
 
-    python benchmarks/run.py [--repeat 3] [--sequential 5] [--batch 64]
+    python benchmarks/run.py [--repeat 3] [--sequential 5] [--batch 1000]
                              [--campaign-n 1000] [--json FILE]
 """
 
@@ -38,7 +38,8 @@ import numpy as np
 import control as ct
 
 import iictrl
-from iictrl.campaign import _setup, draw_uncertainty, run_campaign
+from iictrl.campaign import _RECORDED, _setup, draw_uncertainty, \
+    run_campaign
 from iictrl.compiled import compile_system, simulate_batch
 from iictrl.simulation import input_array
 from iictrl.studies import ahv as study
@@ -141,7 +142,7 @@ def throughput(sequential, batch):
     draws = [draw_uncertainty(0, c) for c in range(batch)]
     t0 = time.perf_counter()
     res = simulate_batch(cs, T, U, x0, n=batch, dt=0.01,
-                         record_states=False, params={
+                         record_states=False, outputs=_RECORDED, params={
                              "ahv": {"ahv": base.with_uncertainty_batch(
                                  draws)}})
     t_batch = time.perf_counter() - t0
@@ -171,7 +172,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sequential", type=int, default=5)
-    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--fig3-horizon", type=float, default=3.0)
     ap.add_argument("--campaign-n", type=int, default=0)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)

@@ -44,6 +44,10 @@ METRICS = ("V_err_rms", "V_err_max_last", "h_err_rms", "h_err_max_last",
            "eta1_peak", "tracks")
 
 _VERSION = 1
+#: The outputs the campaign metrics read (recording only these keeps a
+#: 150 s case at 0.4 MB).
+_RECORDED = ("V", "V_ref", "h", "h_ref", "alpha", "Q", "phi", "phi_dot",
+             "delta_e", "delta_e_dot", "eta1", "eta2", "eta3")
 _CASE_COLUMNS = ("case_id", "draw", "status", "reason", "metrics",
                  "elapsed")
 _CACHE = {}
@@ -135,7 +139,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01):
         U["w_V"], U["w_h"] = np.array(wv), np.array(wh)
     t0 = time.perf_counter()
     res = simulate_batch(cs, T, U, x0, n=len(cases), dt=dt,
-                         record_states=False, params={
+                         record_states=False, outputs=_RECORDED, params={
                              "ahv": {"ahv": base.with_uncertainty_batch(
                                  draws)}})
     rows = []
@@ -267,8 +271,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     executor : concurrent.futures.Executor or dask Client, optional
         Where chunks run (default a local ProcessPoolExecutor).
     chunk : int, optional
-        Cases per chunk (default: about n / (2·workers), 8..256; memory
-        about 2.7 MB per case for the 150 s Fig. 5 run).
+        Cases per chunk (default: n / workers, 8..512; about 0.4 MB per
+        case for the 150 s Fig. 5 run). Larger chunks run faster per case;
+        smaller ones lose less work to an interruption.
     resume : bool
         Continue a store that already holds cases of this campaign
         (without it, a non-empty store is an error: nothing is
@@ -307,11 +312,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                              f"(--resume) to continue it")
         todo = [c for c in range(n) if c not in done]
         if chunk is None:
-            # large batches amortize numpy's per-operation overhead (256
-            # cases: about 1 µs per case per right-hand side); two chunks
-            # per worker keep the workers busy to the end
-            chunk = int(min(256, max(8, math.ceil(len(todo) /
-                                                  (2 * workers)))))
+            # large batches amortize numpy's per-operation overhead (a
+            # right-hand side costs 1.2 ms for 256 cases, 1.9 ms for 1000)
+            chunk = int(min(512, max(8, math.ceil(len(todo) / workers))))
         chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
         show = sys.stderr.isatty() if progress is None else progress
         t0 = time.perf_counter()

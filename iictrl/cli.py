@@ -108,7 +108,7 @@ def build_parser():
     mc.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="dask scheduler address (default: a LocalCluster)")
     mc.add_argument("--chunk", type=_count, default=None,
-                    help="cases per batch (default n/(2 workers), 8..256)")
+                    help="cases per batch (default n/workers, 8..512)")
     mc.add_argument("--horizon", type=_positive_float, default=150.0,
                     help="simulated time [s], > 60 (default 150)")
     mc.add_argument("--resume", action="store_true",

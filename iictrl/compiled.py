@@ -341,8 +341,10 @@ class BatchResult:
     time : ndarray
         Output times [s].
     states, outputs, inputs : ndarray
-        Shapes (N, nstates, nt), (N, noutputs, nt), (N, ninputs, nt);
-        after a case failed, its samples are NaN.
+        Shapes (N, nstates, nt), (N, len(output_labels), nt),
+        (N, ninputs, nt); after a case failed, its samples are NaN.
+    output_labels : list of str
+        The recorded outputs.
     status : list of str
         Per case: ``'ok'`` or ``'failed'``.
     errors : list
@@ -353,8 +355,10 @@ class BatchResult:
         Wall time [s].
     """
 
-    def __init__(self, sys, T, X, Y, U, status, errors, failed_at, elapsed):
+    def __init__(self, sys, T, X, Y, U, status, errors, failed_at, elapsed,
+                 output_labels=None):
         self._sys = sys
+        self.output_labels = list(output_labels or sys.output_labels)
         self.time = T
         self.states, self.outputs, self.inputs = X, Y, U
         self.status, self.errors = status, errors
@@ -378,7 +382,7 @@ class BatchResult:
             self.time[:n], self.outputs[k][:, :n],
             self.states[k][:, :n] if have_x else None,
             self.inputs[k][:, :n], issiso=False,
-            output_labels=s.output_labels,
+            output_labels=self.output_labels,
             state_labels=s.state_labels if have_x else None,
             input_labels=s.input_labels, sysname=s.name, return_x=have_x,
             title=f"Batch case {k} of {s.name} ({self.status[k]})")
@@ -401,7 +405,7 @@ def _per_case(arr, shape_one, n, what):
 
 
 def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
-                   record_states=True):
+                   record_states=True, outputs=None):
     """Simulate N cases of one system together (fixed-step RK4, ZOH inputs).
 
     Parameters
@@ -428,6 +432,9 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
         interval).
     record_states : bool, optional
         Keep the state trajectories (default True).
+    outputs : sequence of str, optional
+        Record only these outputs (default all): memory is N × len(T) ×
+        8 bytes per recorded signal.
 
     Returns
     -------
@@ -496,23 +503,31 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
     X = np.array(_per_case(x0, (cs.nstates,), N, "X0"), float).T.copy()
     if not np.isfinite(X).all():
         raise ValueError("X0 must be finite")
+    if outputs is None:
+        rows = np.arange(cs.noutputs)
+    else:
+        unknown = [o for o in outputs if o not in cs.output_labels]
+        if unknown:
+            raise ValueError(f"outputs: unknown signal(s) {unknown}; outputs "
+                             f"are {cs.output_labels}")
+        rows = np.array([cs.output_labels.index(o) for o in outputs], int)
     saved = cs._params
     cs.set_params(params)
     batch_params = cs._params
     try:
         return _simulate_batch(cs, T, Uarr, X, N, dt, record_states,
-                               batch_params, t0)
+                               batch_params, t0, rows)
     finally:
         cs._params = saved
 
 
 def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
-                    t0):
+                    t0, rows):
     nt = len(T)
 
     # --- storage
     Xs = np.full((N, cs.nstates, nt), np.nan) if record_states else None
-    Ys = np.full((N, cs.noutputs, nt), np.nan)
+    Ys = np.full((N, len(rows), nt), np.nan)
     status = ["ok"] * N
     errors = [None] * N
     failed_at = np.full(N, np.nan)
@@ -599,7 +614,7 @@ def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
             cs._params = batch_params_for(idx)
             Y, bad = evaluate(cs._out2, t, Xa, Ua, idx)
             if bad is None:
-                Ys[idx, :, i] = Y.T
+                Ys[idx, :, i] = Y[rows].T
                 if Xs is not None:
                     Xs[idx, :, i] = Xa.T
                 return Xa, idx
@@ -616,7 +631,8 @@ def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
     if Xs is None:
         Xs = np.full((N, cs.nstates, 1), np.nan)
     return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status, errors,
-                       failed_at, time.perf_counter() - t0)
+                       failed_at, time.perf_counter() - t0,
+                       [cs.output_labels[r] for r in rows])
 
 
 def _march(T, Uarr, dt, Xa0, alive, record, kill, finite_check, evaluate,
