@@ -484,6 +484,11 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
         Uarr = np.zeros((N, cs.ninputs, nt))
         for key, val in Uin.items():
             a = np.asarray(val, float)
+            if a.ndim > 2 or (a.ndim == 2 and a.shape != (N, nt)) or (
+                    a.ndim == 1 and a.shape != (nt,)):
+                raise ValueError(f"U[{key!r}] must be a scalar, an array of "
+                                 f"shape ({nt},) or ({N}, {nt}) (cases x "
+                                 f"time), got shape {a.shape}")
             j = cs.input_labels.index(key)
             Uarr[:, j, :] = a if a.ndim == 2 else np.broadcast_to(a, (nt,))
     else:

@@ -152,6 +152,18 @@ def test_a_failing_case_stops_alone_and_keeps_its_trajectory():
     assert res.failed_at[1] == 0.0
     assert np.isfinite(res.outputs[[0, 2]]).all()
     assert res.response(1).time.size == 1
+    sub = simulate_batch(sys, T, {"r": 1.0}, X0, dt=1e-3,
+                         outputs=["x1", "u_c"], record_states=False)
+    assert sub.outputs.shape == (3, 2, len(T))
+    np.testing.assert_array_equal(sub.outputs[0],
+                                  res.outputs[0][[sys.output_labels.index(
+                                      "x1"), sys.output_labels.index(
+                                          "u_c")]])
+    assert sub.response(0).output_labels == ["x1", "u_c"]
+    with pytest.raises(ValueError, match="outputs: unknown signal"):
+        simulate_batch(sys, T, {"r": 1.0}, outputs=["nope"])
+    with pytest.raises(ValueError, match=r"U\['r'\] must be a scalar"):
+        simulate_batch(sys, T, {"r": np.ones((2, 5))})
     with pytest.raises(ValueError, match="X0 must have shape"):
         simulate_batch(sys, T, {"r": 1.0}, np.zeros((3, 2)))
     with pytest.raises(ValueError, match="dt must be > 0"):
