@@ -16,7 +16,8 @@ that compose with `control.interconnect`:
 - :mod:`iictrl.margins` (frozen-parameter loops and their margins)
 """
 
-from .adaptive import (StepGains, TheoremAssumptionWarning, ii_beta,
+from .adaptive import (DeadZone, EModification, Projection, SwitchingSigma,
+                       StepGains, TheoremAssumptionWarning, ii_beta,
                        ii_theta_hat_rate)
 from .backstepping import (IIController, StrictFeedbackModel,
                            StrictFeedbackStep, controller_law, ii_controller,
@@ -39,6 +40,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "StepGains", "TheoremAssumptionWarning", "ii_beta", "ii_theta_hat_rate",
+    "SwitchingSigma", "EModification", "DeadZone", "Projection",
     "IIController", "StrictFeedbackModel", "StrictFeedbackStep",
     "controller_law", "ii_controller", "step_signal_names",
     "IictrlError", "NonFiniteSignalError", "SimulationError",

@@ -9,6 +9,24 @@ For step i with regressor Φ_i, compensated error x̄_i and gains (k_i, r_i,
 
 and the estimate of θ_i is θ̂_i + β_i. r_i and σ_i are diagonal (stored as
 vectors); σ_i = 0 gives the pure I&I law.
+
+Robust modifications (options of this one law, :class:`StepGains`
+``modification``; d = θ̂_i + β_i − θ0_i is the estimate's distance from the
+centre, e = x̄_i the step's compensated error, g = r_i Φ_i [k_i x̄_i + …]
+the I&I gradient term)::
+
+    σ-modification (paper; Ioannou & Kokotović 1983)   −r σ d
+    switching σ (Ioannou & Kokotović 1983, per entry)  −r σ s(d) d,
+        s(d_j) = min(max(|d_j|/M0_j − 1, 0), 1)
+    e-modification (Narendra & Annaswamy 1987)         −r σ |e| d
+    dead zone (Peterson & Narendra 1982, continuous)   g · min(max(|e|/e0 − 1, 0), 1)
+    smooth projection (Pomet & Praly 1992; Lavretsky & Wise 2013), on θ̂
+        per entry, c = (lo + hi)/2, ρ = (hi − lo)/2,
+        f = ((1 + ε)(θ̂_j − c)² − ρ²)/(ε ρ²):
+        rate_j ← rate_j (1 − f) if f > 0 and rate_j (θ̂_j − c) > 0
+
+The baseline certainty-equivalence law (``estimator='lyapunov'``) has
+β = 0 and g = r_i Φ_i x̄_i, with the same modifications.
 """
 
 import warnings
@@ -19,7 +37,12 @@ import numpy as np
 from . import _validate as v
 
 __all__ = ["StepGains", "TheoremAssumptionWarning", "ii_beta",
-           "ii_theta_hat_rate"]
+           "ii_theta_hat_rate", "SwitchingSigma", "EModification",
+           "DeadZone", "Projection", "adaptive_rate", "ESTIMATORS"]
+
+#: The estimators: the paper's I&I law and the certainty-equivalence
+#: (Lyapunov) baseline.
+ESTIMATORS = ("ii", "lyapunov")
 
 
 class TheoremAssumptionWarning(UserWarning):
@@ -73,6 +96,185 @@ def ii_theta_hat_rate(r, Phi, coupling, sigma, theta_est, theta_c):
 
 
 @dataclass(frozen=True)
+class SwitchingSigma:
+    """Switching σ: leakage only when an estimate leaves a ball.
+
+    −r σ s(d) d with s(d_j) = min(max(|d_j|/M0_j − 1, 0), 1): no leakage
+    while |θ̂_j + β_j − θ0_j| <= M0_j, the full σ beyond 2 M0_j, continuous
+    in between (Ioannou & Kokotović 1983; per entry here, because the
+    parameters of one step have very different scales). σ is
+    StepGains.sigma.
+
+    Parameters
+    ----------
+    M0 : float or array_like
+        Radius per estimated entry [unit of the parameter], > 0.
+    """
+
+    M0: object
+
+
+@dataclass(frozen=True)
+class EModification:
+    """e-modification: leakage scaled by the tracking error, −r σ |x̄_i| d
+    (Narendra & Annaswamy 1987). σ is StepGains.sigma [1/s per unit r per
+    unit of x̄_i]."""
+
+
+@dataclass(frozen=True)
+class DeadZone:
+    """Continuous dead zone on the gradient term: g · min(max(|x̄_i|/e0 −
+    1, 0), 1), so no adaptation while |x̄_i| <= e0 and the full rate from
+    2 e0 on (after Peterson & Narendra 1982).
+
+    Parameters
+    ----------
+    e0 : float
+        Threshold of the compensated error [unit of x_i], > 0.
+    """
+
+    e0: float
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Smooth parameter projection of the integrator θ̂ onto [lower, upper].
+
+    Per entry, with c = (lower + upper)/2, ρ = (upper − lower)/2 and
+    f = ((1 + ε)(θ̂_j − c)² − ρ²)/(ε ρ²) (0 at |θ̂_j − c| = ρ/√(1+ε), 1 at
+    the bound): rate_j ← rate_j (1 − f) when f > 0 and the rate points
+    outward (Pomet & Praly 1992; Lavretsky & Wise 2013). θ̂_j then stays
+    in [lower, upper] if it starts there. Bounds that exclude 0 with the
+    right sign keep the control-effectiveness entries θ_i2 — and so ĝ_i
+    when φ_i2 is sign-definite — away from zero; note that the estimate
+    θ̂ + β can leave the box by |β| = |rΦx̄|.
+
+    Parameters
+    ----------
+    lower, upper : float or array_like
+        Bounds per estimated entry [unit of the parameter], lower < upper.
+    eps : float, optional
+        Width of the boundary layer (fraction), > 0 (default 0.1).
+    """
+
+    lower: object
+    upper: object
+    eps: float = 0.1
+
+
+def _mods(modification):
+    mods = modification if isinstance(modification, (tuple, list)) else (
+        () if modification is None else (modification,))
+    kinds = {}
+    for m in mods:
+        if not isinstance(m, (SwitchingSigma, EModification, DeadZone,
+                              Projection)):
+            raise TypeError(f"modification: each must be a SwitchingSigma, "
+                            f"EModification, DeadZone or Projection, got "
+                            f"{type(m).__name__}")
+        kind = "leak" if isinstance(m, (SwitchingSigma, EModification)) \
+            else type(m).__name__
+        if kind in kinds:
+            raise ValueError(f"modification: at most one of each kind "
+                             f"(one leakage: SwitchingSigma or EModification;"
+                             f" one DeadZone; one Projection), got "
+                             f"{[type(x).__name__ for x in mods]}")
+        kinds[kind] = m
+    return kinds
+
+
+class ResolvedLaw:
+    """The resolved modifications of one step (internal; see
+    :func:`adaptive_rate`)."""
+
+    def __init__(self, modification, estimator, names, label):
+        if estimator not in ESTIMATORS:
+            raise ValueError(f"{label}: estimator must be one of "
+                             f"{ESTIMATORS}, got {estimator!r}")
+        self.estimator = estimator
+        kinds = _mods(modification)
+        n = len(names)
+        leak = kinds.get("leak")
+        self.leak = "sigma"
+        self.M0 = None
+        if isinstance(leak, SwitchingSigma):
+            self.leak = "switching"
+            self.M0 = v.positive(leak.M0, f"{label}: SwitchingSigma.M0") * \
+                np.ones(n)
+        elif isinstance(leak, EModification):
+            self.leak = "e"
+        dz = kinds.get("DeadZone")
+        self.e0 = None if dz is None else float(
+            v.positive(dz.e0, f"{label}: DeadZone.e0"))
+        pr = kinds.get("Projection")
+        self.proj = None
+        if pr is not None:
+            lo = v.as_real_array(pr.lower, f"{label}: Projection.lower") * \
+                np.ones(n)
+            hi = v.as_real_array(pr.upper, f"{label}: Projection.upper") * \
+                np.ones(n)
+            if lo.shape != (n,) or hi.shape != (n,):
+                raise ValueError(f"{label}: Projection bounds must have "
+                                 f"{n} entries (one per estimated "
+                                 f"parameter)")
+            if not np.all(lo < hi):
+                raise ValueError(f"{label}: Projection needs lower < upper "
+                                 f"for every entry, got {lo} and {hi}")
+            eps = float(v.positive(pr.eps, f"{label}: Projection.eps"))
+            self.proj = ((lo + hi) / 2, (hi - lo) / 2, eps)
+        self.default = (self.leak == "sigma" and self.e0 is None
+                        and self.proj is None and estimator == "ii")
+
+
+def adaptive_rate(law, r, sigma, theta_c, Phi, coupling, xbar, theta_est,
+                  theta_hat):
+    """dθ̂_i/dt with the step's modifications (module docstring).
+
+    Shapes: vectors (k,) and scalars for one case, or (k, N) and (N,) for
+    a batch (per-entry constants are then passed as (k, 1) columns).
+
+    Parameters
+    ----------
+    law : ResolvedLaw
+    r, sigma, theta_c : ndarray
+        Diagonal of r_i, σ_i, the σ-centre θ0_i.
+    Phi : ndarray
+        Regressor of the estimated entries.
+    coupling : float or ndarray
+        k_i x̄_i + ĝ_{i−1} x̄_{i−1} − ĝ_i x̄_{i+1} (I&I) [unit of ẋ_i].
+    xbar : float or ndarray
+        x̄_i [unit of x_i].
+    theta_est, theta_hat : ndarray
+        θ̂_i + β_i and θ̂_i.
+    """
+    if law.default:
+        return ii_theta_hat_rate(r, Phi, coupling, sigma, theta_est, theta_c)
+    grad = r * Phi * (coupling if law.estimator == "ii" else xbar)
+    if law.e0 is not None:
+        grad = grad * np.minimum(np.maximum(np.abs(xbar) / law.e0 - 1.0,
+                                            0.0), 1.0)
+    d = theta_est - theta_c
+    if law.leak == "sigma":
+        leak = r * sigma * d
+    elif law.leak == "switching":
+        M0 = law.M0 if np.ndim(d) == 1 else law.M0[:, None]
+        leak = r * sigma * np.minimum(np.maximum(np.abs(d) / M0 - 1.0, 0.0),
+                                      1.0) * d
+    else:
+        leak = r * sigma * np.abs(xbar) * d
+    rate = grad - leak
+    if law.proj is not None:
+        c, rho, eps = law.proj
+        if np.ndim(theta_hat) == 2:
+            c, rho = c[:, None], rho[:, None]
+        off = theta_hat - c
+        f = ((1.0 + eps) * off * off - rho * rho) / (eps * rho * rho)
+        out = (f > 0) & (rate * off > 0)
+        rate = np.where(out, rate * (1.0 - f), rate)
+    return rate
+
+
+@dataclass(frozen=True)
 class StepGains:
     """Design constants of one backstepping step.
 
@@ -93,6 +295,14 @@ class StepGains:
         (default 0, as in the paper).
     theta_hat0 : mapping, array_like or None, optional
         Initial estimates θ̂_i(0), by name or in order (default 0).
+    modification : object or tuple, optional
+        Robust modifications (module docstring): one leakage
+        (:class:`SwitchingSigma` or :class:`EModification`; default the
+        paper's σ-modification, with `sigma`), and optionally a
+        :class:`DeadZone` and a :class:`Projection`.
+    estimator : {'ii', 'lyapunov'}, optional
+        The paper's I&I law (default) or the certainty-equivalence
+        baseline: β = 0 and dθ̂/dt = r Φ x̄_i (plus the modifications).
     g_min : float, optional
         Guard on the estimated control effectiveness: the run stops with
         :class:`~iictrl.errors.VanishingEffectivenessError` when
@@ -105,6 +315,8 @@ class StepGains:
     theta_c: object = None
     theta_hat0: object = None
     g_min: float = 1e-6
+    modification: object = None
+    estimator: str = "ii"
 
     def __post_init__(self):
         k = v.real_scalar(self.k, "k", low=0, low_open=True)
@@ -113,6 +325,10 @@ class StepGains:
                           f"boundedness) asks k_j > 1", TheoremAssumptionWarning,
                           stacklevel=3)
         v.real_scalar(self.g_min, "g_min", low=0, low_open=True)
+        _mods(self.modification)           # type and combination checks
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got "
+                             f"{self.estimator!r}")
 
     def resolve(self, names, step_label):
         """Return validated arrays ``(r, sigma, theta_c, theta_hat0)``.

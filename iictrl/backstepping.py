@@ -31,7 +31,7 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
-from .adaptive import StepGains, ii_beta, ii_theta_hat_rate
+from .adaptive import ResolvedLaw, StepGains, adaptive_rate, ii_beta
 from .errors import NonFiniteSignalError, VanishingEffectivenessError
 from ._ordered import set_batch
 from .filters import filter_output_names
@@ -225,6 +225,9 @@ class _Step:
         (self.r, self.sigma, self.theta_c,
          self.theta_hat0) = gains.resolve(self.estimated, label)
         self.nest = len(self.estimated)
+        self.law = ResolvedLaw(gains.modification, gains.estimator,
+                               self.estimated, label)
+        self.ce = gains.estimator == "lyapunov"     # no β
 
 
 class IIController:
@@ -352,7 +355,7 @@ class IIController:
 
         Raises VanishingEffectivenessError / NonFiniteSignalError if any
         case fails; the compiled path then finds the failing cases by
-        evaluating them one at a time.
+        bisecting the batch.
         """
         key = (t, X.tobytes(), U.tobytes())
         cache = self.__dict__.get("_batch_cache")
@@ -376,7 +379,8 @@ class IIController:
             phi2 = _regressor_batch(spec.phi2, sig, st.p2, n, st, "phi2", t)
             Phi = np.concatenate([phi1, phi2 * U[st.i_next_state]])
             Phi_est = Phi[st.mask]
-            beta = ii_beta(st.r[:, None], Phi_est, xbar)
+            beta = ii_beta(st.r[:, None], Phi_est, xbar) if not st.ce else \
+                np.zeros_like(Phi_est)
             theta_est = X[st.sl_theta] + beta
             if self.freeze == "estimates":
                 theta_est = np.repeat(np.asarray(self.frozen_estimates[
@@ -413,9 +417,9 @@ class IIController:
                 / ghat
             xi_dot = -st.k * xi + ghat * (ncmd - desired + xi_next)
             coupling = st.k * xbar + g_prev * xbar_prev - ghat * xbar_next
-            th_dot = ii_theta_hat_rate(st.r[:, None], Phi_est, coupling,
-                                       st.sigma[:, None], theta_est,
-                                       st.theta_c[:, None])
+            th_dot = adaptive_rate(st.law, st.r[:, None], st.sigma[:, None],
+                                   st.theta_c[:, None], Phi_est, coupling,
+                                   xbar, theta_est, X[st.sl_theta])
             if self.freeze is not None:
                 th_dot = np.zeros_like(th_dot)
             dX[st.sl_theta] = th_dot
@@ -459,7 +463,8 @@ class IIController:
             Phi = np.concatenate([phi1, phi2 * u[st.i_next_state]])
             theta = st.theta_fixed.copy()
             Phi_est = Phi[st.mask]
-            beta = ii_beta(st.r, Phi_est, xbar)
+            beta = ii_beta(st.r, Phi_est, xbar) if not st.ce else \
+                np.zeros_like(Phi_est)
             theta_est = x[st.sl_theta] + beta
             if self.freeze == "estimates":
                 theta_est = self.frozen_estimates[st.index]
@@ -495,8 +500,9 @@ class IIController:
                 q["next_command"] - desired + xi_next)
             coupling = st.k * q["xbar"] + g_prev * xbar_prev \
                 - q["ghat"] * xbar_next
-            th_dot = ii_theta_hat_rate(st.r, q["Phi"][st.mask], coupling,
-                                       st.sigma, q["theta_est"], st.theta_c)
+            th_dot = adaptive_rate(st.law, st.r, st.sigma, st.theta_c,
+                                   q["Phi"][st.mask], coupling, q["xbar"],
+                                   q["theta_est"], x[st.sl_theta])
             if self.freeze is not None:
                 th_dot = np.zeros_like(th_dot)
             q.update(desired=desired, xi_dot=xi_dot, coupling=coupling,

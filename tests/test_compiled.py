@@ -36,12 +36,20 @@ def test_every_iictrl_block_is_batch_capable(ahv_loop):
         assert len(cs.batch_blocks) == len(loop.syslist)
 
 
-def test_compiled_dynamics_equal_the_interconnection(ahv_loop, rng):
-    """Batch evaluation = column-by-column = python-control's system."""
-    s, sys, x0 = ahv_loop
+@pytest.mark.parametrize("which", ["ahv", "mds"])
+def test_compiled_dynamics_equal_the_interconnection(ahv_loop, rng, which):
+    """Batch evaluation (the vectorized controller, plants and filters) =
+    column-by-column = python-control's system, at random points."""
+    if which == "ahv":
+        s, sys, x0 = ahv_loop
+        U = np.array([s.V0 + 50, s.h0 + 500, 0.1, -0.2])[:, None] \
+            * np.ones(6)
+    else:
+        sys = mds_closed_loop("sigma")
+        x0 = iictrl.initial_state(sys) + 0.3
+        U = np.array([1.0, 0.7])[:, None] * np.ones(6)
     cs = compile_system(sys)
-    X = x0[:, None] * (1 + 1e-4 * rng.standard_normal((x0.size, 6)))
-    U = np.array([s.V0 + 50, s.h0 + 500, 0.1, -0.2])[:, None] * np.ones(6)
+    X = x0[:, None] * (1 + 1e-2 * rng.standard_normal((x0.size, 6)))
     D = cs.dynamics(0.0, X, U)
     Y = cs.output(0.0, X, U)
     for k in range(6):

@@ -1,0 +1,195 @@
+"""Robust modifications of the adaptive law and the Lyapunov baseline
+(issue 7, first part): each formula against the equation written out."""
+
+import numpy as np
+import pytest
+
+import iictrl
+from iictrl.adaptive import (DeadZone, EModification, Projection,
+                             ResolvedLaw, SwitchingSigma, adaptive_rate,
+                             ii_theta_hat_rate)
+from iictrl.backstepping import controller_law
+from iictrl.compiled import compile_system
+from iictrl.studies.mds import MDSSettings, mds_closed_loop
+
+NAMES = ("a", "b", "c")
+
+
+@pytest.fixture
+def data(rng):
+    return dict(r=rng.uniform(0.1, 2, 3), sigma=rng.uniform(0, 1, 3),
+                theta_c=rng.normal(size=3), Phi=rng.normal(size=3),
+                coupling=rng.normal(), xbar=rng.normal(),
+                theta_est=rng.normal(size=3) * 3,
+                theta_hat=rng.normal(size=3))
+
+
+def _rate(mod, d, estimator="ii"):
+    law = ResolvedLaw(mod, estimator, NAMES, "test")
+    return adaptive_rate(law, d["r"], d["sigma"], d["theta_c"], d["Phi"],
+                         d["coupling"], d["xbar"], d["theta_est"],
+                         d["theta_hat"])
+
+
+def test_the_default_is_the_paper_law_bit_for_bit(data):
+    d = data
+    ref = ii_theta_hat_rate(d["r"], d["Phi"], d["coupling"], d["sigma"],
+                            d["theta_est"], d["theta_c"])
+    np.testing.assert_array_equal(_rate(None, d), ref)
+    # written out: r Φ (k x̄ + …) − r σ (θ̂ + β − θ0)
+    np.testing.assert_allclose(ref, d["r"] * d["Phi"] * d["coupling"]
+                               - d["r"] * d["sigma"]
+                               * (d["theta_est"] - d["theta_c"]))
+
+
+def test_switching_sigma(data):
+    d = data
+    M0 = np.array([0.5, 1.0, 2.0])
+    dist = d["theta_est"] - d["theta_c"]
+    s = np.array([0.0 if abs(x) <= m else (abs(x) / m - 1 if abs(x) <= 2 * m
+                                           else 1.0) for x, m in zip(dist,
+                                                                     M0)])
+    expected = d["r"] * d["Phi"] * d["coupling"] - d["r"] * d["sigma"] * s \
+        * dist
+    np.testing.assert_allclose(_rate(SwitchingSigma(M0), d), expected,
+                               rtol=1e-14)
+
+
+def test_e_modification(data):
+    d = data
+    expected = d["r"] * d["Phi"] * d["coupling"] - d["r"] * d["sigma"] \
+        * abs(d["xbar"]) * (d["theta_est"] - d["theta_c"])
+    np.testing.assert_allclose(_rate(EModification(), d), expected,
+                               rtol=1e-14)
+
+
+@pytest.mark.parametrize("e0,factor", [(10.0, 0.0), (1e-9, 1.0)])
+def test_dead_zone(data, e0, factor):
+    d = data
+    leak = d["r"] * d["sigma"] * (d["theta_est"] - d["theta_c"])
+    expected = factor * d["r"] * d["Phi"] * d["coupling"] - leak
+    np.testing.assert_allclose(_rate(DeadZone(e0), d), expected, rtol=1e-14)
+    # inside the ramp: |x̄| = 1.5 e0 gives half the gradient
+    d2 = dict(d, xbar=1.5)
+    np.testing.assert_allclose(
+        _rate(DeadZone(1.0), d2),
+        0.5 * d["r"] * d["Phi"] * d["coupling"] - leak, rtol=1e-14)
+
+
+def test_projection_scales_outward_rates_only(data):
+    d = dict(data)
+    lo, hi, eps = np.array([-1.0, -1, -1]), np.array([1.0, 1, 1]), 0.1
+    d["theta_hat"] = np.array([0.0, 0.99, -0.99])
+    free = _rate(None, d)
+    got = _rate(Projection(lo, hi, eps), d)
+    f = ((1 + eps) * d["theta_hat"] ** 2 - 1) / eps
+    for j in range(3):
+        if f[j] > 0 and free[j] * d["theta_hat"][j] > 0:
+            assert got[j] == pytest.approx(free[j] * (1 - f[j]), rel=1e-14)
+        else:
+            assert got[j] == free[j]
+    assert got[0] == free[0]                      # well inside: untouched
+
+
+def test_lyapunov_baseline_has_no_beta_and_the_gradient_r_phi_xbar(data):
+    d = data
+    expected = d["r"] * d["Phi"] * d["xbar"] - d["r"] * d["sigma"] \
+        * (d["theta_est"] - d["theta_c"])
+    np.testing.assert_allclose(_rate(None, d, "lyapunov"), expected,
+                               rtol=1e-14)
+    s = MDSSettings()
+    ctrl = iictrl.ii_controller(iictrl.mds_strict_feedback_model(), [
+        iictrl.StepGains(k=s.k1),
+        iictrl.StepGains(k=s.k2, r=s.r, sigma=s.sigma, theta_c=s.theta_c,
+                         theta_hat0=s.theta_hat0, estimator="lyapunov")])
+    law = controller_law(ctrl)
+    x = np.array([1.0, 0.9, 0.8, 1.5, 0.01, -0.02])
+    u = np.zeros(ctrl.ninputs)
+    names = list(ctrl.input_labels)
+    for name, val in dict(x1=0.3, x2=0.2, u_c=0.5, x_d=0.4, x_d_dot=0.1,
+                          x2_c=0.25, x2_c_dot=0.05).items():
+        u[names.index(name)] = val
+    step = law.evaluate(0.0, x, u)[1]
+    np.testing.assert_array_equal(step["beta"], 0.0)
+    np.testing.assert_array_equal(step["theta_est"], x[:4])
+    dx = ctrl.dynamics(0.0, x, u)
+    Phi = step["Phi"][law.steps[1].mask]
+    np.testing.assert_allclose(dx[:4], np.array(s.r) * Phi * step["xbar"]
+                               - np.array(s.r) * np.array(s.sigma)
+                               * (x[:4] - np.array(s.theta_c)), rtol=1e-13)
+
+
+def test_bad_modifications_name_the_problem():
+    with pytest.raises(ValueError, match="at most one of each kind"):
+        iictrl.StepGains(k=2, modification=(SwitchingSigma(1.0),
+                                            EModification()))
+    with pytest.raises(TypeError, match="modification: each must be"):
+        iictrl.StepGains(k=2, modification="e-mod")
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        iictrl.StepGains(k=2, estimator="gradient")
+    with pytest.raises(ValueError, match="lower < upper"):
+        ResolvedLaw(Projection(1.0, 0.0), "ii", NAMES, "step 2")
+    with pytest.raises(ValueError, match="DeadZone.e0"):
+        ResolvedLaw(DeadZone(0.0), "ii", NAMES, "step 2")
+    with pytest.raises(ValueError, match="SwitchingSigma.M0"):
+        ResolvedLaw(SwitchingSigma(-1.0), "ii", NAMES, "step 2")
+
+
+def _mds_loop(modification, estimator="ii"):
+    s = MDSSettings()
+    loop = mds_closed_loop("sigma", s)
+    ctrl = iictrl.ii_controller(iictrl.mds_strict_feedback_model(), [
+        iictrl.StepGains(k=s.k1),
+        iictrl.StepGains(k=s.k2, r=s.r, sigma=s.sigma, theta_c=s.theta_c,
+                         theta_hat0=s.theta_hat0, g_min=s.g_min,
+                         modification=modification, estimator=estimator)])
+    blocks = [ctrl if b.name == "ctrl" else b for b in loop.syslist]
+    w = loop._iictrl_wiring
+    return iictrl.closed_loop(blocks, aliases=w["aliases"],
+                              inputs=w["inputs"])
+
+
+@pytest.mark.parametrize("mod,est", [
+    (SwitchingSigma(0.5), "ii"), (EModification(), "ii"),
+    (DeadZone(0.01), "ii"),
+    (Projection([-2, -2, -2, 0.05], [2, 2, 2, 3]), "ii"),
+    (None, "lyapunov")])
+def test_batched_law_equals_the_scalar_law(mod, est, rng):
+    loop = _mds_loop(mod, est)
+    cs = compile_system(loop)
+    x0 = iictrl.initial_state(loop)
+    X = x0[:, None] + 0.2 * rng.standard_normal((x0.size, 5))
+    X[loop.state_labels.index("ctrl_thetahat_inv_m")] = rng.uniform(
+        0.1, 2.5, 5)
+    U = np.array([1.0, 0.3])[:, None] * np.ones(5)
+    D = cs.dynamics(0.0, X, U)
+    for k in range(5):
+        np.testing.assert_allclose(D[:, k], loop.dynamics(0.0, X[:, k],
+                                                          U[:, k]),
+                                   rtol=1e-13, atol=1e-13)
+
+
+def test_projection_keeps_the_integrators_in_their_box():
+    """Fig. 3 noise (x3), 3 s. Without projection θ̂ leaves the box (the
+    d/m estimate falls to −0.11, 1/m to 1.83); with it, every θ̂ stays
+    inside."""
+    from iictrl.studies.mds import mds_noise
+    lo = np.array([0.8, 0.8, 0.5, 1.9])
+    hi = np.array([1.2, 1.2, 1.5, 2.1])
+    s = MDSSettings()
+    T, D = mds_noise(0, s, horizon=3.0)
+    idx = None
+    out = {}
+    for name, mod in (("free", None), ("projected", Projection(lo, hi,
+                                                                0.1))):
+        loop = _mds_loop(mod)
+        idx = [loop.state_labels.index(f"ctrl_thetahat_{p}")
+               for p in ("kp_m", "kv_m", "d_m", "inv_m")]
+        res = iictrl.simulate_batch(loop, T, {"r": 1.0, "Delta": D * 3},
+                                    dt=2.5e-4)
+        assert res.status == ["ok"]
+        out[name] = res.states[0][idx]
+    free, proj = out["free"], out["projected"]
+    assert np.any(free < lo[:, None]) or np.any(free > hi[:, None])
+    assert np.all(proj >= lo[:, None] - 1e-9)
+    assert np.all(proj <= hi[:, None] + 1e-9)
