@@ -115,6 +115,17 @@ def build_parser():
                     help="continue a store of the same campaign")
     mc.add_argument("--json", action="store_true", help="print the summary "
                                                          "as JSON")
+    cp = sub.add_parser(
+        "compare", help="compare adaptive laws (σ-modification, switching "
+                        "σ, e-modification, dead zone, projection, "
+                        "Lyapunov baseline) on the Fig. 3 noise runs")
+    cp.add_argument("--study", choices=["mds"], default="mds",
+                    help="the MDS study (the AHV comparison is still to "
+                         "come)")
+    cp.add_argument("--seeds", type=_count, default=20)
+    cp.add_argument("--horizon", type=_positive_float, default=30.0,
+                    help="simulated time [s], > 10 (default 30)")
+    cp.add_argument("--json", action="store_true")
     return parser
 
 
@@ -126,6 +137,28 @@ def _count(text):
     if val < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {val}")
     return val
+
+
+def _compare(args):
+    import json
+    from .compare import compare_mds
+    from .margins import jsonable
+    if args.seeds < 2:
+        raise ValueError(f"--seeds must be >= 2, got {args.seeds}")
+    out = compare_mds(seeds=args.seeds, horizon=args.horizon)
+    if args.json:
+        print(json.dumps(jsonable(out), indent=2, allow_nan=False))
+        return
+    print(f"MDS, Fig. 3 noise, {out['seeds']} seeds, {out['horizon']:g} s "
+          f"(median / 90th percentile over seeds)")
+    cols = ("rms_error", "max_error", "tv_u_c", "tv_estimates", "drift")
+    print(f"{'law':14s} " + " ".join(f"{c:>19s}" for c in cols)
+          + f" {'final_spread':>12s} lost")
+    for name, m in out["laws"].items():
+        cells = [f"{m[c]['median']:9.4g}/{m[c]['p90']:<9.4g}" if c in m
+                 else f"{'-':>19s}" for c in cols]
+        print(f"{name:14s} " + " ".join(cells)
+              + f" {m['final_spread']:12.4g} {len(m['lost'])}")
 
 
 def _montecarlo(args):
@@ -315,6 +348,12 @@ def main(argv=None):
         print(f"wrote {', '.join(figs)} to {args.out}")
     elif args.command == "margins":
         _margins_report(args)
+    elif args.command == "compare":
+        try:
+            _compare(args)
+        except ValueError as exc:
+            print(f"iictrl compare: error: {exc}", file=sys.stderr)
+            return 2
     elif args.command == "montecarlo":
         try:
             _montecarlo(args)

@@ -193,3 +193,25 @@ def test_projection_keeps_the_integrators_in_their_box():
     assert np.any(free < lo[:, None]) or np.any(free > hi[:, None])
     assert np.all(proj >= lo[:, None] - 1e-9)
     assert np.all(proj <= hi[:, None] + 1e-9)
+
+
+def test_compare_mds_runs_every_law_on_the_same_seeds(capsys):
+    """Two seeds, 11 s: every law reports its metrics; the paper's law
+    equals a run of the study's own loop; the CLI prints the table."""
+    from iictrl.cli import main
+    from iictrl.compare import LAWS, compare_mds, mds_law_loop
+    out = compare_mds(laws=("ii-sigma", "lyap-sigma"), seeds=2, horizon=11.0)
+    assert set(out["laws"]) == {"ii-sigma", "lyap-sigma"}
+    for m in out["laws"].values():
+        assert m["lost"] == [] and m["rms_error"]["median"] > 0
+        assert m["rms_error"]["p90"] >= m["rms_error"]["median"]
+    a = mds_law_loop("ii-sigma")
+    b = mds_closed_loop("sigma")
+    x0 = iictrl.initial_state(b)
+    np.testing.assert_array_equal(a.dynamics(0.0, x0, [1.0, 0.2]),
+                                  b.dynamics(0.0, x0, [1.0, 0.2]))
+    assert len(LAWS) == 8
+    with pytest.raises(ValueError, match="law must be one of"):
+        mds_law_loop("bogus")
+    assert main(["compare", "--seeds", "1"]) == 2
+    assert "--seeds must be >= 2" in capsys.readouterr().err

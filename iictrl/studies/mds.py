@@ -115,7 +115,8 @@ class MDSSettings:
         return asdict(self)
 
 
-def mds_closed_loop(law="sigma", settings=MDSSettings()):
+def mds_closed_loop(law="sigma", settings=MDSSettings(), modification=None,
+                    estimator="ii"):
     """Build the closed MDS loop of Fig. 2/3 for one adaptive law.
 
     The loop, built only from the generic blocks::
@@ -145,6 +146,10 @@ def mds_closed_loop(law="sigma", settings=MDSSettings()):
         σ-modification (settings.sigma) or pure I&I (σ = 0).
     settings : MDSSettings, optional
 
+    modification, estimator : optional
+        Robust modification and estimator of the adaptive step (see
+        :class:`~iictrl.adaptive.StepGains`; default the paper's law).
+
     Returns
     -------
     OrderedInterconnectedSystem
@@ -158,7 +163,8 @@ def mds_closed_loop(law="sigma", settings=MDSSettings()):
     sigma = s.sigma if law == "sigma" else 0.0
     gains = [StepGains(k=s.k1),
              StepGains(k=s.k2, r=s.r, sigma=sigma, theta_c=s.theta_c,
-                       theta_hat0=s.theta_hat0, g_min=s.g_min)]
+                       theta_hat0=s.theta_hat0, g_min=s.g_min,
+                       modification=modification, estimator=estimator)]
     ctrl = ii_controller(mds_strict_feedback_model(), gains, name="ctrl")
     blocks = [
         reference_prefilter(s.prefilter_omega, s.prefilter_zeta),
