@@ -46,18 +46,15 @@ from iictrl.studies import ahv as study
 from iictrl.studies.mds import MDSSettings, mds_closed_loop, mds_noise
 
 sys.path.insert(0, os.path.dirname(__file__))
-from bench_mds_fig3 import _monolithic_rhs  # noqa: E402
+from bench_mds_fig3 import _monolithic_rhs, _timed  # noqa: E402
 
 warnings.simplefilter("ignore")
 
 
 def _median(fn, repeat):
-    times, out = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+    """Median wall time of `repeat` calls, and the last result."""
+    med, _, out = _timed(fn, repeat)
+    return med, out
 
 
 def _rel(a, b):

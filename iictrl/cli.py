@@ -17,14 +17,21 @@ def _positive_float(text):
     return val
 
 
-def _seed(text):
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
-    if val < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {val}")
-    return val
+def _int_at_least(low):
+    """argparse type: an integer >= `low`."""
+    def parse(text):
+        try:
+            val = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
+        if val < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {val}")
+        return val
+    return parse
+
+
+_seed = _int_at_least(0)
+_count = _int_at_least(1)
 
 
 def build_parser():
@@ -127,16 +134,6 @@ def build_parser():
                     help="simulated time [s], > 10 (default 30)")
     cp.add_argument("--json", action="store_true")
     return parser
-
-
-def _count(text):
-    try:
-        val = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
-    if val < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {val}")
-    return val
 
 
 def _compare(args):
