@@ -539,7 +539,7 @@ def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
     alive = np.arange(N)
 
     def case_params(idx):
-        # per-case slice of array-valued parameters (for the safe path)
+        # the cases idx of array-valued (per-case) parameters
         out = {}
         for b, vals in batch_params.items():
             out[b] = {k: _slice_param(v, idx, N) for k, v in vals.items()}
@@ -588,7 +588,6 @@ def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
         return param_cache[key]
 
     def kill(bad, t, idx):
-        nonlocal alive
         for k, exc in bad:
             c = int(idx[k])
             status[c] = "failed"
