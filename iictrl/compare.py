@@ -28,7 +28,7 @@ from .adaptive import DeadZone, EModification, Projection, SwitchingSigma
 from .compiled import simulate_batch
 from .studies.mds import ESTIMATES, MDSSettings, mds_closed_loop, mds_noise
 
-__all__ = ["LAWS", "mds_law_loop", "compare_mds"]
+__all__ = ["LAWS", "mds_law_loop", "compare_mds", "theorem1_mds"]
 
 
 def _laws():
@@ -133,3 +133,65 @@ def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
         summary["lost"] = [k for k in range(seeds) if k not in ok]
         out["laws"][name] = summary
     return out
+
+
+def theorem1_mds(settings=MDSSettings(), amplitude=1.0, offset=0.5,
+                 omega=2.0, horizon=60.0, dt_out=0.01):
+    """Theorem 1 along a simulated MDS run with a bounded disturbance.
+
+    Δ(t) = offset + amplitude·sin(ω t) [N], so |Δ_2| = |Δ|/m <= η_2 =
+    (|offset| + amplitude)/m and η_1 = 0. Along the run (σ law, the study's
+    gains), the proof's function
+
+        W = ½ Σ_j x̄_j² + ½ Σ_j k_j⁻¹ θ̃_jᵀ r_j⁻¹ θ̃_j,   θ̃ = θ − (θ̂ + β)
+
+    (the paper writes x̃_j in W; its derivative uses x̄_j, as here) is
+    compared with the ultimate bound of (29), W0 = M/α with
+    M = ½ Σ k_j⁻¹ Σ_l σ_l (θ_l − θ0_l)² + ½ Σ (k_j⁻¹ + 1) η_j² and
+    α = min(k_j − 1, min_l σ_l r_l) (σ/λ_max(r⁻¹) per entry), and the
+    inequality Ẇ <= −αW + M is checked at every sample (Ẇ by central
+    differences). The proof's error dynamics (26) leave out the term
+    rΦ̇x̄ of dβ/dt, and the filters' limits, so (29) can fail for a while.
+
+    Returns
+    -------
+    dict
+        ``W0``, ``M``, ``alpha``, ``W_initial``, ``W_max``, ``W_final``,
+        ``enters_at`` [s] (first time W <= W0; 0 if it starts below),
+        ``stays_below`` (W <= W0 from then on), ``violation_fraction`` of
+        samples where Ẇ > −αW + M, ``violation_max`` (largest excess) and
+        ``violation_last_time`` [s].
+    """
+    from .simulation import simulate
+    s = settings
+    loop = mds_closed_loop("sigma", s)
+    T = np.arange(int(round(horizon / dt_out)) + 1) * dt_out
+    D = offset + amplitude * np.sin(omega * T)
+    r = simulate(loop, T, {"r": s.reference, "Delta": D}, rtol=s.rtol,
+                 atol=s.atol)
+    y = {n: r.outputs[n] for n in r.output_labels}
+    truth = s.true_parameters()
+    theta = np.array([truth[p] for p in ESTIMATES])
+    est = np.array([y[p] for p in ESTIMATES])
+    rr, sg, tc = (np.array(s.r), np.array(s.sigma), np.array(s.theta_c))
+    tilde = theta[:, None] - est
+    W = 0.5 * (y["xbar_x1"] ** 2 + y["xbar_x2"] ** 2) \
+        + 0.5 / s.k2 * np.sum(tilde ** 2 / rr[:, None], axis=0)
+    eta2 = (abs(offset) + amplitude) / s.m
+    M = 0.5 / s.k2 * float(np.sum(sg * (theta - tc) ** 2)) \
+        + 0.5 * (1.0 / s.k2 + 1.0) * eta2 ** 2
+    alpha = float(min(s.k1 - 1.0, s.k2 - 1.0, np.min(sg * rr)))
+    W0 = M / alpha
+    below = W <= W0
+    enters = int(np.argmax(below)) if below.any() else None
+    excess = np.gradient(W, T) - (-alpha * W + M)
+    viol = excess > 0
+    return {"W0": W0, "M": M, "alpha": alpha, "W_initial": float(W[0]),
+            "W_max": float(W.max()), "W_final": float(W[-1]),
+            "enters_at": None if enters is None else float(T[enters]),
+            "stays_below": bool(enters is not None
+                                and below[enters:].all()),
+            "violation_fraction": float(viol.mean()),
+            "violation_max": float(excess.max()),
+            "violation_last_time": float(T[viol][-1]) if viol.any()
+            else None}

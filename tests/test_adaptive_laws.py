@@ -215,3 +215,23 @@ def test_compare_mds_runs_every_law_on_the_same_seeds(capsys):
         mds_law_loop("bogus")
     assert main(["compare", "--seeds", "1"]) == 2
     assert "--seeds must be >= 2" in capsys.readouterr().err
+
+
+def test_theorem1_bound_holds_along_a_bounded_disturbance_run():
+    """Δ = 0.5 + sin(2t) N for 60 s: W(t) of the proof stays below the
+    ultimate bound W0 = M/α of (29), with M and α written out here; the
+    inequality Ẇ <= −αW + M itself fails only briefly (the proof drops
+    rΦ̇x̄), at under 1 % of the samples."""
+    from iictrl.compare import theorem1_mds
+    s = MDSSettings()
+    out = theorem1_mds(s)
+    theta = np.array([0.2, 0.2, 0.2, 0.2])          # k_p/m, k_v/m, d/m, 1/m
+    M = 0.5 / 5 * np.sum(np.array(s.sigma) * theta ** 2) \
+        + 0.5 * (1 / 5 + 1) * (1.5 / 5) ** 2
+    alpha = min(10 - 1, 5 - 1, 0.01 * 0.1)
+    assert out["M"] == pytest.approx(M, rel=1e-12)
+    assert out["alpha"] == pytest.approx(alpha, rel=1e-12)
+    assert out["W0"] == pytest.approx(M / alpha, rel=1e-12)
+    assert out["stays_below"] and out["W_max"] <= out["W0"]
+    assert out["W_final"] < out["W_initial"]
+    assert out["violation_fraction"] < 0.01
