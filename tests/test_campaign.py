@@ -151,3 +151,18 @@ def test_dask_executor_gives_the_serial_results(tmp_path):
     b.close()
     assert len(ra) == 3 and json.dumps(ra) == json.dumps(rb)
     assert {r["status"] for r in ra} == {"ok", "diverged"}
+
+
+def test_the_noise_scenario_draws_its_noise_per_case():
+    """ahv-fig6: the process noise of a case comes from (seed, case), so
+    the case gives the same result alone and beside another case."""
+    from iictrl.campaign import run_chunk
+    alone = run_chunk("ahv-fig6", 0, [2], horizon=HORIZON)
+    pair = run_chunk("ahv-fig6", 0, [2, 5], horizon=HORIZON)
+    assert json.dumps(alone[0]["metrics"]) == json.dumps(pair[0]["metrics"])
+    assert alone[0]["draw"] == draw_uncertainty(0, 2)
+    quiet = run_chunk("ahv-fig5", 0, [2], horizon=HORIZON)
+    # the same ΔC without noise: the noise changed the outcome
+    assert quiet[0]["draw"] == alone[0]["draw"]
+    assert (alone[0]["status"], alone[0]["metrics"]) != \
+        (quiet[0]["status"], quiet[0]["metrics"])
