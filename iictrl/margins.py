@@ -35,7 +35,8 @@ from .errors import SimulationError
 
 __all__ = ["freeze_at", "frozen_loop", "loop_transfer", "loop_margins",
            "disk_margin", "crossovers", "margins_table", "jsonable", "state_at",
-           "refine_equilibrium", "sweep_configurations", "FREEZINGS",
+           "refine_equilibrium", "sweep_configurations", "sweep_rows",
+           "FREEZINGS",
            "LINEARIZATIONS"]
 
 #: The two freezings of the adaptation (see the module docstring).
@@ -585,3 +586,47 @@ def sweep_configurations(sigma_scales, r_scales, freezes, grid=False):
     configs += [(1.0, float(b)) for b in r_scales
                 if (1.0, float(b)) not in configs]
     return configs
+
+
+def sweep_rows(configs, freezes, point, margins, settled_tol=None,
+               lost=()):
+    """Rows of a σ/r margin sweep (shared by the AHV and MDS sweeps).
+
+    Parameters
+    ----------
+    configs : list of (sigma_scale, r_scale)
+        From :func:`sweep_configurations`.
+    freezes : sequence of str
+    point : callable
+        ``point(sigma_scale, r_scale) -> (sys, x_op, u_op, residual)``.
+    margins : callable
+        ``margins(freeze, point) -> {loop: margins}``.
+    settled_tol : float, optional
+        If given, each row gets ``status`` 'ok' or 'not settled'
+        (residual above it).
+    lost : tuple of exception types
+        Errors of `point` recorded as one row with status 'lost' and the
+        ``reason`` (others propagate).
+
+    Returns
+    -------
+    list of dict
+        :func:`margins_table` rows with ``sigma_scale``, ``r_scale``,
+        ``freeze`` (and ``status``) and ``residual``.
+    """
+    rows = []
+    for ss, rs in configs:
+        labels = {"sigma_scale": float(ss), "r_scale": float(rs)}
+        try:
+            pt = point(ss, rs)
+        except lost as exc:
+            rows.append({"loop": None, **labels, "freeze": None,
+                         "status": "lost", "residual": np.nan,
+                         "reason": str(exc)})
+            continue
+        extra = {} if settled_tol is None else {
+            "status": "ok" if pt[3] <= settled_tol else "not settled"}
+        for fz in freezes:
+            rows += margins_table(margins(fz, pt), **labels, freeze=fz,
+                                  **extra, residual=pt[3])
+    return rows

@@ -598,26 +598,15 @@ def ahv_margin_sweep(sigma_scales=(0.25, 0.5, 1.0, 2.0, 4.0),
         ``reason``.
     """
     from ..errors import SimulationError
-    from ..margins import margins_table, sweep_configurations
+    from ..margins import sweep_configurations, sweep_rows
     configs = sweep_configurations(sigma_scales, r_scales, freezes, grid)
-    rows = []
-    for ss, rs in configs:
-        law = "sigma" if ss > 0 else "pure"
-        s2 = scaled_adaptation(settings, ss, rs)
-        labels = {"sigma_scale": float(ss), "r_scale": float(rs)}
-        try:
-            point = ahv_operating_point(law, s2, settle, plant, at)
-        except SimulationError as exc:
-            rows.append({"loop": None, **labels, "freeze": None,
-                         "status": "lost", "residual": np.nan,
-                         "reason": str(exc)})
-            continue
-        status = "ok" if point[3] <= settled_tol else "not settled"
-        for fz in freezes:
-            m = ahv_margins(law, s2, fz, point)
-            rows += margins_table(m, **labels, freeze=fz, status=status,
-                                  residual=point[3])
-    return rows
+    return sweep_rows(
+        configs, freezes,
+        lambda ss, rs: ahv_operating_point(
+            "sigma" if ss > 0 else "pure",
+            scaled_adaptation(settings, ss, rs), settle, plant, at),
+        lambda fz, pt: ahv_margins(freeze=fz, point=pt),
+        settled_tol=settled_tol, lost=(SimulationError,))
 
 
 def ahv_delayed_loop(tau, law="sigma", settings=AHVSettings(), order=3):

@@ -451,18 +451,13 @@ def mds_margin_sweep(sigma_scales=(0.0, 0.25, 1.0, 4.0),
         ``sigma_scale``, ``r_scale``, ``freeze`` and ``residual``.
     """
     import dataclasses
-    from ..margins import margins_table, sweep_configurations
+    from ..margins import sweep_configurations, sweep_rows
     configs = sweep_configurations(sigma_scales, r_scales, freezes, grid)
-    rows = []
-    for ss, rs in configs:
+
+    def point(ss, rs):
         s2 = dataclasses.replace(
             settings, r=tuple(v * rs for v in settings.r),
             sigma=tuple(v * ss for v in settings.sigma))
-        law = "sigma" if ss > 0 else "pure"
-        point = mds_operating_point(law, s2)
-        for fz in freezes:
-            m = mds_margins(law, s2, fz, point)
-            rows += margins_table(m, sigma_scale=float(ss),
-                                  r_scale=float(rs), freeze=fz,
-                                  residual=point[3])
-    return rows
+        return mds_operating_point("sigma" if ss > 0 else "pure", s2)
+    return sweep_rows(configs, freezes, point,
+                      lambda fz, pt: mds_margins(freeze=fz, point=pt))
