@@ -4,13 +4,18 @@ Measured in one run, medians of --repeat:
 
 1. Fig. 5 single run (AHV, 150 s, RK45 rtol 1e-7, atol 1e-9):
    ``control.input_output_response`` on iictrl's loop against
-   ``iictrl.simulate`` on the compiled loop, with the same solver and
-   tolerances. The two take the same steps, and the table gives the
-   largest output difference relative to each signal's range.
+   ``iictrl.simulate`` on the compiled loop (numpy backend, and the numba
+   backend of :mod:`iictrl.fused`), with the same solver and tolerances.
+   The numpy backend takes the same steps; the table gives the largest
+   output difference relative to each signal's range, and each path's
+   error against a reference run at 1000x tighter tolerances (equal
+   accuracy). The numba build is timed from warm caches and, in a fresh
+   process, from empty ones.
 2. Fig. 3 noise run (MDS, one seed, --fig3-horizon seconds, Δ held over
    1 ms): ``iictrl.simulate(hold='zoh')`` on the loop and on the compiled
    loop, the batched RK4 path for one case, and the hand-written
-   monolithic right-hand side (the floor, from ``bench_mds_fig3.py``).
+   monolithic right-hand side (the floor, from ``bench_mds_fig3.py``);
+   also the numba backend.
 3. Throughput on the Fig. 5 manoeuvre with ±40 % ΔC draws. The sequential
    baseline is ``input_output_response``, measured on --sequential runs and
    scaled to one case. Against it, one batch of --batch cases through
@@ -62,6 +67,29 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b) / np.where(rng > 0, rng, 1.0)))
 
 
+_COLD_BUILD = """
+import time, warnings
+warnings.simplefilter("ignore")
+from iictrl.compiled import compile_system
+from iictrl.studies import ahv as study
+sys_ = study.ahv_closed_loop("sigma", study.AHVSettings())
+t0 = time.perf_counter()
+compile_system(sys_, backend="numba")
+print(time.perf_counter() - t0)
+"""
+
+
+def _cold_build_s():
+    """Seconds to build the fused Fig. 5 loop with empty numba and iictrl
+    caches (a fresh process; includes numba's compilation)."""
+    import subprocess
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, NUMBA_CACHE_DIR=tmp, IICTRL_CACHE_DIR=tmp)
+        out = subprocess.run([sys.executable, "-c", _COLD_BUILD], env=env,
+                             capture_output=True, text=True, check=True)
+    return float(out.stdout.split()[-1])
+
+
 def fig5_single(repeat):
     s = study.AHVSettings()
     sys_ = study.ahv_closed_loop("sigma", s)
@@ -70,14 +98,32 @@ def fig5_single(repeat):
     U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
     Uarr = input_array(sys_, T, U)
     cs = compile_system(sys_)
+    t0 = time.perf_counter()
+    fused = compile_system(sys_, backend="numba")
+    warm_build = time.perf_counter() - t0
     t_io, r_io = _median(lambda: ct.input_output_response(
         sys_, T, Uarr, x0, solve_ivp_kwargs=dict(rtol=s.rtol,
                                                  atol=s.atol)), repeat)
     t_c, r_c = _median(lambda: iictrl.simulate(cs, T, U, x0, rtol=s.rtol,
                                                atol=s.atol), repeat)
+    t_f, r_f = _median(lambda: iictrl.simulate(fused, T, U, x0, rtol=s.rtol,
+                                               atol=s.atol), repeat)
+    # accuracy: each run against a reference 1000x tighter (numba path)
+    ref = iictrl.simulate(fused, T, U, x0, rtol=s.rtol * 1e-3,
+                          atol=s.atol * 1e-3)
+    cold = _cold_build_s()
     return {"input_output_response_s": t_io, "compiled_s": t_c,
-            "speedup": t_io / t_c,
-            "max_rel_difference": _rel(r_c.outputs, r_io.outputs)}
+            "numba_s": t_f, "numba_build_cached_s": warm_build,
+            "numba_build_cold_s": cold,
+            "speedup": t_io / t_c, "speedup_numba": t_io / t_f,
+            "speedup_numba_incl_cached_build": t_io / (t_f + warm_build),
+            "speedup_numba_incl_cold_build": t_io / (t_f + cold),
+            "max_rel_difference": _rel(r_c.outputs, r_io.outputs),
+            "max_rel_difference_numba": _rel(r_f.outputs, r_io.outputs),
+            "error_vs_reference": {
+                "input_output_response": _rel(r_io.outputs, ref.outputs),
+                "compiled": _rel(r_c.outputs, ref.outputs),
+                "numba": _rel(r_f.outputs, ref.outputs)}}
 
 
 def fig3_noise(repeat, horizon):
@@ -94,6 +140,9 @@ def fig3_noise(repeat, horizon):
         sys_, T, U, hold="zoh", rtol=S.rtol, atol=S.atol), repeat)
     out["compiled_zoh_s"], r1 = _median(lambda: iictrl.simulate(
         cs, T, U, hold="zoh", rtol=S.rtol, atol=S.atol), repeat)
+    fused = compile_system(sys_, backend="numba")
+    out["numba_zoh_s"], r3 = _median(lambda: iictrl.simulate(
+        fused, T, U, hold="zoh", rtol=S.rtol, atol=S.atol), repeat)
     out["batch_rk4_one_case_s"], r2 = _median(lambda: simulate_batch(
         cs, T, U, x0, dt=2.5e-4), repeat)
     rhs = _monolithic_rhs(None)
@@ -114,7 +163,11 @@ def fig3_noise(repeat, horizon):
         "compiled_zoh_s"]
     out["compiled_vs_monolithic"] = out["compiled_zoh_s"] / out[
         "monolithic_zoh_s"]
+    out["numba_vs_simulate"] = out["simulate_zoh_s"] / out["numba_zoh_s"]
+    out["numba_vs_monolithic"] = out["numba_zoh_s"] / out[
+        "monolithic_zoh_s"]
     out["max_rel_difference_compiled"] = _rel(r1.outputs, r0.outputs)
+    out["max_rel_difference_numba"] = _rel(r3.outputs, r0.outputs)
     out["max_rel_difference_rk4"] = _rel(r2.outputs[0], r0.outputs)
     out["horizon_s"] = horizon
     return out
@@ -187,12 +240,24 @@ def main(argv=None):
               f"{f['compiled_s']:.2f} s, speed-up {f['speedup']:.2f}x "
               f"(max output difference {f['max_rel_difference']:.1e} of "
               f"range)", flush=True)
+        e = f["error_vs_reference"]
+        print(f"  numba backend {f['numba_s']:.2f} s: {f['speedup_numba']:.1f}x"
+              f" ({f['speedup_numba_incl_cached_build']:.1f}x with the cached"
+              f" build of {f['numba_build_cached_s']:.2f} s, "
+              f"{f['speedup_numba_incl_cold_build']:.1f}x with a cold build "
+              f"of {f['numba_build_cold_s']:.1f} s); error against a 1000x "
+              f"tighter reference: input_output_response "
+              f"{e['input_output_response']:.1e}, compiled "
+              f"{e['compiled']:.1e}, numba {e['numba']:.1e} of range",
+              flush=True)
     if "fig3" not in skip:
         out["fig3_noise"] = f = fig3_noise(args.repeat, args.fig3_horizon)
         print(f"Fig. 3 noise run ({f['horizon_s']:g} s): simulate "
               f"{f['simulate_zoh_s']:.2f} s, compiled "
               f"{f['compiled_zoh_s']:.2f} s "
-              f"({f['compiled_vs_simulate']:.2f}x), batch RK4 one case "
+              f"({f['compiled_vs_simulate']:.2f}x), numba "
+              f"{f['numba_zoh_s']:.2f} s ({f['numba_vs_simulate']:.2f}x), "
+              f"batch RK4 one case "
               f"{f['batch_rk4_one_case_s']:.2f} s, monolithic floor "
               f"{f['monolithic_zoh_s']:.2f} s (compiled/monolithic "
               f"{f['compiled_vs_monolithic']:.2f})", flush=True)

@@ -17,14 +17,109 @@ one. A cycle of feedthrough blocks is an algebraic loop and raises
 ValueError when the system is built.
 """
 
+from dataclasses import dataclass
+from typing import Optional
+
 import numpy as np
 import control as ct
 
 __all__ = ["set_feedthrough", "has_feedthrough", "set_batch", "batch_functions",
-           "OrderedInterconnectedSystem", "order_system"]
+           "set_kernel", "block_kernel", "BlockKernel", "RegressorKernel",
+           "regressor_kernel", "OrderedInterconnectedSystem", "order_system"]
 
 _ATTR = "_iictrl_feedthrough"
 _BATCH = "_iictrl_batch"
+_KERNEL = "_iictrl_kernel"
+
+
+@dataclass(frozen=True)
+class BlockKernel:
+    """Numba kernels of one block, for ``compile_system(sys,
+    backend='numba')`` (:mod:`iictrl.fused`).
+
+    Parameters
+    ----------
+    update, output : str or None
+        ``'module:function'`` of numba-jitted functions ``f(t, x, u, p)``
+        returning dx [unit/s of each state] and y; None for a block without
+        states, or (output) with outputs equal to its states. Named, not
+        passed as objects, so that the generated right-hand side can be
+        cached on disk.
+    params : array_like
+        The float vector `p` the kernels read (the block's parameters,
+        packed in the order the kernels document).
+    """
+
+    update: Optional[str]
+    output: Optional[str]
+    params: object = ()
+
+
+@dataclass(frozen=True)
+class RegressorKernel:
+    """Numba kernel of a regressor or drift of a
+    :class:`~iictrl.backstepping.StrictFeedbackStep`.
+
+    Parameters
+    ----------
+    function : str
+        ``'module:function'`` of a numba-jitted ``f(s, p)`` returning the
+        regressor (1-D array, same entries as the Python callable) or the
+        drift (float).
+    signals : tuple of str
+        Names of the measured signals `s` holds, in order.
+    params : array_like
+        Constants `p` [units as the kernel documents].
+    """
+
+    function: str
+    signals: tuple
+    params: object = ()
+
+
+def set_kernel(sys, factory):
+    """Declare the numba kernels of a block (:mod:`iictrl.fused`).
+
+    Parameters
+    ----------
+    sys : NonlinearIOSystem
+    factory : callable
+        ``factory(params) -> BlockKernel``, called with the block's
+        parameter dict in effect for a run (so per-run overrides, e.g. a
+        ΔC draw of the AHV, reach the kernel).
+
+    Returns
+    -------
+    sys
+    """
+    if not callable(factory):
+        raise TypeError(f"factory must be callable, got {factory!r}")
+    setattr(sys, _KERNEL, factory)
+    return sys
+
+
+def block_kernel(sys):
+    """The kernel factory of a block (see :func:`set_kernel`), or None."""
+    return getattr(sys, _KERNEL, None)
+
+
+def regressor_kernel(fun):
+    """The :class:`RegressorKernel` of a regressor or drift callable, or
+    None.
+
+    A function declares it with an attribute ``_iictrl_kernel`` (a
+    callable returning the RegressorKernel); a bound method, through a
+    method ``_iictrl_kernel(name)`` of its object, given the method's
+    name.
+    """
+    decl = getattr(fun, _KERNEL, None)
+    if decl is not None:
+        return decl()
+    owner = getattr(fun, "__self__", None)
+    decl = getattr(owner, _KERNEL, None)
+    if decl is not None:
+        return decl(fun.__name__)
+    return None
 
 
 def set_feedthrough(sys, feedthrough):

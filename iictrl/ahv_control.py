@@ -17,7 +17,7 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
-from ._ordered import set_batch
+from ._ordered import BlockKernel, RegressorKernel, set_batch, set_kernel
 from .backstepping import StrictFeedbackModel, StrictFeedbackStep
 from .plants import ahv_regressors as R
 
@@ -39,10 +39,15 @@ class _Drift:
         # γ̇ = θ_γ1ᵀφ_γ1 + θ_γ2 φ_γ2 α − g cos γ / V   (44)
         return -self.g * np.cos(s["gamma"]) / s["V"]
 
-    @staticmethod
-    def angle_of_attack(s):
+    def angle_of_attack(self, s):
         # α̇ = Q − γ̇                                  (44)
         return -s["gamma_dot"]
+
+    def _iictrl_kernel(self, name):
+        signals = {"velocity": ("gamma",), "flight_path": ("gamma", "V"),
+                   "angle_of_attack": ("gamma_dot",)}[name]
+        return RegressorKernel(f"iictrl.kernels:drift_{name}", signals,
+                               (self.g,))
 
 
 def velocity_model(params):
@@ -125,6 +130,11 @@ class _Converter:
         # documented limit |γ_c| <= γ_max (asin needs |s| <= 1 anyway)
         return np.array([np.arcsin(np.clip(s, -self.sin_max, self.sin_max))])
 
+    def kernel(self, params=None):
+        """Numba kernel (:mod:`iictrl.fused`): p = [k_h, sin γ_max]."""
+        return BlockKernel(None, "iictrl.kernels:converter_output",
+                           (self.k_h, self.sin_max))
+
 
 def command_converter(k_h, gamma_max, name="converter"):
     """Altitude-to-flight-path-angle command converter.
@@ -151,9 +161,10 @@ def command_converter(k_h, gamma_max, name="converter"):
     k_h = float(v.positive(k_h, "k_h"))
     gamma_max = v.real_scalar(gamma_max, "gamma_max", low=0, high=np.pi / 2,
                               low_open=True, high_open=True)
-    return set_batch(ct.nlsys(None, _Converter(k_h, gamma_max),
-                              inputs=["h", "V", "h_ref", "h_ref_dot"],
-                              outputs=["gamma_cd"], name=name))
+    conv = _Converter(k_h, gamma_max)
+    return set_kernel(set_batch(ct.nlsys(
+        None, conv, inputs=["h", "V", "h_ref", "h_ref_dot"],
+        outputs=["gamma_cd"], name=name)), conv.kernel)
 
 
 def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,

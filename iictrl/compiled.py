@@ -303,7 +303,7 @@ class CompiledSystem:
         return self._state_owner[state_index]
 
 
-def compile_system(sys):
+def compile_system(sys, backend="numpy"):
     """Compile an interconnected system for fast and batched simulation.
 
     Parameters
@@ -312,10 +312,17 @@ def compile_system(sys):
         Typically from :func:`~iictrl.wiring.closed_loop`; any nonlinear
         python-control interconnection of `NonlinearIOSystem` and
         `StateSpace` blocks without algebraic loops works.
+    backend : {'numpy', 'numba'}, optional
+        'numpy' (default): the blocks' own Python functions, called
+        directly. 'numba': single runs go through one generated,
+        numba-compiled function (:mod:`iictrl.fused`; needs the extra
+        ``iictrl[fast]`` and a kernel for every block, which every iictrl
+        block has); batches are unchanged.
 
     Returns
     -------
     CompiledSystem
+        A :class:`~iictrl.fused.FusedSystem` for backend 'numba'.
 
     Examples
     --------
@@ -330,7 +337,14 @@ def compile_system(sys):
     ...                  loop.dynamics(0.0, x0, [1.0, 0.0])))
     True
     """
-    return CompiledSystem(sys)
+    if backend not in ("numpy", "numba"):
+        raise ValueError(f"backend must be 'numpy' or 'numba', got "
+                         f"{backend!r}")
+    cs = CompiledSystem(sys)
+    if backend == "numba":
+        from .fused import fuse
+        fuse(cs)
+    return cs
 
 
 class BatchResult:

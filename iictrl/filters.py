@@ -14,7 +14,7 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
-from ._ordered import set_batch, set_feedthrough
+from ._ordered import BlockKernel, set_batch, set_feedthrough, set_kernel
 from .errors import NonFiniteSignalError
 
 __all__ = ["command_filter", "reference_prefilter", "filter_output_names"]
@@ -68,6 +68,16 @@ class _FarrellDynamics:
         dx[0::2] = q2
         dx[1::2] = pole * (rate_cmd - q2)                            # S_R
         return dx
+
+
+    def kernel(self, params=None):
+        """Numba kernels (:mod:`iictrl.fused`): p = [lower, upper, rate,
+        gain, pole] per channel."""
+        cols = np.broadcast_arrays(self.lower, self.upper, self.rate,
+                                   self.gain, self.pole)
+        return BlockKernel("iictrl.kernels:farrell_update",
+                           "iictrl.kernels:states_output",
+                           np.stack(cols, axis=-1).astype(float).ravel())
 
 
 def _states_output(t, x, u, params):
@@ -150,7 +160,8 @@ def command_filter(inputs, omega_n, zeta=1.0, lower=-np.inf, upper=np.inf,
                                 rate)
     sys = ct.nlsys(dynamics, _states_output, inputs=list(inputs),
                    outputs=list(outputs), states=list(outputs), name=name)
-    return set_batch(set_feedthrough(sys, False))
+    return set_kernel(set_batch(set_feedthrough(sys, False)),
+                      dynamics.kernel)
 
 
 def reference_prefilter(omega_n, zeta=1.0, input="r", outputs=None,

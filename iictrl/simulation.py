@@ -160,10 +160,19 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
     if hold == "linear":
         # one solver run; inputs interpolated linearly between samples
         # (python-control's convention)
+        Tl, Ut, last = T.tolist(), np.ascontiguousarray(Uarr.T), [1]
+
         def ufun(t):
-            k = min(max(np.searchsorted(T, t, side="left"), 1), len(T) - 1)
-            a = (t - T[k - 1]) / (T[k] - T[k - 1])
-            return Uarr[:, k - 1] * (1 - a) + Uarr[:, k] * a
+            # k: the smallest index with T[k] >= t, clamped to [1, n − 1]
+            # (searchsorted's); the solver moves forward, so the interval
+            # of the previous call is tried first
+            k = last[0]
+            if not Tl[k - 1] < t <= Tl[k]:
+                k = min(max(int(np.searchsorted(T, t, side="left")), 1),
+                        len(T) - 1)
+                last[0] = k
+            a = (t - Tl[k - 1]) / (Tl[k] - Tl[k - 1])
+            return Ut[k - 1] * (1 - a) + Ut[k] * a
         X = _integrate(lambda t, x: guarded(t, x, ufun(t)), T, x0,
                        _METHODS[method], rtol, atol, max_step, sys.name)
     else:

@@ -1,5 +1,6 @@
 """The compiled and batched simulation path (issue 6)."""
 
+import importlib.util
 import warnings
 
 import numpy as np
@@ -63,7 +64,12 @@ def test_compiled_dynamics_equal_the_interconnection(ahv_loop, rng, which):
                                       cs._rhs(0.0, X[:, k], U[:, k]))
 
 
-def test_compiled_fig2_equals_input_output_response():
+BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skipif(
+    importlib.util.find_spec("numba") is None, reason="needs numba"))]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_compiled_fig2_equals_input_output_response(backend):
     s = MDSSettings()
     sys = mds_closed_loop("sigma", s)
     T = np.linspace(0, 30, 3001)
@@ -71,14 +77,15 @@ def test_compiled_fig2_equals_input_output_response():
     x0 = iictrl.initial_state(sys)
     ref = ct.input_output_response(sys, T, U, x0, solve_ivp_kwargs=dict(
         rtol=1e-10, atol=1e-12))
-    fast = iictrl.simulate(compile_system(sys), T, U, x0, rtol=1e-10,
-                           atol=1e-12)
+    fast = iictrl.simulate(compile_system(sys, backend=backend), T, U, x0,
+                           rtol=1e-10, atol=1e-12)
     assert fast.output_labels == ref.output_labels
     assert _rel_err(fast.outputs, ref.outputs) < 1e-6
     assert _rel_err(fast.states, ref.states) < 1e-6
 
 
-def test_compiled_fig5_equals_input_output_response(ahv_loop):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_compiled_fig5_equals_input_output_response(ahv_loop, backend):
     """The first 20 s of the Fig. 5 manoeuvre (the climb starts there)."""
     s, sys, x0 = ahv_loop
     T = np.arange(0, 20 + 1e-9, 0.05)
@@ -88,8 +95,8 @@ def test_compiled_fig5_equals_input_output_response(ahv_loop):
         warnings.simplefilter("ignore")
         ref = ct.input_output_response(sys, T, Uarr, x0, solve_ivp_kwargs=dict(
             rtol=1e-9, atol=1e-11))
-    fast = iictrl.simulate(compile_system(sys), T, U, x0, rtol=1e-9,
-                           atol=1e-11)
+    fast = iictrl.simulate(compile_system(sys, backend=backend), T, U, x0,
+                           rtol=1e-9, atol=1e-11)
     assert _rel_err(fast.outputs, ref.outputs) < 1e-6
 
 

@@ -30,13 +30,13 @@ import dataclasses
 import numpy as np
 import control as ct
 
-from .._ordered import set_batch
+from .._ordered import BlockKernel, set_batch, set_kernel
 from ..filters import command_filter
 from .ahv_params import ETA0, AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
 
 __all__ = ["ahv_forces", "ahv_rigid", "ahv_flexible", "ahv_actuators",
-           "calibrate_flexible", "RIGID_STATES", "FLEX_STATES",
-           "ACTUATOR_LIMITS"]
+           "calibrate_flexible", "kernel_parameters", "RIGID_STATES",
+           "FLEX_STATES", "ACTUATOR_LIMITS"]
 
 RIGID_STATES = ("V", "h", "gamma", "alpha", "Q")
 FLEX_STATES = ("eta1", "eta1_dot", "eta2", "eta2_dot", "eta3", "eta3_dot")
@@ -157,6 +157,64 @@ def _flex_output(t, x, u, params):
     return np.concatenate([x, [rates[2], qbar]])
 
 
+#: Packing of :func:`kernel_parameters` (read by iictrl.kernels by
+#: position): constants, coefficients (uncertainty applied), flexible data.
+KERNEL_CONSTANTS = ("rho0", "h0", "hs", "S", "cbar", "m", "g", "Iyy", "zT",
+                    "k_ec")
+KERNEL_COEFFICIENTS = (
+    "CL_alpha", "CL_de", "CL_dc", "CL_0",
+    "CD_alpha2", "CD_alpha", "CD_de2", "CD_dc2", "CD_de", "CD_dc", "CD_0",
+    "CT_phi_a3", "CT_phi_a2", "CT_phi_a1", "CT_phi",
+    "CT_3", "CT_2", "CT_1", "CT_0",
+    "CM_alpha2", "CM_alpha", "CM_0", "CM_de", "CM_dc")
+KERNEL_FLEXIBLE = ("CL_eta", "CD_eta", "CT_eta", "CM_eta", "omega", "zeta",
+                   "n_alpha2", "n_alpha", "n_0", "n_de")    # then n_eta (3x3)
+
+
+def kernel_parameters(p):
+    """The AHV parameters as the float vector of the numba kernels.
+
+    Parameters
+    ----------
+    p : AHVParameters
+        Scalar parameters (not a batch of :meth:`with_uncertainty_batch`).
+
+    Returns
+    -------
+    ndarray
+        :data:`KERNEL_CONSTANTS` (slug/ft³, ft, ft, ft², ft, slug, ft/s²,
+        slug·ft², ft, -), :data:`KERNEL_COEFFICIENTS` (with ΔC), then the
+        flexible data of :data:`KERNEL_FLEXIBLE` (3 each) and n_eta row by
+        row: 79 values.
+    """
+    p = _check_params(p)
+    c = p.coefficients()
+    if any(np.ndim(c[n]) for n in KERNEL_COEFFICIENTS):
+        raise ValueError("params: a batch of AHVParameters (from "
+                         "with_uncertainty_batch) has no single kernel "
+                         "parameter vector; use one case (take_cases)")
+    f = p.flexible
+    vals = [getattr(p, n) for n in KERNEL_CONSTANTS]
+    vals += [c[n] for n in KERNEL_COEFFICIENTS]
+    for n in KERNEL_FLEXIBLE:
+        vals += list(getattr(f, n))
+    vals += [x for row in f.n_eta for x in row]
+    return np.array(vals, dtype=float)
+
+
+class _AHVKernel:
+    """Kernel factory of the AHV plant blocks (picklable)."""
+
+    def __init__(self, flexible):
+        self.flexible = flexible
+
+    def __call__(self, params):
+        kind = "flexible" if self.flexible else "rigid"
+        return BlockKernel(f"iictrl.kernels:ahv_{kind}_update",
+                           f"iictrl.kernels:ahv_{kind}_output",
+                           kernel_parameters(params["ahv"]))
+
+
 def _check_params(params):
     if params is None:
         return AHVParameters()
@@ -200,10 +258,11 @@ def ahv_rigid(params=None, name="ahv"):
     ['V', 'h', 'gamma', 'alpha', 'Q', 'gamma_dot', 'qbar']
     """
     params = _check_params(params)
-    return set_batch(ct.nlsys(
+    return set_kernel(set_batch(ct.nlsys(
         _rigid_update, _rigid_output, inputs=["phi", "delta_e"],
         outputs=list(RIGID_STATES) + ["gamma_dot", "qbar"],
-        states=list(RIGID_STATES), params={"ahv": params}, name=name))
+        states=list(RIGID_STATES), params={"ahv": params}, name=name)),
+        _AHVKernel(False))
 
 
 def ahv_flexible(params=None, name="ahv"):
@@ -244,9 +303,10 @@ def ahv_flexible(params=None, name="ahv"):
         _check_params(params)
     states = list(RIGID_STATES) + list(FLEX_STATES)
     outputs = list(RIGID_STATES) + list(FLEX_STATES) + ["gamma_dot", "qbar"]
-    return set_batch(ct.nlsys(
+    return set_kernel(set_batch(ct.nlsys(
         _flex_update, _flex_output, inputs=["phi", "delta_e", "w_V", "w_h"],
-        outputs=outputs, states=states, params={"ahv": params}, name=name))
+        outputs=outputs, states=states, params={"ahv": params}, name=name)),
+        _AHVKernel(True))
 
 
 def calibrate_flexible(params=None, V=NOMINAL_TRIM_V, h=NOMINAL_TRIM_H,

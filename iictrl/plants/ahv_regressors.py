@@ -19,6 +19,8 @@ C_L^δe + k_ec C_L^δc, C_M^δe + k_ec C_M^δc.
 
 import numpy as np
 
+from .._ordered import RegressorKernel
+
 __all__ = ["THETA_V1", "THETA_V2", "THETA_G1", "THETA_G2", "THETA_Q1",
            "THETA_Q2", "true_theta", "VelocityRegressors",
            "FlightPathRegressors", "PitchRegressors"]
@@ -87,6 +89,12 @@ class _Known:
 class VelocityRegressors(_Known):
     """φ_v1(s) and φ_v2(s) of eq. (37): ``phi1(s)``, ``phi2(s)``."""
 
+    def _iictrl_kernel(self, name):
+        signals = {"phi1": ("alpha", "delta_e", "qbar"),
+                   "phi2": ("alpha", "qbar")}[name]
+        return RegressorKernel(f"iictrl.kernels:ahv_velocity_{name}",
+                               signals, (self.S, self.m))
+
     def phi1(self, s):
         a, de = s["alpha"], s["delta_e"]
         ca = np.cos(a)
@@ -131,6 +139,18 @@ class FlightPathRegressors(_Known):
     def phi2(self, s):
         return _stack(s["qbar"] * self.S / (self.m * s["V"]))
 
+    def _iictrl_kernel(self, name):
+        if name == "phi2":
+            return RegressorKernel("iictrl.kernels:ahv_fpa_phi2",
+                                   ("qbar", "V"), (self.S, self.m))
+        if self.delta_e_ref is None:
+            return RegressorKernel(
+                "iictrl.kernels:ahv_fpa_phi1",
+                ("alpha", "phi", "delta_e", "qbar", "V"), (self.S, self.m))
+        return RegressorKernel("iictrl.kernels:ahv_fpa_phi1_ref",
+                               ("alpha", "phi", "qbar", "V"),
+                               (self.S, self.m, self.delta_e_ref))
+
 
 class PitchRegressors(_Known):
     """φ_q1(s) and φ_q2(s) of eq. (44)."""
@@ -145,3 +165,11 @@ class PitchRegressors(_Known):
 
     def phi2(self, s):
         return _stack(s["qbar"] * self.cbar * self.S / self.Iyy)
+
+    def _iictrl_kernel(self, name):
+        if name == "phi1":
+            return RegressorKernel("iictrl.kernels:ahv_pitch_phi1",
+                                   ("alpha", "phi", "qbar"),
+                                   (self.S, self.Iyy, self.zT, self.cbar))
+        return RegressorKernel("iictrl.kernels:ahv_pitch_phi2", ("qbar",),
+                               (self.S, self.cbar, self.Iyy))

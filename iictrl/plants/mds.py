@@ -14,7 +14,8 @@ import numpy as np
 import control as ct
 
 from .. import _validate as v
-from .._ordered import set_batch, set_feedthrough
+from .._ordered import (BlockKernel, RegressorKernel, set_batch,
+                        set_feedthrough, set_kernel)
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 
 __all__ = ["mds_plant", "mds_strict_feedback_model", "mds_true_parameters"]
@@ -32,6 +33,13 @@ def _mds_update(t, x, u, params):
 
 def _mds_output(t, x, u, params):
     return x
+
+
+def _mds_kernel(params):
+    # numba kernels (iictrl.fused): p = [m, k_p, k_v, d]
+    return BlockKernel("iictrl.kernels:mds_update",
+                       "iictrl.kernels:states_output",
+                       [float(params[p]) for p in _PARAMS])
 
 
 def mds_plant(m=5.0, k_p=1.0, k_v=1.0, d=1.0, inputs=("u", "Delta"),
@@ -82,7 +90,7 @@ def mds_plant(m=5.0, k_p=1.0, k_v=1.0, d=1.0, inputs=("u", "Delta"),
     sys = ct.nlsys(_mds_update, _mds_output, inputs=list(inputs),
                    outputs=["x1", "x2"], states=["x1", "x2"],
                    params=params, name=name)
-    return set_batch(set_feedthrough(sys, False))
+    return set_kernel(set_batch(set_feedthrough(sys, False)), _mds_kernel)
 
 
 def mds_true_parameters(m=5.0, k_p=1.0, k_v=1.0, d=1.0):
@@ -99,6 +107,10 @@ def _phi_mds(s):
     # φ_1 = [−x1, −x2, 1], eq. (31)
     x1, x2 = s["x1"], s["x2"]
     return np.array([-x1, -x2, np.ones_like(x1)])     # batch-safe
+
+
+_phi_mds._iictrl_kernel = lambda: RegressorKernel(
+    "iictrl.kernels:mds_phi1", ("x1", "x2"))
 
 
 def mds_strict_feedback_model(input="u"):

@@ -1,0 +1,438 @@
+"""One generated, numba-compiled right-hand side per interconnection.
+
+``compile_system(sys, backend='numba')`` (optional extra ``iictrl[fast]``)
+goes one step beyond :mod:`iictrl.compiled`: the wiring resolved there is
+written out as the source of one function that evaluates every block's
+numba kernel (:mod:`iictrl.kernels`) in dependency order, with the
+gathers between them; numba compiles it to machine code. The block
+diagram stays the model: the generated code is derived from the
+interconnection's own maps and from each block's declared kernels
+(:func:`~iictrl._ordered.set_kernel`, and
+:class:`~iictrl._ordered.RegressorKernel` for the regressors of a
+:class:`~iictrl.backstepping.StrictFeedbackModel`). `StateSpace` blocks
+need nothing.
+
+The source depends only on the structure (sizes, offsets, which kernels);
+every number (gains, ΔC, wiring indices) is passed in at run time. It is
+written to a cache directory (``IICTRL_CACHE_DIR``, default
+``~/.cache/iictrl``), named by its hash, so numba's on-disk cache
+serves later sessions and processes: the first compilation of a new
+structure takes seconds (measured in ``benchmarks/run.py``), later ones
+load in well under a second.
+
+Guards are kept: every signal and derivative is checked finite on each
+call, and each controller's |ĝ_i| >= g_min. When a check fails, the call
+is replayed on the numpy path of :class:`~iictrl.compiled.CompiledSystem`,
+which raises the usual named error (time, block, signal); if the numpy
+path does not fail, its result is used (the two differ only by rounding).
+"""
+
+import hashlib
+import importlib.util
+import os
+import sys as _sys
+import tempfile
+
+import numpy as np
+
+from ._ordered import block_kernel, regressor_kernel
+from .backstepping import find_law
+from .compiled import CompiledSystem
+from .errors import NonFiniteSignalError
+
+__all__ = ["FusedSystem", "fuse", "numba_available", "cache_dir",
+           "controller_layout"]
+
+
+def numba_available():
+    """True when numba can be imported (extra ``iictrl[fast]``)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def cache_dir():
+    """Directory of the generated sources and numba's cache: the
+    environment variable ``IICTRL_CACHE_DIR``, else ``~/.cache/iictrl``
+    (else a per-user temporary directory, if the home is not writable)."""
+    path = os.environ.get("IICTRL_CACHE_DIR") or os.path.join(
+        os.path.expanduser("~"), ".cache", "iictrl")
+    try:
+        os.makedirs(path, exist_ok=True)
+        if os.access(path, os.W_OK):
+            return path
+    except OSError:
+        pass
+    path = os.path.join(tempfile.gettempdir(), f"iictrl-cache-{os.getuid()}")
+    os.makedirs(path, exist_ok=True)
+    return path
+
+
+def _ref(ref, what):
+    if not isinstance(ref, str) or ref.count(":") != 1:
+        raise ValueError(f"{what}: a kernel is named 'module:function', got "
+                         f"{ref!r}")
+    return tuple(ref.split(":"))
+
+
+class _Source:
+    """Accumulates the generated module (internal)."""
+
+    def __init__(self):
+        self.imports = {}
+        self.lines = []
+        self.P = []             # float parameter pieces
+        self.I = []             # int pieces
+        self.np = 0
+        self.ni = 0
+        self.regressors = []    # (RegressorKernel, size, label) to check
+
+    def fn(self, ref, what):
+        mod, name = _ref(ref, what)
+        key = (mod, name)
+        if key not in self.imports:
+            self.imports[key] = f"_k{len(self.imports)}"
+        return self.imports[key]
+
+    def floats(self, values):
+        a = np.asarray(values, dtype=float).ravel()
+        start = self.np
+        self.P.append(a)
+        self.np += a.size
+        return start, self.np
+
+    def ints(self, values):
+        a = np.asarray(values, dtype=np.int64).ravel()
+        start = self.ni
+        self.I.append(a)
+        self.ni += a.size
+        return start, self.ni
+
+    def emit(self, line):
+        self.lines.append("    " + line)
+
+    def module(self):
+        head = ["import numpy as np", "from numba import njit"]
+        for (mod, name), alias in self.imports.items():
+            head.append(f"from {mod} import {name} as {alias}")
+        head += ["", "", "@njit(cache=True, nogil=True, error_model=\"numpy\")",
+                 "def evaluate(t, x, u, P, I, want_dx):"]
+        return "\n".join(head + self.lines) + "\n"
+
+
+def controller_layout(law, P_start=0):
+    """Integer layout and float parameters of an
+    :class:`~iictrl.backstepping.IIController` for
+    :func:`iictrl.kernels.ii_law` (see its docstring).
+
+    Returns
+    -------
+    lay : ndarray of int64
+    p : ndarray of float
+    """
+    from .kernels import STEP_INTS
+    freeze = {None: 0, "integrators": 1, "estimates": 2}[law.freeze]
+    ns = len(law.steps)
+    head = [ns, freeze, len(law.states), len(law.outputs)]
+    steps, masks, floats = [], [], []
+    mask_off = 4 + STEP_INTS * ns
+    p_off = 0
+    o1 = o2 = 0
+    for st in law.steps:
+        lw = st.law
+        nest = st.nest
+        est_idx = np.flatnonzero(st.mask)
+        leak = {"sigma": 0, "switching": 1, "e": 2}[lw.leak]
+        steps.append([st.i_xi, st.i_state, st.i_cmd, st.i_cmd_dot,
+                      st.i_next_cmd, st.i_next_state, st.sl_theta.start,
+                      nest, st.p1, st.p2, o1, o2, mask_off, int(st.ce), leak,
+                      int(lw.e0 is not None), int(lw.proj is not None),
+                      P_start + p_off])
+        masks.append(est_idx)
+        mask_off += nest
+        o1 += st.p1
+        o2 += st.p2
+        zeros = np.zeros(nest)
+        c, rho, eps = lw.proj if lw.proj is not None else (zeros, zeros, 0.0)
+        frozen = zeros if law.freeze != "estimates" else np.asarray(
+            law.frozen_estimates[st.index], float).reshape(nest)
+        block = np.concatenate([
+            [st.k, st.g_min, lw.e0 or 0.0, eps], st.r, st.sigma, st.theta_c,
+            lw.M0 if lw.M0 is not None else zeros, c, rho, frozen,
+            st.theta_fixed])
+        floats.append(block)
+        p_off += block.size
+    lay = np.concatenate([np.array(head)] + [np.array(s) for s in steps]
+                         + masks).astype(np.int64)
+    return lay, np.concatenate(floats)
+
+
+def _kernels_of(blk, params):
+    """Kernel description of one compiled block, or raise."""
+    if blk.kind == "ss":
+        n, m, ny = blk.A.shape[0], blk.B.shape[1], blk.C.shape[0]
+        p = np.concatenate([[n, m, ny], blk.A.ravel(), blk.B.ravel(),
+                            blk.C.ravel(), blk.D.ravel()])
+        return "linear", ("iictrl.kernels:linear_update",
+                          "iictrl.kernels:linear_output", p)
+    law = find_law(blk.sys)
+    if law is not None:
+        return "ii", law
+    factory = block_kernel(blk.sys)
+    if factory is None:
+        raise ValueError(
+            f"backend='numba': block '{blk.name}' declares no numba kernel "
+            f"(iictrl._ordered.set_kernel); use backend='numpy', or give "
+            f"the block kernels")
+    k = factory(params)
+    return "block", (k.update, k.output, np.asarray(k.params, float))
+
+
+def _generate(cs):
+    """Source and parameter vectors of the fused function of a compiled
+    system `cs`."""
+    src = _Source()
+    nz, nout = cs._nz, cs._nout
+    src.emit(f"z = np.zeros({nz})")
+    src.emit(f"z[{nout}:{nout + cs.ninputs}] = u")
+    src.emit(f"dx = np.empty({cs.nstates})")
+    src.emit("ok = True")
+    position = {}
+    for j, b in enumerate(cs.blocks):
+        for o in range(b.osl.start, b.osl.stop):
+            position[o] = j
+    updates = []
+    for j, b in enumerate(cs.blocks):
+        if b.src is None:
+            raise ValueError(
+                f"backend='numba': the inputs of block '{b.name}' sum "
+                f"several signals; the fused path supports one source per "
+                f"input (use backend='numpy')")
+        kind, data = _kernels_of(b, cs._params.get(b.name))
+        g0, g1 = src.ints(b.src)
+        uvar = f"u{j}"
+        src.emit(f"# block {j}: '{b.name}' ({kind})")
+        src.emit(f"{uvar} = z[I[{g0}:{g1}]]")
+        if b.gain1 is not None:
+            a0, a1 = src.floats(b.gain1)
+            src.emit(f"{uvar} = {uvar} * P[{a0}:{a1}]")
+        xs = f"x[{b.ssl.start}:{b.ssl.stop}]"
+        os_ = f"z[{b.osl.start}:{b.osl.stop}]"
+        if kind == "ii":
+            law = data
+            # every input of a feedthrough block comes from earlier blocks
+            late = [s for s in b.src if s < nout and position[s] >= j]
+            if late:
+                raise ValueError(f"backend='numba': controller '{b.name}' "
+                                 f"reads outputs of later blocks")
+            _emit_controller(src, law, j, uvar, xs, os_, b)
+            continue
+        upd, out, p = data
+        p0, p1 = src.floats(p)
+        if out is None:
+            src.emit(f"{os_} = {xs}")
+        else:
+            f = src.fn(out, f"block '{b.name}' output")
+            src.emit(f"{os_} = {f}(t, {xs}, {uvar}, P[{p0}:{p1}])")
+        if b.nstates:
+            if upd is None:
+                raise ValueError(f"block '{b.name}' has states but its "
+                                 f"kernel has no update function")
+            updates.append((j, b, src.fn(upd, f"block '{b.name}' update"),
+                            p0, p1, g0, g1, b.gain1))
+    src.emit("if want_dx:")
+    for j, b, f, p0, p1, g0, g1, gain in updates:
+        uin = f"z[I[{g0}:{g1}]]"
+        if gain is not None:
+            a0, a1 = src.floats(gain)
+            uin = f"({uin} * P[{a0}:{a1}])"
+        src.emit(f"    dx[{b.ssl.start}:{b.ssl.stop}] = "
+                 f"{f}(t, x[{b.ssl.start}:{b.ssl.stop}], {uin}, "
+                 f"P[{p0}:{p1}])")
+    src.emit("    ok = ok and _fin(dx)")
+    src.emit("ok = ok and _fin(z)")
+    src.emit("return z, dx, ok")
+    src.fn("iictrl.kernels:all_finite", "guard")
+    text = src.module().replace("_fin(", src.imports[
+        ("iictrl.kernels", "all_finite")] + "(")
+    P = np.concatenate(src.P) if src.P else np.zeros(0)
+    I = np.concatenate(src.I) if src.I else np.zeros(0, np.int64)
+    return text, P, I, src.regressors
+
+
+def _emit_controller(src, law, j, uvar, xs, os_, b):
+    ns = len(law.steps)
+    n1 = sum(st.p1 for st in law.steps)
+    n2 = sum(st.p2 for st in law.steps)
+    src.emit(f"phi1_{j} = np.empty({n1})")
+    src.emit(f"phi2_{j} = np.empty({n2})")
+    src.emit(f"drift_{j} = np.zeros({ns})")
+    o1 = o2 = 0
+    for i, st in enumerate(law.steps):
+        spec = st.spec
+        for which, fun, size, off in (("phi1", spec.phi1, st.p1, o1),
+                                      ("phi2", spec.phi2, st.p2, o2)):
+            if size == 0:
+                continue
+            if fun is None:
+                src.emit(f"{which}_{j}[{off}:{off + size}] = 1.0")
+                continue
+            call = _call_kernel(src, fun, law, st, which, uvar)
+            src.emit(f"{which}_{j}[{off}:{off + size}] = {call}")
+            src.regressors.append(
+                (regressor_kernel(fun), size,
+                 f"controller '{law.name}', {st.label}: {which}"))
+        if spec.drift is not None:
+            call = _call_kernel(src, spec.drift, law, st, "drift", uvar)
+            src.emit(f"drift_{j}[{i}] = {call}")
+        o1 += st.p1
+        o2 += st.p2
+    lay, p = controller_layout(law)
+    l0, l1 = src.ints(lay)
+    p0, p1 = src.floats(p)
+    law_fn = src.fn("iictrl.kernels:ii_law", "controller")
+    src.emit(f"dxc{j}, yc{j}, okc{j} = {law_fn}(t, {xs}, {uvar}, "
+             f"P[{p0}:{p1}], I[{l0}:{l1}], phi1_{j}, phi2_{j}, drift_{j})")
+    src.emit(f"ok = ok and okc{j}")
+    src.emit(f"{os_} = yc{j}")
+    src.emit(f"dx[{b.ssl.start}:{b.ssl.stop}] = dxc{j}")
+
+
+def _call_kernel(src, fun, law, st, which, uvar):
+    """Source of the call of a regressor or drift kernel."""
+    rk = _regressor(fun, law, st, which)
+    s0, s1 = src.ints([law.inputs.index(s) for s in rk.signals])
+    q0, q1 = src.floats(rk.params)
+    f = src.fn(rk.function, f"{st.label} {which}")
+    return f"{f}({uvar}[I[{s0}:{s1}]], P[{q0}:{q1}])"
+
+
+def _regressor(fun, law, st, which):
+    rk = regressor_kernel(fun)
+    if rk is None:
+        raise ValueError(
+            f"backend='numba': controller '{law.name}', {st.label}: the "
+            f"{which} callable {getattr(fun, '__qualname__', fun)!r} "
+            f"declares no numba kernel (iictrl._ordered.RegressorKernel); "
+            f"use backend='numpy'")
+    missing = [s for s in rk.signals if s not in law.inputs]
+    if missing:
+        raise ValueError(f"controller '{law.name}', {st.label}: the {which} "
+                         f"kernel reads {missing}, which are not inputs of "
+                         f"the controller")
+    return rk
+
+
+def _load(text):
+    digest = hashlib.sha1(text.encode()).hexdigest()[:20]
+    name = f"iictrl_fused_{digest}"
+    if name in _sys.modules:
+        return _sys.modules[name]
+    path = os.path.join(cache_dir(), name + ".py")
+    if not os.path.exists(path):
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)        # atomic: concurrent writers agree
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    _sys.modules[name] = mod
+    return mod
+
+
+def fuse(cs):
+    """Turn a :class:`~iictrl.compiled.CompiledSystem` into a
+    :class:`FusedSystem` (in place: its class changes).
+
+    Raises
+    ------
+    ImportError
+        Without numba (install ``iictrl[fast]``).
+    ValueError
+        If a block or regressor declares no kernel (naming it), or the
+        wiring sums signals.
+    """
+    if not numba_available():
+        raise ImportError("backend='numba' needs numba: pip install "
+                          "'iictrl[fast]' (or use backend='numpy')")
+    cs.__class__ = FusedSystem
+    cs._build()
+    return cs
+
+
+class FusedSystem(CompiledSystem):
+    """A :class:`~iictrl.compiled.CompiledSystem` whose single-case
+    right-hand side and outputs run in one numba function (module doc).
+
+    The batch path (:func:`~iictrl.compiled.simulate_batch`) and every
+    attribute of the compiled system are unchanged.
+
+    Attributes
+    ----------
+    source_path : str
+        The generated module (in :func:`cache_dir`).
+    """
+
+    def _build(self):
+        text, P, I, checks = _generate(self)
+        self._module = _load(text)
+        self.source_path = self._module.__file__
+        self._P, self._I = P, I
+        self._evaluate = self._module.evaluate
+        for rk, size, what in checks:
+            mod, name = _ref(rk.function, what)
+            f = getattr(importlib.import_module(mod), name)
+            val = f(np.ones(len(rk.signals)), np.asarray(rk.params, float))
+            got = np.size(val) if size is not None else None
+            if size is not None and got != size:
+                raise ValueError(f"{what}: the kernel {rk.function} returns "
+                                 f"{got} values, the step has {size} "
+                                 f"parameters")
+        # compile (or load from the cache) now, for the one signature used:
+        # contiguous float64 vectors (the wrappers below make sure of it)
+        with np.errstate(all="ignore"):
+            self._evaluate(0.0, np.ones(self.nstates), np.ones(self.ninputs),
+                           P, I, True)
+        gathers = [np.asarray(b.src) for b in self.blocks]
+        self._ulist_src = np.concatenate(gathers) if gathers else \
+            np.zeros(0, int)
+        gains = [b.gain1 if b.gain1 is not None else np.ones(len(b.src))
+                 for b in self.blocks]
+        self._ulist_gain = np.concatenate(gains) if gains else np.zeros(0)
+
+    def set_params(self, params=None):
+        CompiledSystem.set_params(self, params)
+        if getattr(self, "_module", None) is not None:
+            self._build()
+
+    def _rhs(self, t, x, u):
+        z, dx, ok = self._evaluate(float(t), np.ascontiguousarray(x, float),
+                                   np.ascontiguousarray(u, float), self._P,
+                                   self._I, True)
+        if not ok:
+            return CompiledSystem._rhs(self, t, x, u)   # raises, named
+        return dx
+
+    def _out(self, t, x, u):
+        z, _, ok = self._evaluate(float(t), np.ascontiguousarray(x, float),
+                                  np.ascontiguousarray(u, float), self._P,
+                                  self._I, False)
+        if not ok:
+            return CompiledSystem._out(self, t, x, u)
+        full = np.concatenate([z[:self._nout], z[self._ulist_src]
+                               * self._ulist_gain])
+        return self._omap @ full
+
+    def signals(self, t, x, u):
+        """Every block output at (t, x, u), as the vector the generated
+        function uses: [block outputs; external inputs; 0]."""
+        z, _, ok = self._evaluate(float(t), np.ascontiguousarray(x, float),
+                                  np.ascontiguousarray(u, float), self._P,
+                                  self._I, False)
+        if not ok:
+            CompiledSystem._rhs(self, t, np.asarray(x, float),
+                                np.asarray(u, float))
+            raise NonFiniteSignalError(
+                f"'{self.name}': a signal is not finite at t = {t:.6g} s",
+                t=float(t), block=self.name)
+        return z
+

@@ -1,0 +1,205 @@
+"""The numba backend of compile_system (iictrl.fused, iictrl.kernels).
+
+Each kernel is the equation of its numpy block, so the fused right-hand
+side must equal the numpy compiled path at random points to rounding
+(1e-12 relative: different but equivalent orders of floating-point
+operations, e.g. a ** 3 against a * a * a). Whole Fig. 2 and Fig. 5 runs
+are checked against `input_output_response` in test_compiled, with the
+same bounds for both backends.
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+import control as ct
+
+pytest.importorskip("numba")
+
+import iictrl                                               # noqa: E402
+from iictrl.compare import LAWS, mds_law_loop               # noqa: E402
+from iictrl.compiled import compile_system                  # noqa: E402
+from iictrl.fused import FusedSystem, controller_layout     # noqa: E402
+from iictrl.backstepping import controller_law              # noqa: E402
+from iictrl.studies import ahv as study                     # noqa: E402
+from iictrl.studies.mds import MDSSettings, mds_closed_loop  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def ahv():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        s = study.AHVSettings()
+        loops = {(law, plant): study.ahv_closed_loop(law, s, plant=plant)
+                 for law in ("sigma", "pure")
+                 for plant in ("flexible", "rigid")}
+        x0 = {k: study.ahv_initial_state(v, s)[0] for k, v in loops.items()}
+    return s, loops, x0
+
+
+def _parity(sys, x0, u, rng, spread, n=8):
+    """Fused against numpy compiled: derivatives and outputs."""
+    fast = compile_system(sys, backend="numba")
+    slow = compile_system(sys)
+    assert isinstance(fast, FusedSystem)
+    for _ in range(n):
+        x = x0 + spread * rng.standard_normal(x0.size) * (np.abs(x0) + 0.1)
+        for a, b in ((fast._rhs(0.7, x, u), slow._rhs(0.7, x, u)),
+                     (fast._out(0.7, x, u), slow._out(0.7, x, u))):
+            scale = np.maximum(np.abs(b), 1e-3 * np.max(np.abs(b)))
+            assert np.max(np.abs(a - b) / scale) < 1e-12
+    return fast, slow
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_every_mds_law_matches_the_numpy_path(law, rng):
+    """All eight laws: σ, pure, switching σ, e-mod, dead zone, projection,
+    and the Lyapunov baseline (with and without σ)."""
+    sys = mds_law_loop(law)
+    x0 = iictrl.initial_state(sys)
+    _parity(sys, x0, np.array([1.0, 0.3]), rng, 0.3)
+
+
+@pytest.mark.parametrize("key", [("sigma", "flexible"), ("pure", "flexible"),
+                                 ("sigma", "rigid")])
+def test_ahv_loops_match_the_numpy_path(ahv, key, rng):
+    s, loops, x0 = ahv
+    sys = loops[key]
+    u = np.array([s.V0 + 50, s.h0 + 500, 0.1, -0.2])[:sys.ninputs]
+    _parity(sys, x0[key], u, rng, 1e-3)
+
+
+@pytest.mark.parametrize("freeze", ["integrators", "estimates"])
+def test_frozen_controllers_match_the_numpy_path(freeze, rng):
+    """The freeze modes of iictrl.margins are honoured by the kernel."""
+    sys = mds_closed_loop("sigma")
+    law = next(controller_law(b) for b in sys.syslist if b.name == "ctrl")
+    x0 = iictrl.initial_state(sys)
+    law.freeze = freeze
+    law.frozen_estimates = [st.theta_hat0 + 0.1 for st in law.steps]
+    try:
+        fast, _ = _parity(sys, x0, np.array([1.0, 0.0]), rng, 0.3)
+        rows = [i for i, n in enumerate(sys.state_labels)
+                if n.startswith("ctrl_thetahat")]
+        assert np.all(fast._rhs(0.0, x0 + 0.2, np.ones(2))[rows] == 0.0)
+    finally:
+        law.freeze, law.frozen_estimates = None, None
+
+
+def test_controller_layout_is_the_documented_one():
+    """Spot-check of controller_layout against the IIController's own
+    indices (the layout the ii_law kernel reads)."""
+    from iictrl.kernels import STEP_INTS, STEP_FLOATS
+    sys = mds_closed_loop("sigma")
+    law = next(controller_law(b) for b in sys.syslist if b.name == "ctrl")
+    lay, p = controller_layout(law)
+    assert list(lay[:4]) == [2, 0, len(law.states), len(law.outputs)]
+    st = law.steps[1]
+    q = 4 + STEP_INTS
+    assert list(lay[q:q + 10]) == [st.i_xi, st.i_state, st.i_cmd,
+                                   st.i_cmd_dot, st.i_next_cmd,
+                                   st.i_next_state, st.sl_theta.start,
+                                   st.nest, st.p1, st.p2]
+    po = lay[q + 17]
+    np.testing.assert_array_equal(p[po:po + 2], [st.k, st.g_min])
+    np.testing.assert_array_equal(p[po + STEP_FLOATS:po + STEP_FLOATS
+                                    + st.nest], st.r)
+    np.testing.assert_array_equal(
+        p[po + STEP_FLOATS + st.nest:po + STEP_FLOATS + 2 * st.nest],
+        st.sigma)
+
+
+def test_run_parameters_reach_the_kernels(ahv, rng):
+    """A per-run parameter set (ΔC of the AHV, the MDS mass) is the one the
+    fused function uses."""
+    sys = mds_closed_loop("sigma")
+    fast = compile_system(sys, backend="numba")
+    slow = compile_system(sys)
+    x = iictrl.initial_state(sys) + 0.2
+    u = np.array([1.0, 0.5])
+    before = fast._rhs(0.0, x, u)
+    for c in (fast, slow):
+        c.set_params({"mds": {"m": 7.5}})
+    np.testing.assert_allclose(fast._rhs(0.0, x, u), slow._rhs(0.0, x, u),
+                               rtol=1e-13)
+    assert not np.allclose(fast._rhs(0.0, x, u), before)
+
+    s, loops, x0s = ahv
+    key = ("sigma", "flexible")
+    sys = loops[key]
+    fast = compile_system(sys, backend="numba")
+    slow = compile_system(sys)
+    p = sys.syslist[[b.name for b in sys.syslist].index("ahv")].params["ahv"]
+    draw = p.with_uncertainty({"CM_de": 0.3, "CL_alpha": -0.2,
+                               "CT_phi": 0.1})
+    for c in (fast, slow):
+        c.set_params({"ahv": {"ahv": draw}})
+    u = np.array([s.V0 + 50, s.h0 + 500, 0.1, -0.2])
+    x = x0s[key] * (1 + 1e-3 * rng.standard_normal(x0s[key].size))
+    np.testing.assert_allclose(fast._rhs(0.0, x, u), slow._rhs(0.0, x, u),
+                               rtol=1e-11, atol=1e-12)
+
+
+def test_the_guards_give_the_numpy_paths_errors():
+    """ĝ below its guard at t = 0 (θ̂(1/m) = 0): the same
+    VanishingEffectivenessError, naming block and signal; a non-finite
+    parameter makes a non-finite derivative: NonFiniteSignalError."""
+    sys = mds_closed_loop("sigma")
+    fast = compile_system(sys, backend="numba")
+    x0 = iictrl.initial_state(sys)
+    j = sys.state_labels.index("ctrl_thetahat_inv_m")
+    x0[j] = 0.0
+    T = np.linspace(0, 0.2, 21)
+    with pytest.raises(iictrl.VanishingEffectivenessError) as err:
+        iictrl.simulate(fast, T, {"r": 1.0}, x0)
+    assert err.value.block == "ctrl" and err.value.signal == "ghat_x2"
+    assert err.value.t == 0.0
+    fast.set_params({"mds": {"d": np.inf}})
+    with pytest.raises(iictrl.NonFiniteSignalError, match="not finite"):
+        iictrl.simulate(fast, T, {"r": 1.0})
+
+
+def test_blocks_without_kernels_are_named():
+    from iictrl.backstepping import StrictFeedbackModel, StrictFeedbackStep
+    sys = mds_closed_loop("sigma")
+    plant = next(b for b in sys.syslist if b.name == "mds")
+    bare = ct.nlsys(plant.updfcn, plant.outfcn, inputs=plant.input_labels,
+                    outputs=plant.output_labels, states=plant.state_labels,
+                    params=plant.params, name="mds")
+    loop = iictrl.closed_loop([bare if b.name == "mds" else b
+                               for b in sys.syslist],
+                              aliases={"mds.u": "u_c"},
+                              inputs=sys.input_labels, name="bare")
+    with pytest.raises(ValueError, match="block 'mds' declares no numba"):
+        compile_system(loop, backend="numba")
+    with pytest.raises(ValueError, match="backend must be"):
+        compile_system(sys, backend="cuda")
+    # a regressor without a kernel: a lambda in place of φ_1 of the MDS
+    m = MDSSettings()
+    model = StrictFeedbackModel(steps=[
+        StrictFeedbackStep(state="x1", theta2=("g1",), known={"g1": 1.0}),
+        StrictFeedbackStep(state="x2", theta1=("kp_m", "kv_m", "d_m"),
+                           phi1=lambda s: [-s["x1"], -s["x2"], 1.0],
+                           theta2=("inv_m",))], input="u")
+    gains = [iictrl.StepGains(k=m.k1),
+             iictrl.StepGains(k=m.k2, r=m.r, sigma=m.sigma,
+                              theta_hat0=m.theta_hat0)]
+    ctrl = iictrl.ii_controller(model, gains, name="ctrl")
+    loop = iictrl.closed_loop([ctrl if b.name == "ctrl" else b
+                               for b in sys.syslist],
+                              aliases={"mds.u": "u_c"},
+                              inputs=sys.input_labels, name="lambda")
+    with pytest.raises(ValueError, match=r"step 2 \(x2\): the phi1 "
+                       r"callable .* declares no numba kernel"):
+        compile_system(loop, backend="numba")
+
+
+def test_the_source_depends_on_structure_only():
+    """Two gain sets of one structure share the generated module (and so
+    numba's cache); the numbers travel in the parameter vector."""
+    a = compile_system(mds_law_loop("ii-sigma"), backend="numba")
+    b = compile_system(mds_law_loop("ii-pure"), backend="numba")
+    c = compile_system(mds_law_loop("ii-emod"), backend="numba")
+    assert a.source_path == b.source_path
+    assert not np.array_equal(a._P, b._P)
+    assert c.source_path == a.source_path     # the law kind is in the layout
