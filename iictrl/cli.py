@@ -37,6 +37,7 @@ _count = _int_at_least(1)
 def build_parser():
     """The argument parser of ``iictrl``."""
     from .reproduce import FIGURES
+    from .compiled import BACKENDS
     parser = argparse.ArgumentParser(
         prog="iictrl",
         description="I&I adaptive control with σ-modification: reproduce "
@@ -56,6 +57,11 @@ def build_parser():
                      help="simulated time [s] (default: the study's, 30 s "
                           "MDS, 150 s AHV; a shorter run skips the AHV "
                           "600 s hold check)")
+    rep.add_argument("--backend", choices=list(BACKENDS), default="auto",
+                     help="simulation backend: auto (default: numba when "
+                          "installed, iictrl[fast]; else numpy), numba, "
+                          "numpy (compiled), interconnect (python-control's "
+                          "system)")
     tr = sub.add_parser(
         "trim", help="trim an AHV model in level flight, linearize, and "
                      "print trim values, poles and zeros")
@@ -341,7 +347,8 @@ def main(argv=None):
         figs = FIGURES if args.figure == "all" else (args.figure,)
         for fig in figs:
             run = reproduce_mds if fig in ("fig2", "fig3") else reproduce_ahv
-            run(fig, args.out, seed=args.seed, horizon=args.horizon)
+            run(fig, args.out, seed=args.seed, horizon=args.horizon,
+                backend=args.backend)
         print(f"wrote {', '.join(figs)} to {args.out}")
     elif args.command == "margins":
         _margins_report(args)

@@ -35,7 +35,10 @@ from ._ordered import (OrderedInterconnectedSystem, batch_functions,
 from .errors import IictrlError, NonFiniteSignalError
 
 __all__ = ["CompiledSystem", "compile_system", "simulate_batch",
-           "BatchResult"]
+           "BatchResult", "BACKENDS", "for_backend"]
+
+#: Simulation backends of the studies (:func:`for_backend`).
+BACKENDS = ("interconnect", "numpy", "numba", "auto")
 
 #: Errors that stop one case of a batch (the others go on): iictrl's
 #: guards and floating-point traps. Anything else is a bug and propagates.
@@ -345,6 +348,34 @@ def compile_system(sys, backend="numpy"):
         from .fused import fuse
         fuse(cs)
     return cs
+
+
+def for_backend(sys, backend="interconnect"):
+    """The system to hand to :func:`~iictrl.simulation.simulate` for a
+    backend.
+
+    Parameters
+    ----------
+    sys : InterconnectedSystem
+    backend : {'interconnect', 'numpy', 'numba', 'auto'} or None
+        'interconnect' (or None): `sys` itself, evaluated by
+        python-control's machinery in iictrl's one-pass order; 'numpy' and
+        'numba': :func:`compile_system` with that backend; 'auto': 'numba'
+        when numba is installed (extra ``iictrl[fast]``), else 'numpy'.
+
+    Returns
+    -------
+    InterconnectedSystem or CompiledSystem
+    """
+    if backend is None or backend == "interconnect":
+        return sys
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS} or None, got "
+                         f"{backend!r}")
+    if backend == "auto":
+        from .fused import numba_available
+        backend = "numba" if numba_available() else "numpy"
+    return compile_system(sys, backend=backend)
 
 
 class BatchResult:

@@ -190,6 +190,7 @@ def _generate(cs):
     """Source and parameter vectors of the fused function of a compiled
     system `cs`."""
     src = _Source()
+    fin = src.fn("iictrl.kernels:all_finite", "guard")
     nz, nout = cs._nz, cs._nout
     src.emit(f"z = np.zeros({nz})")
     src.emit(f"z[{nout}:{nout + cs.ninputs}] = u")
@@ -247,12 +248,10 @@ def _generate(cs):
         src.emit(f"    dx[{b.ssl.start}:{b.ssl.stop}] = "
                  f"{f}(t, x[{b.ssl.start}:{b.ssl.stop}], {uin}, "
                  f"P[{p0}:{p1}])")
-    src.emit("    ok = ok and _fin(dx)")
-    src.emit("ok = ok and _fin(z)")
+    src.emit(f"    ok = ok and {fin}(dx)")
+    src.emit(f"ok = ok and {fin}(z)")
     src.emit("return z, dx, ok")
-    src.fn("iictrl.kernels:all_finite", "guard")
-    text = src.module().replace("_fin(", src.imports[
-        ("iictrl.kernels", "all_finite")] + "(")
+    text = src.module()
     P = np.concatenate(src.P) if src.P else np.zeros(0)
     I = np.concatenate(src.I) if src.I else np.zeros(0, np.int64)
     return text, P, I, src.regressors

@@ -46,11 +46,20 @@ def write_csv(path, resp, every=1, extra_states=()):
                fmt="%.10g")
 
 
+def _backend_name(backend):
+    """The backend 'auto' resolves to (for the reports)."""
+    if backend == "auto":
+        from .fused import numba_available
+        return "numba" if numba_available() else "numpy"
+    return backend or "interconnect"
+
+
 def _log(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
-def reproduce_mds(fig, out, seed=0, settings=None, horizon=None):
+def reproduce_mds(fig, out, seed=0, settings=None, horizon=None,
+                  backend="auto"):
     """Run one MDS figure for both laws and write its files.
 
     Writes ``<fig>.png``, ``<fig>_sigma.csv``, ``<fig>_pure.csv`` (every
@@ -66,6 +75,10 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None):
     settings : MDSSettings, optional
     horizon : float, optional
         Shorter horizon [s] (not the paper's; for quick looks).
+    backend : str, optional
+        Simulation backend (:func:`iictrl.compiled.for_backend`); default
+        'auto': numba when installed (``iictrl[fast]``), else numpy. The
+        backend used is recorded in the JSON file.
 
     Returns
     -------
@@ -77,12 +90,13 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None):
     responses, report = {}, {"figure": fig, "seed": seed,
                              "case": {"fig2": "Delta = 0",
                                       "fig3": "Gaussian Delta"}[fig],
-                             "settings": settings.to_dict(), "laws": {}}
+                             "settings": settings.to_dict(),
+                             "backend": _backend_name(backend), "laws": {}}
     every = max(1, int(round(CSV_DT / settings.noise_dt)))
     for law in mds_study.LAWS:
         t0 = time.perf_counter()
         resp = mds_study.run_mds(fig, law, seed=seed, settings=settings,
-                                 horizon=horizon)
+                                 horizon=horizon, backend=backend)
         elapsed = time.perf_counter() - t0
         responses[law] = resp
         metrics = mds_study.mds_metrics(resp, settings)
@@ -110,7 +124,7 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None):
 
 
 def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
-                  hold_check=True):
+                  hold_check=True, backend="auto"):
     """Run one AHV figure (fig5, fig6) for both laws and write its files.
 
     Writes ``<fig>.png``, ``<fig>_sigma.csv``, ``<fig>_pure.csv`` (every
@@ -129,6 +143,8 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
         Shorter horizon [s] (not the study's; for quick looks).
     hold_check : bool, optional
         Run the 600 s hold of the fig5 acceptance (default True).
+    backend : str, optional
+        As in :func:`reproduce_mds`.
 
     Returns
     -------
@@ -147,7 +163,8 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
               "settings": {k: (v if not isinstance(v, (np.ndarray,))
                                else v.tolist()) for k, v in
                            dataclasses.asdict(settings).items()},
-              "flexible_data": "illustrative", "laws": {}}
+              "flexible_data": "illustrative",
+              "backend": _backend_name(backend), "laws": {}}
     responses = {}
     with warnings.catch_warnings():
         # k_gamma < 1 violates Theorem 1; the study and the README say so,
@@ -156,14 +173,15 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
         for law in study.LAWS:
             t0 = time.perf_counter()
             resp = study.run_ahv(fig, law, seed=seed, settings=settings,
-                                 horizon=horizon)
+                                 horizon=horizon, backend=backend)
             elapsed = time.perf_counter() - t0
             responses[law] = resp
             m = study.ahv_metrics(resp, settings)
             m["wall_time_s"] = elapsed
             if fig == "fig5" and hold_check and horizon is None:
                 t0 = time.perf_counter()
-                m["hold_check"] = study.ahv_hold_check(law, settings)
+                m["hold_check"] = study.ahv_hold_check(law, settings,
+                                                       backend=backend)
                 m["hold_check"]["wall_time_s"] = time.perf_counter() - t0
             report["laws"][law] = m
             every = max(1, int(round(0.05 / (resp.time[1] - resp.time[0]))))

@@ -203,3 +203,4 @@ def test_the_source_depends_on_structure_only():
     assert a.source_path == b.source_path
     assert not np.array_equal(a._P, b._P)
     assert c.source_path == a.source_path     # the law kind is in the layout
+

@@ -27,6 +27,7 @@ from ..adaptive import StepGains
 from ..ahv_control import (altitude_model, command_converter,
                            gains_from_scales, velocity_model)
 from ..backstepping import ii_controller
+from ..compiled import for_backend
 from ..filters import command_filter, reference_prefilter
 from ..plants import ahv_regressors as R
 from ..plants.ahv import ACTUATOR_LIMITS, ahv_actuators, ahv_flexible, \
@@ -255,7 +256,7 @@ def ahv_initial_state(sys, settings=AHVSettings()):
 
 
 def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
-            horizon=None, plant="flexible", dt=0.05):
+            horizon=None, plant="flexible", dt=0.05, backend=None):
     """Simulate one case of the AHV study.
 
     Parameters
@@ -271,6 +272,9 @@ def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
     plant : {'flexible', 'rigid'}
     dt : float
         Output grid [s] (fig6: the noise sample time).
+    backend : str, optional
+        Simulation backend, see :func:`iictrl.compiled.for_backend`
+        (default: the interconnected system itself).
 
     Returns
     -------
@@ -297,7 +301,8 @@ def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
         U["w_V"] = rng.normal(0.0, std, n + 1)
         U["w_h"] = rng.normal(0.0, std, n + 1)
         hold = "zoh"
-    return simulate(sys, T, U, x0, hold=hold, rtol=s.rtol, atol=s.atol)
+    return simulate(for_backend(sys, backend), T, U, x0, hold=hold,
+                    rtol=s.rtol, atol=s.atol)
 
 
 def _limits(settings):
@@ -372,13 +377,13 @@ def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
 
 
 def ahv_hold_check(law="sigma", settings=AHVSettings(), hold=600.0,
-                   window=100.0):
+                   window=100.0, backend=None):
     """Estimate drift over a long hold at the final condition.
 
     Runs the Fig. 5 case for ``settings.horizon + hold`` seconds (the
     references stay at their final values) and reports, per estimate, how
     far it moves in the last `window` seconds as a fraction of its range
-    over the whole run.
+    over the whole run. `backend` as in :func:`run_ahv`.
 
     Returns
     -------
@@ -387,7 +392,7 @@ def ahv_hold_check(law="sigma", settings=AHVSettings(), hold=600.0,
         ``fractions`` per estimate.
     """
     resp = run_ahv("fig5", law, settings=settings,
-                   horizon=settings.horizon + hold, dt=0.5)
+                   horizon=settings.horizon + hold, dt=0.5, backend=backend)
     t = resp.time
     tail = t >= t[-1] - window
     fr = {}

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..adaptive import StepGains
 from ..backstepping import ii_controller
+from ..compiled import for_backend
 from ..filters import command_filter, reference_prefilter
 from ..plants.mds import mds_plant, mds_strict_feedback_model, \
     mds_true_parameters
@@ -200,7 +201,7 @@ def mds_noise(seed, settings=MDSSettings(), horizon=None):
 
 
 def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
-            horizon=None):
+            horizon=None, backend=None):
     """Simulate one case of the MDS study.
 
     Parameters
@@ -213,6 +214,9 @@ def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
     settings : MDSSettings, optional
     horizon : float, optional
         Override of ``settings.horizon`` [s].
+    backend : str, optional
+        Simulation backend, see :func:`iictrl.compiled.for_backend`
+        (default: the interconnected system itself).
 
     Returns
     -------
@@ -229,8 +233,8 @@ def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
     else:
         U = {"r": settings.reference, "Delta": noise}
         hold = "zoh"
-    return simulate(sys, T, U, initial_state(sys), hold=hold,
-                    rtol=settings.rtol, atol=settings.atol)
+    return simulate(for_backend(sys, backend), T, U, initial_state(sys),
+                    hold=hold, rtol=settings.rtol, atol=settings.atol)
 
 
 def _total_variation(y):
