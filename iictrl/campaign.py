@@ -69,18 +69,19 @@ def draw_uncertainty(seed, case, spread=0.4):
         -spread, spread, len(names)))}
 
 
-def _setup(scenario, horizon):
+def _setup(scenario, horizon, law="ii-sigma"):
     """Loop, time grid and inputs of a scenario (cached per process)."""
-    key = (scenario, horizon)
+    key = (scenario, horizon, law)
     if key not in _CACHE:
         import warnings
         from .adaptive import TheoremAssumptionWarning
+        from .compare import ahv_law_loop
         from .compiled import compile_system
         from .plants.ahv import calibrate_flexible
         from .studies import ahv as study
         warnings.simplefilter("ignore", TheoremAssumptionWarning)
         s = study.AHVSettings()
-        sys_ = study.ahv_closed_loop("sigma", s)
+        sys_ = ahv_law_loop(law, s)
         x0, _ = study.ahv_initial_state(sys_, s)
         noise, grid = SCENARIOS[scenario]
         T = np.arange(int(round(horizon / grid)) + 1) * grid
@@ -115,8 +116,12 @@ def _case_metrics(resp, settings):
     }, all(a["within_limits"] for a in act.values())
 
 
-def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01):
+def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
+              law="ii-sigma"):
     """Run some cases of a campaign together (what a worker executes).
+
+    `law` is a name of :data:`iictrl.compare.LAWS` (the adaptive law of
+    both controllers; default the paper's σ-modification).
 
     Returns
     -------
@@ -125,7 +130,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01):
         ``elapsed`` [s] (the chunk's wall time divided by its size).
     """
     from .compiled import simulate_batch
-    s, _, cs, x0, T, noise, base = _setup(scenario, horizon)
+    s, _, cs, x0, T, noise, base = _setup(scenario, horizon, law)
     cases = [int(c) for c in cases]
     draws = [draw_uncertainty(seed, c, spread) for c in cases]
     U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
@@ -254,7 +259,7 @@ def _progress(done, total, t0, stream):
 
 def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  executor=None, chunk=None, resume=False, horizon=150.0,
-                 spread=0.4, dt=0.01, progress=None):
+                 spread=0.4, dt=0.01, progress=None, law="ii-sigma"):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
 
     Parameters
@@ -282,12 +287,21 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         Simulated time [s], ΔC half-width [-], RK4 step [s].
     progress : bool, optional
         Progress bar on stderr (default: when stderr is a terminal).
+    law : str, optional
+        Adaptive law of both controllers, a name of
+        :data:`iictrl.compare.LAWS` (default 'ii-sigma', the paper's). It
+        is part of the campaign's identity in the store (recorded when
+        not the default, so stores of the default law made before the
+        option existed stay valid).
 
     Returns
     -------
     dict
         :func:`summarize` of the store.
     """
+    from .compare import LAWS
+    if law not in LAWS:
+        raise ValueError(f"law must be one of {LAWS}, got {law!r}")
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {sorted(SCENARIOS)}, got "
                          f"{scenario!r}")
@@ -303,6 +317,8 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     meta = dict(scenario=scenario, n=int(n), seed=int(seed),
                 spread=float(spread), horizon=float(horizon), dt=float(dt))
+    if law != "ii-sigma":
+        meta["law"] = law
     st = CampaignStore(store, meta)
     try:
         done = st.done()
@@ -325,7 +341,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         count = len(done)
         try:
             futures = [ex.submit(run_chunk, scenario, seed, c, horizon,
-                                 spread, dt) for c in chunks]
+                                 spread, dt, law) for c in chunks]
             first_error = None
             for fut in cf.as_completed(futures):
                 try:

@@ -131,37 +131,96 @@ def build_parser():
     cp = sub.add_parser(
         "compare", help="compare adaptive laws (σ-modification, switching "
                         "σ, e-modification, dead zone, projection, "
-                        "Lyapunov baseline) on the Fig. 3 noise runs")
-    cp.add_argument("--study", choices=["mds"], default="mds",
-                    help="the MDS study (the AHV comparison is still to "
-                         "come)")
-    cp.add_argument("--seeds", type=_count, default=20)
-    cp.add_argument("--horizon", type=_positive_float, default=30.0,
-                    help="simulated time [s], > 10 (default 30)")
+                        "Lyapunov baseline): MDS noise and bounded "
+                        "disturbance, AHV Monte Carlo")
+    cp.add_argument("--study", choices=["mds", "ahv"], default="mds",
+                    help="mds: Fig. 3 noise over seeds and a long bounded-"
+                         "disturbance run; ahv: Monte Carlo over ΔC per law")
+    cp.add_argument("--case", choices=["noise", "disturbance", "all"],
+                    default="all", help="MDS comparisons to run (default "
+                                        "all)")
+    cp.add_argument("--seeds", type=_count, default=20,
+                    help="MDS noise seeds, >= 2 (default 20)")
+    cp.add_argument("--horizon", type=_positive_float, default=None,
+                    help="simulated time [s]: MDS noise runs (default 30) "
+                         "or AHV cases (> 60, default 150)")
+    cp.add_argument("--disturbance-horizon", type=_positive_float,
+                    default=3000.0, help="MDS bounded-disturbance run [s] "
+                                         "(default 3000)")
+    cp.add_argument("--n", type=_count, default=200,
+                    help="AHV cases per law (default 200)")
+    cp.add_argument("--seed", type=_seed, default=0,
+                    help="AHV campaign seed (default 0)")
+    cp.add_argument("--scenario", choices=["ahv-fig6", "ahv-fig5"],
+                    default="ahv-fig6", help="AHV: with the Fig. 6 noise "
+                                             "(default) or without")
+    cp.add_argument("--store-dir", default=None, metavar="DIR",
+                    help="AHV: keep the per-law SQLite stores here")
+    cp.add_argument("--resume", action="store_true",
+                    help="AHV: continue the stores in --store-dir")
+    cp.add_argument("--workers", type=_count, default=None,
+                    help="local worker processes (default: CPU count)")
     cp.add_argument("--json", action="store_true")
+    cp.add_argument("--out", default=None, metavar="DIR",
+                    help="write compare_<study>.json and the plots here")
     return parser
 
 
 def _compare(args):
     import json
-    from .compare import compare_mds
+    import os
+    from . import compare as C
     from .margins import jsonable
     if args.seeds < 2:
         raise ValueError(f"--seeds must be >= 2, got {args.seeds}")
-    out = compare_mds(seeds=args.seeds, horizon=args.horizon)
+    if args.resume and not args.store_dir:
+        raise ValueError("--resume needs --store-dir")
+    out = {"study": args.study}
+    if args.study == "mds":
+        if args.case in ("noise", "all"):
+            out["noise"] = C.compare_mds(seeds=args.seeds,
+                                         horizon=args.horizon or 30.0)
+        if args.case in ("disturbance", "all"):
+            out["disturbance"] = C.compare_mds_disturbance(
+                workers=args.workers, horizon=args.disturbance_horizon)
+    else:
+        horizon = args.horizon or 150.0
+        if not horizon > 60:
+            raise ValueError(f"--horizon must be > 60 s for the AHV, got "
+                             f"{horizon:g}")
+        out["montecarlo"] = C.compare_ahv(
+            n=args.n, seed=args.seed, scenario=args.scenario,
+            horizon=horizon, store_dir=args.store_dir, workers=args.workers,
+            resume=args.resume, progress=None)
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, f"compare_{args.study}.json"),
+                  "w") as fh:
+            json.dump(jsonable(out), fh, indent=2, allow_nan=False)
+        _compare_plots(out, args.out)
     if args.json:
         print(json.dumps(jsonable(out), indent=2, allow_nan=False))
         return
-    print(f"MDS, Fig. 3 noise, {out['seeds']} seeds, {out['horizon']:g} s "
-          f"(median / 90th percentile over seeds)")
-    cols = ("rms_error", "max_error", "tv_u_c", "tv_estimates", "drift")
-    print(f"{'law':14s} " + " ".join(f"{c:>19s}" for c in cols)
-          + f" {'final_spread':>12s} lost")
-    for name, m in out["laws"].items():
-        cells = [f"{m[c]['median']:9.4g}/{m[c]['p90']:<9.4g}" if c in m
-                 else f"{'-':>19s}" for c in cols]
-        print(f"{name:14s} " + " ".join(cells)
-              + f" {m['final_spread']:12.4g} {len(m['lost'])}")
+    for line in C.format_comparison(out):
+        print(line)
+
+
+def _compare_plots(out, folder):
+    import os
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .plotting import plot_disturbance_estimates, plot_law_montecarlo
+    figs = {}
+    if "disturbance" in out:
+        figs["compare_mds_disturbance.png"] = plot_disturbance_estimates(
+            out["disturbance"])
+    if "montecarlo" in out:
+        figs["compare_ahv_montecarlo.png"] = plot_law_montecarlo(
+            out["montecarlo"])
+    for name, fig in figs.items():
+        fig.savefig(os.path.join(folder, name), dpi=100)
+        plt.close(fig)
 
 
 def _montecarlo(args):

@@ -28,7 +28,9 @@ from .adaptive import DeadZone, EModification, Projection, SwitchingSigma
 from .compiled import simulate_batch
 from .studies.mds import ESTIMATES, MDSSettings, mds_closed_loop, mds_noise
 
-__all__ = ["LAWS", "mds_law_loop", "compare_mds", "theorem1_mds"]
+__all__ = ["LAWS", "mds_law_loop", "ahv_law_loop", "compare_mds",
+           "disturbance_mds", "compare_mds_disturbance", "compare_ahv",
+           "format_comparison", "theorem1_mds"]
 
 
 def _laws():
@@ -47,6 +49,52 @@ def _laws():
 
 #: Names of the compared laws (module docstring).
 LAWS = tuple(_laws())
+
+
+class _AHVModification:
+    """Per-step modification of the AHV laws (picklable; see
+    :func:`ahv_law_loop`)."""
+
+    def __init__(self, kind):
+        self.kind = kind
+
+    def __call__(self, loop, names, theta0, e_ref):
+        size = np.abs(theta0)
+        if self.kind == "switching":
+            return SwitchingSigma(0.4 * size), 1.0
+        if self.kind == "emod":
+            return EModification(), 1.0 / e_ref
+        if self.kind == "deadzone":
+            return DeadZone(0.1 * e_ref), 1.0
+        return Projection(theta0 - 0.6 * size, theta0 + 0.6 * size, 0.1), 1.0
+
+
+def ahv_law_loop(name, settings=None, plant="flexible"):
+    """The AHV closed loop (both controllers) with law `name` of
+    :data:`LAWS`.
+
+    The study's r and σ (:class:`~iictrl.studies.ahv.AHVSettings`, σ-centre
+    and θ̂(0) the nominal θ) with, per adaptive step of nominal θ0_j and
+    reference error e_ref (1 ft/s for V, 1e-3 rad for γ, 1e-3 rad/s for
+    Q): switching σ with M0_j = 0.4 |θ0_j| (no leakage inside the ±40 %
+    box of the robustness claim); e-modification with σ_e = σ/e_ref (the
+    σ-law's leakage at |x̄| = e_ref); a dead zone e0 = 0.1 e_ref;
+    projection of θ̂_j onto θ0_j ± 0.6 |θ0_j| (every entry keeps its
+    nominal sign, so does ĝ_γ = θ̂(C_L^α) φ and ĝ_Q = θ̂(C_M^δe) φ up to
+    β); the Lyapunov baseline with σ and without.
+    """
+    from .studies import ahv as study
+    if name not in LAWS:
+        raise ValueError(f"law must be one of {LAWS}, got {name!r}")
+    settings = settings or study.AHVSettings()
+    kind = {"ii-switching": "switching", "ii-emod": "emod",
+            "ii-deadzone": "deadzone", "ii-projection": "projection"}.get(
+                name)
+    base = "pure" if name.endswith("-pure") else "sigma"
+    return study.ahv_closed_loop(
+        base, settings, plant,
+        modification=None if kind is None else _AHVModification(kind),
+        estimator="lyapunov" if name.startswith("lyap") else "ii")
 
 
 def mds_law_loop(name, settings=MDSSettings()):
@@ -133,6 +181,284 @@ def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
         summary["lost"] = [k for k in range(seeds) if k not in ok]
         out["laws"][name] = summary
     return out
+
+
+def disturbance_mds(law, settings=MDSSettings(), amplitude=2.0, offset=0.5,
+                    omega=0.5, horizon=3000.0, dt=0.25, rtol=1e-6,
+                    atol=1e-8, backend="auto", keep_every=20):
+    """One long MDS run of law `law` under a bounded disturbance.
+
+    Δ(t) = offset + amplitude·sin(ω t) [N], sampled every `dt` s and
+    interpolated linearly (so |Δ| <= |offset| + amplitude), with the
+    constant reference of Fig. 2: after the transient the regressor is
+    not persistently exciting, the setting in which a pure adaptive law's
+    estimates can drift under a bounded disturbance (Ioannou & Kokotović
+    1983).
+
+    Parameters
+    ----------
+    law : str
+        From :data:`LAWS`.
+    settings : MDSSettings, optional
+    amplitude, offset : float, optional
+        [N] (defaults 2 and 0.5).
+    omega : float, optional
+        [rad/s] (default 0.5).
+    horizon : float, optional
+        [s] (default 3000).
+    dt : float, optional
+        Input and output grid [s] (default 0.25).
+    rtol, atol : float, optional
+        Solver tolerances (default 1e-6, 1e-8: the drift rate of the pure
+        law changes by < 1e-3 relative against the study's 1e-8/1e-10).
+    backend : str, optional
+        :func:`~iictrl.compiled.for_backend` (default 'auto').
+    keep_every : int, optional
+        Thinning of the returned trajectories (default every 20th sample).
+
+    Returns
+    -------
+    dict
+        ``status`` ('ok' or the error's class) and ``reason``; ``t_end``
+        [s]; per estimate (:data:`~iictrl.studies.mds.ESTIMATES`) the
+        ``final`` value, ``max_abs`` |θ̂ + β| and ``slope`` over the second
+        half (least squares, [unit/s]); ``drift`` (max |θ̂(t) − θ̂(T/2)|
+        over the second half, worst estimate), ``max_slope`` (worst
+        |slope|), ``min_ghat`` (smallest ĝ_2 = estimate of 1/m),
+        ``rms_error`` of x1 − x_d over the second half [m]; and the thinned
+        ``time``, ``estimates``.
+    """
+    from .compiled import for_backend
+    from .simulation import simulate
+    from .errors import IictrlError
+    s = settings
+    loop = mds_law_loop(law, s)
+    T = np.arange(int(round(horizon / dt)) + 1) * dt
+    D = offset + amplitude * np.sin(omega * T)
+    out = {"law": law, "amplitude": amplitude, "offset": offset,
+           "omega": omega, "horizon": horizon, "status": "ok",
+           "reason": None}
+    try:
+        r = simulate(for_backend(loop, backend), T,
+                     {"r": s.reference, "Delta": D}, rtol=rtol, atol=atol)
+    except IictrlError as exc:
+        out.update(status=type(exc).__name__, reason=str(exc),
+                   t_end=getattr(exc, "t", None))
+        return out
+    # plain arrays (python-control's NamedSignal loses its labels when
+    # sliced)
+    y = {n: np.asarray(r.outputs[n]) for n in r.output_labels}
+    half = T >= T[-1] / 2
+    mid = int(np.argmax(half))
+    per = {}
+    for p in ESTIMATES:
+        slope = float(np.polyfit(T[half], y[p][half], 1)[0])
+        per[p] = {"final": float(y[p][-1]),
+                  "max_abs": float(np.max(np.abs(y[p]))),
+                  "slope": slope}
+    e = (y["x1"] - y["x_d"])[half]
+    out.update(
+        t_end=float(T[-1]), estimates_summary=per,
+        drift=max(float(np.max(np.abs(y[p][half] - y[p][mid])))
+                  for p in ESTIMATES),
+        max_slope=max(abs(v["slope"]) for v in per.values()),
+        min_ghat=float(np.min(y["ghat_x2"])),
+        rms_error=float(np.sqrt(np.mean(e ** 2))),
+        time=T[::keep_every],
+        estimates={p: y[p][::keep_every] for p in ESTIMATES})
+    return out
+
+
+def compare_mds_disturbance(laws=LAWS, executor=None, workers=None,
+                            **kwargs):
+    """:func:`disturbance_mds` for every law, in parallel.
+
+    Parameters
+    ----------
+    laws : sequence of str
+        From :data:`LAWS`.
+    executor : concurrent.futures.Executor, optional
+        Default: local processes (`workers`, default the CPU count).
+    **kwargs
+        Passed to :func:`disturbance_mds` (amplitude, offset, omega,
+        horizon, ...).
+
+    Returns
+    -------
+    dict
+        ``laws``: law -> the dict of :func:`disturbance_mds`; and the
+        disturbance settings.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+    for name in laws:
+        if name not in LAWS:
+            raise ValueError(f"law must be one of {LAWS}, got {name!r}")
+    own = executor is None
+    if own:
+        executor = ProcessPoolExecutor(max_workers=workers)
+    try:
+        futures = {name: executor.submit(disturbance_mds, name, **kwargs)
+                   for name in laws}
+        res = {name: f.result() for name, f in futures.items()}
+    finally:
+        if own:
+            executor.shutdown()
+    first = next(iter(res.values()))
+    return {k: first[k] for k in ("amplitude", "offset", "omega",
+                                  "horizon")} | {"laws": res}
+
+
+#: Metrics of the per-law AHV table (campaign metric names).
+AHV_COLUMNS = ("V_err_max_last", "h_err_max_last", "V_err_rms", "h_err_rms",
+               "delta_e_late_pp_deg")
+
+
+def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
+                horizon=150.0, store_dir=None, workers=None, executor=None,
+                resume=False, progress=False):
+    """Monte Carlo over ΔC (±40 %, :func:`~iictrl.campaign.draw_uncertainty`)
+    for every law: one campaign per law on the same draws and noise.
+
+    Parameters
+    ----------
+    laws : sequence of str
+        From :data:`LAWS`.
+    n, seed : int
+        Cases per law and campaign seed: every law sees the same ΔC draws
+        and the same Fig. 6 noise realizations.
+    scenario : {'ahv-fig6', 'ahv-fig5'}
+        With the Fig. 6 process noise (default) or without.
+    horizon : float
+        [s], > 60 (default 150).
+    store_dir : str, optional
+        Folder of the stores ``<law>.sqlite`` (kept, resumable with
+        `resume`); default a temporary folder, removed afterwards.
+    workers, executor, resume, progress
+        As in :func:`~iictrl.campaign.run_campaign`.
+
+    Returns
+    -------
+    dict
+        ``laws``: law -> ``success_rate``, ``tracking_rate``, ``status``
+        counts, ``reasons`` (count per first word of the failure reason
+        and block), ``percentiles`` of the campaign metrics over ok cases,
+        and ``wall_time`` [s].
+    """
+    import os
+    import tempfile
+    from .campaign import run_campaign
+    for name in laws:
+        if name not in LAWS:
+            raise ValueError(f"law must be one of {LAWS}, got {name!r}")
+    tmp = None
+    if store_dir is None:
+        tmp = tempfile.TemporaryDirectory()
+        store_dir = tmp.name
+    os.makedirs(store_dir, exist_ok=True)
+    out = {"n": n, "seed": seed, "scenario": scenario, "horizon": horizon,
+           "laws": {}}
+    try:
+        for name in laws:
+            res = run_campaign(os.path.join(store_dir, f"{name}.sqlite"),
+                               scenario, n, seed, workers=workers,
+                               executor=executor, resume=resume,
+                               horizon=horizon, progress=progress, law=name)
+            reasons = {}
+            for f in res["failed"]:
+                key = _reason_key(f["reason"])
+                reasons[key] = reasons.get(key, 0) + 1
+            out["laws"][name] = {
+                k: res[k] for k in ("success_rate", "tracking_rate",
+                                    "status", "percentiles", "wall_time")}
+            out["laws"][name]["reasons"] = reasons
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return out
+
+
+def _reason_key(reason):
+    """A short class of a failure reason: the error type and, for a
+    guard, the block and signal it names."""
+    import re
+    head = reason.split(":", 1)[0]
+    m = re.search(r"'([\w]+)'", reason)
+    sig = re.search(r"ĝ|θ̂|'(est_\w+|thetahat_\w+|ghat_\w+)'", reason)
+    parts = [head]
+    if m:
+        parts.append(m.group(1))
+    if sig and sig.group(1):
+        parts.append(sig.group(1))
+    return " ".join(parts)
+
+
+def format_comparison(out):
+    """Text tables of a comparison (what ``iictrl compare`` prints).
+
+    Parameters
+    ----------
+    out : dict
+        With any of the keys ``noise`` (:func:`compare_mds`),
+        ``disturbance`` (:func:`compare_mds_disturbance`) and
+        ``montecarlo`` (:func:`compare_ahv`).
+
+    Returns
+    -------
+    list of str
+    """
+    lines = []
+    if "noise" in out:
+        n = out["noise"]
+        lines.append(f"MDS, Fig. 3 noise, {n['seeds']} seeds, "
+                     f"{n['horizon']:g} s (median / 90th percentile over "
+                     f"seeds)")
+        cols = ("rms_error", "max_error", "tv_u_c", "tv_estimates", "drift")
+        lines.append(f"{'law':14s} " + " ".join(f"{c:>19s}" for c in cols)
+                     + f" {'final_spread':>12s} lost")
+        for name, m in n["laws"].items():
+            cells = [f"{m[c]['median']:9.4g}/{m[c]['p90']:<9.4g}" if c in m
+                     else f"{'-':>19s}" for c in cols]
+            lines.append(f"{name:14s} " + " ".join(cells)
+                         + f" {m['final_spread']:12.4g} {len(m['lost'])}")
+    if "disturbance" in out:
+        d = out["disturbance"]
+        lines.append("")
+        lines.append(f"MDS, bounded disturbance Δ = {d['offset']:g} + "
+                     f"{d['amplitude']:g} sin({d['omega']:g} t) N, "
+                     f"{d['horizon']:g} s (second half: drift, worst |slope|"
+                     f", RMS error)")
+        lines.append(f"{'law':14s} {'status':>8s} {'drift':>8s} "
+                     f"{'|slope| 1/s':>11s} {'min ghat':>9s} "
+                     f"{'rms [m]':>9s}  final estimates")
+        for name, m in d["laws"].items():
+            if m["status"] != "ok":
+                lines.append(f"{name:14s} {m['status']}: {m['reason']}")
+                continue
+            fin = ", ".join(f"{p[4:]}={v['final']:.3g}" for p, v in
+                            m["estimates_summary"].items())
+            lines.append(f"{name:14s} {'ok':>8s} {m['drift']:8.3g} "
+                         f"{m['max_slope']:11.2e} {m['min_ghat']:9.3g} "
+                         f"{m['rms_error']:9.2e}  {fin}")
+    if "montecarlo" in out:
+        mc = out["montecarlo"]
+        lines.append("")
+        lines.append(f"AHV, {mc['scenario']}, {mc['n']} ΔC draws per law "
+                     f"(±40 %, seed {mc['seed']}), {mc['horizon']:g} s; "
+                     f"percentiles over ok cases (p50 / p95)")
+        lines.append(f"{'law':14s} {'ok':>6s} {'tracks':>6s} "
+                     + " ".join(f"{c:>21s}" for c in AHV_COLUMNS)
+                     + "  failures")
+        for name, m in mc["laws"].items():
+            pc = m["percentiles"]
+            cells = [f"{pc[c]['p50']:10.3g}/{pc[c]['p95']:<10.3g}" if c in pc
+                     else f"{'-':>21s}" for c in AHV_COLUMNS]
+            fails = "; ".join(f"{k} x{v}" for k, v in
+                              sorted(m["reasons"].items(),
+                                     key=lambda kv: -kv[1]))
+            lines.append(f"{name:14s} {m['success_rate']:6.3f} "
+                         f"{m['tracking_rate']:6.3f} " + " ".join(cells)
+                         + f"  {fails}")
+    return lines
 
 
 def theorem1_mds(settings=MDSSettings(), amplitude=1.0, offset=0.5,

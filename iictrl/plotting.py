@@ -3,7 +3,8 @@
 import numpy as np
 
 __all__ = ["plot_mds_figure", "plot_ahv_figure", "plot_loop_margins",
-           "plot_margin_sweep"]
+           "plot_margin_sweep", "plot_disturbance_estimates",
+           "plot_law_montecarlo"]
 
 _LAW_STYLE = {"sigma": dict(color="C0", label="I&I with σ-modification"),
               "pure": dict(color="C1", label="pure I&I", linestyle="--")}
@@ -356,5 +357,99 @@ def plot_margin_sweep(rows, loop, title=""):
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"{title}\nloop broken at {loop}; open marker: frozen "
                  "closed loop unstable (drawn at 0); x: not settled")
+    fig.tight_layout()
+    return fig
+
+
+def plot_disturbance_estimates(result):
+    """Estimates of every law along the long bounded-disturbance MDS run.
+
+    Parameters
+    ----------
+    result : dict
+        From :func:`~iictrl.compare.compare_mds_disturbance`.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One panel per estimate (k_p/m [1/s²], k_v/m [1/s], d/m [m/s²],
+        1/m [1/kg]), a line per law, the true value dashed.
+    """
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from .studies.mds import ESTIMATES, MDSSettings
+
+    truth = MDSSettings().true_parameters()
+    units = {"kp_m": "1/s²", "kv_m": "1/s", "d_m": "m/s²", "inv_m": "1/kg"}
+    fig, axes = plt.subplots(len(ESTIMATES), 1, figsize=(10, 9),
+                             sharex=True)
+    for j, (name, m) in enumerate(result["laws"].items()):
+        if m["status"] != "ok":
+            continue
+        style = dict(color=f"C{j % 10}", lw=1.0,
+                     ls="--" if "pure" in name else "-")
+        for ax, p in zip(axes, ESTIMATES):
+            ax.plot(m["time"], m["estimates"][p], label=name, **style)
+    for ax, p in zip(axes, ESTIMATES):
+        ax.axhline(truth[p], color="k", ls=":", lw=1, label="true")
+        ax.set_ylabel(f"{p[4:]} [{units.get(p[4:], '')}]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=5)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"MDS, Δ = {result['offset']:g} + {result['amplitude']:g}"
+                 f" sin({result['omega']:g} t) N, constant reference: the "
+                 f"estimate θ̂ + β of each law")
+    fig.tight_layout()
+    return fig
+
+
+def plot_law_montecarlo(result):
+    """Success rates and error percentiles of the AHV Monte Carlo per law.
+
+    Parameters
+    ----------
+    result : dict
+        From :func:`~iictrl.compare.compare_ahv`.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        (a) share of ok and tracking cases, (b) last-30-s |V − V_ref|
+        [ft/s], (c) last-30-s |h − h_ref| [ft]: p50 bars, p95 whiskers.
+    """
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    laws = list(result["laws"])
+    x = np.arange(len(laws))
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4.5))
+    ok = [result["laws"][k]["success_rate"] for k in laws]
+    tr = [result["laws"][k]["tracking_rate"] for k in laws]
+    ax[0].bar(x - 0.2, ok, 0.4, label="loop kept (ok)")
+    ax[0].bar(x + 0.2, tr, 0.4, label="and within the Fig. 5 bounds")
+    ax[0].set(ylim=(0, 1), title="(a) share of cases")
+    ax[0].legend(fontsize=8)
+    for a, (m, lab) in zip(ax[1:], (("V_err_max_last", "(b) |V − V_ref|, "
+                                     "last 30 s [ft/s]"),
+                                    ("h_err_max_last", "(c) |h − h_ref|, "
+                                     "last 30 s [ft]"))):
+        p50 = np.array([result["laws"][k]["percentiles"].get(m, {}).get(
+            "p50", np.nan) for k in laws])
+        p95 = np.array([result["laws"][k]["percentiles"].get(m, {}).get(
+            "p95", np.nan) for k in laws])
+        a.bar(x, p50, 0.6, color="C2", label="median")
+        a.errorbar(x, p50, yerr=[np.zeros_like(p50), p95 - p50], fmt="none",
+                   ecolor="k", capsize=3, label="to p95")
+        a.set(title=lab, yscale="log")
+        a.legend(fontsize=8)
+    for a in ax:
+        a.set_xticks(x)
+        a.set_xticklabels(laws, rotation=45, ha="right", fontsize=8)
+        a.grid(True, axis="y", alpha=0.3)
+    fig.suptitle(f"AHV, {result['scenario']}, {result['n']} ΔC draws (±40 "
+                 f"%) per law, the same draws and noise for every law; "
+                 f"flexible data ILLUSTRATIVE")
     fig.tight_layout()
     return fig

@@ -10,7 +10,7 @@ from iictrl.adaptive import (DeadZone, EModification, Projection,
                              ii_theta_hat_rate)
 from iictrl.backstepping import controller_law
 from iictrl.compiled import compile_system
-from iictrl.studies.mds import MDSSettings, mds_closed_loop
+from iictrl.studies.mds import ESTIMATES, MDSSettings, mds_closed_loop
 
 NAMES = ("a", "b", "c")
 
@@ -235,3 +235,91 @@ def test_theorem1_bound_holds_along_a_bounded_disturbance_run():
     assert out["stays_below"] and out["W_max"] <= out["W0"]
     assert out["W_final"] < out["W_initial"]
     assert out["violation_fraction"] < 0.01
+
+
+def test_bounded_disturbance_pure_law_drifts_and_sigma_law_does_not():
+    """Δ = 0.5 + 2 sin(0.5 t) N with the constant reference, 900 s: the
+    pure I&I law's k_v/m estimate falls linearly over the second half (a
+    drift of -4e-4 /s measured), while every σ-law estimate has settled
+    (|slope| ~1e-6 /s). Same loop, same disturbance, σ the only
+    difference."""
+    from iictrl.compare import disturbance_mds
+    sig = disturbance_mds("ii-sigma", horizon=900.0)
+    pure = disturbance_mds("ii-pure", horizon=900.0)
+    assert sig["status"] == pure["status"] == "ok"
+    assert pure["estimates_summary"]["est_kv_m"]["slope"] < -2e-4
+    assert sig["max_slope"] < 1e-5
+    assert pure["drift"] > 3 * sig["drift"]
+    # the disturbance is bounded by |offset| + amplitude
+    assert sig["amplitude"] + abs(sig["offset"]) == 2.5
+    assert set(sig["estimates"]) == set(ESTIMATES)
+    assert len(sig["time"]) == len(sig["estimates"]["est_kv_m"])
+
+
+def test_ahv_laws_carry_their_modification_to_every_adaptive_step():
+    """ahv_law_loop: the documented per-step settings reach the
+    controllers (switching M0 = 0.4|θ0|, e-mod σ/e_ref, dead zone
+    0.1 e_ref, projection θ0 ± 0.6|θ0|, Lyapunov estimator)."""
+    import warnings
+    from iictrl.backstepping import find_law
+    from iictrl.compare import LAWS, ahv_law_loop
+    from iictrl.studies import ahv as study
+    s = study.AHVSettings()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        base = {b.name: find_law(b) for b in ahv_law_loop("ii-sigma",
+                                                          s).syslist}
+        for name in LAWS:
+            laws = {b.name: find_law(b) for b in ahv_law_loop(name,
+                                                              s).syslist}
+            for ctrl in ("vctrl", "hctrl"):
+                for st, st0 in zip(laws[ctrl].steps, base[ctrl].steps):
+                    if st.nest == 0:
+                        continue
+                    loop = st.spec.state
+                    e_ref = s.e_ref[loop]
+                    th0 = st0.theta_c
+                    lw = st.law
+                    assert lw.estimator == ("lyapunov" if name.startswith(
+                        "lyap") else "ii")
+                    if name.endswith("pure"):
+                        assert np.all(st.sigma == 0)
+                    elif name == "ii-emod":
+                        assert lw.leak == "e"
+                        np.testing.assert_allclose(st.sigma,
+                                                   st0.sigma / e_ref)
+                    else:
+                        np.testing.assert_array_equal(st.sigma, st0.sigma)
+                    if name == "ii-switching":
+                        np.testing.assert_allclose(lw.M0, 0.4 * np.abs(th0))
+                    if name == "ii-deadzone":
+                        assert lw.e0 == pytest.approx(0.1 * e_ref)
+                    if name == "ii-projection":
+                        c, rho, _ = lw.proj
+                        np.testing.assert_allclose(c, th0)
+                        np.testing.assert_allclose(rho, 0.6 * np.abs(th0))
+
+
+def test_compare_ahv_runs_each_law_on_the_same_draws(tmp_path):
+    """One 61 s case per law (the pipe, not the statistics): the stores
+    hold the same ΔC draw for every law, and the summary has the table's
+    fields."""
+    import json
+    import sqlite3
+    from iictrl.compare import compare_ahv, format_comparison
+    out = compare_ahv(laws=("ii-sigma", "ii-projection"), n=1, seed=3,
+                      scenario="ahv-fig5", horizon=61.0,
+                      store_dir=str(tmp_path), workers=1)
+    draws = []
+    for name in ("ii-sigma", "ii-projection"):
+        con = sqlite3.connect(tmp_path / f"{name}.sqlite")
+        draws.append(con.execute("SELECT draw FROM cases").fetchall())
+        meta = dict(con.execute("SELECT key, value FROM meta"))
+        con.close()
+        assert ("law" in meta) == (name != "ii-sigma")
+        m = out["laws"][name]
+        assert 0 <= m["tracking_rate"] <= m["success_rate"] <= 1
+        assert sum(m["status"].values()) == 1
+    assert draws[0] == draws[1] and json.loads(draws[0][0][0])
+    text = "\n".join(format_comparison({"montecarlo": out}))
+    assert "ii-projection" in text and "AHV, ahv-fig5" in text

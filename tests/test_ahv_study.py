@@ -93,10 +93,13 @@ def short_fig5():
     +300 ft through prefilters of 0.2 rad/s (the study: +100 ft/s,
     +1000 ft, 0.1 rad/s, 150 s); the manoeuvre is over by 80 s, the run
     goes on holding the references to 400 s (the study's hold: 600 s).
+    Run on the numba backend when installed (tested equal to the
+    interconnection in test_compiled/test_fused).
     """
     s = dataclasses.replace(study.AHVSettings(), dV=30.0, dh=300.0,
                             V_omega=0.2, h_omega=0.2)
-    resp = study.run_ahv("fig5", "sigma", settings=s, horizon=400.0, dt=0.5)
+    resp = study.run_ahv("fig5", "sigma", settings=s, horizon=400.0, dt=0.5,
+                         backend="auto")
     return s, resp
 
 

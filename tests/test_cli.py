@@ -78,3 +78,23 @@ def test_module_entry_point_runs():
     proc = subprocess.run([sys.executable, "-m", "iictrl", "--help"],
                           capture_output=True, text=True, check=True)
     assert "reproduce" in proc.stdout
+
+
+def test_compare_writes_json_and_plots(tmp_path, capsys):
+    """`iictrl compare --study mds --case disturbance --out DIR`: a short
+    run of every law, JSON and PNG written, the table printed; bad
+    combinations exit with 2."""
+    import json
+    out = tmp_path / "c"
+    assert main(["compare", "--study", "mds", "--case", "disturbance",
+                 "--disturbance-horizon", "40", "--workers", "2", "--out",
+                 str(out)]) in (None, 0)
+    printed = capsys.readouterr().out
+    assert "bounded disturbance" in printed and "ii-projection" in printed
+    data = json.loads((out / "compare_mds.json").read_text())
+    assert set(data["disturbance"]["laws"]) >= {"ii-sigma", "lyap-pure"}
+    assert (out / "compare_mds_disturbance.png").stat().st_size > 10000
+    assert main(["compare", "--study", "ahv", "--resume"]) == 2
+    assert "--resume needs --store-dir" in capsys.readouterr().err
+    assert main(["compare", "--study", "ahv", "--horizon", "30"]) == 2
+    assert "> 60" in capsys.readouterr().err

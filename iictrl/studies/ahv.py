@@ -131,7 +131,8 @@ def _regressor_scales(p, point):
     return out
 
 
-def _loop_gains(s, law, nominal, point):
+def _loop_gains(s, law, nominal, point, modification=None,
+                estimator="ii"):
     theta0 = R.true_theta(nominal)
     scale = _regressor_scales(nominal, point)
 
@@ -140,13 +141,18 @@ def _loop_gains(s, law, nominal, point):
         r, sigma = gains_from_scales(names, theta0, scale, k, s.kappa[loop],
                                      s.e_ref[loop], tau)
         th = [theta0[n] for n in names]
+        mod = None
+        if modification is not None:
+            mod, sigma_factor = modification(loop, names, np.array(th),
+                                             s.e_ref[loop])
+            sigma = sigma * sigma_factor
         # guard: |ĝ| >= 1e-3 of the nominal ĝ's constant term (θ_j φ_j at
         # trim for the last θ_i2 entry; Φ_j = φ_j u there)
         g_min = 1e-3 * abs(theta0[names[-1]]) * scale[names[-1]] / max(
             abs(point[{"V": "phi", "gamma": "alpha",
                        "Q": "delta_e"}[loop]]), 1e-12)
         return StepGains(k=k, r=r, sigma=sigma, theta_c=th, theta_hat0=th,
-                         g_min=g_min)
+                         g_min=g_min, modification=mod, estimator=estimator)
 
     vel = [step("V", R.THETA_V1 + R.THETA_V2, s.k_V)]
     alt = [step("gamma", R.THETA_G1 + R.THETA_G2, s.k_gamma),
@@ -160,7 +166,8 @@ def _truth_parameters(s):
     return base, base.with_uncertainty(s.uncertainty)
 
 
-def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible"):
+def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
+                    modification=None, estimator="ii"):
     """Build the AHV flight-control loop of the paper's Fig. 4.
 
     ::
@@ -182,6 +189,17 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible"):
     plant : {'flexible', 'rigid'}
         The truth model (with ΔC, noise inputs) or the rigid design model
         (with ΔC).
+    modification : callable, optional
+        Robust modifications of the adaptive law (:mod:`iictrl.adaptive`),
+        per adaptive step: ``modification(loop, names, theta0, e_ref) ->
+        (modification, sigma_factor)`` with `loop` in 'V', 'gamma', 'Q',
+        the step's estimated parameter names, their nominal values (the
+        σ-centre and θ̂(0)) and the step's reference error [unit of the
+        step's state]; it returns the ``StepGains.modification`` and a
+        factor on σ (e.g. 1/e_ref for e-modification). Default None.
+    estimator : {'ii', 'lyapunov'}, optional
+        The paper's I&I law (default) or the certainty-equivalence
+        baseline.
 
     Returns
     -------
@@ -199,7 +217,8 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible"):
     nominal_trim = trim(ahv_rigid(nominal), s.V0, s.h0)
     point = {**nominal_trim.states, **nominal_trim.inputs,
              "qbar": nominal.qbar_ref}
-    vel_gains, alt_gains = _loop_gains(s, law, nominal, point)
+    vel_gains, alt_gains = _loop_gains(s, law, nominal, point, modification,
+                                       estimator)
     v_ctrl = ii_controller(velocity_model(nominal), vel_gains,
                            reference=("V_ref", "V_ref_dot"), name="vctrl")
     h_ctrl = ii_controller(altitude_model(nominal,
