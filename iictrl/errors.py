@@ -19,6 +19,11 @@ class SimulationError(IictrlError):
         Name of the block where it was detected, if known.
     signal : str or None
         Name of the offending signal, if known.
+    response : control.TimeResponseData or None
+        The run up to the last output time before the failure (set by
+        :func:`iictrl.simulate`; the batch path keeps it per case in
+        :class:`~iictrl.compiled.BatchResult`), so that the failure can be
+        looked at; None when not known.
     """
 
     def __init__(self, message, t=None, block=None, signal=None):
@@ -26,6 +31,7 @@ class SimulationError(IictrlError):
         self.t = t
         self.block = block
         self.signal = signal
+        self.response = None
 
 
 class NonFiniteSignalError(SimulationError):

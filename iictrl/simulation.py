@@ -108,8 +108,13 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
         If a state, state derivative, output or input is NaN or infinite;
         it names the time and the signal (blocks of iictrl raise it
         themselves, naming the block).
+    VanishingEffectivenessError
+        If a controller's |ĝ_i| falls below its guard.
     SimulationError
-        If the solver fails.
+        If the solver fails. Every error raised during the run carries the
+        run up to the last output time before the failure as its
+        ``response`` attribute (a TimeResponseData; outputs that cannot be
+        evaluated there are NaN).
 
     Examples
     --------
@@ -157,6 +162,45 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
                 block=sys.name, signal=bad)
         return dx
 
+    X = np.full((sys.nstates, len(T)), np.nan)
+    X[:, 0] = x0
+    try:
+        done = _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol,
+                    max_step)
+    except SimulationError as exc:
+        # keep the run up to the last output time reached, with the error
+        k = int(np.max(np.flatnonzero(np.isfinite(X).all(axis=0)))) + 1
+        exc.response = _response(sys, T[:k], X[:, :k], Uarr[:, :k], hold,
+                                 partial=True)
+        raise
+    assert done
+    _check_finite("state", sys.state_labels, X, T, sys.name)
+    resp = _response(sys, T, X, Uarr, hold)
+    _check_finite("output", sys.output_labels, resp.outputs, T, sys.name)
+    return resp
+
+
+def _response(sys, T, X, Uarr, hold, partial=False):
+    """TimeResponseData of a (possibly partial) run."""
+    Y = np.empty((sys.noutputs, len(T)))
+    with np.errstate(all="ignore"):
+        for k in range(len(T)):
+            try:
+                Y[:, k] = sys._out(T[k], X[:, k], Uarr[:, k])
+            except SimulationError:
+                if not partial:
+                    raise
+                Y[:, k] = np.nan
+    what = " (partial: stopped by an error)" if partial else ""
+    return ct.TimeResponseData(
+        T, Y, X, Uarr, issiso=False, output_labels=sys.output_labels,
+        state_labels=sys.state_labels, input_labels=sys.input_labels,
+        title=f"Simulation of {sys.name} (hold={hold}){what}",
+        sysname=sys.name, return_x=True)
+
+
+def _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol, max_step):
+    """Integrate into X (columns filled as the run goes). Returns True."""
     if hold == "linear":
         # one solver run; inputs interpolated linearly between samples
         # (python-control's convention)
@@ -173,12 +217,10 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
                 last[0] = k
             a = (t - Tl[k - 1]) / (Tl[k] - Tl[k - 1])
             return Ut[k - 1] * (1 - a) + Ut[k] * a
-        X = _integrate(lambda t, x: guarded(t, x, ufun(t)), T, x0,
-                       _METHODS[method], rtol, atol, max_step, sys.name)
+        _integrate(lambda t, x: guarded(t, x, ufun(t)), T, X[:, 0],
+                   _METHODS[method], rtol, atol, max_step, sys.name, out=X)
     else:
         # one solver run per hold interval: no step across a discontinuity
-        X = np.empty((sys.nstates, len(T)))
-        X[:, 0] = x0
         h = None
         for k in range(len(T) - 1):
             u = Uarr[:, k]
@@ -187,27 +229,19 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
                                 atol, max_step, sys.name, first_step=h,
                                 return_step=True)
             X[:, k + 1] = seg[:, -1]
-    Y = np.empty((sys.noutputs, len(T)))
-    for k in range(len(T)):
-        Y[:, k] = sys._out(T[k], X[:, k], Uarr[:, k])
-    _check_finite("state", sys.state_labels, X, T, sys.name)
-    _check_finite("output", sys.output_labels, Y, T, sys.name)
-    return ct.TimeResponseData(
-        T, Y, X, Uarr, issiso=False, output_labels=sys.output_labels,
-        state_labels=sys.state_labels, input_labels=sys.input_labels,
-        title=f"Simulation of {sys.name} (hold={hold})", sysname=sys.name,
-        return_x=True)
+    return True
 
 
 def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
-               first_step=None, return_step=False):
-    """States at the times T (first = start) from one solver run."""
+               first_step=None, return_step=False, out=None):
+    """States at the times T (first = start) from one solver run (into
+    `out` when given, column by column as the solver passes them)."""
     span = T[-1] - T[0]
     solver = solver_cls(fun, T[0], x0, T[-1], rtol=rtol, atol=atol,
                         max_step=max_step,
                         first_step=None if first_step is None
                         else min(first_step, span))
-    X = np.empty((len(x0), len(T)))
+    X = np.empty((len(x0), len(T))) if out is None else out
     X[:, 0] = x0
     k = 1
     while k < len(T):

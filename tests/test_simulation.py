@@ -68,3 +68,36 @@ def test_bad_arguments():
         iictrl.simulate(sys, [0, 1], 0.0, [0.0, 1.0])
     with pytest.raises(NonFiniteSignalError, match="input 'u'"):
         iictrl.simulate(sys, [0, 1], [0.0, np.nan], [0.0])
+
+
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
+@pytest.mark.parametrize("backend", ["interconnect", "numpy", "numba"])
+def test_a_guard_keeps_the_run_up_to_the_failure(hold, backend):
+    """g_min = 1.8 on ĝ_2 (θ̂(1/m) starts at 2, falls below 1.8 near
+    1.5 s): the run stops
+    with VanishingEffectivenessError naming time, block and signal, and
+    the error carries the trajectory up to the failure, equal to the
+    unguarded run's on the shared samples."""
+    import dataclasses
+    from iictrl.compiled import for_backend
+    from iictrl.studies.mds import MDSSettings, mds_closed_loop
+    if backend == "numba":
+        pytest.importorskip("numba")
+    s = MDSSettings()
+    T = np.linspace(0, 5, 501)
+    guarded = for_backend(mds_closed_loop(
+        "sigma", dataclasses.replace(s, g_min=1.8)), backend)
+    free = for_backend(mds_closed_loop("sigma", s), backend)
+    with pytest.raises(iictrl.VanishingEffectivenessError) as info:
+        iictrl.simulate(guarded, T, {"r": 1.0}, hold=hold)
+    err = info.value
+    assert err.block == "ctrl" and err.signal == "ghat_x2"
+    assert 0 < err.t < 5 and abs(err.value) < 1.8 == err.g_min
+    part = err.response
+    assert part is not None and 1 < len(part.time) <= len(T)
+    assert part.time[-1] <= err.t
+    assert np.isfinite(part.states).all()
+    ref = iictrl.simulate(free, T, {"r": 1.0}, hold=hold)
+    n = len(part.time)
+    np.testing.assert_array_equal(part.states, ref.states[:, :n])
+    assert np.all(np.abs(part.outputs["ghat_x2"]) >= 1.8)
