@@ -188,7 +188,24 @@ class CampaignStore:
     def __init__(self, path, meta):
         self.path = path
         self.meta = {k: meta[k] for k in sorted(meta)}
-        self.con = sqlite3.connect(path, timeout=30)
+        try:
+            self.con = sqlite3.connect(path, timeout=30)
+        except sqlite3.Error as exc:
+            raise ValueError(f"store {path!r} cannot be opened ({exc})") \
+                from exc
+        try:
+            tables = {r[0] for r in self.con.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+        except sqlite3.DatabaseError as exc:
+            self.con.close()
+            raise ValueError(f"store {path!r} is not an iictrl campaign "
+                             f"store ({exc})") from exc
+        if tables - {"meta", "cases"}:
+            self.con.close()
+            raise ValueError(f"store {path!r} is not an iictrl campaign "
+                             f"store (it holds other tables: "
+                             f"{sorted(tables - {'meta', 'cases'})}); use "
+                             f"another file")
         try:
             self.con.execute("PRAGMA journal_mode=WAL")
             self.con.executescript(

@@ -1,6 +1,7 @@
 """The ``iictrl`` command line."""
 
 import argparse
+import os
 import sys
 
 __all__ = ["main"]
@@ -168,13 +169,14 @@ def build_parser():
 
 def _compare(args):
     import json
-    import os
     from . import compare as C
     from .margins import jsonable
     if args.seeds < 2:
         raise ValueError(f"--seeds must be >= 2, got {args.seeds}")
     if args.resume and not args.store_dir:
         raise ValueError("--resume needs --store-dir")
+    _check_folder(args.out, "--out")
+    _check_folder(args.store_dir, "--store-dir")
     out = {"study": args.study}
     if args.study == "mds":
         if args.case in ("noise", "all"):
@@ -279,6 +281,7 @@ def _margins_report(args):
     from .adaptive import TheoremAssumptionWarning
     from .margins import jsonable, loop_margins, margins_table
     warnings.simplefilter("ignore", TheoremAssumptionWarning)
+    _check_folder(args.plot, "--plot")
     if args.system == "mds":
         from .studies import mds as study
         sys_, x_op, u_op, res = study.mds_operating_point(args.law)
@@ -397,39 +400,42 @@ def _trim_report(args):
         f"{z.real:+.6g}{z.imag:+.4g}j" for z in ana["zeros"]["h/delta_e"]))
 
 
+def _check_folder(path, option):
+    """An output folder option must not name an existing non-folder."""
+    if path is not None and os.path.exists(path) and not os.path.isdir(path):
+        raise ValueError(f"{option} {path!r} exists and is not a folder")
+
+
+def _reproduce(args):
+    from .reproduce import FIGURES, reproduce_ahv, reproduce_mds
+    _check_folder(args.out, "--out")
+    figs = FIGURES if args.figure == "all" else (args.figure,)
+    for fig in figs:
+        run = reproduce_mds if fig in ("fig2", "fig3") else reproduce_ahv
+        run(fig, args.out, seed=args.seed, horizon=args.horizon,
+            backend=args.backend)
+    print(f"wrote {', '.join(figs)} to {args.out}")
+
+
 def main(argv=None):
-    """Entry point of the ``iictrl`` console script."""
+    """Entry point of the ``iictrl`` console script.
+
+    Bad input (a malformed option, a missing, unreadable or corrupt file,
+    a store of another campaign, an output path that is not a folder)
+    gives one line on stderr, ``iictrl <command>: error: ...``, and exit
+    code 2, with nothing written; argparse's own errors also exit with 2.
+    """
+    from .trim import TrimError
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command == "reproduce":
-        from .reproduce import FIGURES, reproduce_ahv, reproduce_mds
-        figs = FIGURES if args.figure == "all" else (args.figure,)
-        for fig in figs:
-            run = reproduce_mds if fig in ("fig2", "fig3") else reproduce_ahv
-            run(fig, args.out, seed=args.seed, horizon=args.horizon,
-                backend=args.backend)
-        print(f"wrote {', '.join(figs)} to {args.out}")
-    elif args.command == "margins":
-        _margins_report(args)
-    elif args.command == "compare":
-        try:
-            _compare(args)
-        except ValueError as exc:
-            print(f"iictrl compare: error: {exc}", file=sys.stderr)
-            return 2
-    elif args.command == "montecarlo":
-        try:
-            _montecarlo(args)
-        except (ValueError, OSError) as exc:
-            print(f"iictrl montecarlo: error: {exc}", file=sys.stderr)
-            return 2
-    elif args.command == "trim":
-        from .trim import TrimError
-        try:
-            _trim_report(args)
-        except (TrimError, ValueError, TypeError, OSError) as exc:
-            print(f"iictrl trim: error: {exc}", file=sys.stderr)
-            return 2
+    run = {"reproduce": _reproduce, "margins": _margins_report,
+           "compare": _compare, "montecarlo": _montecarlo,
+           "trim": _trim_report}[args.command]
+    try:
+        run(args)
+    except (TrimError, ValueError, TypeError, OSError) as exc:
+        print(f"iictrl {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

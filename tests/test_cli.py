@@ -98,3 +98,86 @@ def test_compare_writes_json_and_plots(tmp_path, capsys):
     assert "--resume needs --store-dir" in capsys.readouterr().err
     assert main(["compare", "--study", "ahv", "--horizon", "30"]) == 2
     assert "> 60" in capsys.readouterr().err
+
+
+def _hostile_files(tmp):
+    import sqlite3
+    (tmp / "bad.json").write_text("{bad json")
+    (tmp / "bad.toml").write_text("[coefficients\nCL_alpha = ")
+    (tmp / "unknown.json").write_text('{"CL_nope": 1.0}')
+    (tmp / "junk.sqlite").write_bytes(bytes(range(256)) * 8)
+    con = sqlite3.connect(tmp / "foreign.sqlite")
+    con.execute("CREATE TABLE t (x)")
+    con.commit()
+    con.close()
+    (tmp / "afile").write_text("x")
+
+
+HOSTILE = [
+    (["trim", "--params", "missing.json"], "No such file"),
+    (["trim", "--params", "bad.json"], "not valid JSON"),
+    (["trim", "--params", "bad.toml"], "bad.toml"),
+    (["trim", "--params", "unknown.json"], "CL_nope"),
+    (["trim", "--params", "."], "must end in .json or .toml"),
+    (["montecarlo", "--n", "2", "--store", "junk.sqlite"],
+     "not an iictrl campaign store"),
+    (["montecarlo", "--n", "2", "--store", "foreign.sqlite"],
+     "holds other tables"),
+    (["montecarlo", "--n", "2", "--store", "nodir/x/c.sqlite"],
+     "cannot be opened"),
+    (["montecarlo", "--n", "2", "--store", "c.sqlite", "--horizon", "30"],
+     "horizon must be > 60"),
+    (["reproduce", "fig2", "--out", "afile"], "is not a folder"),
+    (["margins", "--system", "mds", "--plot", "afile"], "is not a folder"),
+    (["compare", "--out", "afile"], "is not a folder"),
+]
+
+
+@pytest.mark.parametrize("argv,message", HOSTILE,
+                         ids=[" ".join(a[:3]) for a, _ in HOSTILE])
+def test_hostile_files_give_one_line_and_exit_2(tmp_path, monkeypatch,
+                                                argv, message):
+    """Missing, corrupt or foreign files and bad output paths: one line on
+    stderr naming the problem, exit code 2, no traceback, and every file
+    left as it was."""
+    import hashlib
+    monkeypatch.chdir(tmp_path)
+    _hostile_files(tmp_path)
+    before = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+              for p in tmp_path.iterdir()}
+    proc = subprocess.run([sys.executable, "-m", "iictrl", *argv],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    err = proc.stderr.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert err.startswith(f"iictrl {argv[0]}: error:") and message in err
+    after = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+             for p in tmp_path.iterdir()}
+    assert after == before
+
+
+MALFORMED = [
+    ["trim", "--V", "fast"], ["trim", "--model", "balsa"],
+    ["margins", "--system", "boat"], ["margins", "--freeze", "ice"],
+    ["montecarlo", "--store", "x.sqlite"],
+    ["montecarlo", "--n", "-3", "--store", "x.sqlite"],
+    ["montecarlo", "--n", "2", "--store", "x.sqlite", "--seed", "1.5"],
+    ["montecarlo", "--n", "2", "--store", "x.sqlite", "--executor", "mpi"],
+    ["compare", "--study", "rocket"], ["compare", "--seeds", "two"],
+    ["compare", "--case", "sometimes"], ["reproduce", "all", "--out", "r",
+                                          "--backend", "gpu"],
+    ["frobnicate"],
+]
+
+
+@pytest.mark.parametrize("argv", MALFORMED, ids=[" ".join(a) for a in
+                                                 MALFORMED])
+def test_malformed_options_exit_2_without_traceback(argv, tmp_path,
+                                                    monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "error" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
