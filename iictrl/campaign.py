@@ -16,7 +16,9 @@ duplicating a case.
 
 Statuses: ``ok``; ``diverged`` (a guard stopped the run: non-finite
 signal, vanishing ĝ; or the last-30-s error exceeds 100 ft/s or 1000 ft);
-``limit violated`` (an actuator left its magnitude or rate limits). The
+``limit violated`` (an actuator left its magnitude or rate limits);
+``failed`` (not an outcome of the simulation: the worker raised, or its
+chunk exceeded the timeout; retried by ``resume``). The
 ``tracks`` metric says whether the Fig. 5 acceptance bounds (last 30 s:
 |V − V_ref| <= 1 ft/s, |h − h_ref| <= 10 ft) hold.
 """
@@ -242,11 +244,17 @@ class CampaignStore:
         """Case ids already stored."""
         return {r[0] for r in self.con.execute("SELECT case_id FROM cases")}
 
+    def failed(self):
+        """Case ids recorded as ``failed`` (worker error or timeout)."""
+        return {r[0] for r in self.con.execute(
+            "SELECT case_id FROM cases WHERE status = 'failed'")}
+
     def write(self, rows):
-        """Store finished cases in one transaction (all or none)."""
+        """Store finished cases in one transaction (all or none); a case
+        already stored as ``failed`` is replaced (a resumed retry)."""
         with self.con:
             self.con.executemany(
-                "INSERT INTO cases VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT OR REPLACE INTO cases VALUES (?, ?, ?, ?, ?, ?)",
                 [(r["case"], json.dumps(r["draw"]), r["status"], r["reason"],
                   json.dumps(r["metrics"]), r["elapsed"]) for r in rows])
 
@@ -274,9 +282,19 @@ def _progress(done, total, t0, stream):
     stream.flush()
 
 
+def _terminate(ex):
+    """Stop the worker processes of a ProcessPoolExecutor at once."""
+    for proc in list(getattr(ex, "_processes", {}).values()):
+        proc.terminate()
+    for proc in list(getattr(ex, "_processes", {}).values()):
+        proc.join(5)
+    ex.shutdown(wait=False, cancel_futures=True)
+
+
 def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  executor=None, chunk=None, resume=False, horizon=150.0,
-                 spread=0.4, dt=0.01, progress=None, law="ii-sigma"):
+                 spread=0.4, dt=0.01, progress=None, law="ii-sigma",
+                 timeout=None):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
 
     Parameters
@@ -297,13 +315,21 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         case for the 150 s Fig. 5 run). Larger chunks run faster per case;
         smaller ones lose less work to an interruption.
     resume : bool
-        Continue a store that already holds cases of this campaign
-        (without it, a non-empty store is an error: nothing is
-        overwritten).
+        Continue a store that already holds cases of this campaign: the
+        missing cases run, and so do the cases recorded as ``failed`` (a
+        worker error or a timeout, not an outcome of the simulation).
+        Without it, a non-empty store is an error: nothing is overwritten.
     horizon, spread, dt : float
         Simulated time [s], ΔC half-width [-], RK4 step [s].
     progress : bool, optional
         Progress bar on stderr (default: when stderr is a terminal).
+    timeout : float, optional
+        Wall-clock limit per chunk [s], counted from its submission (at
+        most `workers` chunks are in flight). A chunk that exceeds it has
+        its cases recorded as ``failed`` with the reason, and the campaign
+        goes on; with the default local pool its worker processes are
+        stopped and a new pool takes the remaining chunks (a hung worker
+        cannot be cancelled otherwise). Default None: no limit.
     law : str, optional
         Adaptive law of both controllers, a name of
         :data:`iictrl.compare.LAWS` (default 'ii-sigma', the paper's). It
@@ -319,6 +345,8 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     from .compare import LAWS
     if law not in LAWS:
         raise ValueError(f"law must be one of {LAWS}, got {law!r}")
+    if timeout is not None and not timeout > 0:
+        raise ValueError(f"timeout must be > 0 [s] or None, got {timeout!r}")
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {sorted(SCENARIOS)}, got "
                          f"{scenario!r}")
@@ -343,6 +371,8 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
             raise ValueError(f"store {store!r} already holds {len(done)} "
                              f"cases of this campaign; pass resume=True "
                              f"(--resume) to continue it")
+        # infrastructure failures are retried on resume
+        done = done - st.failed() if resume else done
         todo = [c for c in range(n) if c not in done]
         if chunk is None:
             # large batches amortize numpy's per-operation overhead (a
@@ -356,23 +386,55 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
             executor.get_executor() if hasattr(executor, "get_executor")
             else executor)
         count = len(done)
+        pending = list(chunks)
+        inflight = {}                 # future -> (chunk, submitted at)
+        window = max(1, int(workers))
+
+        def record_failure(c, why):
+            st.write([dict(case=k, draw=draw_uncertainty(seed, k, spread),
+                           status="failed", reason=why, metrics={},
+                           elapsed=0.0) for k in c])
+
         try:
-            futures = [ex.submit(run_chunk, scenario, seed, c, horizon,
-                                 spread, dt, law) for c in chunks]
-            first_error = None
-            for fut in cf.as_completed(futures):
-                try:
-                    rows = fut.result()
-                except Exception as exc:     # keep the other chunks' work
-                    first_error = first_error or exc
-                    continue
-                st.write(rows)
-                count += len(rows)
-                if show:
-                    _progress(count - len(done), len(todo), t0, sys.stderr)
-            if first_error is not None:
-                # the finished chunks are stored; --resume reruns the rest
-                raise first_error
+            while pending or inflight:
+                while pending and len(inflight) < window:
+                    c = pending.pop(0)
+                    fut = ex.submit(run_chunk, scenario, seed, c, horizon,
+                                    spread, dt, law)
+                    inflight[fut] = (c, time.perf_counter())
+                finished, _ = cf.wait(list(inflight), timeout=0.2,
+                                      return_when=cf.FIRST_COMPLETED)
+                for fut in finished:
+                    c, _ = inflight.pop(fut)
+                    try:
+                        rows = fut.result()
+                    except Exception as exc:   # the worker, not the case
+                        record_failure(c, f"worker error: "
+                                          f"{type(exc).__name__}: {exc}")
+                    else:
+                        st.write(rows)
+                    count += len(c)
+                    if show:
+                        _progress(count - len(done), len(todo), t0,
+                                  sys.stderr)
+                now = time.perf_counter()
+                late = [f for f, (_, t_sub) in inflight.items()
+                        if timeout is not None and now - t_sub > timeout]
+                for fut in late:
+                    c, _ = inflight.pop(fut)
+                    fut.cancel()
+                    record_failure(c, f"timeout: the chunk of {len(c)} "
+                                      f"case(s) did not finish within "
+                                      f"{timeout:g} s")
+                    count += len(c)
+                if late and own:
+                    # a hung worker cannot be cancelled: stop the pool's
+                    # processes and start a new pool for the rest; the
+                    # other chunks in flight are submitted again
+                    _terminate(ex)
+                    ex = cf.ProcessPoolExecutor(workers)
+                    pending = [c for c, _ in inflight.values()] + pending
+                    inflight = {}
         finally:
             if own:
                 ex.shutdown(cancel_futures=True)

@@ -126,7 +126,12 @@ def build_parser():
     mc.add_argument("--horizon", type=_positive_float, default=150.0,
                     help="simulated time [s], > 60 (default 150)")
     mc.add_argument("--resume", action="store_true",
-                    help="continue a store of the same campaign")
+                    help="continue a store of the same campaign (cases "
+                         "recorded as failed, a worker error or a timeout, "
+                         "run again)")
+    mc.add_argument("--timeout", type=_positive_float, default=None,
+                    help="wall-clock limit per chunk [s]; a chunk over it "
+                         "is recorded as failed and the campaign goes on")
     mc.add_argument("--json", action="store_true", help="print the summary "
                                                          "as JSON")
     cp = sub.add_parser(
@@ -247,7 +252,7 @@ def _montecarlo(args):
         out = run_campaign(args.store, args.scenario, args.n, args.seed,
                            workers=args.workers, executor=executor,
                            chunk=args.chunk, resume=args.resume,
-                           horizon=args.horizon)
+                           horizon=args.horizon, timeout=args.timeout)
     finally:
         if executor is not None:
             executor.close()

@@ -31,6 +31,30 @@ class SerialExecutor(cf.Executor):
         return fut
 
 
+META = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
+        "horizon": HORIZON, "dt": 0.01}
+
+
+def _rows(path):
+    st = CampaignStore(str(path), META)
+    try:
+        return [{k: r[k] for k in ("case", "draw", "status", "reason",
+                                   "metrics")} for r in st.rows()]
+    finally:
+        st.close()
+
+
+@pytest.fixture(scope="module")
+def serial_store(tmp_path_factory):
+    """The uninterrupted reference: 3 cases, one per chunk, run in this
+    process (seed 0: one case diverges, two keep the loop)."""
+    path = tmp_path_factory.mktemp("ref") / "full.sqlite"
+    out = run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
+                       chunk=1, horizon=HORIZON, progress=False)
+    assert out["cases"] == 3
+    return path
+
+
 def test_draws_are_per_case_uniform_and_reproducible():
     a = draw_uncertainty(3, 7)
     assert a == draw_uncertainty(3, 7)
@@ -48,19 +72,18 @@ def test_draws_are_per_case_uniform_and_reproducible():
 
 
 def test_an_interrupted_campaign_resumes_without_loss_or_duplicates(
-        tmp_path):
-    full = tmp_path / "full.sqlite"
+        tmp_path, serial_store):
+    full = serial_store
     part = tmp_path / "part.sqlite"
-    ref = run_campaign(str(full), n=3, seed=0, executor=SerialExecutor(),
-                       chunk=1, horizon=HORIZON, progress=False)
-    assert ref["cases"] == 3
-    with pytest.raises(RuntimeError, match="worker lost"):
-        run_campaign(str(part), n=3, seed=0,
-                     executor=SerialExecutor(fail_at=2), chunk=1,
-                     horizon=HORIZON, progress=False)
-    con = sqlite3.connect(part)
-    assert con.execute("SELECT COUNT(*) FROM cases").fetchone()[0] == 2
-    con.close()
+    # a worker that raises: its case is recorded as failed, with the
+    # reason, and the campaign goes on
+    first = run_campaign(str(part), n=3, seed=0,
+                         executor=SerialExecutor(fail_at=2), chunk=1,
+                         horizon=HORIZON, progress=False)
+    assert first["cases"] == 3 and first["status"].get("failed") == 1
+    (bad,) = [f for f in first["failed"] if f["status"] == "failed"]
+    assert bad["reason"] == "worker error: RuntimeError: worker lost"
+    assert bad["draw"] == draw_uncertainty(0, bad["case"])
     with pytest.raises(ValueError, match="resume"):
         run_campaign(str(part), n=3, seed=0, executor=SerialExecutor(),
                      chunk=1, horizon=HORIZON, progress=False)
@@ -73,16 +96,7 @@ def test_an_interrupted_campaign_resumes_without_loss_or_duplicates(
     assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     con.close()
     assert sorted(ids) == [0, 1, 2]
-    meta = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
-            "horizon": HORIZON, "dt": 0.01}
-    a, b = CampaignStore(str(full), meta), CampaignStore(str(part), meta)
-    for ra, rb in zip(a.rows(), b.rows()):
-        assert json.dumps({k: ra[k] for k in ("case", "draw", "status",
-                                              "reason", "metrics")}) == \
-            json.dumps({k: rb[k] for k in ("case", "draw", "status",
-                                           "reason", "metrics")})
-    a.close()
-    b.close()
+    assert json.dumps(_rows(full)) == json.dumps(_rows(part))
     summ = summarize(str(part))
     assert summ["cases"] == 3 and sum(summ["status"].values()) == 3
     assert 0 <= summ["success_rate"] <= 1
@@ -123,34 +137,73 @@ def test_montecarlo_cli_refuses_to_overwrite(tmp_path, capsys):
     assert "another campaign" in err and "Traceback" not in err
 
 
-def test_dask_executor_gives_the_serial_results(tmp_path):
+def test_dask_executor_gives_the_serial_results(tmp_path, serial_store):
     """A dask.distributed LocalCluster (through Client.get_executor), with
     the three cases in one batch instead of one per chunk, stores
-    identical results: neither the executor nor the chunking changes a
-    case."""
+    bit-identical results (floats compared through their JSON repr):
+    neither the executor nor the chunking changes a case."""
     distributed = pytest.importorskip("distributed")
-    serial = tmp_path / "serial.sqlite"
     viadask = tmp_path / "dask.sqlite"
-    run_campaign(str(serial), n=3, seed=0, executor=SerialExecutor(),
-                 chunk=1, horizon=HORIZON, progress=False)
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1,
                                   processes=True,
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
         run_campaign(str(viadask), n=3, seed=0, executor=client, chunk=3,
                      horizon=HORIZON, progress=False)
-    meta = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
-            "horizon": HORIZON, "dt": 0.01}
-    a, b = CampaignStore(str(serial), meta), CampaignStore(str(viadask),
-                                                          meta)
-    ra = [{k: r[k] for k in ("case", "draw", "status", "reason", "metrics")}
-          for r in a.rows()]
-    rb = [{k: r[k] for k in ("case", "draw", "status", "reason", "metrics")}
-          for r in b.rows()]
-    a.close()
-    b.close()
+    ra, rb = _rows(serial_store), _rows(viadask)
     assert len(ra) == 3 and json.dumps(ra) == json.dumps(rb)
     assert {r["status"] for r in ra} == {"ok", "diverged"}
+
+
+def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
+        tmp_path, serial_store):
+    """`iictrl montecarlo` in a subprocess (local process pool), SIGKILLed
+    with its workers once the first case is stored, then resumed: exactly
+    N cases, no duplicates, SQLite's integrity check passes, and every
+    case is bit-identical to the uninterrupted serial run (so also across
+    executors: process pool here, serial in the reference)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    store = tmp_path / "k.sqlite"
+    cmd = [sys.executable, "-m", "iictrl", "montecarlo", "--scenario",
+           "ahv-fig5", "--n", "3", "--seed", "0", "--store", str(store),
+           "--workers", "1", "--chunk", "1", "--horizon", str(HORIZON)]
+    proc = subprocess.Popen(cmd, start_new_session=True,
+                            stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+
+    def count():
+        if not store.exists():
+            return 0
+        try:
+            con = sqlite3.connect(f"file:{store}?mode=ro", uri=True,
+                                  timeout=5)
+            try:
+                return con.execute("SELECT COUNT(*) FROM cases").fetchone()[0]
+            finally:
+                con.close()
+        except sqlite3.Error:          # tables not created yet
+            return 0
+
+    deadline = time.time() + 120
+    while count() < 1 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = count()
+    assert 1 <= killed_at < 3, killed_at
+    res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    con = sqlite3.connect(store)
+    ids = [r[0] for r in con.execute("SELECT case_id FROM cases")]
+    assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    con.close()
+    assert sorted(ids) == [0, 1, 2]
+    assert json.dumps(_rows(store)) == json.dumps(_rows(serial_store))
 
 
 def test_the_noise_scenario_draws_its_noise_per_case():
@@ -166,3 +219,46 @@ def test_the_noise_scenario_draws_its_noise_per_case():
     assert quiet[0]["draw"] == alone[0]["draw"]
     assert (alone[0]["status"], alone[0]["metrics"]) != \
         (quiet[0]["status"], quiet[0]["metrics"])
+
+
+class HangingExecutor(SerialExecutor):
+    """A worker that never answers for the k-th chunk."""
+
+    def submit(self, fn, *args, **kwargs):
+        if self.calls + 1 == self.fail_at:
+            self.calls += 1
+            return cf.Future()            # never completes
+        return super().submit(fn, *args, **kwargs)
+
+
+def test_a_hanging_worker_times_out_and_the_campaign_goes_on(tmp_path):
+    """Chunk 2 of 3 never returns: after the timeout its case is recorded
+    as failed with the reason, the other two finish; resume retries it."""
+    path = str(tmp_path / "h.sqlite")
+    out = run_campaign(path, n=3, seed=0, executor=HangingExecutor(fail_at=2),
+                       chunk=1, horizon=HORIZON, progress=False, timeout=3.0,
+                       workers=1)
+    assert out["cases"] == 3 and out["status"].get("failed") == 1
+    (bad,) = [f for f in out["failed"] if f["status"] == "failed"]
+    assert bad["case"] == 1 and bad["reason"].startswith("timeout:")
+    again = run_campaign(path, n=3, seed=0, executor=SerialExecutor(),
+                         chunk=1, horizon=HORIZON, progress=False,
+                         resume=True)
+    assert again["ran"] == 1 and "failed" not in again["status"]
+    with pytest.raises(ValueError, match="timeout must be > 0"):
+        run_campaign(str(tmp_path / "x.sqlite"), n=1, timeout=0.0)
+
+
+def test_the_pool_of_a_timed_out_chunk_is_replaced(tmp_path):
+    """With the default process pool, a chunk slower than the timeout (a
+    5 s case against 0.5 s) is recorded as failed, its worker process
+    stopped, and the next chunk runs on a new pool and times out too:
+    the campaign returns instead of waiting."""
+    import time
+    t0 = time.perf_counter()
+    out = run_campaign(str(tmp_path / "p.sqlite"), n=2, seed=1, chunk=1,
+                       workers=1, horizon=HORIZON, progress=False,
+                       timeout=0.5)
+    assert time.perf_counter() - t0 < 30
+    assert out["status"] == {"failed": 2}
+    assert all(f["reason"].startswith("timeout:") for f in out["failed"])
