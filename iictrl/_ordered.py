@@ -86,7 +86,8 @@ def set_kernel(sys, factory):
     factory : callable
         ``factory(params) -> BlockKernel``, called with the block's
         parameter dict in effect for a run (so per-run overrides, e.g. a
-        ΔC draw of the AHV, reach the kernel).
+        ΔC draw of the AHV, reach the kernel); it may return None when the
+        block has no kernel in that configuration (e.g. a scheduled fault).
 
     Returns
     -------

@@ -36,8 +36,15 @@ import numpy as np
 __all__ = ["SCENARIOS", "draw_uncertainty", "run_chunk", "CampaignStore",
            "run_campaign", "summarize", "METRICS"]
 
-#: Scenarios: name -> (noise on, output grid [s]).
-SCENARIOS = {"ahv-fig5": (False, 0.05), "ahv-fig6": (True, 0.01)}
+#: Scenarios: name -> (process noise on, output grid [s], fault or None):
+#: the Fig. 5 manoeuvre, with the Fig. 6 noise, and each fault of
+#: :data:`iictrl.faults.FAULTS` as ``ahv-<fault>``.
+SCENARIOS = {"ahv-fig5": (False, 0.05, None), "ahv-fig6": (True, 0.01, None),
+             **{f"ahv-{f}": (False, 0.01 if f == "sensor-noise" else 0.05,
+                             f)
+                for f in ("elevator-loss", "actuator-rate-half",
+                          "input-delay", "sensor-noise", "thrust-loss",
+                          "elevator-stuck")}}
 
 #: Flat metrics stored per case (units in :func:`_case_metrics`).
 METRICS = ("V_err_rms", "V_err_max_last", "h_err_rms", "h_err_max_last",
@@ -83,12 +90,16 @@ def _setup(scenario, horizon, law="ii-sigma"):
         from .studies import ahv as study
         warnings.simplefilter("ignore", TheoremAssumptionWarning)
         s = study.AHVSettings()
-        sys_ = ahv_law_loop(law, s)
-        x0, _ = study.ahv_initial_state(sys_, s)
-        noise, grid = SCENARIOS[scenario]
+        noise, grid, fault = SCENARIOS[scenario]
+        if fault is None:
+            sys_ = ahv_law_loop(law, s)
+            x0, _ = study.ahv_initial_state(sys_, s)
+        else:
+            from .faults import fault_loop
+            sys_, x0 = fault_loop(fault, law, s)
         T = np.arange(int(round(horizon / grid)) + 1) * grid
         _CACHE.clear()
-        _CACHE[key] = (s, sys_, compile_system(sys_), x0, T, noise,
+        _CACHE[key] = (s, sys_, compile_system(sys_), x0, T, (noise, fault),
                        calibrate_flexible())
     return _CACHE[key]
 
@@ -132,7 +143,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
         ``elapsed`` [s] (the chunk's wall time divided by its size).
     """
     from .compiled import simulate_batch
-    s, _, cs, x0, T, noise, base = _setup(scenario, horizon, law)
+    s, _, cs, x0, T, (noise, fault), base = _setup(scenario, horizon, law)
     cases = [int(c) for c in cases]
     draws = [draw_uncertainty(seed, c, spread) for c in cases]
     U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
@@ -144,6 +155,12 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
             wv.append(rng.normal(0.0, std, len(T)))
             wh.append(rng.normal(0.0, std, len(T)))
         U["w_V"], U["w_h"] = np.array(wv), np.array(wh)
+    if fault is not None:
+        from .faults import fault_inputs
+        per = [fault_inputs(fault, T, np.random.default_rng(
+            [int(seed), c, 2])) for c in cases]
+        for name in per[0]:
+            U[name] = np.array([p[name] for p in per])
     t0 = time.perf_counter()
     res = simulate_batch(cs, T, U, x0, n=len(cases), dt=dt,
                          record_states=False, outputs=_RECORDED, params={
@@ -153,9 +170,11 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
     for k, c in enumerate(cases):
         if res.status[k] != "ok":
             exc = res.errors[k]
+            # the time of the failure is kept (the case re-simulates
+            # bit-identically from its draw for the trajectory itself)
             rows.append(dict(case=c, draw=draws[k], status="diverged",
                              reason=f"{type(exc).__name__}: {exc}",
-                             metrics={}))
+                             metrics={"t_fail": float(res.failed_at[k])}))
             continue
         metrics, within = _case_metrics(res.response(k), s)
         status, reason = "ok", ""

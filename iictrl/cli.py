@@ -109,9 +109,16 @@ def build_parser():
     mc = sub.add_parser(
         "montecarlo", help="Monte Carlo campaign over ΔC (uniform ±40 %% per "
                            "coefficient) into an SQLite store; resumable")
-    mc.add_argument("--scenario", choices=["ahv-fig5", "ahv-fig6"],
+    from .campaign import SCENARIOS
+    from .compare import LAWS
+    from .faults import FAULTS
+    mc.add_argument("--scenario", choices=sorted(SCENARIOS),
                     default="ahv-fig5",
-                    help="the Fig. 5 manoeuvre, or with Fig. 6 noise")
+                    help="the Fig. 5 manoeuvre, with the Fig. 6 noise, or "
+                         "with a fault (ahv-<fault>, see iictrl faults)")
+    mc.add_argument("--law", choices=list(LAWS), default="ii-sigma",
+                    help="adaptive law of both controllers (default "
+                         "ii-sigma, the paper's)")
     mc.add_argument("--n", type=_count, required=True, help="cases")
     mc.add_argument("--seed", type=_seed, default=0)
     mc.add_argument("--store", required=True, help="SQLite file")
@@ -169,7 +176,56 @@ def build_parser():
     cp.add_argument("--json", action="store_true")
     cp.add_argument("--out", default=None, metavar="DIR",
                     help="write compare_<study>.json and the plots here")
+    fl = sub.add_parser(
+        "faults", help="fly the Fig. 5 manoeuvre with each fault (elevator "
+                       "loss, halved rate limits, input delay, sensor "
+                       "noise, thrust loss, stuck elevator) and tabulate")
+    fl.add_argument("--fault", choices=sorted(FAULTS) + ["all"],
+                    action="append", default=None,
+                    help="a fault (repeatable; default all)")
+    fl.add_argument("--law", choices=list(LAWS), action="append",
+                    default=None, help="a law (repeatable; default "
+                                       "ii-sigma and ii-pure)")
+    fl.add_argument("--horizon", type=_positive_float, default=None,
+                    help="simulated time [s], > 60 (default 150)")
+    fl.add_argument("--json", action="store_true")
+    fl.add_argument("--out", default=None, metavar="DIR",
+                    help="write faults.json here")
     return parser
+
+
+def _faults(args):
+    import json
+    from .faults import FAULTS, fault_table
+    from .margins import jsonable
+    _check_folder(args.out, "--out")
+    if args.horizon is not None and not args.horizon > 60:
+        raise ValueError(f"--horizon must be > 60 s (the metrics use the "
+                         f"last 60 s), got {args.horizon:g}")
+    faults = list(FAULTS) if not args.fault or "all" in args.fault else \
+        list(dict.fromkeys(args.fault))
+    laws = list(dict.fromkeys(args.law or ["ii-sigma", "ii-pure"]))
+    rows = fault_table(faults, laws, horizon=args.horizon)
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "faults.json"), "w") as fh:
+            json.dump(jsonable(rows), fh, indent=2, allow_nan=False)
+    if args.json:
+        print(json.dumps(jsonable(rows), indent=2, allow_nan=False))
+        return
+    print(f"{'fault':20s} {'law':10s} {'status':9s} {'tracks':6s} "
+          f"{'|dV| last':>9s} {'|dh| last':>9s} {'RMS dV':>8s} {'RMS dh':>8s}"
+          f" {'α max':>6s} {'δe pp':>6s}")
+    for r in rows:
+        if r["status"] == "lost":
+            print(f"{r['fault']:20s} {r['law']:10s} lost at t = "
+                  f"{r['t_fail']:.3g} s: {r['reason'][:90]}")
+            continue
+        print(f"{r['fault']:20s} {r['law']:10s} {r['status']:9s} "
+              f"{str(r['tracks']):6s} {r['V_err_max_last']:9.3g} "
+              f"{r['h_err_max_last']:9.3g} {r['V_err_rms']:8.3g} "
+              f"{r['h_err_rms']:8.3g} {r['alpha_max_deg']:6.2f} "
+              f"{r['delta_e_late_pp_deg']:6.2f}")
 
 
 def _compare(args):
@@ -252,7 +308,8 @@ def _montecarlo(args):
         out = run_campaign(args.store, args.scenario, args.n, args.seed,
                            workers=args.workers, executor=executor,
                            chunk=args.chunk, resume=args.resume,
-                           horizon=args.horizon, timeout=args.timeout)
+                           horizon=args.horizon, timeout=args.timeout,
+                           law=args.law)
     finally:
         if executor is not None:
             executor.close()
@@ -435,7 +492,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     run = {"reproduce": _reproduce, "margins": _margins_report,
            "compare": _compare, "montecarlo": _montecarlo,
-           "trim": _trim_report}[args.command]
+           "trim": _trim_report, "faults": _faults}[args.command]
     try:
         run(args)
     except (TrimError, ValueError, TypeError, OSError) as exc:

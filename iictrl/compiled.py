@@ -361,7 +361,8 @@ def for_backend(sys, backend="interconnect"):
         'interconnect' (or None): `sys` itself, evaluated by
         python-control's machinery in iictrl's one-pass order; 'numpy' and
         'numba': :func:`compile_system` with that backend; 'auto': 'numba'
-        when numba is installed (extra ``iictrl[fast]``), else 'numpy'.
+        when numba is installed (extra ``iictrl[fast]``) and every block
+        has a kernel, else 'numpy'.
 
     Returns
     -------
@@ -374,7 +375,14 @@ def for_backend(sys, backend="interconnect"):
                          f"{backend!r}")
     if backend == "auto":
         from .fused import numba_available
-        backend = "numba" if numba_available() else "numpy"
+        if numba_available():
+            try:
+                return compile_system(sys, backend="numba")
+            except ValueError:
+                # a block without a numba kernel (e.g. a scheduled fault):
+                # the numpy compiled path runs the same equations
+                pass
+        backend = "numpy"
     return compile_system(sys, backend=backend)
 
 

@@ -177,12 +177,12 @@ def _kernels_of(blk, params):
     if law is not None:
         return "ii", law
     factory = block_kernel(blk.sys)
-    if factory is None:
+    k = None if factory is None else factory(params)
+    if k is None:          # none declared, or none for this configuration
         raise ValueError(
             f"backend='numba': block '{blk.name}' declares no numba kernel "
             f"(iictrl._ordered.set_kernel); use backend='numpy', or give "
             f"the block kernels")
-    k = factory(params)
     return "block", (k.update, k.output, np.asarray(k.params, float))
 
 

@@ -25,6 +25,7 @@ The η terms and (36f) are the flexible truth model; their data are
 ILLUSTRATIVE (see :class:`~iictrl.plants.ahv_params.FlexibleParameters`).
 """
 
+import copy as _copy
 import dataclasses
 
 import numpy as np
@@ -35,7 +36,8 @@ from ..filters import command_filter
 from .ahv_params import ETA0, AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
 
 __all__ = ["ahv_forces", "ahv_rigid", "ahv_flexible", "ahv_actuators",
-           "calibrate_flexible", "kernel_parameters", "RIGID_STATES",
+           "calibrate_flexible", "kernel_parameters", "CoefficientStep",
+           "RIGID_STATES",
            "FLEX_STATES", "ACTUATOR_LIMITS"]
 
 RIGID_STATES = ("V", "h", "gamma", "alpha", "Q")
@@ -127,8 +129,66 @@ def _rigid_output(t, x, u, params):
     return np.concatenate([x, [rates[2], qbar]])
 
 
-def _flex_update(t, x, u, params):
+@dataclasses.dataclass(frozen=True)
+class CoefficientStep:
+    """A fault: coefficients multiplied by factors from time `t` on.
+
+    Parameters
+    ----------
+    t : float
+        Onset [s].
+    factors : dict
+        ``{coefficient name: factor}`` (names of
+        :meth:`~iictrl.plants.ahv_params.AHVParameters.coefficient_names`),
+        compounded with the run's ΔC; e.g. ``{'CM_de': 0.5, 'CL_de': 0.5}``
+        is a 50 % loss of elevator effectiveness.
+    """
+
+    t: float
+    factors: dict
+
+    def __post_init__(self):
+        names = AHVParameters.coefficient_names()
+        bad = sorted(set(self.factors) - set(names))
+        if bad:
+            raise ValueError(f"factors: unknown coefficient(s) {bad}; "
+                             f"allowed {names}")
+        for k, v in self.factors.items():
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"factors[{k!r}] must be finite and >= 0, "
+                                 f"got {v!r}")
+        if not np.isfinite(self.t):
+            raise ValueError(f"t must be finite [s], got {self.t!r}")
+
+    def after(self, p):
+        """`p` with the factors applied (works on batch parameters too);
+        cached per parameter object."""
+        cache = self.__dict__.setdefault("_cache", {})
+        hit = cache.get(id(p))
+        if hit is not None and hit[0] is p:
+            return hit[1]
+        out = _copy.copy(p)
+        out.__dict__.pop("_coefficients", None)
+        scale = dict(p.scale)
+        for k, f in self.factors.items():
+            scale[k] = scale.get(k, 1.0) * f
+        object.__setattr__(out, "scale", scale)
+        cache.clear()
+        cache[id(p)] = (p, out)
+        return out
+
+
+def _plant_params(params, t):
+    """The AHV parameters in effect at time t (a scheduled fault)."""
     p = params["ahv"]
+    fault = params.get("fault")
+    if fault is not None and t >= fault.t:
+        return fault.after(p)
+    return p
+
+
+def _flex_update(t, x, u, params):
+    p = _plant_params(params, t)
     phi, delta_e, w_V, w_h = u
     rigid, flex = x[:5], x[5:]
     eta = flex[0::2]
@@ -151,7 +211,7 @@ def _flex_update(t, x, u, params):
 
 
 def _flex_output(t, x, u, params):
-    p = params["ahv"]
+    p = _plant_params(params, t)
     phi, delta_e, w_V, w_h = u
     rates, qbar = _rigid_rates(x[:5], phi, delta_e, p, x[5::2])
     return np.concatenate([x, [rates[2], qbar]])
@@ -209,6 +269,8 @@ class _AHVKernel:
         self.flexible = flexible
 
     def __call__(self, params):
+        if params.get("fault") is not None:
+            return None             # no kernel for a scheduled fault
         kind = "flexible" if self.flexible else "rigid"
         return BlockKernel(f"iictrl.kernels:ahv_{kind}_update",
                            f"iictrl.kernels:ahv_{kind}_output",
@@ -265,7 +327,7 @@ def ahv_rigid(params=None, name="ahv"):
         _AHVKernel(False))
 
 
-def ahv_flexible(params=None, name="ahv"):
+def ahv_flexible(params=None, name="ahv", fault=None):
     """Create the flexible AHV truth model: (36a–f) with η couplings.
 
     The flexible data are ILLUSTRATIVE (not published; see the model
@@ -281,6 +343,9 @@ def ahv_flexible(params=None, name="ahv"):
         paper's η0). Stored as the block parameter ``'ahv'``.
     name : str, optional
         System name (default ``'ahv'``).
+    fault : CoefficientStep, optional
+        A scheduled change of coefficients (block parameter ``'fault'``);
+        the numba backend has no kernel for it (the numpy paths run it).
 
     Returns
     -------
@@ -301,12 +366,16 @@ def ahv_flexible(params=None, name="ahv"):
     """
     params = calibrate_flexible() if params is None else \
         _check_params(params)
+    if fault is not None and not isinstance(fault, CoefficientStep):
+        raise TypeError(f"fault must be a CoefficientStep or None, got "
+                        f"{type(fault).__name__}")
     states = list(RIGID_STATES) + list(FLEX_STATES)
     outputs = list(RIGID_STATES) + list(FLEX_STATES) + ["gamma_dot", "qbar"]
     return set_kernel(set_batch(ct.nlsys(
         _flex_update, _flex_output, inputs=["phi", "delta_e", "w_V", "w_h"],
-        outputs=outputs, states=states, params={"ahv": params}, name=name)),
-        _AHVKernel(True))
+        outputs=outputs, states=states,
+        params={"ahv": params, **({} if fault is None else {"fault": fault})},
+        name=name)), _AHVKernel(True))
 
 
 def calibrate_flexible(params=None, V=NOMINAL_TRIM_V, h=NOMINAL_TRIM_H,
