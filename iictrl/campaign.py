@@ -326,7 +326,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     seed : int
         Campaign seed (>= 0).
     workers : int, optional
-        Local worker processes (default: the CPU count).
+        Local worker processes (default: the CPU count); with `executor`,
+        the number of chunks kept in flight (pass the cluster's worker
+        count for a dask cluster).
     executor : concurrent.futures.Executor or dask Client, optional
         Where chunks run (default a local ProcessPoolExecutor).
     chunk : int, optional

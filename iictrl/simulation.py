@@ -165,15 +165,13 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
     X = np.full((sys.nstates, len(T)), np.nan)
     X[:, 0] = x0
     try:
-        done = _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol,
-                    max_step)
+        _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol, max_step)
     except SimulationError as exc:
         # keep the run up to the last output time reached, with the error
         k = int(np.max(np.flatnonzero(np.isfinite(X).all(axis=0)))) + 1
         exc.response = _response(sys, T[:k], X[:, :k], Uarr[:, :k], hold,
                                  partial=True)
         raise
-    assert done
     _check_finite("state", sys.state_labels, X, T, sys.name)
     resp = _response(sys, T, X, Uarr, hold)
     _check_finite("output", sys.output_labels, resp.outputs, T, sys.name)
@@ -200,7 +198,7 @@ def _response(sys, T, X, Uarr, hold, partial=False):
 
 
 def _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol, max_step):
-    """Integrate into X (columns filled as the run goes). Returns True."""
+    """Integrate into X (columns filled as the run goes)."""
     if hold == "linear":
         # one solver run; inputs interpolated linearly between samples
         # (python-control's convention)
@@ -217,7 +215,7 @@ def _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol, max_step):
                 last[0] = k
             a = (t - Tl[k - 1]) / (Tl[k] - Tl[k - 1])
             return Ut[k - 1] * (1 - a) + Ut[k] * a
-        _integrate(lambda t, x: guarded(t, x, ufun(t)), T, X[:, 0],
+        _integrate(lambda t, x: guarded(t, x, ufun(t)), T, X[:, 0].copy(),
                    _METHODS[method], rtol, atol, max_step, sys.name, out=X)
     else:
         # one solver run per hold interval: no step across a discontinuity
@@ -229,7 +227,6 @@ def _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol, max_step):
                                 atol, max_step, sys.name, first_step=h,
                                 return_step=True)
             X[:, k + 1] = seg[:, -1]
-    return True
 
 
 def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
