@@ -194,13 +194,20 @@ def ahv_rigid_output(t, x, u, p):
 
 
 @_jit
+def _modal_coordinates(x):
+    """η1, η2, η3 from the truth model's state [rigid, η1, η̇1, …]."""
+    eta = np.empty(3)
+    for i in range(3):
+        eta[i] = x[5 + 2 * i]
+    return eta
+
+
+@_jit
 def ahv_flexible_update(t, x, u, p):
     """:func:`iictrl.plants.ahv.ahv_flexible`, (36a–f); u = [φ, δe, w_V,
     w_h]; the flexible data (ILLUSTRATIVE) follow the coefficients in p."""
     dx = np.empty(11)
-    eta = np.empty(3)
-    for i in range(3):
-        eta[i] = x[5 + 2 * i]
+    eta = _modal_coordinates(x)
     qbar = _ahv_rates(x, u[0], u[1], eta, p, dx)
     dx[0] += u[2]
     dx[1] += u[3]
@@ -223,10 +230,7 @@ def ahv_flexible_update(t, x, u, p):
 def ahv_flexible_output(t, x, u, p):
     """[rigid states, η1, η̇1, …, η̇3, γ̇, q̄] of the truth model."""
     r = np.empty(5)
-    eta = np.empty(3)
-    for i in range(3):
-        eta[i] = x[5 + 2 * i]
-    qbar = _ahv_rates(x, u[0], u[1], eta, p, r)
+    qbar = _ahv_rates(x, u[0], u[1], _modal_coordinates(x), p, r)
     y = np.empty(13)
     y[:11] = x
     y[11] = r[2]
