@@ -383,11 +383,11 @@ def _reason_key(reason):
     import re
     head = reason.split(":", 1)[0]
     m = re.search(r"'([\w]+)'", reason)
-    sig = re.search(r"ĝ|θ̂|'(est_\w+|thetahat_\w+|ghat_\w+)'", reason)
+    sig = re.search(r"'((?:est|thetahat|ghat)_\w+)'", reason)
     parts = [head]
     if m:
         parts.append(m.group(1))
-    if sig and sig.group(1):
+    if sig:
         parts.append(sig.group(1))
     return " ".join(parts)
 

@@ -174,6 +174,17 @@ def _ahv_rates(x, phi, de, eta, p, out):
 
 
 @_jit
+def _plant_outputs(x, gamma_dot, qbar):
+    """The AHV blocks' outputs: their states, then γ̇ and q̄."""
+    n = x.shape[0]
+    y = np.empty(n + 2)
+    y[:n] = x
+    y[n] = gamma_dot
+    y[n + 1] = qbar
+    return y
+
+
+@_jit
 def ahv_rigid_update(t, x, u, p):
     """:func:`iictrl.plants.ahv.ahv_rigid`; u = [φ, δe]."""
     dx = np.empty(5)
@@ -186,11 +197,7 @@ def ahv_rigid_output(t, x, u, p):
     """[V, h, γ, α, Q, γ̇, q̄] of the rigid model."""
     r = np.empty(5)
     qbar = _ahv_rates(x, u[0], u[1], np.zeros(3), p, r)
-    y = np.empty(7)
-    y[:5] = x
-    y[5] = r[2]
-    y[6] = qbar
-    return y
+    return _plant_outputs(x, r[2], qbar)
 
 
 @_jit
@@ -231,11 +238,7 @@ def ahv_flexible_output(t, x, u, p):
     """[rigid states, η1, η̇1, …, η̇3, γ̇, q̄] of the truth model."""
     r = np.empty(5)
     qbar = _ahv_rates(x, u[0], u[1], _modal_coordinates(x), p, r)
-    y = np.empty(13)
-    y[:11] = x
-    y[11] = r[2]
-    y[12] = qbar
-    return y
+    return _plant_outputs(x, r[2], qbar)
 
 
 # regressors of eqs. (37), (44): iictrl.plants.ahv_regressors
