@@ -27,14 +27,16 @@ which raises the usual named error (time, block, signal); if the numpy
 path does not fail, its result is used (the two differ only by rounding).
 """
 
+import glob
 import hashlib
 import importlib.util
 import os
 import sys as _sys
-import tempfile
+import types
 
 import numpy as np
 
+from . import _cache
 from ._ordered import block_kernel, regressor_kernel
 from .backstepping import find_law
 from .compiled import CompiledSystem
@@ -50,20 +52,12 @@ def numba_available():
 
 
 def cache_dir():
-    """Directory of the generated sources and numba's cache: the
-    environment variable ``IICTRL_CACHE_DIR``, else ``~/.cache/iictrl``
-    (else a per-user temporary directory, if the home is not writable)."""
-    path = os.environ.get("IICTRL_CACHE_DIR") or os.path.join(
-        os.path.expanduser("~"), ".cache", "iictrl")
-    try:
-        os.makedirs(path, exist_ok=True)
-        if os.access(path, os.W_OK):
-            return path
-    except OSError:
-        pass
-    path = os.path.join(tempfile.gettempdir(), f"iictrl-cache-{os.getuid()}")
-    os.makedirs(path, exist_ok=True)
-    return path
+    """Directory of the generated sources and numba's cache, or None when
+    the run is uncached (see :mod:`iictrl._cache`: ``IICTRL_CACHE_DIR``,
+    else ``~/.cache/iictrl``, created 0700 and used only when private to
+    the current user; a private temporary folder if the home is not
+    writable)."""
+    return _cache.cache_dir()
 
 
 def _ref(ref, what):
@@ -113,7 +107,7 @@ class _Source:
         head = ["import numpy as np", "from numba import njit"]
         for (mod, name), alias in self.imports.items():
             head.append(f"from {mod} import {name} as {alias}")
-        head += ["", "", "@njit(cache=True, nogil=True, error_model=\"numpy\")",
+        head += ["", "", "@njit(cache=_CACHE, nogil=True, error_model=\"numpy\")",
                  "def evaluate(t, x, u, P, I, want_dx):"]
         return "\n".join(head + self.lines) + "\n"
 
@@ -321,20 +315,45 @@ def _regressor(fun, law, st, which):
 
 
 def _load(text):
-    digest = hashlib.sha1(text.encode()).hexdigest()[:20]
+    """The module of a generated source `text`.
+
+    What runs is always `text` itself, compiled from memory: a file in the
+    cache is never imported. With a private cache folder the text is also
+    written there (rewritten, and numba's files of it removed, when the
+    file on disk differs), because numba keys its on-disk cache by the
+    source file; without one (:func:`cache_dir` is None) numba compiles
+    in memory and nothing is read from disk.
+    """
+    digest = hashlib.sha256(text.encode()).hexdigest()[:32]
     name = f"iictrl_fused_{digest}"
     if name in _sys.modules:
         return _sys.modules[name]
-    path = os.path.join(cache_dir(), name + ".py")
-    if not os.path.exists(path):
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)        # atomic: concurrent writers agree
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    folder = cache_dir()
+    if folder is None:
+        path, cached = f"<{name}>", False
+    else:
+        path, cached = os.path.join(folder, name + ".py"), True
+        try:
+            with open(path, encoding="utf-8") as fh:
+                on_disk = fh.read(len(text) + 1)
+        except (OSError, UnicodeDecodeError):
+            on_disk = None
+        if on_disk != text:
+            # missing, or not the text its name is the hash of: numba's
+            # compiled files of it cannot be trusted either
+            for stale in glob.glob(os.path.join(folder, "__pycache__",
+                                                glob.escape(name) + ".*")):
+                os.unlink(stale)
+            _cache.write_private(path, text)
+    mod = types.ModuleType(name)
+    mod.__file__ = path
+    mod._CACHE = cached
     _sys.modules[name] = mod
+    try:
+        exec(compile(text, path, "exec"), mod.__dict__)
+    except BaseException:
+        del _sys.modules[name]
+        raise
     return mod
 
 
@@ -367,14 +386,16 @@ class FusedSystem(CompiledSystem):
 
     Attributes
     ----------
-    source_path : str
-        The generated module (in :func:`cache_dir`).
+    source_path : str or None
+        The generated module's file in :func:`cache_dir` (None when the
+        run is uncached; the module always runs from memory).
     """
 
     def _build(self):
         text, P, I, checks = _generate(self)
         self._module = _load(text)
-        self.source_path = self._module.__file__
+        self.source_path = (self._module.__file__ if self._module._CACHE
+                            else None)
         self._P, self._I = P, I
         self._evaluate = self._module.evaluate
         for rk, size, what in checks:
@@ -391,6 +412,8 @@ class FusedSystem(CompiledSystem):
         with np.errstate(all="ignore"):
             self._evaluate(0.0, np.ones(self.nstates), np.ones(self.ninputs),
                            P, I, True)
+        if self.source_path is not None:
+            _cache.seal(os.path.dirname(self.source_path))
         gathers = [np.asarray(b.src) for b in self.blocks]
         self._ulist_src = np.concatenate(gathers) if gathers else \
             np.zeros(0, int)
