@@ -24,16 +24,19 @@ chunk exceeded the timeout; retried by ``resume``). The
 """
 
 import concurrent.futures as cf
-import json
 import math
 import os
-import sqlite3
+import signal
 import sys
+import threading
 import time
 
 import numpy as np
 
+from .store import CampaignStore, StoreError, StoreLockedError
+
 __all__ = ["SCENARIOS", "draw_uncertainty", "run_chunk", "CampaignStore",
+           "StoreError", "StoreLockedError", "CampaignInterrupted",
            "run_campaign", "summarize", "METRICS"]
 
 #: Scenarios: name -> (process noise on, output grid [s], fault or None):
@@ -52,13 +55,10 @@ METRICS = ("V_err_rms", "V_err_max_last", "h_err_rms", "h_err_max_last",
            "phi_peak_rate", "delta_e_time_saturated", "delta_e_late_pp_deg",
            "eta1_peak", "tracks")
 
-_VERSION = 1
 #: The outputs the campaign metrics read (recording only these keeps a
 #: 150 s case at 0.4 MB).
 _RECORDED = ("V", "V_ref", "h", "h_ref", "alpha", "Q", "phi", "phi_dot",
              "delta_e", "delta_e_dot", "eta1", "eta2", "eta3")
-_CASE_COLUMNS = ("case_id", "draw", "status", "reason", "metrics",
-                 "elapsed")
 _CACHE = {}
 
 
@@ -194,103 +194,6 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
     return rows
 
 
-class CampaignStore:
-    """SQLite store of a campaign's cases (one row per case).
-
-    Parameters
-    ----------
-    path : str
-        File; created if missing.
-    meta : dict
-        Scenario, n, seed, spread, horizon, dt. An existing store must
-        have been made with the same values (else ValueError).
-    """
-
-    def __init__(self, path, meta):
-        self.path = path
-        self.meta = {k: meta[k] for k in sorted(meta)}
-        try:
-            self.con = sqlite3.connect(path, timeout=30)
-        except sqlite3.Error as exc:
-            raise ValueError(f"store {path!r} cannot be opened ({exc})") \
-                from exc
-        try:
-            tables = {r[0] for r in self.con.execute(
-                "SELECT name FROM sqlite_master WHERE type = 'table'")}
-        except sqlite3.DatabaseError as exc:
-            self.con.close()
-            raise ValueError(f"store {path!r} is not an iictrl campaign "
-                             f"store ({exc})") from exc
-        if tables - {"meta", "cases"}:
-            self.con.close()
-            raise ValueError(f"store {path!r} is not an iictrl campaign "
-                             f"store (it holds other tables: "
-                             f"{sorted(tables - {'meta', 'cases'})}); use "
-                             f"another file")
-        try:
-            self.con.execute("PRAGMA journal_mode=WAL")
-            self.con.executescript(
-                "CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, "
-                "value TEXT NOT NULL);"
-                "CREATE TABLE IF NOT EXISTS cases (case_id INTEGER PRIMARY "
-                "KEY, draw TEXT NOT NULL, status TEXT NOT NULL, reason TEXT "
-                "NOT NULL, metrics TEXT NOT NULL, elapsed REAL NOT NULL);")
-        except sqlite3.DatabaseError as exc:
-            self.con.close()
-            raise ValueError(f"store {path!r} is not an iictrl campaign "
-                             f"store ({exc})") from exc
-        cols = [r[1] for r in self.con.execute("PRAGMA table_info(cases)")]
-        mcols = [r[1] for r in self.con.execute("PRAGMA table_info(meta)")]
-        if cols != list(_CASE_COLUMNS) or mcols != ["key", "value"]:
-            self.con.close()
-            raise ValueError(f"store {path!r} is not an iictrl campaign "
-                             f"store (its tables have other columns)")
-        stored = dict(self.con.execute("SELECT key, value FROM meta"))
-        want = {k: json.dumps(v) for k, v in self.meta.items()}
-        want["version"] = json.dumps(_VERSION)
-        if stored and stored != want:
-            diff = sorted(k for k in set(stored) | set(want)
-                          if stored.get(k) != want.get(k))
-            self.con.close()
-            raise ValueError(f"store {path!r} belongs to another campaign "
-                             f"(differs in {diff}); use another file")
-        if not stored:
-            with self.con:
-                self.con.executemany("INSERT INTO meta VALUES (?, ?)",
-                                     want.items())
-
-    def done(self):
-        """Case ids already stored."""
-        return {r[0] for r in self.con.execute("SELECT case_id FROM cases")}
-
-    def failed(self):
-        """Case ids recorded as ``failed`` (worker error or timeout)."""
-        return {r[0] for r in self.con.execute(
-            "SELECT case_id FROM cases WHERE status = 'failed'")}
-
-    def write(self, rows):
-        """Store finished cases in one transaction (all or none); a case
-        already stored as ``failed`` is replaced (a resumed retry)."""
-        with self.con:
-            self.con.executemany(
-                "INSERT OR REPLACE INTO cases VALUES (?, ?, ?, ?, ?, ?)",
-                [(r["case"], json.dumps(r["draw"]), r["status"], r["reason"],
-                  json.dumps(r["metrics"]), r["elapsed"]) for r in rows])
-
-    def rows(self):
-        """Every stored case as a dict, by case id."""
-        out = []
-        for cid, draw, status, reason, metrics, el in self.con.execute(
-                "SELECT * FROM cases ORDER BY case_id"):
-            out.append(dict(case=cid, draw=json.loads(draw), status=status,
-                            reason=reason, metrics=json.loads(metrics),
-                            elapsed=el))
-        return out
-
-    def close(self):
-        self.con.close()
-
-
 def _progress(done, total, t0, stream):
     rate = done / max(time.perf_counter() - t0, 1e-9)
     eta = (total - done) / rate if rate > 0 else float("inf")
@@ -299,6 +202,65 @@ def _progress(done, total, t0, stream):
     stream.write(f"\r[{'#' * fill}{' ' * (width - fill)}] {done}/{total} "
                  f"cases, {rate:.2f}/s, ETA {eta:.0f} s ")
     stream.flush()
+
+
+class CampaignInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped a campaign; every finished chunk is stored.
+
+    Attributes
+    ----------
+    stored : int
+        Cases in the store (``failed`` ones excluded: resume retries them).
+    n : int
+        Cases of the campaign.
+    signum : int
+        The signal (``signal.SIGINT`` or ``signal.SIGTERM``).
+    """
+
+    def __init__(self, stored, n, signum):
+        super().__init__(f"interrupted: {stored} of {n} cases stored; resume "
+                         f"with --resume")
+        self.stored, self.n, self.signum = stored, n, signum
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like SIGINT's KeyboardInterrupt."""
+
+    signum = signal.SIGTERM
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def _watch_parent(parent):
+    """Worker initializer: leave SIGINT to the parent (it stops the pool)
+    and exit within 0.5 s once the parent process is gone (killed,
+    SIGKILL or the OOM killer included), instead of lingering re-parented
+    to init."""
+    import threading
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    ppid = os.getppid()
+
+    def watch():
+        while True:
+            try:
+                os.kill(parent, 0)
+                alive = os.getppid() == ppid
+            except ProcessLookupError:
+                alive = False
+            except PermissionError:         # exists, owned by someone else
+                alive = os.getppid() == ppid
+            if not alive:
+                os._exit(1)
+            time.sleep(0.5)
+    threading.Thread(target=watch, name="iictrl-parent-watch",
+                     daemon=True).start()
+
+
+def _pool(workers):
+    return cf.ProcessPoolExecutor(workers, initializer=_watch_parent,
+                                  initargs=(os.getpid(),))
 
 
 def _terminate(ex):
@@ -310,27 +272,68 @@ def _terminate(ex):
     ex.shutdown(wait=False, cancel_futures=True)
 
 
+#: Bytes a case takes in the store (a row with its draw and metrics is
+#: about 1.4 kB measured; rounded up, with SQLite's page overhead).
+STORE_BYTES_PER_CASE = 2048
+#: Bytes a case of a chunk needs while it runs (the 150 s run records
+#: 13 outputs at 0.05 s: about 0.4 MB, plus the solver's state arrays).
+RUN_BYTES_PER_CASE = 1 << 20
+
+
+def _check_sizes(store, n_todo, chunk, window, horizon, dt, own):
+    """Refuse a campaign that cannot fit before anything is allocated."""
+    import shutil
+    from ._limits import available_memory, format_bytes
+    folder = os.path.dirname(os.path.abspath(store))
+    need = n_todo * STORE_BYTES_PER_CASE
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        free = None
+    if free is not None and need > free:
+        raise ValueError(f"n: {n_todo} cases need about {format_bytes(need)} "
+                         f"in the store, and the disk holding {folder!r} has "
+                         f"{format_bytes(free)} free; run fewer cases")
+    mem = available_memory()
+    # the case list of this process, and the chunks in flight locally
+    steps = horizon / dt
+    per_case = RUN_BYTES_PER_CASE * max(steps / 15000.0, 1.0)
+    need = 64 * n_todo + (chunk * window * per_case if own else 0)
+    if mem is not None and need > mem:
+        raise ValueError(f"the campaign needs about {format_bytes(need)} of "
+                         f"memory ({n_todo} cases, {window} chunk(s) of "
+                         f"{chunk} in flight), {format_bytes(mem)} is "
+                         f"available; lower n, chunk or workers")
+
+
 def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  executor=None, chunk=None, resume=False, horizon=150.0,
                  spread=0.4, dt=0.01, progress=None, law="ii-sigma",
-                 timeout=None):
+                 timeout=None, oversubscribe=False):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
+
+    The store has one writer at a time (:class:`~iictrl.store.CampaignStore`
+    holds its lock for the whole run); every argument is checked, and the
+    store opened for writing, before anything is computed or written.
 
     Parameters
     ----------
     store : str
         SQLite file.
-    scenario : {'ahv-fig5', 'ahv-fig6'}
+    scenario : str
+        A name of :data:`SCENARIOS`.
     n : int
-        Number of cases (>= 1).
+        Number of cases (>= 1; the store must fit on its disk).
     seed : int
         Campaign seed (>= 0).
     workers : int, optional
-        Local worker processes (default: the CPU count); with `executor`,
-        the number of chunks kept in flight (pass the cluster's worker
-        count for a dask cluster).
+        Local worker processes (default: the CPU count; at most the CPU
+        count unless `oversubscribe`); with `executor`, the number of
+        chunks kept in flight (pass the cluster's worker count for a dask
+        cluster).
     executor : concurrent.futures.Executor or dask Client, optional
-        Where chunks run (default a local ProcessPoolExecutor).
+        Where chunks run (default a local ProcessPoolExecutor, whose
+        workers exit when this process dies).
     chunk : int, optional
         Cases per chunk (default: n / workers, 8..512; about 0.4 MB per
         case for the 150 s Fig. 5 run). Larger chunks run faster per case;
@@ -339,9 +342,12 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         Continue a store that already holds cases of this campaign: the
         missing cases run, and so do the cases recorded as ``failed`` (a
         worker error or a timeout, not an outcome of the simulation).
-        Without it, a non-empty store is an error: nothing is overwritten.
+        Without it, a non-empty store is an error: nothing is overwritten;
+        with it, a store that does not exist is an error (nothing to
+        resume). A finished store is only read (it may be read-only).
     horizon, spread, dt : float
-        Simulated time [s], ΔC half-width [-], RK4 step [s].
+        Simulated time [s] (> 60), ΔC half-width [-] (in [0, 1)), RK4 step
+        [s] (in (0, 0.05]).
     progress : bool, optional
         Progress bar on stderr (default: when stderr is a terminal).
     timeout : float, optional
@@ -357,12 +363,29 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         is part of the campaign's identity in the store (recorded when
         not the default, so stores of the default law made before the
         option existed stay valid).
+    oversubscribe : bool
+        Allow more local workers than CPUs.
 
     Returns
     -------
     dict
-        :func:`summarize` of the store.
+        :func:`summarize` of the store, with ``wall_time`` [s] and ``ran``
+        (cases run now).
+
+    Raises
+    ------
+    ValueError
+        A bad argument, or a campaign that would not fit in memory or on
+        disk (nothing is written).
+    iictrl.store.StoreError
+        The store is another campaign's, not a store, read-only, full, or
+        (:class:`~iictrl.store.StoreLockedError`) in use by another run.
+    CampaignInterrupted
+        SIGINT or SIGTERM (in the main thread): the pool is stopped, every
+        finished chunk is kept; its message says how many and how to
+        resume.
     """
+    from ._validate import real_scalar
     from .compare import LAWS
     if law not in LAWS:
         raise ValueError(f"law must be one of {LAWS}, got {law!r}")
@@ -375,98 +398,152 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    if not (horizon > 60):
-        raise ValueError(f"horizon must be > 60 s (the metrics use the last "
-                         f"60 s), got {horizon!r}")
-    workers = workers or os.cpu_count() or 1
+    horizon = real_scalar(horizon, "horizon [s] (the metrics use the last "
+                          "60 s)", low=60, low_open=True)
+    spread = real_scalar(spread, "spread", low=0, high=1, high_open=True)
+    dt = real_scalar(dt, "dt [s]", low=0, high=0.05, low_open=True)
+    ncpu = os.cpu_count() or 1
+    workers = ncpu if workers is None else workers
     if not (isinstance(workers, (int, np.integer)) and workers >= 1):
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if executor is None and workers > ncpu and not oversubscribe:
+        raise ValueError(f"workers must be <= the CPU count ({ncpu}) for "
+                         f"local processes, got {workers}; pass "
+                         f"oversubscribe=True (--oversubscribe) to allow "
+                         f"more")
+    if chunk is not None and not (isinstance(chunk, (int, np.integer))
+                                  and chunk >= 1):
+        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
     meta = dict(scenario=scenario, n=int(n), seed=int(seed),
                 spread=float(spread), horizon=float(horizon), dt=float(dt))
     if law != "ii-sigma":
         meta["law"] = law
-    st = CampaignStore(store, meta)
-    try:
-        done = st.done()
+    if resume and not os.path.exists(store):
+        raise ValueError(f"store {store!r} does not exist: nothing to "
+                         f"resume (check the path, or drop --resume to "
+                         f"start the campaign)")
+    t0 = time.perf_counter()
+    if os.path.exists(store):
+        # read first: a finished store needs no lock and no write access
+        with CampaignStore(store, meta, mode="r") as st:
+            done = st.done()
+            failed = st.failed()
         if done and not resume:
             raise ValueError(f"store {store!r} already holds {len(done)} "
                              f"cases of this campaign; pass resume=True "
                              f"(--resume) to continue it")
+        if not set(range(n)) - (done - failed):
+            with CampaignStore(store, meta, mode="r") as st:
+                out = summarize(st)
+            out["wall_time"] = time.perf_counter() - t0
+            out["ran"] = 0
+            return out
+        n_todo = n - len(done - failed)
+    else:
+        n_todo = n
+    window = max(1, int(workers))
+    if chunk is None:
+        # large batches amortize numpy's per-operation overhead (a
+        # right-hand side costs 1.2 ms for 256 cases, 1.9 ms for 1000)
+        chunk = int(min(512, max(8, math.ceil(n_todo / workers))))
+    _check_sizes(store, n_todo, min(chunk, n_todo), window, horizon, dt,
+                 executor is None)
+    with CampaignStore(store, meta) as st:
+        done = st.done()
         # infrastructure failures are retried on resume
         done = done - st.failed() if resume else done
         todo = [c for c in range(n) if c not in done]
-        if chunk is None:
-            # large batches amortize numpy's per-operation overhead (a
-            # right-hand side costs 1.2 ms for 256 cases, 1.9 ms for 1000)
-            chunk = int(min(512, max(8, math.ceil(len(todo) / workers))))
         chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
-        show = sys.stderr.isatty() if progress is None else progress
-        t0 = time.perf_counter()
-        own = executor is None
-        ex = cf.ProcessPoolExecutor(workers) if own else (
+        ran = _run_chunks(st, chunks, meta, law, executor, workers, window,
+                          timeout, progress, n)
+        out = summarize(st)
+    out["wall_time"] = time.perf_counter() - t0
+    out["ran"] = ran
+    return out
+
+
+def _run_chunks(st, chunks, meta, law, executor, workers, window, timeout,
+                progress, n):
+    """Run `chunks` through the executor into the store `st`; returns the
+    number of cases run."""
+    scenario, seed, spread = meta["scenario"], meta["seed"], meta["spread"]
+    horizon, dt = meta["horizon"], meta["dt"]
+    total = sum(len(c) for c in chunks)
+    show = sys.stderr.isatty() if progress is None else progress
+    t0 = time.perf_counter()
+    own = executor is None
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
+    ex = None
+    count = 0
+    pending = list(chunks)
+    inflight = {}                 # future -> (chunk, submitted at)
+
+    def record_failure(c, why):
+        st.write([dict(case=k, draw=draw_uncertainty(seed, k, spread),
+                       status="failed", reason=why, metrics={},
+                       elapsed=0.0) for k in c])
+    try:
+        ex = _pool(min(workers, len(chunks) or 1)) if own else (
             executor.get_executor() if hasattr(executor, "get_executor")
             else executor)
-        count = len(done)
-        pending = list(chunks)
-        inflight = {}                 # future -> (chunk, submitted at)
-        window = max(1, int(workers))
-
-        def record_failure(c, why):
-            st.write([dict(case=k, draw=draw_uncertainty(seed, k, spread),
-                           status="failed", reason=why, metrics={},
-                           elapsed=0.0) for k in c])
-
-        try:
-            while pending or inflight:
-                while pending and len(inflight) < window:
-                    c = pending.pop(0)
-                    fut = ex.submit(run_chunk, scenario, seed, c, horizon,
-                                    spread, dt, law)
-                    inflight[fut] = (c, time.perf_counter())
-                finished, _ = cf.wait(list(inflight), timeout=0.2,
-                                      return_when=cf.FIRST_COMPLETED)
-                for fut in finished:
-                    c, _ = inflight.pop(fut)
-                    try:
-                        rows = fut.result()
-                    except Exception as exc:   # the worker, not the case
-                        record_failure(c, f"worker error: "
-                                          f"{type(exc).__name__}: {exc}")
-                    else:
-                        st.write(rows)
-                    count += len(c)
-                    if show:
-                        _progress(count - len(done), len(todo), t0,
-                                  sys.stderr)
-                now = time.perf_counter()
-                late = [f for f, (_, t_sub) in inflight.items()
-                        if timeout is not None and now - t_sub > timeout]
-                for fut in late:
-                    c, _ = inflight.pop(fut)
-                    fut.cancel()
-                    record_failure(c, f"timeout: the chunk of {len(c)} "
-                                      f"case(s) did not finish within "
-                                      f"{timeout:g} s")
-                    count += len(c)
-                if late and own:
-                    # a hung worker cannot be cancelled: stop the pool's
-                    # processes and start a new pool for the rest; the
-                    # other chunks in flight are submitted again
-                    _terminate(ex)
-                    ex = cf.ProcessPoolExecutor(workers)
-                    pending = [c for c, _ in inflight.values()] + pending
-                    inflight = {}
-        finally:
-            if own:
-                ex.shutdown(cancel_futures=True)
+        while pending or inflight:
+            while pending and len(inflight) < window:
+                c = pending.pop(0)
+                fut = ex.submit(run_chunk, scenario, seed, c, horizon,
+                                spread, dt, law)
+                inflight[fut] = (c, time.perf_counter())
+            finished, _ = cf.wait(list(inflight), timeout=0.2,
+                                  return_when=cf.FIRST_COMPLETED)
+            for fut in finished:
+                c, _ = inflight.pop(fut)
+                try:
+                    rows = fut.result()
+                except Exception as exc:   # the worker, not the case
+                    record_failure(c, f"worker error: "
+                                      f"{type(exc).__name__}: {exc}")
+                else:
+                    st.write(rows)
+                count += len(c)
+                if show:
+                    _progress(count, total, t0, sys.stderr)
+            now = time.perf_counter()
+            late = [f for f, (_, t_sub) in inflight.items()
+                    if timeout is not None and now - t_sub > timeout]
+            for fut in late:
+                c, _ = inflight.pop(fut)
+                fut.cancel()
+                record_failure(c, f"timeout: the chunk of {len(c)} "
+                                  f"case(s) did not finish within "
+                                  f"{timeout:g} s")
+                count += len(c)
+            if late and own:
+                # a hung worker cannot be cancelled: stop the pool's
+                # processes and start a new pool for the rest; the
+                # other chunks in flight are submitted again
+                _terminate(ex)
+                ex = _pool(workers)
+                pending = [c for c, _ in inflight.values()] + pending
+                inflight = {}
+    except KeyboardInterrupt as exc:
+        if own and ex is not None:
+            _terminate(ex)
+        else:
+            for fut in inflight:
+                fut.cancel()
         if show:
             sys.stderr.write("\n")
-        out = summarize(st)
-        out["wall_time"] = time.perf_counter() - t0
-        out["ran"] = len(todo)
-        return out
+        stored = len(st.done() - st.failed())
+        raise CampaignInterrupted(stored, n, getattr(
+            exc, "signum", signal.SIGINT)) from None
     finally:
-        st.close()
+        if main:
+            signal.signal(signal.SIGTERM, previous)
+        if own and ex is not None:
+            ex.shutdown(cancel_futures=True)
+    if show:
+        sys.stderr.write("\n")
+    return count
 
 
 def summarize(store, worst=5):
@@ -487,16 +564,10 @@ def summarize(store, worst=5):
         ``worst`` (case, status, reason, metrics, draw) and ``failed``
         (the non-ok cases with their reasons).
     """
-    own = isinstance(store, str)
-    if own:
-        con = sqlite3.connect(store)
-        meta = {k: json.loads(v) for k, v in con.execute(
-            "SELECT key, value FROM meta")}
-        con.close()
-        st = CampaignStore(store, {k: v for k, v in meta.items()
-                                   if k != "version"})
-    else:
-        st = store
+    own = isinstance(store, (str, os.PathLike))
+    # a path is opened read-only: no lock, and a store on a read-only
+    # medium (or one another run is writing) can be summarized
+    st = CampaignStore(store, mode="r") if own else store
     try:
         rows = st.rows()
         meta = dict(st.meta)

@@ -359,9 +359,11 @@ def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
            "laws": {}}
     try:
         for name in laws:
-            res = run_campaign(os.path.join(store_dir, f"{name}.sqlite"),
-                               scenario, n, seed, workers=workers,
-                               executor=executor, resume=resume,
+            path = os.path.join(store_dir, f"{name}.sqlite")
+            # a law not reached before the interruption starts afresh
+            res = run_campaign(path, scenario, n, seed, workers=workers,
+                               executor=executor,
+                               resume=resume and os.path.exists(path),
                                horizon=horizon, progress=progress, law=name)
             reasons = {}
             for f in res["failed"]:
