@@ -108,7 +108,14 @@ def build_parser():
                          "(MIMO: σ̄(½(S − T)) with the disk margin)")
     mc = sub.add_parser(
         "montecarlo", help="Monte Carlo campaign over ΔC (uniform ±40 %% per "
-                           "coefficient) into an SQLite store; resumable")
+                           "coefficient) into an SQLite store; resumable",
+        epilog="exit codes: 0 the campaign is stored and at least one case "
+               "kept the loop; 2 bad input or an unusable store (one line "
+               "on stderr, nothing computed); 3 every case is stored but "
+               "none kept the loop, or some are recorded as failed (worker "
+               "error or timeout: run again with --resume); 130/143 "
+               "interrupted by SIGINT/SIGTERM (finished chunks are kept: "
+               "resume with --resume)")
     from .campaign import SCENARIOS
     from .compare import LAWS
     from .faults import FAULTS
@@ -123,7 +130,10 @@ def build_parser():
     mc.add_argument("--seed", type=_seed, default=0)
     mc.add_argument("--store", required=True, help="SQLite file")
     mc.add_argument("--workers", type=_count, default=None,
-                    help="local worker processes (default: CPU count)")
+                    help="local worker processes (default and maximum: the "
+                         "CPU count)")
+    mc.add_argument("--oversubscribe", action="store_true",
+                    help="allow more --workers than CPUs")
     mc.add_argument("--executor", choices=["process", "dask"],
                     default="process")
     mc.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -290,6 +300,8 @@ def _montecarlo(args):
     import json
     from .campaign import run_campaign
     from .margins import jsonable
+    if args.scheduler and args.executor != "dask":
+        raise ValueError("--scheduler needs --executor dask")
     executor, cluster = None, None
     if args.executor == "dask":
         try:
@@ -309,15 +321,17 @@ def _montecarlo(args):
                            workers=args.workers, executor=executor,
                            chunk=args.chunk, resume=args.resume,
                            horizon=args.horizon, timeout=args.timeout,
-                           law=args.law)
+                           law=args.law, oversubscribe=args.oversubscribe)
     finally:
         if executor is not None:
             executor.close()
         if cluster is not None:
             cluster.close()
+    status = out["status"]
+    code = 3 if status.get("failed") or not status.get("ok") else 0
     if args.json:
         print(json.dumps(jsonable(out), indent=2, allow_nan=False))
-        return
+        return code
     print(f"campaign {args.scenario}, {out['cases']} cases (seed "
           f"{args.seed}) in {args.store}; ran {out['ran']} now in "
           f"{out['wall_time']:.1f} s")
@@ -335,6 +349,12 @@ def _montecarlo(args):
               f"{w['metrics']['h_err_max_last']:.3g} ft")
     for f in out["failed"][:5]:
         print(f"{f['status']}: case {f['case']}: {f['reason'][:100]}")
+    if code:
+        print("exit 3: " + ("some cases are recorded as failed (worker "
+                            "error or timeout); run again with --resume"
+                            if status.get("failed") else
+                            "no case kept the loop"), file=sys.stderr)
+    return code
 
 
 def _margins_report(args):
@@ -487,6 +507,7 @@ def main(argv=None):
     gives one line on stderr, ``iictrl <command>: error: ...``, and exit
     code 2, with nothing written; argparse's own errors also exit with 2.
     """
+    from .campaign import CampaignInterrupted
     from .trim import TrimError
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -494,11 +515,16 @@ def main(argv=None):
            "compare": _compare, "montecarlo": _montecarlo,
            "trim": _trim_report, "faults": _faults}[args.command]
     try:
-        run(args)
+        return run(args) or 0
+    except CampaignInterrupted as exc:
+        print(f"iictrl {args.command}: {exc}", file=sys.stderr)
+        return 128 + int(exc.signum)
+    except KeyboardInterrupt:
+        print(f"iictrl {args.command}: interrupted", file=sys.stderr)
+        return 130
     except (TrimError, ValueError, TypeError, OSError) as exc:
         print(f"iictrl {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    return 0
 
 
 if __name__ == "__main__":
