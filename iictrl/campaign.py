@@ -240,6 +240,9 @@ def _watch_parent(parent):
     to init."""
     import threading
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # a forked worker inherits the parent's SIGTERM handler: the pool's
+    # terminate() must end it
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     ppid = os.getppid()
 
     def watch():
@@ -398,8 +401,10 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    horizon = real_scalar(horizon, "horizon [s] (the metrics use the last "
-                          "60 s)", low=60, low_open=True)
+    horizon = real_scalar(horizon, "horizon [s]")
+    if not horizon > 60:
+        raise ValueError(f"horizon must be > 60 s (the metrics use the last "
+                         f"60 s), got {horizon!r}")
     spread = real_scalar(spread, "spread", low=0, high=1, high_open=True)
     dt = real_scalar(dt, "dt [s]", low=0, high=0.05, low_open=True)
     ncpu = os.cpu_count() or 1

@@ -217,6 +217,10 @@ class CampaignStore:
         if mode == "r" or meta is None:
             if not exists:
                 raise StoreError(f"store {path!r} does not exist")
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise StoreError(f"store {path!r}: its folder {folder!r} does "
+                             f"not exist")
         try:
             if mode == "w":
                 self._lock = _Lock(path)
