@@ -25,11 +25,13 @@ import control as ct
 
 __all__ = ["set_feedthrough", "has_feedthrough", "set_batch", "batch_functions",
            "set_kernel", "block_kernel", "BlockKernel", "RegressorKernel",
-           "regressor_kernel", "OrderedInterconnectedSystem", "order_system"]
+           "regressor_kernel", "set_param_check", "check_params",
+           "OrderedInterconnectedSystem", "order_system"]
 
 _ATTR = "_iictrl_feedthrough"
 _BATCH = "_iictrl_batch"
 _KERNEL = "_iictrl_kernel"
+_PCHECK = "_iictrl_param_check"
 
 
 @dataclass(frozen=True)
@@ -121,6 +123,88 @@ def regressor_kernel(fun):
     if decl is not None:
         return decl(fun.__name__)
     return None
+
+
+def set_param_check(sys, check):
+    """Declare the physical checks of a block's parameters.
+
+    Parameters
+    ----------
+    sys : NonlinearIOSystem
+    check : callable
+        ``check(params)`` with the block's parameter dict in effect for a
+        run (its own `params` merged with the overrides); raises
+        ValueError or TypeError naming the parameter and its allowed
+        range. Values may be arrays over the cases of a batch.
+
+    Returns
+    -------
+    sys
+    """
+    if not callable(check):
+        raise TypeError(f"check must be callable, got {check!r}")
+    setattr(sys, _PCHECK, check)
+    return sys
+
+
+def check_params(blocks, params, where="params", per_block=False):
+    """Check run-time parameter overrides against the blocks' parameters.
+
+    Parameters
+    ----------
+    blocks : sequence of InputOutputSystem
+    params : dict or None
+        Flat ``{name: value}`` (python-control's system-level form: each
+        value goes to every block that has the parameter) or, with
+        `per_block`, ``{block name: {name: value}}``.
+    where : str
+        Name of the argument, for the messages.
+
+    Raises
+    ------
+    TypeError
+        `params` is not a dict.
+    ValueError
+        A name no block has (the message lists the valid ones), or a value
+        a block's check (:func:`set_param_check`) refuses.
+    """
+    if params is None:
+        return
+    if not isinstance(params, dict):
+        raise TypeError(f"{where} must be a dict, got "
+                        f"{type(params).__name__}")
+    owned = {b.name: dict(getattr(b, "params", {}) or {}) for b in blocks}
+    if per_block:
+        unknown = sorted(set(params) - set(owned))
+        if unknown:
+            raise ValueError(f"{where}: unknown block(s) {unknown}; blocks "
+                             f"are {sorted(owned)}")
+        for name, over in params.items():
+            if not isinstance(over, dict):
+                raise TypeError(f"{where}[{name!r}] must be a dict of "
+                                f"parameters, got {type(over).__name__}")
+            bad = sorted(set(over) - set(owned[name]))
+            if bad:
+                raise ValueError(f"{where}[{name!r}]: unknown parameter(s) "
+                                 f"{bad}; block '{name}' has "
+                                 f"{sorted(owned[name])}")
+        merged = {n: {**owned[n], **params.get(n, {})} for n in owned}
+    else:
+        valid = sorted({k for own in owned.values() for k in own})
+        bad = sorted(set(params) - set(valid), key=str)
+        if bad:
+            raise ValueError(f"{where}: unknown parameter(s) {bad}; the "
+                             f"parameters of this system are {valid}")
+        merged = {n: {**own, **{k: params[k] for k in own if k in params}}
+                  for n, own in owned.items()}
+    for b in blocks:
+        check = getattr(b, _PCHECK, None)
+        if check is None:
+            continue
+        try:
+            check(merged[b.name])
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{where} of block '{b.name}': {exc}") from None
 
 
 def set_feedthrough(sys, feedthrough):

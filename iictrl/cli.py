@@ -426,8 +426,8 @@ def _trim_report(args):
     from .plants.ahv import ahv_flexible, ahv_rigid, calibrate_flexible
     from .plants.ahv_params import AHVParameters
     from .trim import trim
-    base = AHVParameters.load(args.params) if args.params else \
-        AHVParameters()
+    base = AHVParameters.load(args.params) if args.params is not None \
+        else AHVParameters()
     if args.model == "flexible":
         base = calibrate_flexible(base)
     p = base.with_uncertainty("paper") if args.uncertainty == "paper" \

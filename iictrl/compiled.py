@@ -31,7 +31,7 @@ import numpy as np
 import control as ct
 
 from ._ordered import (OrderedInterconnectedSystem, batch_functions,
-                       order_system)
+                       check_params, order_system)
 from .errors import IictrlError, NonFiniteSignalError
 
 __all__ = ["CompiledSystem", "compile_system", "simulate_batch",
@@ -213,11 +213,8 @@ class CompiledSystem:
         ``{'ahv': {'ahv': AHVParameters.with_uncertainty_batch(draws)}}``.
         """
         params = dict(params or {})
-        names = {b.name for b in self.blocks}
-        unknown = set(params) - names
-        if unknown:
-            raise ValueError(f"params: unknown block(s) {sorted(unknown)}; "
-                             f"blocks are {sorted(names)}")
+        check_params([b.sys for b in self.blocks if b.kind == "nl"], params,
+                     per_block=True)
         self._params = {b.name: {**b.params, **params.get(b.name, {})}
                         for b in self.blocks if b.kind == "nl"}
 
@@ -226,8 +223,11 @@ class CompiledSystem:
         # parameters go to every block, as in python-control; None keeps
         # what set_params set
         if params:
-            self.set_params({b.name: dict(params) for b in self.blocks
-                             if b.kind == "nl"})
+            blocks = [b.sys for b in self.blocks if b.kind == "nl"]
+            check_params(blocks, params)
+            self.set_params({b.name: {k: v for k, v in params.items()
+                                      if k in (b.params or {})}
+                             for b in blocks})
 
     # -- evaluation ---------------------------------------------------------
     def _signals(self, t, X, U):
@@ -457,7 +457,7 @@ def _per_case(arr, shape_one, n, what):
                      f"{arr.shape}")
 
 
-def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
+def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
                    record_states=True, outputs=None):
     """Simulate N cases of one system together (fixed-step RK4, ZOH inputs).
 
@@ -467,10 +467,11 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
         Compiled on the fly if needed.
     T : array_like
         Output times [s], increasing; inputs are held over [T_k, T_k+1).
-    U : float, array_like or dict, optional
+    U : float, array_like, dict or None, optional
         Inputs: as :func:`~iictrl.simulation.input_array` (shared by all
         cases), or an array of shape (N, ninputs, len(T)), or a dict whose
-        values are scalars, arrays over T, or arrays of shape (N, len(T)).
+        values are scalars, arrays over T, or arrays of shape (N, len(T));
+        an input left out must have a declared default.
     X0 : array_like, optional
         (nstates,) shared or (N, nstates) per case (default the system's
         :func:`~iictrl.wiring.initial_state`).
@@ -497,7 +498,7 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
         trajectory is kept up to the failure, and the others go on.
     """
     from .simulation import input_array
-    from .wiring import initial_state
+    from .wiring import initial_state, input_defaults
     t0 = time.perf_counter()
     cs = sys if isinstance(sys, CompiledSystem) else compile_system(sys)
     T = np.asarray(T, float)
@@ -513,8 +514,8 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
         if not (isinstance(n, (int, np.integer)) and n >= 1):
             raise ValueError(f"n must be an integer >= 1, got {n!r}")
         sizes.add(int(n))
-    Uin = U
-    if isinstance(U, dict):
+    Uin = {} if U is None else U
+    if isinstance(Uin, dict):
         for key, val in U.items():
             a = np.asarray(val)
             if a.ndim == 2:
@@ -534,7 +535,16 @@ def simulate_batch(sys, T, U=0.0, X0=None, n=None, params=None, dt=None,
         if unknown:
             raise ValueError(f"U: unknown input(s) {sorted(unknown)}; inputs "
                              f"are {cs.input_labels}")
+        defaults = input_defaults(cs)
+        missing = [s for s in cs.input_labels
+                   if s not in Uin and s not in defaults]
+        if missing:
+            raise ValueError(f"U: no value for input(s) {missing} (they "
+                             f"declare no default); give them in U")
         Uarr = np.zeros((N, cs.ninputs, nt))
+        for key in cs.input_labels:
+            if key not in Uin:
+                Uarr[:, cs.input_labels.index(key), :] = defaults[key]
         for key, val in Uin.items():
             a = np.asarray(val, float)
             if a.ndim > 2 or (a.ndim == 2 and a.shape != (N, nt)) or (

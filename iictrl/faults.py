@@ -81,15 +81,11 @@ def _rebuild(base, replace=None, extra=(), aliases=None, inputs=None,
              name=None):
     """The loop `base` with blocks replaced by name and `extra` blocks
     inserted before the plant (the last block)."""
-    from .wiring import closed_loop
-    wiring = base._iictrl_wiring
+    from .wiring import rebuild
     blocks = [(replace or {}).get(b.name, b) for b in base.syslist]
     blocks[-1:-1] = list(extra)
-    al = dict(wiring["aliases"])
-    al.update(aliases or {})
-    return closed_loop(blocks, aliases=al,
-                       inputs=list(wiring["inputs"]) + list(inputs or ()),
-                       name=name or base.name)
+    return rebuild(base, blocks, aliases=aliases, inputs=inputs or (),
+                   name=name)
 
 
 def _carry_state(base, sys, x0_base, extra=None):

@@ -331,7 +331,7 @@ def frozen_loop(sys, x_op, u_op, mode, cut=None, t=0.0):
     wiring = getattr(sys, "_iictrl_wiring", None)
     if wiring is None:
         raise TypeError("sys must be made by iictrl.closed_loop")
-    from .wiring import closed_loop
+    from .wiring import rebuild
     if mode not in LINEARIZATIONS:
         raise ValueError(f"mode must be one of {LINEARIZATIONS}, got "
                          f"{mode!r}")
@@ -346,9 +346,7 @@ def frozen_loop(sys, x_op, u_op, mode, cut=None, t=0.0):
                             ulist[io:io + blk.ninputs])
         blocks.append(blk)
     cut = dict(cut or {})
-    frozen = closed_loop(blocks, aliases=wiring["aliases"],
-                         inputs=wiring["inputs"], cut=cut,
-                         name=f"{sys.name}_frozen")
+    frozen = rebuild(sys, blocks, cut=cut, name=f"{sys.name}_frozen")
     extra = []
     for key, ext in cut.items():
         bname, inp = key.split(".", 1)

@@ -11,6 +11,7 @@ import numpy as np
 import scipy.integrate as si
 import control as ct
 
+from ._ordered import check_params
 from .errors import NonFiniteSignalError, SimulationError
 from .wiring import initial_state
 
@@ -20,7 +21,7 @@ _METHODS = {"RK45": si.RK45, "DOP853": si.DOP853, "RK23": si.RK23,
             "Radau": si.Radau, "BDF": si.BDF, "LSODA": si.LSODA}
 
 
-def input_array(sys, T, U=0.0):
+def input_array(sys, T, U=None):
     """Input samples as an array of shape (ninputs, len(T)).
 
     Parameters
@@ -29,21 +30,39 @@ def input_array(sys, T, U=0.0):
         Gives the input names and count.
     T : ndarray
         Time points [s].
-    U : float, array_like or dict, optional
+    U : float, array_like, dict or None, optional
         A scalar (all inputs, all times), an array of shape
         (ninputs, len(T)) or (ninputs,), or ``{input name: scalar or
-        array over T}`` (missing inputs are 0).
+        array over T}``. An input left out of the dict (or every input,
+        for None) takes the default its loop declares
+        (``closed_loop(..., defaults=...)``); an input without one is an
+        error, so that no input is silently 0.
     """
+    from .wiring import input_defaults
     n, nt = sys.ninputs, len(T)
+    if U is None:
+        U = {}
     if isinstance(U, dict):
         unknown = set(U) - set(sys.input_labels)
         if unknown:
             raise ValueError(f"U: unknown input(s) {sorted(unknown)}; inputs "
                              f"are {sys.input_labels}")
-        out = np.zeros((n, nt))
-        for key, val in U.items():
-            out[sys.input_labels.index(key)] = np.broadcast_to(
-                np.asarray(val, float), (nt,))
+        defaults = input_defaults(sys)
+        missing = [s for s in sys.input_labels
+                   if s not in U and s not in defaults]
+        if missing:
+            raise ValueError(f"U: no value for input(s) {missing} (they "
+                             f"declare no default); give them in U, e.g. "
+                             f"U={{{missing[0]!r}: 0.0, ...}}")
+        out = np.empty((n, nt))
+        for k, key in enumerate(sys.input_labels):
+            val = U[key] if key in U else defaults[key]
+            try:
+                out[k] = np.broadcast_to(np.asarray(val, float), (nt,))
+            except ValueError:
+                raise ValueError(f"U[{key!r}] must be a scalar or have "
+                                 f"{nt} samples (one per time point), got "
+                                 f"shape {np.shape(val)}") from None
         return out
     arr = np.asarray(U, dtype=float)
     if arr.ndim == 0:
@@ -68,7 +87,7 @@ def _check_finite(kind, labels, values, T, sysname):
             signal=labels[row])
 
 
-def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
+def simulate(sys, T, U=None, X0=None, params=None, hold="linear",
              method="RK45", rtol=1e-8, atol=1e-10, max_step=np.inf):
     """Simulate a system and return its named time response.
 
@@ -79,12 +98,16 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
     T : array_like
         Increasing time points [s]: where inputs are given and where the
         response is returned.
-    U : float, array_like or dict, optional
-        Inputs at `T`; see :func:`input_array`.
+    U : float, array_like, dict or None, optional
+        Inputs at `T`; see :func:`input_array` (an input left out must
+        have a declared default).
     X0 : array_like, optional
         Initial state (default :func:`~iictrl.wiring.initial_state`).
     params : dict, optional
-        Parameter overrides, as in `control.input_output_response`.
+        Parameter overrides ``{name: value}``, as in
+        `control.input_output_response`; every name must be a parameter
+        of a block and every value pass that block's checks (ValueError
+        otherwise, listing the valid names).
     hold : {'linear', 'zoh'}, optional
         'linear' interpolates inputs between time points, as
         `control.input_output_response` does, in one solver run. 'zoh'
@@ -149,6 +172,8 @@ def simulate(sys, T, U=0.0, X0=None, params=None, hold="linear",
     _check_finite("initial state", sys.state_labels, x0[:, None], T[:1],
                   sys.name)
 
+    if not hasattr(sys, "blocks"):       # a CompiledSystem checks its own
+        check_params(getattr(sys, "syslist", None) or [sys], params)
     sys._update_params(params)
     labels = sys.state_labels
 

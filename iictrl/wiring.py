@@ -11,9 +11,11 @@ import numpy as np
 import control as ct
 
 from ._ordered import order_system
+from ._validate import as_real_array, signal_names
 from .backstepping import find_law
 
-__all__ = ["closed_loop", "initial_state", "check_param_collisions"]
+__all__ = ["closed_loop", "rebuild", "initial_state",
+           "check_param_collisions", "input_defaults"]
 
 
 def check_param_collisions(blocks):
@@ -34,7 +36,7 @@ def check_param_collisions(blocks):
 
 
 def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
-                name="closed_loop", cut=None, **kwargs):
+                name="closed_loop", cut=None, defaults=None, **kwargs):
     """Interconnect blocks by signal name and return the closed loop.
 
     Parameters
@@ -46,11 +48,18 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         ``{input: signal}`` to drive a block input from a differently named
         signal; `input` is ``'block.input'`` or just ``'input'`` (every
         block's input of that name). For example ``{'mds.u': 'u_c'}``.
+        Both sides must exist (ValueError listing near matches).
     inputs : list of str, optional
-        Expected external inputs of the closed loop. Default: every block
-        input no block output drives. If given, an undriven input not in
-        the list raises ValueError (a wiring mistake), and the closed-loop
-        inputs are in this order.
+        The external inputs of the closed loop, in order: the block inputs
+        that no block output drives (after `aliases`). A block input that
+        no block drives and that is not listed is a wiring mistake (an
+        open loop), and raises ValueError naming it; so does a listed name
+        that drives nothing. Default None: no external inputs.
+    defaults : dict, optional
+        ``{external input: value}``: inputs that :func:`iictrl.simulate`
+        may fill with this constant when the caller leaves them out of
+        `U` (for example a disturbance that is usually 0). An input
+        without a default must be given.
     outputs : list of str, optional
         Signals to expose as outputs (default: every block output, in block
         order).
@@ -83,9 +92,21 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
     >>> import iictrl
     >>> loop = iictrl.closed_loop(
     ...     [iictrl.command_filter('u_cd', 40, lower=-3, upper=3, rate=30),
-    ...      iictrl.mds_plant()], aliases={'mds.u': 'u_c'})
+    ...      iictrl.mds_plant()], aliases={'mds.u': 'u_c'},
+    ...     inputs=['u_cd', 'Delta'], defaults={'Delta': 0.0})
     >>> loop.input_labels, loop.output_labels
     (['u_cd', 'Delta'], ['u_c', 'u_c_dot', 'x1', 'x2'])
+
+    A misspelt block name in an alias would leave the plant's input
+    undriven, an open loop; it is an error instead:
+
+    >>> iictrl.closed_loop(
+    ...     [iictrl.command_filter('u_cd', 40, lower=-3, upper=3, rate=30),
+    ...      iictrl.mds_plant()], aliases={'mdss.u': 'u_c'},
+    ...     inputs=['u_cd', 'Delta'])
+    Traceback (most recent call last):
+    ...
+    ValueError: aliases: 'mdss.u' is not a block input (did you mean ['mds.u']?)
     """
     blocks = list(blocks)
     names = [b.name for b in blocks]
@@ -100,15 +121,21 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
                 raise ValueError(f"signal '{sig}' is an output of both "
                                  f"'{source[sig]}' and '{blk.name}'")
             source[sig] = blk.name
+    known_inputs = [f"{b.name}.{i}" for b in blocks for i in b.input_labels]
+    bare_inputs = sorted({i for b in blocks for i in b.input_labels})
     for key, sig in aliases.items():
+        if not isinstance(key, str) or not (
+                key in known_inputs if "." in key else key in bare_inputs):
+            raise ValueError(f"aliases: {key!r} is not a block input"
+                             f"{_near(key, known_inputs + bare_inputs)}")
         if sig not in source:
             raise ValueError(f"aliases[{key!r}] = {sig!r} is not an output "
-                             f"of any block")
+                             f"of any block{_near(sig, list(source))}")
     cut = dict(cut or {})
-    known_inputs = {f"{b.name}.{i}" for b in blocks for i in b.input_labels}
-    bad = [k for k in cut if k not in known_inputs]
-    if bad:
-        raise ValueError(f"cut: unknown block input(s) {bad}")
+    for key in cut:
+        if key not in known_inputs:
+            raise ValueError(f"cut: {key!r} is not a block input"
+                             f"{_near(key, known_inputs)}")
     for ext in cut.values():
         if ext in source:
             raise ValueError(f"cut: external name {ext!r} is already a "
@@ -126,20 +153,26 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
                                     f"{source[sig]}.{sig}"])
             else:
                 external.setdefault(sig, []).append(f"{blk.name}.{inp}")
-    if inputs is None:
-        inputs = list(external)
-    else:
-        inputs = list(inputs) + [c for c in dict.fromkeys(cut.values())
-                                 if c not in inputs]
-        missing = [s for s in external if s not in inputs]
-        if missing:
-            raise ValueError(
-                f"block inputs {missing} are driven by no block output and "
-                f"are not listed in inputs={inputs}; connect them or list "
-                f"them")
-        unused = [s for s in inputs if s not in external]
-        if unused:
-            raise ValueError(f"inputs {unused} drive no block input")
+    listed = [] if inputs is None else list(signal_names(inputs, "inputs"))
+    inputs = listed + [c for c in dict.fromkeys(cut.values())
+                       if c not in listed]
+    missing = [s for s in external if s not in inputs]
+    if missing:
+        where = [k for s in missing for k in external[s]]
+        raise ValueError(
+            f"block input(s) {where} are driven by no block output: the "
+            f"loop would be open there. Connect them (aliases={{...}}) or "
+            f"make them external inputs by listing them: inputs="
+            f"{inputs + missing}")
+    unused = [s for s in inputs if s not in external]
+    if unused:
+        raise ValueError(f"inputs {unused} drive no block input")
+    defaults = dict(defaults or {})
+    for key, val in defaults.items():
+        if key not in inputs:
+            raise ValueError(f"defaults: {key!r} is not an external input "
+                             f"(inputs are {inputs})")
+        defaults[key] = float(as_real_array(val, f"defaults[{key!r}]"))
     if outputs is None:
         outputs = [sig for blk in blocks for sig in blk.output_labels]
     unknown = [s for s in outputs if s not in source]
@@ -152,9 +185,58 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         name=name, **kwargs)
     sys = order_system(sys)
     # kept so that analysis can rebuild the same loop (frozen, broken)
-    sys._iictrl_wiring = {"aliases": aliases, "inputs": list(inputs),
-                          "cut": cut}
+    sys._iictrl_wiring = {"aliases": aliases, "inputs": list(listed),
+                          "cut": cut, "defaults": defaults}
     return sys
+
+
+def rebuild(base, blocks, aliases=None, inputs=(), cut=None, name=None,
+            defaults=None):
+    """A loop like `base` (made by :func:`closed_loop`) with other blocks.
+
+    Keeps the wiring of `base` (aliases, external inputs, input defaults)
+    and adds to it: `aliases` and `defaults` are merged into the base's,
+    `inputs` are appended to its external inputs, and `cut` breaks the
+    new loop (see :func:`closed_loop`).
+
+    Parameters
+    ----------
+    base : InterconnectedSystem
+        A loop returned by :func:`closed_loop`.
+    blocks : sequence of InputOutputSystem
+        The blocks of the new loop.
+    name : str, optional
+        Default: the base's name.
+
+    Returns
+    -------
+    OrderedInterconnectedSystem
+    """
+    wiring = getattr(base, "_iictrl_wiring", None)
+    if wiring is None:
+        raise ValueError(f"base: '{base.name}' was not made by closed_loop")
+    al = {**wiring["aliases"], **(aliases or {})}
+    return closed_loop(blocks, aliases=al,
+                       inputs=list(wiring["inputs"]) + list(inputs),
+                       cut=cut, name=name or base.name,
+                       defaults={**wiring.get("defaults", {}),
+                                 **(defaults or {})})
+
+
+def _near(name, candidates):
+    """' (did you mean [...]?)' for the close matches of `name`, or ''."""
+    import difflib
+    near = difflib.get_close_matches(str(name), candidates, n=3, cutoff=0.6)
+    return f" (did you mean {near}?)" if near else ""
+
+
+def input_defaults(sys):
+    """``{input: value}`` an input may default to in
+    :func:`iictrl.simulate` (``closed_loop(..., defaults=...)``); empty for
+    systems not built by :func:`closed_loop`."""
+    src = getattr(sys, "system", sys)        # a CompiledSystem's source
+    wiring = getattr(src, "_iictrl_wiring", None) or {}
+    return dict(wiring.get("defaults", {}))
 
 
 def initial_state(sys, values=None):

@@ -144,9 +144,7 @@ def _mds_loop(modification, estimator="ii"):
                          theta_hat0=s.theta_hat0, g_min=s.g_min,
                          modification=modification, estimator=estimator)])
     blocks = [ctrl if b.name == "ctrl" else b for b in loop.syslist]
-    w = loop._iictrl_wiring
-    return iictrl.closed_loop(blocks, aliases=w["aliases"],
-                              inputs=w["inputs"])
+    return iictrl.wiring.rebuild(loop, blocks)
 
 
 @pytest.mark.parametrize("mod,est", [

@@ -62,7 +62,7 @@ def test_uncertainty_by_family_and_name():
     assert r.coefficient("CD_0") == p.CD_0
     with pytest.raises(ValueError, match="unknown coefficient or family"):
         p.with_uncertainty({"CX": 0.1})
-    with pytest.raises(ValueError, match="must be > -1"):
+    with pytest.raises(ValueError, match=r"must be in \(-1, 10\]"):
         p.with_uncertainty(L=-1.0)
     with pytest.raises(ValueError, match="unknown case"):
         p.with_uncertainty("worst")

@@ -177,11 +177,13 @@ def test_unwritable_home_uses_a_private_temporary_folder(tmp_path,
     assert stat.S_IMODE(os.stat(got).st_mode) == 0o700
 
 
-def test_real_fused_loop_ignores_planted_code(cache, tmp_path):
+def test_real_fused_loop_ignores_planted_code(cache, tmp_path, monkeypatch):
     """The probe of the issue: a real generated module, code appended."""
     import iictrl
     from iictrl.compiled import compile_system
     from iictrl.studies.mds import mds_closed_loop
+    for name in [m for m in sys.modules if m.startswith("iictrl_fused_")]:
+        monkeypatch.delitem(sys.modules, name)   # loaded by earlier tests
     loop = mds_closed_loop("sigma")
     cs = compile_system(loop, backend="numba")
     path = cs.source_path

@@ -143,7 +143,8 @@ def test_run_parameters_reach_the_kernels(ahv, rng):
 def test_the_guards_give_the_numpy_paths_errors():
     """ĝ below its guard at t = 0 (θ̂(1/m) = 0): the same
     VanishingEffectivenessError, naming block and signal; a non-finite
-    parameter makes a non-finite derivative: NonFiniteSignalError."""
+    derivative: NonFiniteSignalError (a non-finite parameter is refused
+    before the run)."""
     sys = mds_closed_loop("sigma")
     fast = compile_system(sys, backend="numba")
     x0 = iictrl.initial_state(sys)
@@ -154,8 +155,12 @@ def test_the_guards_give_the_numpy_paths_errors():
         iictrl.simulate(fast, T, {"r": 1.0}, x0)
     assert err.value.block == "ctrl" and err.value.signal == "ghat_x2"
     assert err.value.t == 0.0
-    fast.set_params({"mds": {"d": np.inf}})
-    with pytest.raises(iictrl.NonFiniteSignalError, match="not finite"):
+    with pytest.raises(ValueError, match="block 'mds': d must be finite"):
+        fast.set_params({"mds": {"d": np.inf}})
+    # finite parameters whose derivative overflows: (u + d)/m = inf
+    fast.set_params({"mds": {"m": 1e-300, "d": 1e10}})
+    with pytest.raises(iictrl.NonFiniteSignalError, match="not finite"), \
+            np.errstate(over="ignore"):
         iictrl.simulate(fast, T, {"r": 1.0})
 
 

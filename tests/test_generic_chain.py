@@ -77,7 +77,8 @@ def _chain_loop(k=(3.0, 4.0, 6.0), sigma=0.05):
               iictrl.command_filter("x2_cd", 30, 1, -1.0, 1.0, 4.0),
               iictrl.command_filter("x3_cd", 30, 1, -3.0, 3.0, 20.0),
               iictrl.command_filter("u_cd", 40, 1, -5.0, 5.0, 50.0), plant]
-    return iictrl.closed_loop(blocks, aliases={"chain.u": "u_c"}), ctrl
+    return iictrl.closed_loop(blocks, aliases={"chain.u": "u_c"},
+                              inputs=["r"]), ctrl
 
 
 def test_three_step_chain_error_dynamics_along_trajectory():
@@ -148,7 +149,7 @@ def test_one_step_loop_tracks_with_known_drift():
     loop = iictrl.closed_loop(
         [iictrl.reference_prefilter(1.0, outputs=["v_d", "v_d_dot"]), ctrl,
          iictrl.command_filter("u_cd", 50, 1, -2.0, 2.0, 20.0), plant],
-        aliases={"vel.u": "u_c"})
+        aliases={"vel.u": "u_c"}, inputs=["r"])
     resp = iictrl.simulate(loop, np.linspace(0, 20, 401), {"r": 1.5})
     assert resp.outputs["v"][-1] == pytest.approx(1.5, abs=1e-2)
     assert np.abs(resp.outputs["u_c"]).max() <= 2.0 * (1 + 1e-9)

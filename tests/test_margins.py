@@ -84,9 +84,7 @@ def _linear_blocks_route(sys, x_op, u_op, mode, cut):
                           ulist[io:io + blk.ninputs], copy_names=True,
                           name=blk.name)
         lin_blocks.append(lb)
-    wiring = frozen._iictrl_wiring
-    lin = iictrl.closed_loop(lin_blocks, aliases=wiring["aliases"],
-                             inputs=wiring["inputs"], cut=cut)
+    lin = iictrl.wiring.rebuild(frozen, lin_blocks, cut=cut)
     return lin
 
 

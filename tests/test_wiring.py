@@ -56,11 +56,14 @@ def test_parameter_collision_is_an_error():
 def test_wiring_errors_name_the_signals():
     plant = iictrl.mds_plant()
     filt = iictrl.command_filter("u_cd", 10)
-    with pytest.raises(ValueError, match=r"\['u_cd'\] are driven by no"):
+    with pytest.raises(ValueError, match=r"\['u_filter.u_cd'\] are driven "
+                                         r"by no block output: the loop "
+                                         r"would be open"):
         iictrl.closed_loop([filt, plant], aliases={"mds.u": "u_c"},
                            inputs=["Delta"])
     with pytest.raises(ValueError, match="is not an output of any block"):
-        iictrl.closed_loop([filt, plant], aliases={"mds.u": "nothing"})
+        iictrl.closed_loop([filt, plant], aliases={"mds.u": "nothing"},
+                           inputs=["u_cd", "Delta"])
     other = iictrl.command_filter("v_cd", 10, outputs=["x1", "x1_dot"],
                                   name="dup")
     with pytest.raises(ValueError, match="'x1' is an output of both"):

@@ -31,7 +31,7 @@ import dataclasses
 import numpy as np
 import control as ct
 
-from .._ordered import BlockKernel, set_batch, set_kernel
+from .._ordered import BlockKernel, set_batch, set_kernel, set_param_check
 from ..filters import command_filter
 from .ahv_params import ETA0, AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
 
@@ -277,6 +277,17 @@ class _AHVKernel:
                            kernel_parameters(params["ahv"]))
 
 
+def _ahv_check(params):
+    # run-time overrides: the AHVParameters object checked its own values
+    if not isinstance(params["ahv"], AHVParameters):
+        raise TypeError(f"ahv must be an AHVParameters, got "
+                        f"{type(params['ahv']).__name__}")
+    fault = params.get("fault")
+    if fault is not None and not isinstance(fault, CoefficientStep):
+        raise TypeError(f"fault must be a CoefficientStep or None, got "
+                        f"{type(fault).__name__}")
+
+
 def _check_params(params):
     if params is None:
         return AHVParameters()
@@ -320,11 +331,11 @@ def ahv_rigid(params=None, name="ahv"):
     ['V', 'h', 'gamma', 'alpha', 'Q', 'gamma_dot', 'qbar']
     """
     params = _check_params(params)
-    return set_kernel(set_batch(ct.nlsys(
+    return set_param_check(set_kernel(set_batch(ct.nlsys(
         _rigid_update, _rigid_output, inputs=["phi", "delta_e"],
         outputs=list(RIGID_STATES) + ["gamma_dot", "qbar"],
         states=list(RIGID_STATES), params={"ahv": params}, name=name)),
-        _AHVKernel(False))
+        _AHVKernel(False)), _ahv_check)
 
 
 def ahv_flexible(params=None, name="ahv", fault=None):
@@ -371,11 +382,11 @@ def ahv_flexible(params=None, name="ahv", fault=None):
                         f"{type(fault).__name__}")
     states = list(RIGID_STATES) + list(FLEX_STATES)
     outputs = list(RIGID_STATES) + list(FLEX_STATES) + ["gamma_dot", "qbar"]
-    return set_kernel(set_batch(ct.nlsys(
+    return set_param_check(set_kernel(set_batch(ct.nlsys(
         _flex_update, _flex_output, inputs=["phi", "delta_e", "w_V", "w_h"],
         outputs=outputs, states=states,
         params={"ahv": params, **({} if fault is None else {"fault": fault})},
-        name=name)), _AHVKernel(True))
+        name=name)), _AHVKernel(True)), _ahv_check)
 
 
 def calibrate_flexible(params=None, V=NOMINAL_TRIM_V, h=NOMINAL_TRIM_H,

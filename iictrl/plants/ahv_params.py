@@ -21,6 +21,7 @@ import copy
 import dataclasses
 import json
 import math
+import numbers
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -136,15 +137,36 @@ class FlexibleParameters:
                                    CT_eta=(0.0,) * 3)
 
 
+#: Largest uncertainty ΔC_j (a coefficient at 11 times its fit is no
+#: longer the vehicle of the model; the paper's box is ±0.4).
+MAX_DELTA = 10.0
+
+
 def _check(name, value, positive=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    """A finite real number (numpy scalars included) as a float."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+            value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {value!r}")
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:
+        raise ValueError(f"{name} must be finite, got a number too large "
+                         f"for a float ({str(value)[:20]}...)") from None
     if not math.isfinite(value):
         raise ValueError(f"{name} must be finite, got {value!r}")
     if positive and value <= 0:
         raise ValueError(f"{name} must be > 0, got {value!r}")
     return value
+
+
+def _check_delta(name, value):
+    """An uncertainty ΔC in (−1, MAX_DELTA]."""
+    val = _check(name, value)
+    if not -1 < val <= MAX_DELTA:
+        raise ValueError(f"{name} must be in (-1, {MAX_DELTA:g}] (C_j keeps "
+                         f"its sign and stays within {MAX_DELTA + 1:g} times "
+                         f"its fit), got {val}")
+    return val
 
 
 @dataclass(frozen=True)
@@ -231,13 +253,38 @@ class AHVParameters:
         if not isinstance(self.flexible, FlexibleParameters):
             raise TypeError(f"flexible must be a FlexibleParameters, got "
                             f"{type(self.flexible).__name__}")
+        if not isinstance(self.scale, dict):
+            raise TypeError(f"scale must be a dict {{coefficient: factor}}, "
+                            f"got {type(self.scale).__name__}")
         scale = dict(self.scale)
         for key, val in scale.items():
             if key not in self.coefficient_names():
                 raise ValueError(f"scale: unknown coefficient {key!r}; "
                                  f"allowed {self.coefficient_names()}")
-            scale[key] = _check(f"scale[{key!r}]", val)
+            # a factor 1 + ΔC: the same range as with_uncertainty's ΔC
+            val = _check(f"scale[{key!r}]", val)
+            if not 0 < val <= 1 + MAX_DELTA:
+                raise ValueError(f"scale[{key!r}] must be in (0, "
+                                 f"{1 + MAX_DELTA:g}] (a factor 1 + ΔC with "
+                                 f"ΔC in (-1, {MAX_DELTA:g}]: C_j keeps its "
+                                 f"sign), got {val}")
+            scale[key] = val
         object.__setattr__(self, "scale", scale)
+        try:
+            qbar = self.qbar_ref
+        except OverflowError:
+            qbar = math.inf
+        if not (math.isfinite(qbar) and qbar > 0):
+            raise ValueError(f"V_ref = {self.V_ref:g} ft/s and h_ref = "
+                             f"{self.h_ref:g} ft give a dynamic pressure "
+                             f"q̄0 = {qbar:g} lbf/ft², outside (0, inf): "
+                             f"the thrust coefficients β/(q̄0 S) are "
+                             f"undefined")
+        bad = [n for n, c in self.coefficients().items()
+               if not math.isfinite(c)]
+        if bad:
+            raise ValueError(f"coefficients {bad} are not finite (check "
+                             f"their fits, scale, S and q̄0)")
 
     # -- coefficients ---------------------------------------------------------
     @staticmethod
@@ -351,10 +398,7 @@ class AHVParameters:
         per = {}
         # families first, so that a coefficient named explicitly overrides
         for key in sorted(spec, key=lambda k: k not in COEFFICIENT_FAMILIES):
-            val = _check(f"ΔC[{key!r}]", spec[key])
-            if val <= -1:
-                raise ValueError(f"ΔC[{key!r}] must be > -1 (C_j keeps its "
-                                 f"sign), got {val}")
+            val = _check_delta(f"ΔC[{key!r}]", spec[key])
             if key in COEFFICIENT_FAMILIES:
                 per.update(dict.fromkeys(COEFFICIENT_FAMILIES[key], val))
             elif key in self.coefficient_names():
@@ -419,27 +463,48 @@ class AHVParameters:
         """Read a ``.json`` or ``.toml`` file (partial files allowed).
 
         Missing entries keep their defaults; an unknown or malformed entry
-        raises ValueError naming the field and the file.
+        raises ValueError naming the field and the file. Only regular
+        files of at most 1 MiB are read (not devices, FIFOs or folders),
+        and nesting deeper than Python's recursion limit is refused.
         """
+        from .._limits import read_capped
         path = str(path)
+        kind = "TOML" if path.endswith(".toml") else "JSON"
+        if not path.endswith((".json", ".toml")):
+            raise ValueError(f"path must end in .json or .toml, got "
+                             f"{path!r}")
+        raw = read_capped(path, "parameter file", binary=True)
         try:
-            if path.endswith(".toml"):
-                import tomllib
-                with open(path, "rb") as fh:
-                    data = tomllib.load(fh)
-            elif path.endswith(".json"):
-                with open(path) as fh:
-                    data = json.load(fh)
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not valid {kind}: not UTF-8 text "
+                             f"({exc.reason} at byte {exc.start})") from None
+        try:
+            if kind == "TOML":
+                try:
+                    import tomllib
+                except ImportError:      # Python 3.10
+                    raise ValueError(f"{path}: reading TOML needs Python "
+                                     f">= 3.11 (tomllib); use a .json "
+                                     f"file") from None
+                data = tomllib.loads(text)
             else:
-                raise ValueError(f"path must end in .json or .toml, got "
-                                 f"{path!r}")
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                data = json.loads(text)
+        except RecursionError:
+            raise ValueError(f"{path}: not valid {kind}: nested too deeply"
+                             ) from None
+        except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: not valid JSON: {exc}") from None
-        except Exception as exc:
+        except ValueError as exc:
+            # tomllib.TOMLDecodeError is a ValueError; so is a JSON number
+            # with more digits than Python converts
             if type(exc).__name__ == "TOMLDecodeError":
                 raise ValueError(f"{path}: not valid TOML: {exc}") from None
-            raise
-        return cls.from_dict(data, source=path)
+            raise ValueError(f"{path}: not valid {kind}: {exc}") from None
+        try:
+            return cls.from_dict(data, source=path)
+        except RecursionError:
+            raise ValueError(f"{path}: nested too deeply") from None
 
     def theta_as_array(self, names):
         """Coefficient values for a list of names, as an array."""

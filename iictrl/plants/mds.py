@@ -15,7 +15,7 @@ import control as ct
 
 from .. import _validate as v
 from .._ordered import (BlockKernel, RegressorKernel, set_batch,
-                        set_feedthrough, set_kernel)
+                        set_feedthrough, set_kernel, set_param_check)
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 
 __all__ = ["mds_plant", "mds_strict_feedback_model", "mds_true_parameters"]
@@ -82,15 +82,21 @@ def mds_plant(m=5.0, k_p=1.0, k_v=1.0, d=1.0, inputs=("u", "Delta"),
     >>> sorted(plant.params)
     ['d', 'k_p', 'k_v', 'm']
     """
-    v.positive(m, "m")
-    for val, nm in ((k_p, "k_p"), (k_v, "k_v"), (d, "d")):
-        v.as_real_array(val, nm)
+    _mds_check(dict(m=m, k_p=k_p, k_v=k_v, d=d))
     inputs = v.signal_names(inputs, "inputs", count=2)
     params = dict(m=float(m), k_p=float(k_p), k_v=float(k_v), d=float(d))
     sys = ct.nlsys(_mds_update, _mds_output, inputs=list(inputs),
                    outputs=["x1", "x2"], states=["x1", "x2"],
                    params=params, name=name)
+    set_param_check(sys, _mds_check)
     return set_kernel(set_batch(set_feedthrough(sys, False)), _mds_kernel)
+
+
+def _mds_check(params):
+    # the same checks for the factory's arguments and run-time overrides
+    v.positive(params["m"], "m")
+    for nm in ("k_p", "k_v", "d"):
+        v.as_real_array(params[nm], nm)
 
 
 def mds_true_parameters(m=5.0, k_p=1.0, k_v=1.0, d=1.0):

@@ -35,7 +35,7 @@ from ..plants.ahv import ACTUATOR_LIMITS, ahv_actuators, ahv_flexible, \
 from ..plants.ahv_params import NOMINAL_TRIM_H, NOMINAL_TRIM_V
 from ..simulation import simulate
 from ..trim import trim
-from ..wiring import closed_loop, initial_state
+from ..wiring import closed_loop, initial_state, rebuild
 
 __all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
@@ -238,8 +238,11 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                             outputs=["h_ref", "h_ref_dot"], name="h_pre"),
         command_converter(s.k_h, s.gamma_max), v_ctrl, h_ctrl,
         *filt.values(), ahv_actuators(), body]
-    inputs = ["V_r", "h_r"] + (["w_V", "w_h"] if plant == "flexible" else [])
-    return closed_loop(blocks, inputs=inputs, name=f"ahv_{law}_{plant}")
+    noise = ["w_V", "w_h"] if plant == "flexible" else []
+    # the process noise of Fig. 6 is 0 unless given
+    return closed_loop(blocks, inputs=["V_r", "h_r"] + noise,
+                       defaults=dict.fromkeys(noise, 0.0),
+                       name=f"ahv_{law}_{plant}")
 
 
 def ahv_initial_state(sys, settings=AHVSettings()):
@@ -656,13 +659,11 @@ def ahv_delayed_loop(tau, law="sigma", settings=AHVSettings(), order=3):
                   outputs="delta_e_c_delayed",
                   states=[f"d{k}" for k in range(delay.nstates)],
                   name="delay")
-    wiring = base._iictrl_wiring
-    aliases = dict(wiring["aliases"])
-    aliases["actuators.delta_e_c"] = "delta_e_c_delayed"
     blocks = list(base.syslist)
     blocks.insert(-1, delay)
-    sys = closed_loop(blocks, aliases=aliases, inputs=wiring["inputs"],
-                      name=f"{base.name}_delay")
+    sys = rebuild(base, blocks,
+                  aliases={"actuators.delta_e_c": "delta_e_c_delayed"},
+                  name=f"{base.name}_delay")
     x0_base, _ = ahv_initial_state(base, settings)
     vals = {}
     for blk, so in zip(base.syslist, base.state_offset):

@@ -176,8 +176,9 @@ def mds_closed_loop(law="sigma", settings=MDSSettings(), modification=None,
                        s.u_rate),
         mds_plant(s.m, s.k_p, s.k_v, s.d),
     ]
+    # Δ = 0 unless given: the Fig. 2 case
     return closed_loop(blocks, aliases={"mds.u": "u_c"}, inputs=["r", "Delta"],
-                       name=f"mds_{law}")
+                       defaults={"Delta": 0.0}, name=f"mds_{law}")
 
 
 def mds_noise(seed, settings=MDSSettings(), horizon=None):
