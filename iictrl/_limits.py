@@ -66,3 +66,42 @@ def read_capped(path, what, limit=MAX_PARAMETER_FILE, binary=False):
         raise ValueError(f"{what} {path!r} has more than {limit} bytes; at "
                          f"most {limit} are read")
     return data if binary else data.decode("utf-8")
+
+
+def time_grid(horizon, dt, signals, what="horizon", copies=4):
+    """The output grid 0, dt, ..., horizon [s], refused before it is
+    allocated when it cannot hold.
+
+    Parameters
+    ----------
+    horizon, dt : float
+        Simulated time and output step [s].
+    signals : int
+        Values stored per sample (states + inputs + outputs of the run).
+    what : str
+        The argument that sets the horizon, for the messages.
+    copies : int
+        Arrays of that size a run keeps (states, inputs, outputs, the
+        response, the CSV table).
+
+    Raises
+    ------
+    ValueError
+        `horizon` not finite, shorter than one step, or too long for the
+        available memory (samples × signals × 8 bytes × copies).
+    """
+    import math
+    import numpy as np
+    try:
+        horizon = float(horizon)
+    except (TypeError, ValueError):
+        raise TypeError(f"{what} must be a number [s], got {horizon!r}"
+                        ) from None
+    if not math.isfinite(horizon) or not horizon >= dt:
+        raise ValueError(f"{what} must be finite and at least one output "
+                         f"step ({dt:g} s), got {horizon!r} s")
+    n = int(round(horizon / dt)) + 1
+    check_allocation(n * signals * 8 * copies,
+                     f"{what} = {horizon:g} s ({n} samples of {signals} "
+                     f"signals, every {dt:g} s)")
+    return np.arange(n) * dt

@@ -4,6 +4,8 @@ import argparse
 import os
 import sys
 
+from ._files import make_folder, output_folder, replacing, save_figure
+
 __all__ = ["main"]
 
 
@@ -217,8 +219,8 @@ def _faults(args):
     laws = list(dict.fromkeys(args.law or ["ii-sigma", "ii-pure"]))
     rows = fault_table(faults, laws, horizon=args.horizon)
     if args.out:
-        os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, "faults.json"), "w") as fh:
+        make_folder(args.out, "--out")
+        with replacing(os.path.join(args.out, "faults.json")) as fh:
             json.dump(jsonable(rows), fh, indent=2, allow_nan=False)
     if args.json:
         print(json.dumps(jsonable(rows), indent=2, allow_nan=False))
@@ -266,9 +268,9 @@ def _compare(args):
             horizon=horizon, store_dir=args.store_dir, workers=args.workers,
             resume=args.resume, progress=None)
     if args.out:
-        os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, f"compare_{args.study}.json"),
-                  "w") as fh:
+        make_folder(args.out, "--out")
+        with replacing(os.path.join(args.out,
+                                    f"compare_{args.study}.json")) as fh:
             json.dump(jsonable(out), fh, indent=2, allow_nan=False)
         _compare_plots(out, args.out)
     if args.json:
@@ -292,7 +294,7 @@ def _compare_plots(out, folder):
         figs["compare_ahv_montecarlo.png"] = plot_law_montecarlo(
             out["montecarlo"])
     for name, fig in figs.items():
-        fig.savefig(os.path.join(folder, name), dpi=100)
+        save_figure(fig, os.path.join(folder, name), dpi=100)
         plt.close(fig)
 
 
@@ -394,13 +396,13 @@ def _margins_report(args):
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         from .plotting import plot_loop_margins
-        os.makedirs(args.plot, exist_ok=True)
+        make_folder(args.plot, "--plot")
         for name, L in loops.items():
             fig = plot_loop_margins(
                 L, margins[name], title=f"{args.system} loop broken at "
                 f"{name}, {args.freeze} frozen, law {args.law}, case "
                 f"{args.case}", note=note)
-            fig.savefig(os.path.join(args.plot, f"margins_{name}.png"),
+            save_figure(fig, os.path.join(args.plot, f"margins_{name}.png"),
                         dpi=100)
             plt.close(fig)
     if args.json:
@@ -484,8 +486,7 @@ def _trim_report(args):
 
 def _check_folder(path, option):
     """An output folder option must not name an existing non-folder."""
-    if path is not None and os.path.exists(path) and not os.path.isdir(path):
-        raise ValueError(f"{option} {path!r} exists and is not a folder")
+    output_folder(path, option)
 
 
 def _reproduce(args):
@@ -514,8 +515,14 @@ def main(argv=None):
     run = {"reproduce": _reproduce, "margins": _margins_report,
            "compare": _compare, "montecarlo": _montecarlo,
            "trim": _trim_report, "faults": _faults}[args.command]
+    import warnings
+    from .adaptive import TheoremAssumptionWarning
     try:
-        return run(args) or 0
+        with warnings.catch_warnings():
+            # the studies' k_γ = 0.3 is a documented choice (README); the
+            # warning is for users' own designs, not repeated per command
+            warnings.simplefilter("ignore", TheoremAssumptionWarning)
+            return run(args) or 0
     except CampaignInterrupted as exc:
         print(f"iictrl {args.command}: {exc}", file=sys.stderr)
         return 128 + int(exc.signum)

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from ._files import make_folder, output_folder, replacing, save_figure
 from .studies import mds as mds_study
 
 __all__ = ["reproduce_mds", "reproduce_ahv", "FIGURES", "write_csv"]
@@ -42,8 +43,9 @@ def write_csv(path, resp, every=1, extra_states=()):
             cols.append(name)
             data.append(resp.inputs[name])
     arr = np.column_stack(data)[::every]
-    np.savetxt(path, arr, delimiter=",", header=",".join(cols), comments="",
-               fmt="%.10g")
+    with replacing(path) as fh:
+        np.savetxt(fh, arr, delimiter=",", header=",".join(cols),
+                   comments="", fmt="%.10g")
 
 
 def _backend_name(backend):
@@ -86,7 +88,7 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None,
         The metrics written to the JSON file.
     """
     settings = settings or mds_study.MDSSettings()
-    os.makedirs(out, exist_ok=True)
+    output_folder(out)
     responses, report = {}, {"figure": fig, "seed": seed,
                              "case": {"fig2": "Delta = 0",
                                       "fig3": "Gaussian Delta"}[fig],
@@ -102,10 +104,12 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None,
         metrics = mds_study.mds_metrics(resp, settings)
         metrics["wall_time_s"] = elapsed
         report["laws"][law] = metrics
+        make_folder(out)           # once the first run has passed
         write_csv(os.path.join(out, f"{fig}_{law}.csv"), resp, every=every,
                   extra_states=[("xi_x1", "ctrl_xi_x1"),
                                 ("xi_x2", "ctrl_xi_x2")])
-        _log(f"{fig} {law}: rms(x1-x_d, t>=5s) = {metrics['rms_error']:.4g}"
+        _log(f"{fig} {law}: rms(x1-x_d, t>={metrics['t_settle']:g}s) = "
+             f"{metrics['rms_error']:.4g}"
              f" m, max = {metrics['max_error']:.4g} m, TV(u_c) = "
              f"{metrics['tv_u_c']:.4g} N  [{elapsed:.1f} s]")
     from .plotting import plot_mds_figure
@@ -116,9 +120,9 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None,
             f" seed {seed})")
     fg = plot_mds_figure(responses, settings,
                          title=f"MDS, {fig}: {what}")
-    fg.savefig(os.path.join(out, f"{fig}.png"), dpi=110)
+    save_figure(fg, os.path.join(out, f"{fig}.png"), dpi=110)
     plt.close(fg)
-    with open(os.path.join(out, f"{fig}_metrics.json"), "w") as fh:
+    with replacing(os.path.join(out, f"{fig}_metrics.json")) as fh:
         json.dump(report, fh, indent=2)
     return report
 
@@ -156,7 +160,7 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
     from .adaptive import TheoremAssumptionWarning
     from .studies import ahv as study
     settings = settings or study.AHVSettings()
-    os.makedirs(out, exist_ok=True)
+    output_folder(out)
     report = {"figure": fig, "seed": seed,
               "case": {"fig5": "paper hard case, no noise",
                        "fig6": "paper hard case + process noise"}[fig],
@@ -184,12 +188,14 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
                                                        backend=backend)
                 m["hold_check"]["wall_time_s"] = time.perf_counter() - t0
             report["laws"][law] = m
+            make_folder(out)
             every = max(1, int(round(0.05 / (resp.time[1] - resp.time[0]))))
             write_csv(os.path.join(out, f"{fig}_{law}.csv"), resp,
                       every=every)
             _log(f"{fig} {law}: RMS |V - V_ref| = "
                  f"{m['V_error']['rms']:.4g} ft/s, RMS |h - h_ref| = "
-                 f"{m['h_error']['rms']:.4g} ft, last 30 s max "
+                 f"{m['h_error']['rms']:.4g} ft, last "
+                 f"{min(m['last_s'], float(resp.time[-1])):g} s max "
                  f"{m['V_error']['max_last']:.3g} ft/s / "
                  f"{m['h_error']['max_last']:.3g} ft  [{elapsed:.1f} s]")
     from .plotting import plot_ahv_figure
@@ -200,8 +206,8 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
             f"seed {seed})")
     fg = plot_ahv_figure(responses, settings, title=f"AHV, {fig}: {what}; "
                          f"flexible data ILLUSTRATIVE")
-    fg.savefig(os.path.join(out, f"{fig}.png"), dpi=100)
+    save_figure(fg, os.path.join(out, f"{fig}.png"), dpi=100)
     plt.close(fg)
-    with open(os.path.join(out, f"{fig}_metrics.json"), "w") as fh:
+    with replacing(os.path.join(out, f"{fig}_metrics.json")) as fh:
         json.dump(report, fh, indent=2)
     return report

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._limits import time_grid
 from ..adaptive import StepGains
 from ..ahv_control import (altitude_model, command_converter,
                            gains_from_scales, velocity_model)
@@ -310,8 +311,8 @@ def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
     x0, _ = ahv_initial_state(sys, s)
     if case == "fig6":
         dt = s.noise_dt
-    n = int(round(horizon / dt))
-    T = np.arange(n + 1) * dt
+    T = time_grid(horizon, dt, sys.nstates + sys.ninputs + sys.noutputs)
+    n = len(T) - 1
     U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
     hold = "linear"
     if case == "fig6":

@@ -11,6 +11,7 @@ from dataclasses import dataclass, asdict
 
 import numpy as np
 
+from .._limits import time_grid
 from ..adaptive import StepGains
 from ..backstepping import ii_controller
 from ..compiled import for_backend
@@ -195,10 +196,9 @@ def mds_noise(seed, settings=MDSSettings(), horizon=None):
         Δ(T[k]) [N], held on [T[k], T[k+1]).
     """
     horizon = settings.horizon if horizon is None else horizon
-    n = int(round(horizon / settings.noise_dt))
-    T = np.arange(n + 1) * settings.noise_dt
+    T = time_grid(horizon, settings.noise_dt, 2)
     rng = np.random.default_rng(seed)
-    return T, rng.normal(0.0, np.sqrt(settings.noise_variance), n + 1)
+    return T, rng.normal(0.0, np.sqrt(settings.noise_variance), len(T))
 
 
 def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
@@ -227,6 +227,9 @@ def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
     if case not in CASES:
         raise ValueError(f"case must be one of {CASES}, got {case!r}")
     sys = mds_closed_loop(law, settings)
+    # the run's arrays, checked before the grid is made
+    time_grid(settings.horizon if horizon is None else horizon,
+              settings.noise_dt, _signals(sys))
     T, noise = mds_noise(seed, settings, horizon)
     if case == "fig2":
         U = {"r": settings.reference}
@@ -236,6 +239,11 @@ def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
         hold = "zoh"
     return simulate(for_backend(sys, backend), T, U, initial_state(sys),
                     hold=hold, rtol=settings.rtol, atol=settings.atol)
+
+
+def _signals(sys):
+    """Values a run of `sys` stores per sample."""
+    return sys.nstates + sys.ninputs + sys.noutputs
 
 
 def _total_variation(y):
