@@ -201,6 +201,18 @@ def test_a_full_disk_at_creation_is_named_and_leaves_no_file(
     assert os.listdir(tmp_path) == []
 
 
+def test_a_campaign_with_no_case_kept_exits_3(tmp_path, capsys):
+    path = tmp_path / "lost.sqlite"
+    with CampaignStore(str(path), META) as st:
+        st.write([dict(case=k, draw={}, status="diverged", reason="lost",
+                       metrics={"t_fail": 1.0}, elapsed=1.0)
+                  for k in range(2)])
+    assert main(ARGS + ["--store", str(path), "--resume"]) == 3
+    captured = capsys.readouterr()
+    assert "success rate 0.000" in captured.out
+    assert captured.err == "exit 3: no case kept the loop\n"
+
+
 def test_resume_of_a_missing_store_is_refused(tmp_path, capsys):
     path = tmp_path / "typo.sqlite"
     assert main(ARGS + ["--store", str(path), "--resume"]) == 2
