@@ -530,6 +530,14 @@ def _run_chunks(st, chunks, meta, law, executor, workers, window, timeout,
                 ex = _pool(workers)
                 pending = [c for c, _ in inflight.values()] + pending
                 inflight = {}
+    except StoreError as exc:
+        # a write failed (disk full, ...): stop computing cases that could
+        # not be stored; every earlier chunk is in the store
+        if own and ex is not None:
+            _terminate(ex)
+        stored = len(st.done() - st.failed())
+        raise StoreError(f"{exc}; {stored} of {n} cases are stored: fix "
+                         f"the cause, then resume with --resume") from None
     except KeyboardInterrupt as exc:
         if own and ex is not None:
             _terminate(ex)

@@ -516,7 +516,7 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
         sizes.add(int(n))
     Uin = {} if U is None else U
     if isinstance(Uin, dict):
-        for key, val in U.items():
+        for key, val in Uin.items():
             a = np.asarray(val)
             if a.ndim == 2:
                 sizes.add(a.shape[0])

@@ -7,8 +7,6 @@ naming the argument (CLI: exit 2, no traceback), and nothing is written.
 """
 
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -225,10 +223,20 @@ def test_a_looping_symlink_output_is_named(tmp_path, capsys):
     assert "broken or looping" in _one_line_error(capsys, "reproduce")
 
 
-def test_the_cli_does_not_print_the_theorem_warning(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, "-m", "iictrl", "faults", "--fault", "thrust-loss",
-         "--law", "ii-sigma", "--horizon", "61", "--json"],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert "Warning" not in proc.stderr
+def test_the_cli_does_not_print_the_theorem_warning(monkeypatch, capsys):
+    """The studies' k_γ = 0.3 raised TheoremAssumptionWarning in every
+    command that builds the AHV controllers (`iictrl faults` printed it);
+    main() keeps it for library users only."""
+    import warnings
+    import iictrl.cli as cli
+    from iictrl.adaptive import TheoremAssumptionWarning
+
+    def builds_the_study(args):
+        warnings.warn("k = 0.3 <= 1", TheoremAssumptionWarning)
+        print("table")
+    monkeypatch.setattr(cli, "_faults", builds_the_study)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        assert main(["faults"]) == 0
+    out = capsys.readouterr()
+    assert out.out == "table\n" and out.err == ""
