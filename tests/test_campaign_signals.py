@@ -86,14 +86,20 @@ def _cleanup(proc, kids):
     proc.wait(30)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM,
+                                 signal.SIGINT])
 def test_workers_exit_when_the_main_process_dies(tmp_path, sig):
     store = tmp_path / "o.sqlite"
     _, proc = _start(store, n=4, workers=2)
     kids = _wait_for_workers(proc, 2)
     try:
         os.kill(proc.pid, sig)               # the main process only
-        proc.wait(30)
+        out, err = proc.communicate(timeout=30)
+        if sig != signal.SIGKILL:
+            # stopped, not killed: one line, the conventional exit code
+            assert proc.returncode == 128 + sig
+            assert err.startswith("iictrl montecarlo: interrupted: ")
+            assert err.count("\n") == 1 and "resume with --resume" in err
         deadline = time.time() + 10
         while time.time() < deadline and any(_alive(k) for k in kids):
             time.sleep(0.1)

@@ -184,6 +184,44 @@ def test_a_full_disk_is_named_and_loses_nothing_stored(tmp_path):
         assert [r["case"] for r in ro.rows()] == [0]
 
 
+class _RowsExecutor:
+    """Returns made-up rows for every chunk (tests the campaign loop and
+    the store, not the simulation)."""
+
+    def submit(self, fn, scenario, seed, cases, *args):
+        import concurrent.futures as cf
+        fut = cf.Future()
+        fut.set_result([dict(case=c, draw={}, status="ok", reason="",
+                             metrics=dict.fromkeys(METRICS, 0.5),
+                             elapsed=0.0) for c in cases])
+        return fut
+
+
+def test_a_disk_full_mid_campaign_stops_and_says_what_is_kept(
+        tmp_path, monkeypatch):
+    from iictrl import campaign
+    real = CampaignStore.write
+    calls = []
+
+    def fill_after_first(self, rows):
+        calls.append(len(rows))
+        if len(calls) == 2:
+            pages = self.con.execute("PRAGMA page_count").fetchone()[0]
+            self.con.execute(f"PRAGMA max_page_count = {pages}")
+            rows = [dict(r, reason="x" * 200000) for r in rows]
+        return real(self, rows)
+    monkeypatch.setattr(CampaignStore, "write", fill_after_first)
+    path = tmp_path / "full.sqlite"
+    with pytest.raises(StoreError, match=r"the disk is full.*; 1 of 3 cases "
+                                         r"are stored: fix the cause, then "
+                                         r"resume with --resume"):
+        campaign.run_campaign(str(path), n=3, seed=0, chunk=1,
+                              executor=_RowsExecutor(), horizon=HORIZON,
+                              progress=False)
+    with CampaignStore(str(path), mode="r") as st:
+        assert [r["case"] for r in st.rows()] == [0]
+
+
 def test_a_full_disk_at_creation_is_named_and_leaves_no_file(
         tmp_path, monkeypatch):
     import iictrl.store as store
