@@ -46,7 +46,9 @@ ESTIMATORS = ("ii", "lyapunov")
 
 
 class TheoremAssumptionWarning(UserWarning):
-    """A design choice violates an assumption of the paper's Theorem 1."""
+    """A design choice leaves the paper's Theorem 1: σ = 0 on an estimated
+    parameter of the I&I law (no ultimate bound; see
+    :class:`StepGains`, Notes)."""
 
 
 def ii_beta(r, Phi, xbar):
@@ -281,8 +283,8 @@ class StepGains:
     Parameters
     ----------
     k : float
-        Error-feedback gain k_i [1/s], > 0. Theorem 1 asks k_i > 1; a
-        smaller value gives a :class:`TheoremAssumptionWarning`.
+        Error-feedback gain k_i [1/s], > 0. Any k_i > 0 keeps Theorem 1
+        (Notes); the paper's k_i > 1 comes from its unweighted bounds.
     r : float, array_like or None
         Adaptation gain r_i: a scalar (times I), the vector of its diagonal,
         or a diagonal matrix, over the step's estimated parameters in model
@@ -307,6 +309,34 @@ class StepGains:
         Guard on the estimated control effectiveness: the run stops with
         :class:`~iictrl.errors.VanishingEffectivenessError` when
         |ĝ_i| < g_min [unit of ĝ_i], > 0 (default 1e-6).
+
+    Notes
+    -----
+    What Theorem 1 (uniform ultimate boundedness) requires, re-derived.
+    Along the error dynamics (26), with z_j = θ̃_jᵀΦ_j and |Δ_j| <= η_j,
+    the derivative of W = ½Σ x̄_j² + ½Σ k_j⁻¹ θ̃_jᵀ r_j⁻¹ θ̃_j is at most
+    Σ [−k_j x̄_j² − z_j x̄_j − k_j⁻¹ z_j² + x̄_jΔ_j + k_j⁻¹ z_jΔ_j]
+    − Σ k_j⁻¹ σ_j θ̃_jᵀ(θ̂_j + β_j − θ0_j) (the couplings ĝ x̄_i x̄_{i+1}
+    cancel). The paper bounds x̄_jΔ_j <= ½x̄_j² + ½η_j², which costs ½x̄_j²
+    against k_j x̄_j² and so asks k_j > 1; that number compares a gain in
+    1/s with 1, so it changes with the time unit. The weighted bounds
+    −z x̄ <= (k/2)x̄² + z²/(2k), x̄Δ <= (k/4)x̄² + η²/k and
+    k⁻¹zΔ <= z²/(4k) + η²/k leave
+
+        Ẇ <= −Σ (k_j/4) x̄_j² − ½Σ k_j⁻¹ σ_j ‖θ̃_j‖² + M,
+        M = ½Σ k_j⁻¹ σ_j ‖θ_j − θ0_j‖² + 2Σ k_j⁻¹ η_j²,
+
+    so Ẇ <= −αW + M with α = min_j(k_j/2, min_l σ_jl r_jl) for every
+    k_j > 0: the ultimate bound W0 = M/α needs σ > 0 on every estimated
+    parameter (a zero σ, the pure I&I law, gives α = 0 and a
+    :class:`TheoremAssumptionWarning`), and it grows as k_j → 0.
+
+    The theorem does not cover: the term r_iΦ̇_i x̄_i of dβ_i/dt, which
+    the error dynamics (10), (17), (25) leave out (along simulated runs
+    the inequality fails briefly, under 1 % of the time in the tests); the
+    division by ĝ_i, which it assumes never vanishes (the run stops at
+    |ĝ_i| < g_min); and the filters' limits (it bounds the compensated
+    errors x̄_i, not x̃_i, while a limit is active).
     """
 
     k: float
@@ -319,11 +349,22 @@ class StepGains:
     estimator: str = "ii"
 
     def __post_init__(self):
-        k = v.real_scalar(self.k, "k", low=0, low_open=True)
-        if k <= 1.0:
-            warnings.warn(f"k = {k} <= 1: Theorem 1 (uniform ultimate "
-                          f"boundedness) asks k_j > 1", TheoremAssumptionWarning,
-                          stacklevel=3)
+        v.real_scalar(self.k, "k", low=0, low_open=True)
+        if self.r is not None and self.estimator == "ii" and not isinstance(
+                self.sigma, (str, bytes)):
+            try:
+                zero = bool(np.any(np.asarray(self.sigma, float) == 0))
+            except (TypeError, ValueError):
+                zero = False                # resolve() names the error
+            if zero:
+                warnings.warn(
+                    "sigma = 0 on an estimated parameter: outside Theorem 1, "
+                    "whose ultimate bound needs sigma_l > 0 on every "
+                    "estimated parameter (alpha = min(k_j/2, sigma_l r_l); "
+                    "any k_j > 0 is enough). The theorem does not cover the "
+                    "r Phi_dot xbar term the error dynamics drop, nor "
+                    "ghat_i -> 0 (the run stops at |ghat_i| < g_min)",
+                    TheoremAssumptionWarning, stacklevel=3)
         v.real_scalar(self.g_min, "g_min", low=0, low_open=True)
         _mods(self.modification)           # type and combination checks
         if self.estimator not in ESTIMATORS:

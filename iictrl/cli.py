@@ -519,8 +519,8 @@ def main(argv=None):
     from .adaptive import TheoremAssumptionWarning
     try:
         with warnings.catch_warnings():
-            # the studies' k_γ = 0.3 is a documented choice (README); the
-            # warning is for users' own designs, not repeated per command
+            # the pure laws the commands compare have σ = 0 on purpose
+            # (README); the warning is for users' own designs
             warnings.simplefilter("ignore", TheoremAssumptionWarning)
             return run(args) or 0
     except CampaignInterrupted as exc:

@@ -470,7 +470,7 @@ def format_comparison(out):
 
 
 def theorem1_mds(settings=MDSSettings(), amplitude=1.0, offset=0.5,
-                 omega=2.0, horizon=60.0, dt_out=0.01):
+                 omega=2.0, horizon=60.0, dt_out=0.01, bound="paper"):
     """Theorem 1 along a simulated MDS run with a bounded disturbance.
 
     Δ(t) = offset + amplitude·sin(ω t) [N], so |Δ_2| = |Δ|/m <= η_2 =
@@ -486,6 +486,12 @@ def theorem1_mds(settings=MDSSettings(), amplitude=1.0, offset=0.5,
     inequality Ẇ <= −αW + M is checked at every sample (Ẇ by central
     differences). The proof's error dynamics (26) leave out the term
     rΦ̇x̄ of dβ/dt, and the filters' limits, so (29) can fail for a while.
+
+    ``bound='weighted'`` uses the re-derived constants instead, which
+    hold for every k_j > 0 (the paper's k_j > 1 comes from the unweighted
+    Young bounds of (27); see :class:`~iictrl.adaptive.StepGains`):
+    α = min(k_j/2, min_l σ_l r_l) and M = ½ Σ k_j⁻¹ Σ_l σ_l (θ_l − θ0_l)²
+    + 2 Σ k_j⁻¹ η_j².
 
     Returns
     -------
@@ -512,9 +518,20 @@ def theorem1_mds(settings=MDSSettings(), amplitude=1.0, offset=0.5,
     W = 0.5 * (y["xbar_x1"] ** 2 + y["xbar_x2"] ** 2) \
         + 0.5 / s.k2 * np.sum(tilde ** 2 / rr[:, None], axis=0)
     eta2 = (abs(offset) + amplitude) / s.m
-    M = 0.5 / s.k2 * float(np.sum(sg * (theta - tc) ** 2)) \
-        + 0.5 * (1.0 / s.k2 + 1.0) * eta2 ** 2
-    alpha = float(min(s.k1 - 1.0, s.k2 - 1.0, np.min(sg * rr)))
+    leak = 0.5 / s.k2 * float(np.sum(sg * (theta - tc) ** 2))
+    if bound == "paper":
+        M = leak + 0.5 * (1.0 / s.k2 + 1.0) * eta2 ** 2
+        alpha = float(min(s.k1 - 1.0, s.k2 - 1.0, np.min(sg * rr)))
+    elif bound == "weighted":
+        M = leak + 2.0 / s.k2 * eta2 ** 2
+        alpha = float(min(s.k1 / 2.0, s.k2 / 2.0, np.min(sg * rr)))
+    else:
+        raise ValueError(f"bound must be 'paper' or 'weighted', got "
+                         f"{bound!r}")
+    if not alpha > 0:
+        raise ValueError(f"bound={bound!r}: α = {alpha:g} <= 0 for k = "
+                         f"({s.k1:g}, {s.k2:g}) [1/s] and σr >= "
+                         f"{np.min(sg * rr):g}; no ultimate bound")
     W0 = M / alpha
     below = W <= W0
     enters = int(np.argmax(below)) if below.any() else None

@@ -235,6 +235,29 @@ def test_theorem1_bound_holds_along_a_bounded_disturbance_run():
     assert out["violation_fraction"] < 0.01
 
 
+def test_reweighted_theorem1_bound_holds_below_k_equal_one():
+    """The re-derived constants (StepGains, Notes) written out by hand:
+    α = min(k_j/2, min σ_l r_l), M = ½k⁻¹Σσ_l(θ_l − θ0_l)² + 2k⁻¹η²; at
+    k = (0.8, 0.6) /s, below the paper's k_j > 1, W stays below M/α and
+    Ẇ <= −αW + M fails only briefly at the start (the dropped rΦ̇x̄)."""
+    import dataclasses
+    from iictrl.compare import theorem1_mds
+    s = dataclasses.replace(MDSSettings(), k1=0.8, k2=0.6)
+    out = theorem1_mds(s, bound="weighted")
+    theta = np.array([0.2, 0.2, 0.2, 0.2])
+    M = 0.5 / 0.6 * np.sum(np.array(s.sigma) * theta ** 2) \
+        + 2.0 / 0.6 * (1.5 / 5) ** 2
+    alpha = min(0.8 / 2, 0.6 / 2, 0.01 * 0.1)
+    assert out["M"] == pytest.approx(M, rel=1e-12)
+    assert out["alpha"] == pytest.approx(alpha, rel=1e-12)
+    assert out["stays_below"] and out["W_max"] <= out["W0"]
+    assert out["W_final"] < out["W_initial"]
+    assert out["violation_fraction"] < 0.01
+    assert out["violation_last_time"] < 5.0
+    with pytest.raises(ValueError, match="bound must be"):
+        theorem1_mds(s, bound="tight")
+
+
 def test_bounded_disturbance_pure_law_drifts_and_sigma_law_does_not():
     """Δ = 0.5 + 2 sin(0.5 t) N with the constant reference, 900 s: the
     pure I&I law's k_v/m estimate falls linearly over the second half (a

@@ -193,12 +193,17 @@ def test_step_gains_reject_bad_scalars(kwargs, match):
         StepGains(**kwargs)
 
 
-def test_k_at_most_one_warns():
-    with pytest.warns(iictrl.TheoremAssumptionWarning, match="k_j > 1"):
-        StepGains(k=0.5)
+def test_theorem_warning_is_about_sigma_not_k():
+    """Re-derived, Theorem 1 holds for any k_j > 0 and needs σ > 0 on every
+    estimated parameter (StepGains, Notes)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        StepGains(k=1.01)
+        StepGains(k=0.3, r=0.1, sigma=0.5)      # k < 1: inside the theorem
+        StepGains(k=0.5)                        # estimates nothing
+        StepGains(k=5, r=0.1, sigma=0.0, estimator="lyapunov")
+    with pytest.warns(iictrl.TheoremAssumptionWarning,
+                      match="outside Theorem 1.*sigma_l > 0.*any k_j > 0"):
+        StepGains(k=5, r=[0.1, 0.1], sigma=[1.0, 0.0])
 
 
 @pytest.mark.parametrize("gains, match", [

@@ -15,16 +15,18 @@ closed loop at the nominal trim, exact parameters, adaptation off):
 * the achievable γ bandwidth is below that zero: k_γ = 0.3 (k_γ = 1.2
   gives a pole at +1.7 ± 5.1j), k_α = 2, and k_Q = 2 (k_Q = 8 leaves a
   mode at ζ = 0.16, 7 rad/s, which the 60 deg/s elevator rate limit turns
-  into a divergence). k_γ < 1 violates Theorem 1's k_j > 1 (a
-  TheoremAssumptionWarning says so).
+  into a divergence). k_γ < 1 is inside Theorem 1: its k_j > 1 comes from
+  the paper's unweighted bounds; re-derived, any k_j > 0 gives the
+  ultimate bound (see :class:`~iictrl.adaptive.StepGains`, Notes).
 """
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .._limits import time_grid
-from ..adaptive import StepGains
+from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..ahv_control import (altitude_model, command_converter,
                            gains_from_scales, velocity_model)
 from ..backstepping import ii_controller
@@ -152,8 +154,12 @@ def _loop_gains(s, law, nominal, point, modification=None,
         g_min = 1e-3 * abs(theta0[names[-1]]) * scale[names[-1]] / max(
             abs(point[{"V": "phi", "gamma": "alpha",
                        "Q": "delta_e"}[loop]]), 1e-12)
-        return StepGains(k=k, r=r, sigma=sigma, theta_c=th, theta_hat0=th,
-                         g_min=g_min, modification=mod, estimator=estimator)
+        with warnings.catch_warnings():
+            # law='pure' asks for σ = 0 (outside Theorem 1, on purpose)
+            warnings.simplefilter("ignore", TheoremAssumptionWarning)
+            return StepGains(k=k, r=r, sigma=sigma, theta_c=th,
+                             theta_hat0=th, g_min=g_min, modification=mod,
+                             estimator=estimator)
 
     vel = [step("V", R.THETA_V1 + R.THETA_V2, s.k_V)]
     alt = [step("gamma", R.THETA_G1 + R.THETA_G2, s.k_gamma),

@@ -7,12 +7,13 @@ values, filter and prefilter settings or the noise sample time.
 The loop is drawn in :func:`mds_closed_loop`.
 """
 
+import warnings
 from dataclasses import dataclass, asdict
 
 import numpy as np
 
 from .._limits import time_grid
-from ..adaptive import StepGains
+from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..backstepping import ii_controller
 from ..compiled import for_backend
 from ..filters import command_filter, reference_prefilter
@@ -163,10 +164,14 @@ def mds_closed_loop(law="sigma", settings=MDSSettings(), modification=None,
         raise ValueError(f"law must be one of {LAWS}, got {law!r}")
     s = settings
     sigma = s.sigma if law == "sigma" else 0.0
-    gains = [StepGains(k=s.k1),
-             StepGains(k=s.k2, r=s.r, sigma=sigma, theta_c=s.theta_c,
-                       theta_hat0=s.theta_hat0, g_min=s.g_min,
-                       modification=modification, estimator=estimator)]
+    with warnings.catch_warnings():
+        # law='pure' asks for σ = 0, the paper's comparison outside
+        # Theorem 1: not repeated as a warning
+        warnings.simplefilter("ignore", TheoremAssumptionWarning)
+        gains = [StepGains(k=s.k1),
+                 StepGains(k=s.k2, r=s.r, sigma=sigma, theta_c=s.theta_c,
+                           theta_hat0=s.theta_hat0, g_min=s.g_min,
+                           modification=modification, estimator=estimator)]
     ctrl = ii_controller(mds_strict_feedback_model(), gains, name="ctrl")
     blocks = [
         reference_prefilter(s.prefilter_omega, s.prefilter_zeta),
