@@ -120,28 +120,53 @@ def altitude_model(params, delta_e_ref=None):
 
 
 class _Converter:
-    def __init__(self, k_h, gamma_max):
+    def __init__(self, k_h, gamma_max, k_hi=0.0):
         self.k_h = k_h
+        self.k_hi = k_hi
         self.sin_max = np.sin(gamma_max)
 
-    def __call__(self, t, x, u, params):
+    def _arg(self, x, u):
         h, V, h_ref, h_ref_dot = u
-        s = (-self.k_h * (h - h_ref) + h_ref_dot) / V
+        s = -self.k_h * (h - h_ref) + h_ref_dot
+        if self.k_hi:
+            s = s - self.k_hi * x[0]
+        return s / V
+
+    def __call__(self, t, x, u, params):
         # documented limit |γ_c| <= γ_max (asin needs |s| <= 1 anyway)
-        return np.array([np.arcsin(np.clip(s, -self.sin_max, self.sin_max))])
+        return np.array([np.arcsin(np.clip(self._arg(x, u), -self.sin_max,
+                                           self.sin_max))])
+
+    def update(self, t, x, u, params):
+        """ż_h = h − h_ref, held while γ_cd is at a limit that the error
+        would push further (conditional integration: no wind-up)."""
+        e = u[0] - u[2]
+        s = self._arg(x, u)
+        push = ((s >= self.sin_max) & (e < 0)) | \
+            ((s <= -self.sin_max) & (e > 0))
+        return np.array([np.where(push, 0.0, e)])
 
     def kernel(self, params=None):
-        """Numba kernel (:mod:`iictrl.fused`): p = [k_h, sin γ_max]."""
+        """Numba kernels (:mod:`iictrl.fused`): p = [k_h, sin γ_max] or,
+        with integral action, [k_h, sin γ_max, k_hi]."""
+        if self.k_hi:
+            return BlockKernel("iictrl.kernels:converter_i_update",
+                               "iictrl.kernels:converter_i_output",
+                               (self.k_h, self.sin_max, self.k_hi))
         return BlockKernel(None, "iictrl.kernels:converter_output",
                            (self.k_h, self.sin_max))
 
 
-def command_converter(k_h, gamma_max, name="converter"):
+def command_converter(k_h, gamma_max, k_hi=0.0, name="converter"):
     """Altitude-to-flight-path-angle command converter.
 
-    γ_cd = asin(sat((−k_h (h − h_ref) + ḣ_ref)/V)), where sat limits the
-    argument to ±sin γ_max, so |γ_cd| <= γ_max (a documented saturation,
-    like a command filter's magnitude limit).
+    γ_cd = asin(sat((−k_h (h − h_ref) − k_hi z_h + ḣ_ref)/V)), where sat
+    limits the argument to ±sin γ_max, so |γ_cd| <= γ_max (a documented
+    saturation, like a command filter's magnitude limit). With integral
+    action (k_hi > 0), ż_h = h − h_ref, held while γ_cd is at a limit the
+    error would push further (conditional integration); it removes the
+    steady altitude error that a steady γ error leaves behind the
+    proportional term (V γ̃ / k_h, e.g. the σ-law's equilibrium).
 
     Parameters
     ----------
@@ -149,22 +174,31 @@ def command_converter(k_h, gamma_max, name="converter"):
         Altitude error gain [1/s], > 0.
     gamma_max : float
         Flight-path-angle command limit [rad], in (0, π/2).
+    k_hi : float, optional
+        Integral gain on the altitude error [1/s²], >= 0 (default 0: the
+        static converter of the paper's structure).
     name : str, optional
 
     Returns
     -------
     NonlinearIOSystem
-        Static block. Inputs ``h`` [ft], ``V`` [ft/s], ``h_ref`` [ft],
-        ``h_ref_dot`` [ft/s]; output ``gamma_cd`` [rad]; no states,
-        no params.
+        Inputs ``h`` [ft], ``V`` [ft/s], ``h_ref`` [ft], ``h_ref_dot``
+        [ft/s]; output ``gamma_cd`` [rad]; no params. No states when
+        k_hi = 0; else the state ``z_h`` [ft·s], ∫(h − h_ref) dt.
     """
     k_h = float(v.positive(k_h, "k_h"))
     gamma_max = v.real_scalar(gamma_max, "gamma_max", low=0, high=np.pi / 2,
                               low_open=True, high_open=True)
-    conv = _Converter(k_h, gamma_max)
-    return set_kernel(set_batch(ct.nlsys(
-        None, conv, inputs=["h", "V", "h_ref", "h_ref_dot"],
-        outputs=["gamma_cd"], name=name)), conv.kernel)
+    k_hi = v.real_scalar(k_hi, "k_hi [1/s²]", low=0)
+    conv = _Converter(k_h, gamma_max, k_hi)
+    inputs = ["h", "V", "h_ref", "h_ref_dot"]
+    if k_hi:
+        sys = ct.nlsys(conv.update, conv, inputs=inputs,
+                       outputs=["gamma_cd"], states=["z_h"], name=name)
+    else:
+        sys = ct.nlsys(None, conv, inputs=inputs, outputs=["gamma_cd"],
+                       name=name)
+    return set_kernel(set_batch(sys), conv.kernel)
 
 
 def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,

@@ -106,6 +106,31 @@ def converter_output(t, x, u, p):
     return y
 
 
+@_jit
+def converter_i_output(t, x, u, p):
+    """γ_cd with integral action, :func:`iictrl.ahv_control.command_converter`
+    (k_hi > 0); x = [z_h], u = [h, V, h_ref, h_ref_dot], p = [k_h,
+    sin γ_max, k_hi]."""
+    s = (-p[0] * (u[0] - u[2]) - p[2] * x[0] + u[3]) / u[1]
+    y = np.empty(1)
+    y[0] = math.asin(_clip(s, -p[1], p[1]))
+    return y
+
+
+@_jit
+def converter_i_update(t, x, u, p):
+    """ż_h = h − h_ref, held while γ_cd is at a limit the error would push
+    further; arguments as :func:`converter_i_output`."""
+    e = u[0] - u[2]
+    s = (-p[0] * e - p[2] * x[0] + u[3]) / u[1]
+    dx = np.empty(1)
+    if (s >= p[1] and e < 0.0) or (s <= -p[1] and e > 0.0):
+        dx[0] = 0.0
+    else:
+        dx[0] = e
+    return dx
+
+
 # -- mass-damper-spring ------------------------------------------------------
 @_jit
 def mds_update(t, x, u, p):

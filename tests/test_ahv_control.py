@@ -115,6 +115,55 @@ def test_command_converter():
         command_converter(0.3, 2.0)
 
 
+def test_command_converter_with_integral_action():
+    """γ_cd = asin(sat((−k_h e − k_hi z_h + ḣ_ref)/V)), ż_h = e = h − h_ref,
+    held while γ_cd sits at a limit that e would push further."""
+    k_h, k_hi, gmax = 0.6, 0.05, np.deg2rad(3.0)
+    conv = command_converter(k_h, gmax, k_hi=k_hi)
+    assert conv.state_labels == ["z_h"]
+    h, V, h_ref, h_ref_dot, z = 85010.0, 7800.0, 85000.0, 5.0, -40.0
+    u = [h, V, h_ref, h_ref_dot]
+    expect = np.arcsin((-k_h * (h - h_ref) - k_hi * z + h_ref_dot) / V)
+    assert conv.output(0, [z], u)[0] == pytest.approx(expect, rel=1e-14)
+    assert conv.dynamics(0, [z], u)[0] == h - h_ref
+    # at the upper limit (far below the reference) the integral holds ...
+    low = [80000.0, V, h_ref, 0.0]
+    assert conv.output(0, [0.0], low)[0] == pytest.approx(gmax, rel=1e-14)
+    assert conv.dynamics(0, [0.0], low)[0] == 0.0
+    high = [90000.0, V, h_ref, 0.0]                    # the lower limit
+    assert conv.output(0, [0.0], high)[0] == pytest.approx(-gmax, rel=1e-14)
+    assert conv.dynamics(0, [0.0], high)[0] == 0.0
+    # ... and runs when the error pulls the command back from the limit
+    # (here the integral itself holds γ_cd at −γ_max while h < h_ref)
+    assert conv.dynamics(0, [1e6], low)[0] == -5000.0
+    assert conv.dynamics(0, [0.0], [85001.0, V, h_ref, 0.0])[0] == 1.0
+    # a batch of cases broadcasts (set_batch)
+    X = np.array([[0.0, z]])
+    U = np.array([[h, h], [V, V], [h_ref, h_ref], [h_ref_dot, h_ref_dot]])
+    np.testing.assert_allclose(conv.outfcn(0, X, U, {})[0],
+                               [conv.output(0, [0.0], u)[0], expect],
+                               rtol=1e-14)
+    with pytest.raises(ValueError, match="k_hi"):
+        command_converter(k_h, gmax, k_hi=-1.0)
+    assert command_converter(k_h, gmax).nstates == 0       # the paper's
+
+
+def test_converter_kernels_equal_the_block(rng):
+    pytest.importorskip("numba")
+    from iictrl import kernels
+    k_h, k_hi, gmax = 0.6, 0.05, np.deg2rad(3.0)
+    conv = command_converter(k_h, gmax, k_hi=k_hi)
+    p = np.array([k_h, np.sin(gmax), k_hi])
+    for _ in range(200):
+        u = np.array([85000 + rng.normal(0, 3000), 7800 + rng.normal(0, 200),
+                      85000.0, rng.normal(0, 20)])
+        x = np.array([rng.normal(0, 2000)])
+        np.testing.assert_allclose(kernels.converter_i_output(0.0, x, u, p),
+                                   conv.output(0, x, u), rtol=1e-12)
+        assert kernels.converter_i_update(0.0, x, u, p)[0] == \
+            conv.dynamics(0, x, u)[0]
+
+
 def test_gains_from_scales():
     r, sigma = gains_from_scales(["a", "b"], {"a": 2.0, "b": -0.5},
                                  {"a": 10.0, "b": 0.1}, k=2.0, kappa=0.01,

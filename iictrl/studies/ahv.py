@@ -66,6 +66,9 @@ class AHVSettings:
         Simulated time [s].
     k_V, k_h, k_gamma, k_alpha, k_Q : float
         Loop gains [1/s] (k_h of the command converter).
+    k_hi : float
+        Integral gain of the command converter on h − h_ref [1/s²]
+        (default 0: the static converter).
     gamma_max : float
         Limit of the flight-path-angle command [rad].
     kappa, e_ref, tau : dict
@@ -94,6 +97,7 @@ class AHVSettings:
     horizon: float = 150.0
     k_V: float = 2.0
     k_h: float = 0.6
+    k_hi: float = 0.0
     k_gamma: float = 0.3
     k_alpha: float = 2.0
     k_Q: float = 2.0
@@ -243,7 +247,7 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                             outputs=["V_ref", "V_ref_dot"], name="V_pre"),
         reference_prefilter(s.h_omega, input="h_r",
                             outputs=["h_ref", "h_ref_dot"], name="h_pre"),
-        command_converter(s.k_h, s.gamma_max), v_ctrl, h_ctrl,
+        command_converter(s.k_h, s.gamma_max, s.k_hi), v_ctrl, h_ctrl,
         *filt.values(), ahv_actuators(), body]
     noise = ["w_V", "w_h"] if plant == "flexible" else []
     # the process noise of Fig. 6 is 0 unless given
