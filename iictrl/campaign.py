@@ -41,8 +41,11 @@ __all__ = ["SCENARIOS", "draw_uncertainty", "run_chunk", "CampaignStore",
 
 #: Scenarios: name -> (process noise on, output grid [s], fault or None):
 #: the Fig. 5 manoeuvre, with the Fig. 6 noise, and each fault of
-#: :data:`iictrl.faults.FAULTS` as ``ahv-<fault>``.
+#: :data:`iictrl.faults.FAULTS` as ``ahv-<fault>``; ``ahv-corners`` flies
+#: the Fig. 5 manoeuvre over the deterministic cases of
+#: :func:`corner_draws` instead of random draws.
 SCENARIOS = {"ahv-fig5": (False, 0.05, None), "ahv-fig6": (True, 0.01, None),
+             "ahv-corners": (False, 0.05, None),
              **{f"ahv-{f}": (False, 0.01 if f == "sensor-noise" else 0.05,
                              f)
                 for f in ("elevator-loss", "actuator-rate-half",
@@ -76,6 +79,72 @@ def draw_uncertainty(seed, case, spread=0.4):
     rng = np.random.default_rng([int(seed), int(case)])
     return {n: float(v) for n, v in zip(names, rng.uniform(
         -spread, spread, len(names)))}
+
+
+def corner_draws(spread=0.4):
+    """The deterministic cases of ``ahv-corners``, as ΔC draws.
+
+    First the 16 corners of the four families (ΔC_L, ΔC_D, ΔC_M, ΔC_T
+    each at ±`spread`, every coefficient of a family alike), then every
+    single coefficient alone at −`spread` and at +`spread` with the others
+    nominal (the canard coefficients, 0 nominally, are left out).
+
+    Returns
+    -------
+    list of dict
+        ``{coefficient: ΔC}`` per case, in case order.
+    """
+    import itertools
+    from .plants.ahv_params import COEFFICIENT_FAMILIES
+    names = _coefficients()
+    out = []
+    for signs in itertools.product((-1.0, 1.0), repeat=4):
+        draw = {}
+        for fam, sg in zip("LDMT", signs):
+            for n in COEFFICIENT_FAMILIES[fam]:
+                if n in names:
+                    draw[n] = sg * spread
+        out.append({n: draw[n] for n in names})
+    for n in names:
+        for sg in (-1.0, 1.0):
+            out.append({m: (sg * spread if m == n else 0.0) for m in names})
+    return out
+
+
+def _coefficients():
+    from .plants.ahv_params import AHVParameters
+    return [n for n in AHVParameters.coefficient_names()
+            if not n.endswith("_dc") and not n.endswith("_dc2")]
+
+
+def case_draw(scenario, seed, case, spread=0.4):
+    """The ΔC of case `case` of a campaign: :func:`corner_draws` for
+    ``ahv-corners``, else :func:`draw_uncertainty`."""
+    if scenario == "ahv-corners":
+        corners = corner_draws(spread)
+        if not 0 <= int(case) < len(corners):
+            raise ValueError(f"case must be in [0, {len(corners)}) for "
+                             f"ahv-corners, got {case!r}")
+        return corners[int(case)]
+    return draw_uncertainty(seed, case, spread)
+
+
+def _start_state(sys_, x0, vals):
+    """`x0` with the trimmed start `vals` ({'block.state': value}) set, and
+    every linear block fed by δe_c (a delay) at rest on the new δe_c."""
+    import control as ct
+    x = np.array(x0, float)
+    delim = ct.config.defaults["iosys.state_name_delim"]
+    labels = {lab: i for i, lab in enumerate(sys_.state_labels)}
+    for key, val in vals.items():
+        x[labels[key.replace(".", delim, 1)]] = val
+    u0 = vals["delta_e_filter.delta_e_c"]
+    for blk, so in zip(sys_.syslist, sys_.state_offset):
+        if isinstance(blk, ct.StateSpace) and blk.nstates and \
+                blk.input_labels == ["delta_e_c"]:
+            A, B = np.asarray(blk.A), np.asarray(blk.B)
+            x[so:so + blk.nstates] = -np.linalg.solve(A, B[:, 0]) * u0
+    return x
 
 
 def _setup(scenario, horizon, law="ii-sigma"):
@@ -130,22 +199,61 @@ def _case_metrics(resp, settings):
 
 
 def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
-              law="ii-sigma"):
+              law="ii-sigma", start="truth-trim"):
     """Run some cases of a campaign together (what a worker executes).
 
     `law` is a name of :data:`iictrl.compare.LAWS` (the adaptive law of
-    both controllers; default the paper's σ-modification).
+    both controllers; default the paper's σ-modification); `start` one of
+    :data:`iictrl.studies.ahv.STARTS` (default 'truth-trim': each case
+    starts trimmed for its own ΔC, the estimates at nominal).
+
+    A case whose vehicle cannot fly the manoeuvre within the actuator
+    limits (:func:`~iictrl.studies.ahv.ahv_feasibility`, by trim alone) is
+    not simulated: its status is ``infeasible``, with the reason.
 
     Returns
     -------
     list of dict
-        Per case: ``case``, ``draw``, ``status``, ``reason``, ``metrics``,
-        ``elapsed`` [s] (the chunk's wall time divided by its size).
+        Per case: ``case``, ``draw``, ``status``, ``reason``, ``metrics``
+        (with ``feasible`` 1/0), ``elapsed`` [s] (the chunk's wall time
+        divided by its size).
     """
+    from .studies import ahv as study
+    if start not in study.STARTS:
+        raise ValueError(f"start must be one of {study.STARTS}, got "
+                         f"{start!r}")
+    s, sys_, cs, x0, T, (noise, fault), base = _setup(scenario, horizon,
+                                                      law)
+    t0 = time.perf_counter()
+    rows_infeasible = []
+    keep, draws, X0 = [], [], []
+    for c in [int(c) for c in cases]:
+        d = case_draw(scenario, seed, c, spread)
+        p = base.with_uncertainty(d)
+        feas = study.ahv_feasibility(p, s)
+        if not feas["feasible"]:
+            rows_infeasible.append(dict(
+                case=c, draw=d, status="infeasible", reason=feas["reason"],
+                metrics={"feasible": 0.0, "trim_start": feas["start"],
+                         "trim_end": feas["end"]}))
+            continue
+        keep.append(c)
+        draws.append(d)
+        X0.append(_start_state(sys_, x0, study.ahv_start_values(s, p)[0])
+                  if start == "truth-trim" else x0)
+    rows = _run_feasible(s, cs, T, noise, fault, base, seed, keep, draws,
+                         np.array(X0), dt) if keep else []
+    rows = sorted(rows + rows_infeasible, key=lambda r: r["case"])
+    per = (time.perf_counter() - t0) / max(len(rows), 1)
+    for r in rows:
+        r["elapsed"] = per
+    return rows
+
+
+def _run_feasible(s, cs, T, noise, fault, base, seed, cases, draws, X0, dt):
+    """Simulate the feasible cases of a chunk in one batch; rows without
+    ``elapsed``."""
     from .compiled import simulate_batch
-    s, _, cs, x0, T, (noise, fault), base = _setup(scenario, horizon, law)
-    cases = [int(c) for c in cases]
-    draws = [draw_uncertainty(seed, c, spread) for c in cases]
     U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
     if noise:
         std = math.sqrt(s.noise_variance)
@@ -161,8 +269,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
             [int(seed), c, 2])) for c in cases]
         for name in per[0]:
             U[name] = np.array([p[name] for p in per])
-    t0 = time.perf_counter()
-    res = simulate_batch(cs, T, U, x0, n=len(cases), dt=dt,
+    res = simulate_batch(cs, T, U, X0, n=len(cases), dt=dt,
                          record_states=False, outputs=_RECORDED, params={
                              "ahv": {"ahv": base.with_uncertainty_batch(
                                  draws)}})
@@ -174,9 +281,11 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
             # bit-identically from its draw for the trajectory itself)
             rows.append(dict(case=c, draw=draws[k], status="diverged",
                              reason=f"{type(exc).__name__}: {exc}",
-                             metrics={"t_fail": float(res.failed_at[k])}))
+                             metrics={"t_fail": float(res.failed_at[k]),
+                                      "feasible": 1.0}))
             continue
         metrics, within = _case_metrics(res.response(k), s)
+        metrics["feasible"] = 1.0
         status, reason = "ok", ""
         if metrics["V_err_max_last"] > 100 or \
                 metrics["h_err_max_last"] > 1000:
@@ -188,9 +297,6 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
             status, reason = "limit violated", "an actuator left its limits"
         rows.append(dict(case=c, draw=draws[k], status=status, reason=reason,
                          metrics=metrics))
-    per = (time.perf_counter() - t0) / max(len(cases), 1)
-    for r in rows:
-        r["elapsed"] = per
     return rows
 
 
@@ -312,7 +418,7 @@ def _check_sizes(store, n_todo, chunk, window, horizon, dt, own):
 def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  executor=None, chunk=None, resume=False, horizon=150.0,
                  spread=0.4, dt=0.01, progress=None, law="ii-sigma",
-                 timeout=None, oversubscribe=False):
+                 timeout=None, oversubscribe=False, start="truth-trim"):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
 
     The store has one writer at a time (:class:`~iictrl.store.CampaignStore`
@@ -325,8 +431,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         SQLite file.
     scenario : str
         A name of :data:`SCENARIOS`.
-    n : int
-        Number of cases (>= 1; the store must fit on its disk).
+    n : int or None
+        Number of cases (>= 1; the store must fit on its disk). For
+        ``ahv-corners``, None (or the number of :func:`corner_draws`).
     seed : int
         Campaign seed (>= 0).
     workers : int, optional
@@ -368,6 +475,12 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         option existed stay valid).
     oversubscribe : bool
         Allow more local workers than CPUs.
+    start : {'truth-trim', 'nominal-trim'}
+        Each case starts trimmed for its own ΔC (plant, filters,
+        actuators; the estimates at nominal), or every case at the nominal
+        trim (the paper's study). Part of the campaign's identity
+        (recorded when not 'nominal-trim', so stores made before the
+        option stay valid).
 
     Returns
     -------
@@ -390,6 +503,16 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     """
     from ._validate import real_scalar
     from .compare import LAWS
+    from .studies.ahv import STARTS
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+    if scenario == "ahv-corners":
+        m = len(corner_draws(spread if isinstance(spread, float) else 0.4))
+        if n is None:
+            n = m
+        elif n != m:
+            raise ValueError(f"n: ahv-corners has {m} cases, got n = {n!r} "
+                             f"(leave it out)")
     if law not in LAWS:
         raise ValueError(f"law must be one of {LAWS}, got {law!r}")
     if timeout is not None and not timeout > 0:
@@ -423,6 +546,8 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                 spread=float(spread), horizon=float(horizon), dt=float(dt))
     if law != "ii-sigma":
         meta["law"] = law
+    if start != "nominal-trim":
+        meta["start"] = start
     if resume and not os.path.exists(store):
         raise ValueError(f"store {store!r} does not exist: nothing to "
                          f"resume (check the path, or drop --resume to "
@@ -459,16 +584,16 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         done = done - st.failed() if resume else done
         todo = [c for c in range(n) if c not in done]
         chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
-        ran = _run_chunks(st, chunks, meta, law, executor, workers, window,
-                          timeout, progress, n)
+        ran = _run_chunks(st, chunks, meta, law, start, executor, workers,
+                          window, timeout, progress, n)
         out = summarize(st)
     out["wall_time"] = time.perf_counter() - t0
     out["ran"] = ran
     return out
 
 
-def _run_chunks(st, chunks, meta, law, executor, workers, window, timeout,
-                progress, n):
+def _run_chunks(st, chunks, meta, law, start, executor, workers, window,
+                timeout, progress, n):
     """Run `chunks` through the executor into the store `st`; returns the
     number of cases run."""
     scenario, seed, spread = meta["scenario"], meta["seed"], meta["spread"]
@@ -485,7 +610,7 @@ def _run_chunks(st, chunks, meta, law, executor, workers, window, timeout,
     inflight = {}                 # future -> (chunk, submitted at)
 
     def record_failure(c, why):
-        st.write([dict(case=k, draw=draw_uncertainty(seed, k, spread),
+        st.write([dict(case=k, draw=case_draw(scenario, seed, k, spread),
                        status="failed", reason=why, metrics={},
                        elapsed=0.0) for k in c])
     try:
@@ -496,7 +621,7 @@ def _run_chunks(st, chunks, meta, law, executor, workers, window, timeout,
             while pending and len(inflight) < window:
                 c = pending.pop(0)
                 fut = ex.submit(run_chunk, scenario, seed, c, horizon,
-                                spread, dt, law)
+                                spread, dt, law, start)
                 inflight[fut] = (c, time.perf_counter())
             finished, _ = cf.wait(list(inflight), timeout=0.2,
                                   return_when=cf.FIRST_COMPLETED)
@@ -571,11 +696,15 @@ def summarize(store, worst=5):
     Returns
     -------
     dict
-        ``meta``, ``cases``, ``status`` counts, ``success_rate`` (status
-        ok), ``tracking_rate`` (ok and within the Fig. 5 bounds),
-        ``percentiles`` {metric: {p5, p50, p95, max}} over ok cases,
-        ``worst`` (case, status, reason, metrics, draw) and ``failed``
-        (the non-ok cases with their reasons).
+        ``meta``, ``cases``, ``status`` counts, ``infeasible`` and
+        ``feasible`` counts (:func:`~iictrl.studies.ahv.ahv_feasibility`);
+        over the feasible cases: ``success_rate`` (status ok),
+        ``tracking_rate`` (ok and within the Fig. 5 bounds),
+        ``steady_rate`` (ok and δe peak-to-peak over the last 60 s below
+        1 deg: no sustained oscillation); ``percentiles`` {metric: {p5,
+        p50, p95, max}} over ok cases, ``worst`` (case, status, reason,
+        metrics, draw) and ``failed`` (the non-ok cases with their
+        reasons).
     """
     own = isinstance(store, (str, os.PathLike))
     # a path is opened read-only: no lock, and a store on a read-only
@@ -601,10 +730,17 @@ def summarize(store, worst=5):
                       "max": float(np.max(vals))}
     ranked = sorted(ok, key=lambda r: -r["metrics"]["h_err_max_last"])
     n = len(rows)
+    infeasible = counts.get("infeasible", 0)
+    nf = n - infeasible
+
+    def rate(k):
+        return k / nf if nf else float("nan")
     return {"meta": meta, "cases": n, "status": counts,
-            "success_rate": len(ok) / n if n else float("nan"),
-            "tracking_rate": (sum(r["metrics"]["tracks"] for r in ok) / n
-                              if n else float("nan")),
+            "infeasible": infeasible, "feasible": nf,
+            "success_rate": rate(len(ok)),
+            "tracking_rate": rate(sum(r["metrics"]["tracks"] for r in ok)),
+            "steady_rate": rate(sum(
+                r["metrics"]["delta_e_late_pp_deg"] < 1.0 for r in ok)),
             "percentiles": pct,
             "worst": [{k: r[k] for k in ("case", "status", "metrics",
                                          "draw")} for r in ranked[:worst]],

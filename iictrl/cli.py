@@ -128,7 +128,15 @@ def build_parser():
     mc.add_argument("--law", choices=list(LAWS), default="ii-sigma",
                     help="adaptive law of both controllers (default "
                          "ii-sigma, the paper's)")
-    mc.add_argument("--n", type=_count, required=True, help="cases")
+    mc.add_argument("--n", type=_count, default=None,
+                    help="cases (required, except for ahv-corners, whose "
+                         "cases are fixed)")
+    mc.add_argument("--start", choices=["truth-trim", "nominal-trim"],
+                    default="truth-trim",
+                    help="truth-trim (default): each case starts trimmed "
+                         "for its own ΔC, the estimates at nominal; "
+                         "nominal-trim: every case at the nominal trim "
+                         "(the paper's study)")
     mc.add_argument("--seed", type=_seed, default=0)
     mc.add_argument("--store", required=True, help="SQLite file")
     mc.add_argument("--workers", type=_count, default=None,
@@ -304,6 +312,8 @@ def _montecarlo(args):
     from .margins import jsonable
     if args.scheduler and args.executor != "dask":
         raise ValueError("--scheduler needs --executor dask")
+    if args.n is None and args.scenario != "ahv-corners":
+        raise ValueError(f"--n is required for --scenario {args.scenario}")
     executor, cluster = None, None
     if args.executor == "dask":
         try:
@@ -323,7 +333,8 @@ def _montecarlo(args):
                            workers=args.workers, executor=executor,
                            chunk=args.chunk, resume=args.resume,
                            horizon=args.horizon, timeout=args.timeout,
-                           law=args.law, oversubscribe=args.oversubscribe)
+                           law=args.law, oversubscribe=args.oversubscribe,
+                           start=args.start)
     finally:
         if executor is not None:
             executor.close()
@@ -334,13 +345,16 @@ def _montecarlo(args):
     if args.json:
         print(json.dumps(jsonable(out), indent=2, allow_nan=False))
         return code
-    print(f"campaign {args.scenario}, {out['cases']} cases (seed "
-          f"{args.seed}) in {args.store}; ran {out['ran']} now in "
-          f"{out['wall_time']:.1f} s")
+    print(f"campaign {args.scenario} from the {args.start}, "
+          f"{out['cases']} cases (seed {args.seed}) in {args.store}; ran "
+          f"{out['ran']} now in {out['wall_time']:.1f} s")
     print("status: " + ", ".join(f"{k} {v}" for k, v in
                                  sorted(out["status"].items())))
-    print(f"success rate {out['success_rate']:.3f}, tracking rate (Fig. 5 "
-          f"bounds) {out['tracking_rate']:.3f}")
+    print(f"over the {out['feasible']} feasible cases ({out['infeasible']} "
+          f"cannot trim within the actuator limits): success rate "
+          f"{out['success_rate']:.3f}, tracking rate (Fig. 5 bounds) "
+          f"{out['tracking_rate']:.3f}, no sustained δe oscillation "
+          f"{out['steady_rate']:.3f}")
     print(f"{'metric (ok cases)':26s} {'p5':>10s} {'p50':>10s} {'p95':>10s} "
           f"{'max':>10s}")
     for m, p in out["percentiles"].items():

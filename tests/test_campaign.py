@@ -32,7 +32,7 @@ class SerialExecutor(cf.Executor):
 
 
 META = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
-        "horizon": HORIZON, "dt": 0.01}
+        "horizon": HORIZON, "dt": 0.01, "start": "truth-trim"}
 
 
 def _rows(path):
@@ -47,7 +47,7 @@ def _rows(path):
 @pytest.fixture(scope="module")
 def serial_store(tmp_path_factory):
     """The uninterrupted reference: 3 cases, one per chunk, run in this
-    process (seed 0: one case diverges, two keep the loop)."""
+    process (seed 0, each case from its own trim: case 0 is infeasible)."""
     path = tmp_path_factory.mktemp("ref") / "full.sqlite"
     out = run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
                        chunk=1, horizon=HORIZON, progress=False)
@@ -106,7 +106,7 @@ def test_an_interrupted_campaign_resumes_without_loss_or_duplicates(
 
 def test_a_store_of_another_campaign_or_kind_is_refused(tmp_path):
     meta = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
-            "horizon": HORIZON, "dt": 0.01}
+            "horizon": HORIZON, "dt": 0.01, "start": "truth-trim"}
     path = tmp_path / "s.sqlite"
     CampaignStore(str(path), meta).close()
     with pytest.raises(ValueError, match=r"another campaign .*\['seed'\]"):
@@ -130,7 +130,7 @@ def test_montecarlo_cli_refuses_to_overwrite(tmp_path, capsys):
     path = tmp_path / "c.sqlite"
     CampaignStore(str(path), {"scenario": "ahv-fig5", "n": 2, "seed": 0,
                               "spread": 0.4, "horizon": HORIZON,
-                              "dt": 0.01}).close()
+                              "dt": 0.01, "start": "truth-trim"}).close()
     assert main(["montecarlo", "--n", "3", "--store", str(path),
                  "--horizon", str(HORIZON)]) == 2
     err = capsys.readouterr().err
@@ -152,7 +152,9 @@ def test_dask_executor_gives_the_serial_results(tmp_path, serial_store):
                      horizon=HORIZON, progress=False)
     ra, rb = _rows(serial_store), _rows(viadask)
     assert len(ra) == 3 and json.dumps(ra) == json.dumps(rb)
-    assert {r["status"] for r in ra} == {"ok", "diverged"}
+    # seed 0, from each vehicle's trim: case 0 needs φ = 1.85 > 1.2 to trim
+    assert ra[0]["status"] == "infeasible" and "phi" in ra[0]["reason"]
+    assert {r["status"] for r in ra[1:]} <= {"ok", "diverged"}
 
 
 def test_a_killed_campaign_resumes_to_the_uninterrupted_result(

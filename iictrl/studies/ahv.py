@@ -41,6 +41,7 @@ from ..trim import trim
 from ..wiring import closed_loop, initial_state, rebuild
 
 __all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
+           "ahv_start_values", "ahv_feasibility", "STARTS",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
@@ -256,28 +257,47 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                        name=f"ahv_{law}_{plant}")
 
 
-def ahv_initial_state(sys, settings=AHVSettings()):
-    """Closed-loop initial state: the nominal trim at (V0, h0).
+#: Campaign and study starts: the nominal vehicle's trim (what the
+#: controller believes), or each vehicle's own trim (steady flight with
+#: unknown aerodynamics).
+STARTS = ("truth-trim", "nominal-trim")
 
-    The plant starts at the trim of the *nominal* vehicle (what the
-    controller believes: its estimates start at the nominal θ), every
-    command filter and actuator at rest on the nominal trim values, the
-    prefilters at (V0, h0), ξ = 0. The compensated errors are then 0 and
-    the desired commands equal the filter states; the truth model, with
-    its ΔC, is not in equilibrium there, which is the mismatch the
-    adaptation has to remove.
+
+def _plant_block(sys):
+    for blk in sys.syslist:
+        if blk.name == "ahv":
+            return blk
+    raise ValueError(f"'{sys.name}' has no block named 'ahv'")
+
+
+def ahv_start_values(settings=AHVSettings(), params=None, body=None):
+    """The trimmed start of the plant, filters, actuators and prefilters.
+
+    Parameters
+    ----------
+    settings : AHVSettings
+    params : AHVParameters, optional
+        The vehicle to trim (default: the nominal one).
+    body : NonlinearIOSystem, optional
+        The plant model to trim (default the flexible truth model).
 
     Returns
     -------
-    x0 : ndarray
-        By ``sys.state_labels``.
-    trim_result : TrimResult
-        The nominal trim used.
+    vals : dict
+        ``{'block.state': value}`` for :func:`~iictrl.wiring.initial_state`.
+    res : TrimResult
+        The trim at (V0, h0).
+
+    Raises
+    ------
+    TrimError
+        The vehicle does not trim there.
     """
     s = settings
-    body = sys.syslist[-1]
     nominal, _ = _truth_parameters(s)
-    res = trim(body, s.V0, s.h0, params=nominal)
+    p = nominal if params is None else params
+    body = ahv_flexible(p) if body is None else body
+    res = trim(body, s.V0, s.h0, params=p)
     vals = {f"{body.name}.{k}": v for k, v in res.states.items()}
     vals.update({"V_pre.V_ref": s.V0, "h_pre.h_ref": s.h0,
                  "alpha_filter.alpha_c": res.states["alpha"],
@@ -285,11 +305,94 @@ def ahv_initial_state(sys, settings=AHVSettings()):
                  "delta_e_filter.delta_e_c": res.inputs["delta_e"],
                  "actuators.phi": res.inputs["phi"],
                  "actuators.delta_e": res.inputs["delta_e"]})
+    return vals, res
+
+
+def ahv_initial_state(sys, settings=AHVSettings(), start="nominal-trim",
+                      params=None):
+    """Closed-loop initial state: a trim at (V0, h0).
+
+    ``start='nominal-trim'`` (the paper's study): the plant starts at the
+    trim of the *nominal* vehicle (what the controller believes: its
+    estimates start at the nominal θ), every command filter and actuator
+    at rest on the nominal trim values, the prefilters at (V0, h0), ξ = 0.
+    The compensated errors are then 0 and the desired commands equal the
+    filter states; the truth model, with its ΔC, is not in equilibrium
+    there, which is the mismatch the adaptation has to remove.
+
+    ``start='truth-trim'``: plant, filters and actuators at the trim of the
+    vehicle itself (`params`, default the loop's plant parameters), the
+    estimates still at the nominal θ: a vehicle in steady flight whose
+    aerodynamics the controller does not know.
+
+    Returns
+    -------
+    x0 : ndarray
+        By ``sys.state_labels``.
+    trim_result : TrimResult
+        The trim used.
+    """
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+    body = _plant_block(sys)
+    if start == "nominal-trim":
+        params = _truth_parameters(settings)[0]
+    elif params is None:
+        params = body.params["ahv"]
+    vals, res = ahv_start_values(settings, params, body)
     return initial_state(sys, vals), res
 
 
+def ahv_feasibility(params, settings=AHVSettings()):
+    """Whether a vehicle can fly the manoeuvre within the actuator limits.
+
+    Decided by trim alone (never by a controller): the flexible truth
+    model `params` must trim in level flight at the start (V0, h0) and at
+    the end (V0 + dV, h0 + dh) of the manoeuvre with |δe| <= 30 deg and
+    0.05 <= φ <= 1.2 (:data:`~iictrl.plants.ahv.ACTUATOR_LIMITS`).
+
+    Returns
+    -------
+    dict
+        ``feasible`` (bool), ``reason`` ('' when feasible), and per end
+        ``start``/``end``: ``{'alpha', 'delta_e' [rad], 'phi' [-]}``
+        (None where the trim failed).
+    """
+    from ..trim import TrimError
+    s = settings
+    body = ahv_flexible(params)
+    out = {"feasible": True, "reason": ""}
+    why = []
+    for key, V, h in (("start", s.V0, s.h0),
+                      ("end", s.V0 + s.dV, s.h0 + s.dh)):
+        try:
+            res = trim(body, V, h, params=params)
+        except TrimError as exc:
+            out[key] = None
+            why.append(f"no trim at the {key} ({V:g} ft/s, {h:g} ft): "
+                       f"{str(exc)[:80]}")
+            continue
+        vals = {"alpha": float(res.states["alpha"]),
+                "delta_e": float(res.inputs["delta_e"]),
+                "phi": float(res.inputs["phi"])}
+        out[key] = vals
+        for name in ("phi", "delta_e"):
+            lim = ACTUATOR_LIMITS[name]
+            if not lim["lower"] <= vals[name] <= lim["upper"]:
+                unit = 1.0 if name == "phi" else 180.0 / np.pi
+                why.append(f"the {key} trim needs {name} = "
+                           f"{vals[name] * unit:.4g}"
+                           f"{'' if name == 'phi' else ' deg'}, outside "
+                           f"[{lim['lower'] * unit:.4g}, "
+                           f"{lim['upper'] * unit:.4g}]")
+    if why:
+        out["feasible"], out["reason"] = False, "; ".join(why)
+    return out
+
+
 def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
-            horizon=None, plant="flexible", dt=0.05, backend=None):
+            horizon=None, plant="flexible", dt=0.05, backend=None,
+            start="nominal-trim"):
     """Simulate one case of the AHV study.
 
     Parameters
@@ -308,6 +411,9 @@ def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
     backend : str, optional
         Simulation backend, see :func:`iictrl.compiled.for_backend`
         (default: the interconnected system itself).
+    start : {'nominal-trim', 'truth-trim'}, optional
+        The paper's start at the nominal trim (default), or the vehicle's
+        own trim (:func:`ahv_initial_state`).
 
     Returns
     -------
@@ -318,7 +424,7 @@ def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
     s = settings
     horizon = s.horizon if horizon is None else horizon
     sys = ahv_closed_loop(law, s, plant)
-    x0, _ = ahv_initial_state(sys, s)
+    x0, _ = ahv_initial_state(sys, s, start=start)
     if case == "fig6":
         dt = s.noise_dt
     T = time_grid(horizon, dt, sys.nstates + sys.ninputs + sys.noutputs)

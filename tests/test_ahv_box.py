@@ -1,0 +1,127 @@
+"""The ±40 % box (issue 14): starts, feasibility, the corner scenario."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from iictrl.campaign import corner_draws, run_campaign, run_chunk, summarize
+from iictrl.plants.ahv import ACTUATOR_LIMITS, calibrate_flexible
+from iictrl.plants.ahv_params import COEFFICIENT_FAMILIES
+from iictrl.studies import ahv as study
+
+pytestmark = pytest.mark.filterwarnings(
+    "ignore::iictrl.adaptive.TheoremAssumptionWarning")
+
+HORIZON = 61.0
+
+
+def test_corner_draws_are_the_family_corners_then_each_coefficient():
+    draws = corner_draws(0.4)
+    names = list(draws[0])
+    assert not [n for n in names if n.endswith(("_dc", "_dc2"))]
+    assert len(draws) == 16 + 2 * len(names)
+    seen = set()
+    for d in draws[:16]:
+        signs = []
+        for fam in "LDMT":
+            vals = {d[n] for n in COEFFICIENT_FAMILIES[fam] if n in d}
+            assert len(vals) == 1 and abs(vals.pop()) == 0.4
+            signs.append(np.sign(d[COEFFICIENT_FAMILIES[fam][0]]))
+        seen.add(tuple(signs))
+    assert len(seen) == 16                    # every corner, once
+    for k, n in enumerate(names):
+        for j, sg in enumerate((-0.4, 0.4)):
+            d = draws[16 + 2 * k + j]
+            assert d[n] == sg and not [m for m in names if m != n and d[m]]
+
+
+def test_feasibility_is_decided_by_trim_within_the_actuator_limits():
+    s = study.AHVSettings()
+    base = calibrate_flexible()
+    nominal = study.ahv_feasibility(base, s)
+    assert nominal["feasible"] and nominal["reason"] == ""
+    for key in ("start", "end"):
+        t = nominal[key]
+        assert ACTUATOR_LIMITS["phi"]["lower"] <= t["phi"] <= \
+            ACTUATOR_LIMITS["phi"]["upper"]
+        assert abs(t["delta_e"]) <= np.deg2rad(30.0)
+    # the end of the manoeuvre is faster and higher: more throttle
+    assert nominal["end"]["phi"] > nominal["start"]["phi"]
+    # case 0 of seed 0 trims at δe = 26.3 deg, inside ±30, but needs φ = 1.85
+    from iictrl.campaign import draw_uncertainty
+    weak = study.ahv_feasibility(base.with_uncertainty(draw_uncertainty(0, 0)),
+                                 s)
+    assert abs(weak["start"]["delta_e"]) < np.deg2rad(30.0)
+    assert not weak["feasible"]
+    assert weak["start"]["phi"] > 1.2
+    assert "phi =" in weak["reason"] and "outside [0.05, 1.2]" in \
+        weak["reason"]
+
+
+def test_truth_trim_start_is_an_equilibrium_of_the_vehicle():
+    """Plant, filters and actuators at the vehicle's own trim: with the
+    references held at (V0, h0), the plant's states do not move at t = 0
+    (the estimates start at nominal, as the controller does not know ΔC).
+    From the nominal trim the same vehicle is not in equilibrium."""
+    s = study.AHVSettings()
+    loop = study.ahv_closed_loop("sigma", s)
+    u = np.array([s.V0, s.h0, 0.0, 0.0])
+    plant = [i for i, lab in enumerate(loop.state_labels)
+             if lab.startswith("ahv_")]
+    x_truth, res = study.ahv_initial_state(loop, s, start="truth-trim")
+    x_nom, _ = study.ahv_initial_state(loop, s, start="nominal-trim")
+    scale = np.maximum(np.abs(x_truth[plant]), 1.0)
+    moving = np.abs(loop.dynamics(0.0, x_nom, u)[plant]) / scale
+    still = np.abs(loop.dynamics(0.0, x_truth, u)[plant]) / scale
+    assert still.max() < 1e-8 and moving.max() > 1e-4
+    truth = next(b for b in loop.syslist if b.name == "ahv").params["ahv"]
+    assert x_truth[loop.state_labels.index("actuators_delta_e")] == \
+        res.inputs["delta_e"]
+    # the estimates start at the nominal θ either way
+    est = [i for i, lab in enumerate(loop.state_labels) if "thetahat" in lab]
+    np.testing.assert_array_equal(x_truth[est], x_nom[est])
+    assert truth.scale                          # the loop flies the hard case
+    with pytest.raises(ValueError, match="start must be one of"):
+        study.ahv_initial_state(loop, s, start="cruise")
+
+
+def test_a_shortened_corner_run(tmp_path):
+    """Three corner cases through the campaign code (the full scenario is
+    the README's command): every row says feasible or why not, the store
+    records the start, and the summary counts over feasible cases."""
+    rows = run_chunk("ahv-corners", 0, [15, 16, 3], horizon=HORIZON)
+    assert [r["case"] for r in rows] == [3, 15, 16]
+    for r in rows:
+        assert r["draw"] == corner_draws()[r["case"]]
+        assert r["metrics"]["feasible"] in (0.0, 1.0)
+        if r["status"] == "infeasible":
+            assert r["reason"]
+    with pytest.raises(ValueError, match="ahv-corners has 56 cases"):
+        run_campaign(str(tmp_path / "c.sqlite"), "ahv-corners", n=3)
+
+
+def test_summary_rates_are_over_feasible_cases(tmp_path):
+    from iictrl.campaign import METRICS
+    from iictrl.store import CampaignStore
+    meta = {"scenario": "ahv-fig5", "n": 4, "seed": 0, "spread": 0.4,
+            "horizon": HORIZON, "dt": 0.01, "start": "truth-trim"}
+    path = tmp_path / "s.sqlite"
+    ok = dict.fromkeys(METRICS, 0.5)
+    with CampaignStore(str(path), meta) as st:
+        st.write([
+            dict(case=0, draw={}, status="infeasible", reason="phi",
+                 metrics={"feasible": 0.0}, elapsed=0.0),
+            dict(case=1, draw={}, status="ok", reason="",
+                 metrics={**ok, "tracks": 1.0}, elapsed=1.0),
+            dict(case=2, draw={}, status="ok", reason="",
+                 metrics={**ok, "tracks": 0.0, "delta_e_late_pp_deg": 3.0},
+                 elapsed=1.0),
+            dict(case=3, draw={}, status="diverged", reason="lost",
+                 metrics={"t_fail": 2.0, "feasible": 1.0}, elapsed=1.0)])
+    out = summarize(str(path))
+    assert out["infeasible"] == 1 and out["feasible"] == 3
+    assert out["success_rate"] == pytest.approx(2 / 3)
+    assert out["tracking_rate"] == pytest.approx(1 / 3)
+    assert out["steady_rate"] == pytest.approx(1 / 3)
+    assert out["meta"]["start"] == "truth-trim"
