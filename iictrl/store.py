@@ -301,6 +301,10 @@ class CampaignStore:
                                     sorted(want.items()))
             finally:
                 con.close()
+            # the usual mode of a new file (mkstemp makes it 0600)
+            umask = os.umask(0o022)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)
             os.replace(tmp, path)
         except sqlite3.Error as exc:
             raise StoreError(f"store {path!r} cannot be created: "

@@ -86,6 +86,9 @@ def test_concurrent_creation_is_race_free(tmp_path):
     for i in range(30):
         with CampaignStore(str(tmp_path / f"c{i}.sqlite"), mode="r") as st:
             assert st.meta == META and st.rows() == []
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert os.stat(tmp_path / "c0.sqlite").st_mode & 0o777 == 0o666 & ~umask
 
 
 @pytest.mark.parametrize("extra", [
