@@ -6,7 +6,10 @@ thrust coefficient's ΔC_j independently and uniformly in ±`spread`
 (default ±40 %, the paper's robustness claim; the thrust β_j through
 C_T = β/(q̄0 S)), from its own generator ``default_rng([seed, k])``, so a
 case's draw and result do not depend on how cases are chunked or which
-worker runs them. Cases run in chunks through
+worker runs them; ``ahv-corners`` flies fixed cases instead
+(:func:`corner_draws`). Each case starts at its own vehicle's trim
+(``start='truth-trim'``, the default: the estimates at nominal) or at the
+nominal trim (``'nominal-trim'``, the paper's study). Cases run in chunks through
 :func:`~iictrl.compiled.simulate_batch` (fixed-step RK4, 0.01 s) on any
 `concurrent.futures.Executor` (default: local processes; a
 dask.distributed ``Client`` works through its ``get_executor()``), and
@@ -14,7 +17,10 @@ each finished chunk is written to an SQLite store in one transaction: an
 interrupted campaign resumes (``resume=True``) without losing or
 duplicating a case.
 
-Statuses: ``ok``; ``diverged`` (a guard stopped the run: non-finite
+Statuses: ``infeasible`` (the vehicle does not trim within the actuator
+limits at the start or the end of the manoeuvre; decided by trim alone,
+not simulated; the summary's rates are over the other cases); ``ok``;
+``diverged`` (a guard stopped the run: non-finite
 signal, vanishing ĝ; or the last-30-s error exceeds 100 ft/s or 1000 ft);
 ``limit violated`` (an actuator left its magnitude or rate limits);
 ``failed`` (not an outcome of the simulation: the worker raised, or its
@@ -381,8 +387,8 @@ def _terminate(ex):
     ex.shutdown(wait=False, cancel_futures=True)
 
 
-#: Bytes a case takes in the store (a row with its draw and metrics is
-#: about 1.4 kB measured; rounded up, with SQLite's page overhead).
+#: Bytes a case takes in the store (1000 Fig. 5 cases: 1.14 MB measured,
+#: pages included; rounded up).
 STORE_BYTES_PER_CASE = 2048
 #: Bytes a case of a chunk needs while it runs (the 150 s run records
 #: 13 outputs at 0.05 s: about 0.4 MB, plus the solver's state arrays).
