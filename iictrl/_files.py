@@ -23,7 +23,8 @@ def replacing(path, binary=False):
     was. The file gets the usual mode (0666 less the umask).
     """
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.",
+    fd, tmp = tempfile.mkstemp(dir=folder,
+                               prefix=f".{os.path.basename(path)}.",
                                suffix=".tmp")
     try:
         with os.fdopen(fd, "wb" if binary else "w") as fh:

@@ -107,7 +107,8 @@ class _Source:
         head = ["import numpy as np", "from numba import njit"]
         for (mod, name), alias in self.imports.items():
             head.append(f"from {mod} import {name} as {alias}")
-        head += ["", "", "@njit(cache=_CACHE, nogil=True, error_model=\"numpy\")",
+        head += ["", "",
+                 "@njit(cache=_CACHE, nogil=True, error_model=\"numpy\")",
                  "def evaluate(t, x, u, P, I, want_dx):"]
         return "\n".join(head + self.lines) + "\n"
 
