@@ -10,8 +10,7 @@ worker runs them; ``ahv-corners`` flies fixed cases instead
 (:func:`corner_draws`). Each case starts at its own vehicle's trim
 (``start='truth-trim'``, the default: the estimates at nominal) or at the
 nominal trim (``'nominal-trim'``, the paper's study). Cases run in chunks
-through
-:func:`~iictrl.compiled.simulate_batch` (fixed-step RK4, 0.01 s) on any
+through :func:`~iictrl.compiled.simulate_batch` (fixed-step RK4, 0.01 s) on any
 `concurrent.futures.Executor` (default: local processes; a
 dask.distributed ``Client`` works through its ``get_executor()``), and
 each finished chunk is written to an SQLite store in one transaction: an
