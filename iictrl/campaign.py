@@ -584,6 +584,10 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         chunk = int(min(512, max(8, math.ceil(n_todo / workers))))
     _check_sizes(store, n_todo, min(chunk, n_todo), window, horizon, dt,
                  executor is None)
+    # a step the loop's fastest linear block makes unstable would report
+    # every case as diverged: refuse it before the store is touched
+    from .compiled import _check_rk4_step
+    _check_rk4_step(_setup(scenario, horizon, law)[2], dt)
     with CampaignStore(store, meta) as st:
         done = st.done()
         # infrastructure failures are retried on resume

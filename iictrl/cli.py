@@ -152,6 +152,10 @@ def build_parser():
                     help="cases per batch (default n/workers, 8..512)")
     mc.add_argument("--horizon", type=_positive_float, default=150.0,
                     help="simulated time [s], > 60 (default 150)")
+    mc.add_argument("--dt", type=_positive_float, default=0.01,
+                    help="RK4 step [s], at most 0.05 (default 0.01; "
+                         "ahv-input-delay needs 0.002: its delay has a "
+                         "pole near 1000 1/s)")
     mc.add_argument("--resume", action="store_true",
                     help="continue a store of the same campaign (cases "
                          "recorded as failed, a worker error or a timeout, "
@@ -334,7 +338,7 @@ def _montecarlo(args):
                            chunk=args.chunk, resume=args.resume,
                            horizon=args.horizon, timeout=args.timeout,
                            law=args.law, oversubscribe=args.oversubscribe,
-                           start=args.start)
+                           start=args.start, dt=args.dt)
     finally:
         if executor is not None:
             executor.close()

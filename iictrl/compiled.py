@@ -457,6 +457,26 @@ def _per_case(arr, shape_one, n, what):
                      f"{arr.shape}")
 
 
+#: Largest |λ|·dt accepted for the fixed-step RK4 (its stability region
+#: reaches 2.79 on the negative real axis and 2.83 on the imaginary one).
+RK4_STABILITY = 2.5
+
+
+def _check_rk4_step(cs, dt):
+    """Refuse an RK4 step that the linear blocks make unstable (a fast
+    pole with |λ|·dt above :data:`RK4_STABILITY` blows the run up
+    numerically, which would be reported as a diverged case)."""
+    for b in cs.blocks:
+        if b.kind != "ss" or not b.A.size:
+            continue
+        fastest = float(np.max(np.abs(np.linalg.eigvals(b.A))))
+        if fastest * dt > RK4_STABILITY:
+            raise ValueError(
+                f"dt = {dt:g} s is too long for the fixed-step RK4: block "
+                f"'{b.name}' has a pole of magnitude {fastest:.4g} 1/s, "
+                f"which needs dt <= {RK4_STABILITY / fastest:.3g} s")
+
+
 def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
                    record_states=True, outputs=None):
     """Simulate N cases of one system together (fixed-step RK4, ZOH inputs).
@@ -483,7 +503,8 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
     dt : float, optional
         RK4 step [s]; each output interval is split into
         ceil((T_k+1 − T_k)/dt) equal steps (default: one step per
-        interval).
+        interval). A step too long for the fastest pole of a linear block
+        (|λ|·dt > :data:`RK4_STABILITY`) is refused with ValueError.
     record_states : bool, optional
         Keep the state trajectories (default True).
     outputs : sequence of str, optional
@@ -507,6 +528,7 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
                          "increasing time points")
     if dt is not None and not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0 [s], got {dt!r}")
+    _check_rk4_step(cs, dt if dt is not None else float(np.max(np.diff(T))))
     nt = len(T)
     # --- number of cases and per-case arrays
     sizes = set()

@@ -50,7 +50,10 @@ class _FarrellDynamics:
 
     def __call__(self, t, x, u, params):
         if not np.isfinite(u).all():
-            bad = self.inputs[int(np.flatnonzero(~np.isfinite(u))[0])]
+            # the channel (row) of the first non-finite entry; a batch has
+            # the cases along a second axis
+            bad = self.inputs[int(np.argwhere(~np.isfinite(
+                np.reshape(u, (len(self.inputs), -1))))[0][0])]
             raise NonFiniteSignalError(
                 f"command filter '{self.name}': input '{bad}' is not finite "
                 f"at t = {t:.6g} s", t=t, block=self.name, signal=bad)

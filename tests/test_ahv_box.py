@@ -125,3 +125,39 @@ def test_summary_rates_are_over_feasible_cases(tmp_path):
     assert out["tracking_rate"] == pytest.approx(1 / 3)
     assert out["steady_rate"] == pytest.approx(1 / 3)
     assert out["meta"]["start"] == "truth-trim"
+
+
+def test_truth_start_of_a_fault_loop_puts_the_delay_at_rest():
+    """The input-delay loop (a Padé block on δe_c): from the vehicle's own
+    trim the delay states satisfy A x + B δe_c = 0 for the new δe_c."""
+    from iictrl.campaign import _start_state
+    from iictrl.faults import fault_loop
+    s = study.AHVSettings()
+    sys_, x0 = fault_loop("input-delay")
+    p = calibrate_flexible().with_uncertainty("paper")
+    vals, res = study.ahv_start_values(s, p)
+    x = _start_state(sys_, x0, vals)
+    delay = next(b for b in sys_.syslist if b.name == "delay")
+    so = sys_.state_offset[sys_.syslist.index(delay)]
+    xd = x[so:so + delay.nstates]
+    de = res.inputs["delta_e"]
+    np.testing.assert_allclose(np.asarray(delay.A) @ xd
+                               + np.asarray(delay.B)[:, 0] * de, 0.0,
+                               atol=1e-9 * max(1.0, abs(de)))
+    assert x[sys_.state_labels.index("actuators_delta_e")] == de
+
+
+def test_rk4_step_too_long_for_a_fast_linear_block_is_refused(tmp_path):
+    from iictrl.compiled import simulate_batch
+    from iictrl.faults import fault_loop
+    sys_, x0 = fault_loop("input-delay")
+    T = np.linspace(0.0, 0.1, 3)
+    with pytest.raises(ValueError, match=r"block 'delay' has a pole of "
+                                         r"magnitude 1017 1/s, which needs "
+                                         r"dt <= 0\.00246 s"):
+        simulate_batch(sys_, T, {"V_r": 7946.4, "h_r": 86000.0}, x0,
+                       dt=0.01)
+    with pytest.raises(ValueError, match="too long for the fixed-step RK4"):
+        run_campaign(str(tmp_path / "d.sqlite"), "ahv-input-delay", n=2,
+                     horizon=HORIZON)
+    assert not (tmp_path / "d.sqlite").exists()

@@ -173,6 +173,18 @@ def test_simulate_fills_only_declared_defaults():
                            inputs=["r", "Delta"], defaults={"Delt": 0.0})
 
 
+def test_a_non_finite_batch_input_names_the_filter_channel():
+    """A batch (channels x cases) used to raise IndexError here."""
+    from iictrl.errors import NonFiniteSignalError
+    filt = iictrl.command_filter(["a_cd", "b_cd"], [10.0, 10.0])
+    X = np.zeros((4, 3))
+    U = np.ones((2, 3))
+    U[1, 2] = np.nan
+    with pytest.raises(NonFiniteSignalError, match="input 'b_cd' is not "
+                                                   "finite"):
+        filt.updfcn(0.0, X, U, {})
+
+
 # -- bounded outputs ----------------------------------------------------------
 @pytest.mark.parametrize("argv,message", [
     (["reproduce", "fig2", "--out", "o", "--horizon", "1e9"],
