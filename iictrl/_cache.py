@@ -30,6 +30,8 @@ import stat
 import tempfile
 import warnings
 
+from ._files import replacing
+
 __all__ = ["CacheWarning", "cache_dir", "check_private", "write_private"]
 
 _PRIVATE_TMP = []          # the mkdtemp folder of this process, if any
@@ -110,7 +112,7 @@ def _mkdtemp():
     return _PRIVATE_TMP[0]
 
 
-def cache_dir(create=True):
+def cache_dir():
     """The cache folder to use, or None to run uncached.
 
     ``IICTRL_CACHE_DIR`` if set, else ``~/.cache/iictrl``; created 0700.
@@ -122,22 +124,21 @@ def cache_dir(create=True):
     """
     env = os.environ.get("IICTRL_CACHE_DIR")
     path = env or os.path.join(os.path.expanduser("~"), ".cache", "iictrl")
-    if create:
-        try:
-            _make_private(path)
-            _make_private(os.path.join(path, "__pycache__"))
-        except OSError as exc:
-            if env:
-                warnings.warn(f"IICTRL_CACHE_DIR {path!r} cannot be created "
-                              f"({exc.strerror}); running uncached",
-                              CacheWarning, stacklevel=3)
-                return None
-            path = _mkdtemp()
+    try:
+        _make_private(path)
+        _make_private(os.path.join(path, "__pycache__"))
+    except OSError as exc:
+        if env:
+            warnings.warn(f"IICTRL_CACHE_DIR {path!r} cannot be created "
+                          f"({exc.strerror}); running uncached",
+                          CacheWarning, stacklevel=3)
+            return None
+        path = _mkdtemp()
     why = check_private(path)
-    if why is None:
-        numba_dir = _numba_cache_dir()
-        if numba_dir is not None and os.path.isdir(numba_dir):
-            why = check_private(numba_dir)
+    # numba's own NUMBA_CACHE_DIR, when set, holds numba's files
+    numba_dir = os.environ.get("NUMBA_CACHE_DIR")
+    if why is None and numba_dir and os.path.isdir(numba_dir):
+        why = check_private(numba_dir)
     if why is not None:
         warnings.warn(f"the iictrl cache is not private: {why}; running "
                       f"uncached (compiled in memory, nothing loaded from "
@@ -148,28 +149,12 @@ def cache_dir(create=True):
     return path
 
 
-def _numba_cache_dir():
-    """numba's ``NUMBA_CACHE_DIR`` if set (it then holds numba's files)."""
-    return os.environ.get("NUMBA_CACHE_DIR") or None
-
-
 def write_private(path, text):
     """Write `text` to `path` atomically, mode 0600 (a temporary file in
     the same folder, then a rename that replaces `path` itself, not what a
     symlink there points to)."""
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path),
-                               prefix=os.path.basename(path) + ".",
-                               suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with replacing(path, mode=0o600) as fh:
+        fh.write(text)
 
 
 def seal(path):

@@ -7,20 +7,21 @@ import tempfile
 __all__ = []
 
 
-def _umask():
-    old = os.umask(0o022)
-    os.umask(old)
-    return old
+def new_file_mode():
+    """The mode a new file gets by default: 0666 less the umask."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
 
 
 @contextlib.contextmanager
-def replacing(path, binary=False):
+def replacing(path, binary=False, mode=None):
     """Open a temporary file beside `path`; on success rename it to `path`.
 
     The rename replaces `path` itself: a symlink planted there is replaced,
     and what it points to is left alone; a reader never sees a partial
     file. On an error the temporary file is removed and `path` is as it
-    was. The file gets the usual mode (0666 less the umask).
+    was. The file gets `mode` (default :func:`new_file_mode`).
     """
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(dir=folder,
@@ -29,7 +30,7 @@ def replacing(path, binary=False):
     try:
         with os.fdopen(fd, "wb" if binary else "w") as fh:
             yield fh
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, new_file_mode() if mode is None else mode)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -25,6 +25,8 @@ import os
 import sqlite3
 import tempfile
 
+from ._files import new_file_mode
+
 __all__ = ["CampaignStore", "StoreError", "StoreLockedError",
            "CASE_COLUMNS", "STORE_VERSION"]
 
@@ -302,9 +304,7 @@ class CampaignStore:
             finally:
                 con.close()
             # the usual mode of a new file (mkstemp makes it 0600)
-            umask = os.umask(0o022)
-            os.umask(umask)
-            os.chmod(tmp, 0o666 & ~umask)
+            os.chmod(tmp, new_file_mode())
             os.replace(tmp, path)
         except sqlite3.Error as exc:
             raise StoreError(f"store {path!r} cannot be created: "
