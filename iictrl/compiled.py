@@ -518,8 +518,8 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
         ĝ, ...) stops alone: its error and time are recorded, its
         trajectory is kept up to the failure, and the others go on.
     """
-    from .simulation import input_array
-    from .wiring import initial_state, input_defaults
+    from .simulation import complete_inputs, input_array
+    from .wiring import initial_state
     t0 = time.perf_counter()
     cs = sys if isinstance(sys, CompiledSystem) else compile_system(sys)
     T = np.asarray(T, float)
@@ -553,20 +553,8 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
                          f"{sorted(sizes)}")
     N = sizes.pop() if sizes else 1
     if isinstance(Uin, dict):
-        unknown = set(Uin) - set(cs.input_labels)
-        if unknown:
-            raise ValueError(f"U: unknown input(s) {sorted(unknown)}; inputs "
-                             f"are {cs.input_labels}")
-        defaults = input_defaults(cs)
-        missing = [s for s in cs.input_labels
-                   if s not in Uin and s not in defaults]
-        if missing:
-            raise ValueError(f"U: no value for input(s) {missing} (they "
-                             f"declare no default); give them in U")
+        Uin = complete_inputs(cs, Uin)
         Uarr = np.zeros((N, cs.ninputs, nt))
-        for key in cs.input_labels:
-            if key not in Uin:
-                Uarr[:, cs.input_labels.index(key), :] = defaults[key]
         for key, val in Uin.items():
             a = np.asarray(val, float)
             if a.ndim > 2 or (a.ndim == 2 and a.shape != (N, nt)) or (

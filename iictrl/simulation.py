@@ -15,7 +15,7 @@ from ._ordered import check_params
 from .errors import NonFiniteSignalError, SimulationError
 from .wiring import initial_state
 
-__all__ = ["simulate", "input_array"]
+__all__ = ["simulate", "input_array", "complete_inputs"]
 
 _METHODS = {"RK45": si.RK45, "DOP853": si.DOP853, "RK23": si.RK23,
             "Radau": si.Radau, "BDF": si.BDF, "LSODA": si.LSODA}
@@ -38,25 +38,12 @@ def input_array(sys, T, U=None):
         (``closed_loop(..., defaults=...)``); an input without one is an
         error, so that no input is silently 0.
     """
-    from .wiring import input_defaults
     n, nt = sys.ninputs, len(T)
-    if U is None:
-        U = {}
-    if isinstance(U, dict):
-        unknown = set(U) - set(sys.input_labels)
-        if unknown:
-            raise ValueError(f"U: unknown input(s) {sorted(unknown)}; inputs "
-                             f"are {sys.input_labels}")
-        defaults = input_defaults(sys)
-        missing = [s for s in sys.input_labels
-                   if s not in U and s not in defaults]
-        if missing:
-            raise ValueError(f"U: no value for input(s) {missing} (they "
-                             f"declare no default); give them in U, e.g. "
-                             f"U={{{missing[0]!r}: 0.0, ...}}")
+    if U is None or isinstance(U, dict):
+        U = complete_inputs(sys, U)
         out = np.empty((n, nt))
         for k, key in enumerate(sys.input_labels):
-            val = U[key] if key in U else defaults[key]
+            val = U[key]
             try:
                 out[k] = np.broadcast_to(np.asarray(val, float), (nt,))
             except ValueError:
@@ -75,6 +62,34 @@ def input_array(sys, T, U=None):
         raise ValueError(f"U must have shape ({n}, {nt}) (inputs x time), "
                          f"got {arr.shape}")
     return arr
+
+
+def complete_inputs(sys, U=None):
+    """``{input: value}`` for every input of `sys`: `U` (a dict or None)
+    with the inputs it leaves out filled from the defaults the loop
+    declares (``closed_loop(..., defaults=...)``).
+
+    Raises
+    ------
+    ValueError
+        `U` names an input `sys` does not have, or leaves out one that
+        declares no default (no input is silently 0).
+    """
+    from .wiring import input_defaults
+    U = {} if U is None else U
+    unknown = set(U) - set(sys.input_labels)
+    if unknown:
+        raise ValueError(f"U: unknown input(s) {sorted(unknown)}; inputs "
+                         f"are {sys.input_labels}")
+    defaults = input_defaults(sys)
+    missing = [s for s in sys.input_labels
+               if s not in U and s not in defaults]
+    if missing:
+        raise ValueError(f"U: no value for input(s) {missing} (they "
+                         f"declare no default); give them in U, e.g. "
+                         f"U={{{missing[0]!r}: 0.0, ...}}")
+    return {key: U[key] if key in U else defaults[key]
+            for key in sys.input_labels}
 
 
 def _check_finite(kind, labels, values, T, sysname):
