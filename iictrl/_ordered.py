@@ -160,6 +160,12 @@ def check_params(blocks, params, where="params", per_block=False):
     where : str
         Name of the argument, for the messages.
 
+    Returns
+    -------
+    dict
+        ``{block name: parameters in effect}``: each block's own `params`
+        with the overrides that apply to it.
+
     Raises
     ------
     TypeError
@@ -168,8 +174,7 @@ def check_params(blocks, params, where="params", per_block=False):
         A name no block has (the message lists the valid ones), or a value
         a block's check (:func:`set_param_check`) refuses.
     """
-    if params is None:
-        return
+    params = {} if params is None else params
     if not isinstance(params, dict):
         raise TypeError(f"{where} must be a dict, got "
                         f"{type(params).__name__}")
@@ -205,6 +210,7 @@ def check_params(blocks, params, where="params", per_block=False):
             check(merged[b.name])
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"{where} of block '{b.name}': {exc}") from None
+    return merged
 
 
 def set_feedthrough(sys, feedthrough):

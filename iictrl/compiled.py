@@ -212,11 +212,9 @@ class CompiledSystem:
         for blocks that declare batch support; e.g. the AHV plant's
         ``{'ahv': {'ahv': AHVParameters.with_uncertainty_batch(draws)}}``.
         """
-        params = dict(params or {})
-        check_params([b.sys for b in self.blocks if b.kind == "nl"], params,
-                     per_block=True)
-        self._params = {b.name: {**b.params, **params.get(b.name, {})}
-                        for b in self.blocks if b.kind == "nl"}
+        self._params = check_params(
+            [b.sys for b in self.blocks if b.kind == "nl"],
+            dict(params or {}), per_block=True)
 
     def _update_params(self, params=None):
         # what iictrl.simulate calls (python-control's name): system-level
