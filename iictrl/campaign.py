@@ -135,21 +135,18 @@ def case_draw(scenario, seed, case, spread=0.4):
     return draw_uncertainty(seed, case, spread)
 
 
-def _start_state(sys_, x0, vals):
-    """`x0` with the trimmed start `vals` ({'block.state': value}) set, and
-    every linear block fed by δe_c (a delay) at rest on the new δe_c."""
+def _start_state(sys_, vals):
+    """The initial state of `sys_` at the trimmed start `vals`
+    ({'block.state': value}), every linear block fed by δe_c (a delay) at
+    rest on its δe_c."""
     import control as ct
-    x = np.array(x0, float)
-    delim = ct.config.defaults["iosys.state_name_delim"]
-    labels = {lab: i for i, lab in enumerate(sys_.state_labels)}
-    for key, val in vals.items():
-        x[labels[key.replace(".", delim, 1)]] = val
-    u0 = vals["delta_e_filter.delta_e_c"]
+    from .wiring import initial_state, rest_state
+    x = initial_state(sys_, vals)
     for blk, so in zip(sys_.syslist, sys_.state_offset):
         if isinstance(blk, ct.StateSpace) and blk.nstates and \
                 blk.input_labels == ["delta_e_c"]:
-            A, B = np.asarray(blk.A), np.asarray(blk.B)
-            x[so:so + blk.nstates] = -np.linalg.solve(A, B[:, 0]) * u0
+            x[so:so + blk.nstates] = rest_state(
+                blk, vals["delta_e_filter.delta_e_c"])
     return x
 
 
@@ -245,7 +242,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
             continue
         keep.append(c)
         draws.append(d)
-        X0.append(_start_state(sys_, x0, study.ahv_start_values(s, p)[0])
+        X0.append(_start_state(sys_, study.ahv_start_values(s, p)[0])
                   if start == "truth-trim" else x0)
     rows = _run_feasible(s, cs, T, noise, fault, base, seed, keep, draws,
                          np.array(X0), dt) if keep else []

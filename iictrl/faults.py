@@ -161,9 +161,9 @@ def fault_loop(fault, law="ii-sigma", settings=None):
                       name="delay")
         sys = _rebuild(base, extra=[delay], name=name,
                        aliases={"actuators.delta_e_c": "delta_e_c_delayed"})
-        u0 = _state_value(base, x0_base, "delta_e_filter", "delta_e_c")
-        xd = -np.linalg.solve(np.asarray(delay.A),
-                              np.asarray(delay.B)[:, 0]) * u0
+        from .wiring import rest_state
+        xd = rest_state(delay, _state_value(base, x0_base, "delta_e_filter",
+                                            "delta_e_c"))
         return sys, _carry_state(base, sys, x0_base, {
             f"delay.d{k}": xd[k] for k in range(delay.nstates)})
     # sensor-noise: a static block adds n_<s> to every measured signal,

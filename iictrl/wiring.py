@@ -14,7 +14,7 @@ from ._ordered import order_system
 from ._validate import as_real_array, signal_names
 from .backstepping import find_law
 
-__all__ = ["closed_loop", "rebuild", "initial_state",
+__all__ = ["closed_loop", "rebuild", "initial_state", "rest_state",
            "check_param_collisions", "input_defaults"]
 
 
@@ -221,6 +221,26 @@ def rebuild(base, blocks, aliases=None, inputs=(), cut=None, name=None,
                        cut=cut, name=name or base.name,
                        defaults={**wiring.get("defaults", {}),
                                  **(defaults or {})})
+
+
+def rest_state(blk, u):
+    """States of a linear block at rest on the constant input `u`:
+    x = −A⁻¹B u (a Padé delay, for example, holding its input).
+
+    Parameters
+    ----------
+    blk : StateSpace
+        A block with an invertible A.
+    u : float or array_like
+        The held input(s), in the block's input order [their units].
+
+    Returns
+    -------
+    ndarray
+        By ``blk.state_labels``.
+    """
+    A, B = np.asarray(blk.A), np.asarray(blk.B)
+    return -np.linalg.solve(A, B) @ np.atleast_1d(np.asarray(u, float))
 
 
 def _near(name, candidates):

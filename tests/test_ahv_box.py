@@ -136,7 +136,7 @@ def test_truth_start_of_a_fault_loop_puts_the_delay_at_rest():
     sys_, x0 = fault_loop("input-delay")
     p = calibrate_flexible().with_uncertainty("paper")
     vals, res = study.ahv_start_values(s, p)
-    x = _start_state(sys_, x0, vals)
+    x = _start_state(sys_, vals)
     delay = next(b for b in sys_.syslist if b.name == "delay")
     so = sys_.state_offset[sys_.syslist.index(delay)]
     xd = x[so:so + delay.nstates]

@@ -38,7 +38,7 @@ from ..plants.ahv import ACTUATOR_LIMITS, ahv_actuators, ahv_flexible, \
 from ..plants.ahv_params import NOMINAL_TRIM_H, NOMINAL_TRIM_V
 from ..simulation import simulate
 from ..trim import trim
-from ..wiring import closed_loop, initial_state, rebuild
+from ..wiring import closed_loop, initial_state, rebuild, rest_state
 
 __all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
            "ahv_start_values", "ahv_feasibility", "STARTS",
@@ -786,9 +786,7 @@ def ahv_delayed_loop(tau, law="sigma", settings=AHVSettings(), order=3):
     for blk, so in zip(base.syslist, base.state_offset):
         for k, st in enumerate(blk.state_labels):
             vals[f"{blk.name}.{st}"] = x0_base[so + k]
-    u0 = vals["delta_e_filter.delta_e_c"]
-    xd = -np.linalg.solve(np.asarray(delay.A), np.asarray(delay.B)[:, 0]) \
-        * u0
+    xd = rest_state(delay, vals["delta_e_filter.delta_e_c"])
     for k in range(delay.nstates):
         vals[f"delay.d{k}"] = xd[k]
     return sys, initial_state(sys, vals)
