@@ -75,13 +75,11 @@ def draw_uncertainty(seed, case, spread=0.4):
     """The ΔC draw of one case: ``{coefficient: ΔC}``, each uniform in
     [−spread, spread] (the canard coefficients, 0 nominally, are left
     out)."""
-    from .plants.ahv_params import AHVParameters
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     if not 0 <= spread < 1:
         raise ValueError(f"spread must be in [0, 1), got {spread!r}")
-    names = [n for n in AHVParameters.coefficient_names()
-             if not n.endswith("_dc") and not n.endswith("_dc2")]
+    names = _coefficients()
     rng = np.random.default_rng([int(seed), int(case)])
     return {n: float(v) for n, v in zip(names, rng.uniform(
         -spread, spread, len(names)))}
@@ -118,6 +116,8 @@ def corner_draws(spread=0.4):
 
 
 def _coefficients():
+    """The coefficients a campaign draws: all but the canard's (0
+    nominally)."""
     from .plants.ahv_params import AHVParameters
     return [n for n in AHVParameters.coefficient_names()
             if not n.endswith("_dc") and not n.endswith("_dc2")]
@@ -510,7 +510,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")
     if scenario == "ahv-corners":
-        m = len(corner_draws(spread if isinstance(spread, float) else 0.4))
+        m = len(corner_draws())     # the same count for any spread
         if n is None:
             n = m
         elif n != m:
@@ -561,13 +561,14 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         with CampaignStore(store, meta, mode="r") as st:
             done = st.done()
             failed = st.failed()
-        if done and not resume:
-            raise ValueError(f"store {store!r} already holds {len(done)} "
-                             f"cases of this campaign; pass resume=True "
-                             f"(--resume) to continue it")
-        if not set(range(n)) - (done - failed):
-            with CampaignStore(store, meta, mode="r") as st:
+            if done and not resume:
+                raise ValueError(f"store {store!r} already holds "
+                                 f"{len(done)} cases of this campaign; pass "
+                                 f"resume=True (--resume) to continue it")
+            finished = not set(range(n)) - (done - failed)
+            if finished:
                 out = summarize(st)
+        if finished:
             out["wall_time"] = time.perf_counter() - t0
             out["ran"] = 0
             return out
