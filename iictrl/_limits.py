@@ -68,6 +68,12 @@ def read_capped(path, what, limit=MAX_PARAMETER_FILE, binary=False):
     return data if binary else data.decode("utf-8")
 
 
+def run_signals(sys):
+    """Values a simulated run of `sys` stores per sample (states, inputs
+    and outputs), for :func:`time_grid`."""
+    return sys.nstates + sys.ninputs + sys.noutputs
+
+
 def time_grid(horizon, dt, signals, what="horizon", copies=4):
     """The output grid 0, dt, ..., horizon [s], refused before it is
     allocated when it cannot hold.
@@ -77,7 +83,7 @@ def time_grid(horizon, dt, signals, what="horizon", copies=4):
     horizon, dt : float
         Simulated time and output step [s].
     signals : int
-        Values stored per sample (states + inputs + outputs of the run).
+        Values stored per sample (:func:`run_signals` of the run's system).
     what : str
         The argument that sets the horizon, for the messages.
     copies : int

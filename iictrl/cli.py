@@ -222,7 +222,7 @@ def _faults(args):
     import json
     from .faults import FAULTS, fault_table
     from .margins import jsonable
-    _check_folder(args.out, "--out")
+    output_folder(args.out, "--out")
     if args.horizon is not None and not args.horizon > 60:
         raise ValueError(f"--horizon must be > 60 s (the metrics use the "
                          f"last 60 s), got {args.horizon:g}")
@@ -260,8 +260,8 @@ def _compare(args):
         raise ValueError(f"--seeds must be >= 2, got {args.seeds}")
     if args.resume and not args.store_dir:
         raise ValueError("--resume needs --store-dir")
-    _check_folder(args.out, "--out")
-    _check_folder(args.store_dir, "--store-dir")
+    output_folder(args.out, "--out")
+    output_folder(args.store_dir, "--store-dir")
     out = {"study": args.study}
     if args.study == "mds":
         if args.case in ("noise", "all"):
@@ -383,7 +383,7 @@ def _margins_report(args):
     from .adaptive import TheoremAssumptionWarning
     from .margins import jsonable, loop_margins, margins_table
     warnings.simplefilter("ignore", TheoremAssumptionWarning)
-    _check_folder(args.plot, "--plot")
+    output_folder(args.plot, "--plot")
     if args.system == "mds":
         from .studies import mds as study
         sys_, x_op, u_op, res = study.mds_operating_point(args.law)
@@ -502,14 +502,9 @@ def _trim_report(args):
         f"{z.real:+.6g}{z.imag:+.4g}j" for z in ana["zeros"]["h/delta_e"]))
 
 
-def _check_folder(path, option):
-    """An output folder option must not name an existing non-folder."""
-    output_folder(path, option)
-
-
 def _reproduce(args):
     from .reproduce import FIGURES, reproduce_ahv, reproduce_mds
-    _check_folder(args.out, "--out")
+    output_folder(args.out, "--out")
     figs = FIGURES if args.figure == "all" else (args.figure,)
     for fig in figs:
         run = reproduce_mds if fig in ("fig2", "fig3") else reproduce_ahv

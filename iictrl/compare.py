@@ -24,7 +24,7 @@ time; 2.9e-5 of range from the adaptive solver on a 5 s Fig. 3 run).
 
 import numpy as np
 
-from ._limits import time_grid
+from ._limits import run_signals, time_grid
 from .adaptive import DeadZone, EModification, Projection, SwitchingSigma
 from .compiled import simulate_batch
 from .studies.mds import ESTIMATES, MDSSettings, mds_closed_loop, mds_noise
@@ -148,8 +148,7 @@ def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
                          f"{horizon!r}")
     # every seed's run at once (simulate_batch): seeds x signals per sample
     loop = mds_closed_loop("sigma", settings)
-    time_grid(horizon, settings.noise_dt, seeds * (
-        loop.nstates + loop.ninputs + loop.noutputs))
+    time_grid(horizon, settings.noise_dt, seeds * run_signals(loop))
     T, _ = mds_noise(0, settings, horizon=horizon)
     noise = np.array([mds_noise(k, settings, horizon=horizon)[1]
                       for k in range(seeds)]) * noise_scale
@@ -238,8 +237,7 @@ def disturbance_mds(law, settings=MDSSettings(), amplitude=2.0, offset=0.5,
     from .errors import IictrlError
     s = settings
     loop = mds_law_loop(law, s)
-    T = time_grid(horizon, dt, loop.nstates + loop.ninputs + loop.noutputs,
-                  what="disturbance horizon")
+    T = time_grid(horizon, dt, run_signals(loop), what="disturbance horizon")
     D = offset + amplitude * np.sin(omega * T)
     out = {"law": law, "amplitude": amplitude, "offset": offset,
            "omega": omega, "horizon": horizon, "status": "ok",

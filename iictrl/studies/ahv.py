@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._limits import time_grid
+from .._limits import run_signals, time_grid
 from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..ahv_control import (altitude_model, command_converter,
                            gains_from_scales, velocity_model)
@@ -427,7 +427,7 @@ def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
     x0, _ = ahv_initial_state(sys, s, start=start)
     if case == "fig6":
         dt = s.noise_dt
-    T = time_grid(horizon, dt, sys.nstates + sys.ninputs + sys.noutputs)
+    T = time_grid(horizon, dt, run_signals(sys))
     n = len(T) - 1
     U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
     hold = "linear"

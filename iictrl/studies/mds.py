@@ -12,7 +12,7 @@ from dataclasses import dataclass, asdict
 
 import numpy as np
 
-from .._limits import time_grid
+from .._limits import run_signals, time_grid
 from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..backstepping import ii_controller
 from ..compiled import for_backend
@@ -234,7 +234,7 @@ def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
     sys = mds_closed_loop(law, settings)
     # the run's arrays, checked before the grid is made
     time_grid(settings.horizon if horizon is None else horizon,
-              settings.noise_dt, _signals(sys))
+              settings.noise_dt, run_signals(sys))
     T, noise = mds_noise(seed, settings, horizon)
     if case == "fig2":
         U = {"r": settings.reference}
@@ -244,11 +244,6 @@ def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
         hold = "zoh"
     return simulate(for_backend(sys, backend), T, U, initial_state(sys),
                     hold=hold, rtol=settings.rtol, atol=settings.atol)
-
-
-def _signals(sys):
-    """Values a run of `sys` stores per sample."""
-    return sys.nstates + sys.ninputs + sys.noutputs
 
 
 def _total_variation(y):
