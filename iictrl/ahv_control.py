@@ -22,7 +22,7 @@ from .backstepping import StrictFeedbackModel, StrictFeedbackStep
 from .plants import ahv_regressors as R
 
 __all__ = ["velocity_model", "altitude_model", "command_converter",
-           "gains_from_scales"]
+           "elevator_lowpass", "alpha_protection", "gains_from_scales"]
 
 
 class _Drift:
@@ -81,15 +81,18 @@ def altitude_model(params, delta_e_ref=None):
     ----------
     params : AHVParameters
         Gives the known constants m, S, c̄, z_T, I_yy, g.
-    delta_e_ref : float, optional
-        Elevator deflection [rad] at which the elevator lift C_L^δe δe of
-        φ_γ1 is evaluated. None uses the measured δe, as in the paper's
-        (44); then the chain γ → α → Q → δe inverts the non-minimum-phase
-        zero of γ/δe (lift from δe acts on γ̇ directly) and the loop has a
-        fast unstable real pole (measured +16 to +19 1/s for every gain
-        set tried, exact parameters, adaptation off). Freezing the entry
-        at the trim δe removes it; the remainder C_L^δe q̄S/(mV)(δe −
-        δe_ref) acts as non-parametric uncertainty Δ_γ.
+    delta_e_ref : None, float or str, optional
+        Where the elevator lift C_L^δe δe of φ_γ1 takes its deflection.
+        None uses the measured δe, as in the paper's (44); then the chain
+        γ → α → Q → δe inverts the non-minimum-phase zero of γ/δe (lift
+        from δe acts on γ̇ directly) and the loop has a fast unstable real
+        pole (measured +16 to +19 1/s for every gain set tried, exact
+        parameters, adaptation off). A float [rad] freezes the entry at
+        that deflection (the trim δe); a str names a measured signal, for
+        example ``'delta_e_lp'``, the elevator seen through the low-pass
+        :func:`elevator_lowpass`, whose bandwidth is kept below the zero.
+        The remainder C_L^δe q̄S/(mV)(δe − δe_ref) acts as non-parametric
+        uncertainty Δ_γ.
 
     Returns
     -------
@@ -107,7 +110,8 @@ def altitude_model(params, delta_e_ref=None):
                            theta2=R.THETA_G2, phi2=fpa.phi2,
                            drift=drift.flight_path,
                            signals=("V", "phi", "qbar")
-                           + (("delta_e",) if delta_e_ref is None else ())),
+                           + ((fpa.delta_e_signal,)
+                              if fpa.delta_e_signal else ())),
         StrictFeedbackStep(state="alpha", theta2=("a_g",), known={"a_g": 1.0},
                            drift=drift.angle_of_attack,
                            signals=("gamma_dot",)),
@@ -199,6 +203,101 @@ def command_converter(k_h, gamma_max, k_hi=0.0, name="converter"):
         sys = ct.nlsys(None, conv, inputs=inputs, outputs=["gamma_cd"],
                        name=name)
     return set_kernel(set_batch(sys), conv.kernel)
+
+
+def elevator_lowpass(omega, name="elevator_lowpass"):
+    """First-order low-pass of the measured elevator deflection.
+
+    δe_lp' = ω (δe − δe_lp): the deflection at which the altitude
+    controller evaluates the elevator lift of φ_γ1
+    (``altitude_model(params, delta_e_ref='delta_e_lp')``). With ω well
+    below the non-minimum-phase zero of γ/δe (about 3.6 1/s at the
+    nominal trim) the γ step does not invert that zero, while in steady
+    flight the lift model uses the deflection the vehicle actually
+    trims at, not the nominal model's trim.
+
+    Parameters
+    ----------
+    omega : float
+        Bandwidth [rad/s], > 0.
+    name : str, optional
+
+    Returns
+    -------
+    StateSpace
+        Input ``delta_e`` [rad], output and state ``delta_e_lp`` [rad].
+        At rest, δe_lp = δe.
+    """
+    omega = float(v.positive(omega, "omega [rad/s]"))
+    return ct.ss([[-omega]], [[omega]], [[1.0]], [[0.0]],
+                 inputs=["delta_e"], outputs=["delta_e_lp"],
+                 states=["delta_e_lp"], name=name)
+
+
+class _AlphaProtection:
+    def __init__(self, slope, upper, lower):
+        self.slope, self.upper, self.lower = slope, upper, lower
+
+    def __call__(self, t, x, u, params):
+        a_cd, a, de = u
+        hi = a + (self.upper - de) / self.slope   # δe: the deflection
+        lo = a - (de - self.lower) / self.slope
+        return np.array([np.minimum(np.maximum(a_cd, lo), hi)])
+
+    def kernel(self, params=None):
+        """Numba kernel (:mod:`iictrl.fused`): p = [slope, δe_upper,
+        δe_lower]."""
+        return BlockKernel(None, "iictrl.kernels:alpha_protection_output",
+                           (self.slope, self.upper, self.lower))
+
+
+def alpha_protection(slope, delta_e_upper, delta_e_lower,
+                     deflection="delta_e", name="alpha_protection"):
+    """Angle-of-attack command limits from the elevator authority left.
+
+    The trim elevator grows with α on this statically unstable vehicle
+    (∂δe_trim/∂α = (∂C_M/∂α)/|C_M^δe| > 0), so an α command is only
+    useful while the deflection it needs stays inside the actuator's
+    range. With the measured deflection δe (or another signal named by
+    `deflection`) and a slope estimate s, the α at
+    which the trim deflection would reach δe_upper (δe_lower) is about
+    α + (δe_upper − δe_lp)/s (α − (δe_lp − δe_lower)/s); the block limits
+    the γ step's α command to that range::
+
+        α_cd,p = min(max(α_cd, α − (δe − δe_lower)/s),
+                     α + (δe_upper − δe)/s)
+
+    It sits between the γ step and the α command filter, so the filter's
+    compensation ξ_γ sees the limit like a filter limit (the adaptation is
+    not driven by it). A larger s is more conservative.
+
+    Parameters
+    ----------
+    slope : float
+        s, the assumed ∂δe_trim/∂α [rad/rad], > 0.
+    delta_e_upper, delta_e_lower : float
+        Usable deflection range [rad] (inside the actuator limits, leaving
+        room to stabilize the short period), lower < upper.
+    deflection : str, optional
+        The measured deflection signal read [rad] (default ``delta_e``,
+        the actuator output; ``delta_e_lp`` reacts too slowly to protect).
+    name : str, optional
+
+    Returns
+    -------
+    NonlinearIOSystem
+        Inputs ``alpha_cd`` [rad] (the γ step's α command), ``alpha``
+        [rad] and `deflection` [rad]; output ``alpha_cdp`` [rad]; no
+        states, no params.
+    """
+    slope = float(v.positive(slope, "slope [rad/rad]"))
+    upper = v.real_scalar(delta_e_upper, "delta_e_upper [rad]")
+    lower = v.real_scalar(delta_e_lower, "delta_e_lower [rad]",
+                          high=upper, high_open=True)
+    blk = _AlphaProtection(slope, upper, lower)
+    sys = ct.nlsys(None, blk, inputs=["alpha_cd", "alpha", deflection],
+                   outputs=["alpha_cdp"], name=name)
+    return set_kernel(set_batch(sys), blk.kernel)
 
 
 def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,

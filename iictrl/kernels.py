@@ -107,6 +107,18 @@ def converter_output(t, x, u, p):
 
 
 @_jit
+def alpha_protection_output(t, x, u, p):
+    """α command limited by the elevator authority left,
+    :func:`iictrl.ahv_control.alpha_protection`; u = [α_cd, α, δe],
+    p = [slope, δe_upper, δe_lower]."""
+    y = np.empty(1)
+    hi = u[1] + (p[1] - u[2]) / p[0]
+    lo = u[1] - (u[2] - p[2]) / p[0]
+    y[0] = min(max(u[0], lo), hi)
+    return y
+
+
+@_jit
 def converter_i_output(t, x, u, p):
     """γ_cd with integral action, :func:`iictrl.ahv_control.command_converter`
     (k_hi > 0); x = [z_h], u = [h, V, h_ref, h_ref_dot], p = [k_h,

@@ -14,17 +14,24 @@ pytestmark = pytest.mark.filterwarnings(
     "ignore::iictrl.adaptive.TheoremAssumptionWarning")
 
 
-def test_compensated_errors_satisfy_43_51_56_62_along_trajectory():
+@pytest.mark.parametrize("design", ["default", "previous"])
+def test_compensated_errors_satisfy_43_51_56_62_along_trajectory(design):
     """Rigid design loop, exact parameters: the x̄ lines hold exactly.
 
     With actuators between the filtered commands and the plant the last
-    step of each loop has the extra term ĝ(u − u_c) (paper-notes: the
-    paper assumes u = u_c), and the flight-path step the non-parametric
-    Δ_γ = C_L^δe q̄S/(mV)(δe − δe_ref) from the elevator-lift entry frozen
-    at the trim deflection; both are written out here. Derivatives come
-    from the closed loop's own right-hand side; tolerance: rounding.
+    step of each loop has the extra term ĝ(u − u_c) (the paper assumes
+    u = u_c), and the flight-path step the non-parametric
+    Δ_γ = C_L^δe q̄S/(mV)(δe − δe_ref) from the elevator-lift entry taken
+    at δe_ref: the low-passed deflection δe_lp (default design) or the
+    nominal trim deflection (previous design); both are written out here.
+    The α protection of the default design sits before the α filter, so
+    its limit enters like a filter error (through ξ_γ) and leaves the
+    lines unchanged. Derivatives come from the closed loop's own
+    right-hand side; tolerance: rounding.
     """
-    s = dataclasses.replace(study.AHVSettings(), uncertainty={})
+    base = study.AHVSettings() if design == "default" else \
+        study.AHVSettings.previous()
+    s = dataclasses.replace(base, uncertainty={})
     sys = study.ahv_closed_loop("sigma", s, plant="rigid")
     x0, trim_res = study.ahv_initial_state(sys, s)
     T = np.linspace(0, 8, 161)
@@ -54,8 +61,9 @@ def test_compensated_errors_satisfy_43_51_56_62_along_trajectory():
                 q["k"] = st.k
                 steps[st.spec.state] = q
         V, g, a, Q = (steps[n] for n in ("V", "gamma", "alpha", "Q"))
+        ref = y["delta_e_lp"] if s.delta_e_lowpass is not None else de_ref
         dgamma_lift = truth["g_CL_de"] * y["qbar"] * p.S / (p.m * y["V"]) \
-            * (y["delta_e"] - de_ref)
+            * (y["delta_e"] - ref)
         cases = {
             "(43) V": (d["ahv_V"] - d["V_pre_V_ref"] - d["vctrl_xi_V"],
                        -V["k"] * V["xbar"] - V["ttPhi"]

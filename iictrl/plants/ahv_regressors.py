@@ -115,21 +115,36 @@ class FlightPathRegressors(_Known):
     ----------
     params : AHVParameters
         Known constants.
-    delta_e_ref : float, optional
-        If given [rad], the elevator-lift entry of φ_γ1 uses this constant
-        instead of the measured δe (see
-        :func:`iictrl.ahv_control.altitude_model`); the difference
+    delta_e_ref : None, float or str, optional
+        Where the elevator-lift entry of φ_γ1 takes its deflection (see
+        :func:`iictrl.ahv_control.altitude_model`): None, the measured
+        ``delta_e`` (the paper's (44)); a float, that constant [rad]; a
+        str, the measured signal of that name [rad] (for example the
+        low-passed elevator ``delta_e_lp`` of
+        :func:`iictrl.ahv_control.elevator_lowpass`). The difference
         C_L^δe q̄S/(mV)·(δe − δe_ref) is then non-parametric uncertainty.
     """
 
     def __init__(self, params, delta_e_ref=None):
         super().__init__(params)
-        self.delta_e_ref = None if delta_e_ref is None else float(
-            delta_e_ref)
+        if delta_e_ref is None or isinstance(delta_e_ref, str):
+            self.delta_e_ref = delta_e_ref
+        else:
+            self.delta_e_ref = float(delta_e_ref)
+
+    @property
+    def delta_e_signal(self):
+        """Name of the measured signal that φ_γ1 reads for δe, or None
+        when the entry is frozen at a constant."""
+        if self.delta_e_ref is None:
+            return "delta_e"
+        return self.delta_e_ref if isinstance(self.delta_e_ref, str) \
+            else None
 
     def phi1(self, s):
         a, phi = s["alpha"], s["phi"]
-        de = s["delta_e"] if self.delta_e_ref is None else self.delta_e_ref
+        name = self.delta_e_signal
+        de = self.delta_e_ref if name is None else s[name]
         sa = np.sin(a)
         k = s["qbar"] * self.S / (self.m * s["V"])
         return k * _stack(de, 1.0, a ** 3 * phi * sa, a ** 2 * phi * sa,
@@ -143,10 +158,11 @@ class FlightPathRegressors(_Known):
         if name == "phi2":
             return RegressorKernel("iictrl.kernels:ahv_fpa_phi2",
                                    ("qbar", "V"), (self.S, self.m))
-        if self.delta_e_ref is None:
+        signal = self.delta_e_signal
+        if signal is not None:
             return RegressorKernel(
                 "iictrl.kernels:ahv_fpa_phi1",
-                ("alpha", "phi", "delta_e", "qbar", "V"), (self.S, self.m))
+                ("alpha", "phi", signal, "qbar", "V"), (self.S, self.m))
         return RegressorKernel("iictrl.kernels:ahv_fpa_phi1_ref",
                                ("alpha", "phi", "qbar", "V"),
                                (self.S, self.m, self.delta_e_ref))

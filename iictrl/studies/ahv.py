@@ -27,7 +27,8 @@ import numpy as np
 
 from .._limits import run_signals, time_grid
 from ..adaptive import StepGains, TheoremAssumptionWarning
-from ..ahv_control import (altitude_model, command_converter,
+from ..ahv_control import (alpha_protection, altitude_model,
+                           command_converter, elevator_lowpass,
                            gains_from_scales, velocity_model)
 from ..backstepping import ii_controller
 from ..compiled import for_backend
@@ -40,7 +41,7 @@ from ..simulation import simulate
 from ..trim import trim
 from ..wiring import closed_loop, initial_state, rebuild, rest_state
 
-__all__ = ["AHVSettings", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
+__all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
            "ahv_start_values", "ahv_feasibility", "STARTS",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
@@ -51,9 +52,40 @@ LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
 
 
+#: The design of the first releases (before the ±40 % box work), kept
+#: to compare with: :meth:`AHVSettings.previous`.
+PREVIOUS_DESIGN = dict(
+    h_omega=0.1, k_h=0.6, k_hi=0.0, k_gamma=0.3, k_alpha=2.0, k_Q=2.0,
+    delta_e_lowpass=None, alpha_protection=None,
+    filters={
+        "gamma": (5.0, -np.deg2rad(3.0), np.deg2rad(3.0), np.deg2rad(1.0)),
+        "alpha": (20.0, -np.deg2rad(5.0), np.deg2rad(10.0),
+                  np.deg2rad(10.0)),
+        "Q": (30.0, -np.deg2rad(10.0), np.deg2rad(10.0), np.deg2rad(30.0)),
+        "phi": (20.0, 0.05, 1.2, 1.0),
+        "delta_e": (40.0, -np.deg2rad(30.0), np.deg2rad(30.0),
+                    np.deg2rad(60.0)),
+    })
+
+
+def _filters():
+    return {
+        "gamma": (2.3, -np.deg2rad(3.0), np.deg2rad(3.0), np.deg2rad(1.75)),
+        "alpha": (2.2, -np.deg2rad(5.0), np.deg2rad(10.0), np.deg2rad(11.0)),
+        "Q": (30.0, -np.deg2rad(10.0), np.deg2rad(10.0), np.deg2rad(17.0)),
+        "phi": (20.0, 0.05, 1.2, 1.0),
+        "delta_e": (35.0, -np.deg2rad(30.0), np.deg2rad(30.0),
+                    np.deg2rad(60.0)),
+    }
+
+
 @dataclass(frozen=True)
 class AHVSettings:
     """Settings of the AHV study (US units; angles in rad).
+
+    The defaults are the design that holds over the ±40 % box from each
+    vehicle's own trim (README, "AHV design"); :meth:`previous` gives the
+    earlier design, for comparison.
 
     Attributes
     ----------
@@ -69,7 +101,16 @@ class AHVSettings:
         Loop gains [1/s] (k_h of the command converter).
     k_hi : float
         Integral gain of the command converter on h − h_ref [1/s²]
-        (default 0: the static converter).
+        (0: the static converter).
+    delta_e_lowpass : float or None
+        Bandwidth [rad/s] of :func:`~iictrl.ahv_control.elevator_lowpass`,
+        the measured elevator at which the γ step evaluates the elevator
+        lift of φ_γ1; None freezes that entry at the nominal trim δe.
+    alpha_protection : tuple or None
+        ``(slope [rad/rad], δe_upper [rad], δe_lower [rad])`` of
+        :func:`~iictrl.ahv_control.alpha_protection` between the γ step and
+        the α command filter, reading the measured δe; None: no limit
+        beyond the α filter's.
     gamma_max : float
         Limit of the flight-path-angle command [rad].
     kappa, e_ref, tau : dict
@@ -94,14 +135,16 @@ class AHVSettings:
     dV: float = 100.0
     dh: float = 1000.0
     V_omega: float = 0.1
-    h_omega: float = 0.1
+    h_omega: float = 0.047
     horizon: float = 150.0
     k_V: float = 2.0
-    k_h: float = 0.6
-    k_hi: float = 0.0
-    k_gamma: float = 0.3
-    k_alpha: float = 2.0
-    k_Q: float = 2.0
+    k_h: float = 0.39
+    k_hi: float = 0.032
+    k_gamma: float = 0.11
+    k_alpha: float = 1.4
+    k_Q: float = 9.5
+    delta_e_lowpass: object = 0.5
+    alpha_protection: object = (4.0, np.deg2rad(24.0), np.deg2rad(-25.0))
     gamma_max: float = np.deg2rad(3.0)
     kappa: dict = field(default_factory=lambda: {"V": 0.005,
                                                  "gamma": 0.005,
@@ -110,19 +153,19 @@ class AHVSettings:
                                                  "Q": 1e-3})
     tau: dict = field(default_factory=lambda: {"V": 50.0, "gamma": 50.0,
                                                "Q": 50.0})
-    filters: dict = field(default_factory=lambda: {
-        "gamma": (5.0, -np.deg2rad(3.0), np.deg2rad(3.0), np.deg2rad(1.0)),
-        "alpha": (20.0, -np.deg2rad(5.0), np.deg2rad(10.0), np.deg2rad(10.0)),
-        "Q": (30.0, -np.deg2rad(10.0), np.deg2rad(10.0), np.deg2rad(30.0)),
-        "phi": (20.0, 0.05, 1.2, 1.0),
-        "delta_e": (40.0, -np.deg2rad(30.0), np.deg2rad(30.0),
-                    np.deg2rad(60.0)),
-    })
+    filters: dict = field(default_factory=_filters)
     uncertainty: object = "paper"
     noise_variance: float = 100.0
     noise_dt: float = 0.01
     rtol: float = 1e-7
     atol: float = 1e-9
+
+    @classmethod
+    def previous(cls, **changes):
+        """The earlier design (k_Q = k_α = 2, k_γ = 0.3, faster α and Q
+        command filters, h prefilter 0.1 rad/s, static converter, elevator
+        lift frozen at the nominal trim δe), with `changes` on top."""
+        return cls(**{**PREVIOUS_DESIGN, **changes})
 
 
 def _regressor_scales(p, point):
@@ -233,15 +276,20 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                                        estimator)
     v_ctrl = ii_controller(velocity_model(nominal), vel_gains,
                            reference=("V_ref", "V_ref_dot"), name="vctrl")
-    h_ctrl = ii_controller(altitude_model(nominal,
-                                          nominal_trim.inputs["delta_e"]),
+    lowpass = s.delta_e_lowpass is not None
+    h_ctrl = ii_controller(altitude_model(
+        nominal, "delta_e_lp" if lowpass else nominal_trim.inputs["delta_e"]),
                            alt_gains,
                            reference=("gamma_c", "gamma_c_dot"),
                            name="hctrl")
+    protect = s.alpha_protection is not None
     filt = {}
     for key in ("gamma", "alpha", "Q", "phi", "delta_e"):
         w, lo, hi, rate = s.filters[key]
-        filt[key] = command_filter(f"{key}_cd", w, 1.0, lo, hi, rate)
+        src = "alpha_cdp" if key == "alpha" and protect else f"{key}_cd"
+        filt[key] = command_filter(src, w, 1.0, lo, hi, rate,
+                                   outputs=[f"{key}_c", f"{key}_c_dot"],
+                                   name=f"{key}_filter")
     body = ahv_flexible(truth) if plant == "flexible" else ahv_rigid(truth)
     blocks = [
         reference_prefilter(s.V_omega, input="V_r",
@@ -250,6 +298,10 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                             outputs=["h_ref", "h_ref_dot"], name="h_pre"),
         command_converter(s.k_h, s.gamma_max, s.k_hi), v_ctrl, h_ctrl,
         *filt.values(), ahv_actuators(), body]
+    if lowpass:
+        blocks.insert(-2, elevator_lowpass(s.delta_e_lowpass))
+    if protect:
+        blocks.insert(-3, alpha_protection(*s.alpha_protection))
     noise = ["w_V", "w_h"] if plant == "flexible" else []
     # the process noise of Fig. 6 is 0 unless given
     return closed_loop(blocks, inputs=["V_r", "h_r"] + noise,
@@ -305,6 +357,8 @@ def ahv_start_values(settings=AHVSettings(), params=None, body=None):
                  "delta_e_filter.delta_e_c": res.inputs["delta_e"],
                  "actuators.phi": res.inputs["phi"],
                  "actuators.delta_e": res.inputs["delta_e"]})
+    if s.delta_e_lowpass is not None:
+        vals["elevator_lowpass.delta_e_lp"] = res.inputs["delta_e"]
     return vals, res
 
 
