@@ -144,7 +144,7 @@ class AHVSettings:
     k_alpha: float = 1.4
     k_Q: float = 9.5
     delta_e_lowpass: object = 0.5
-    alpha_protection: object = (4.0, np.deg2rad(24.0), np.deg2rad(-25.0))
+    alpha_protection: object = (6.0, np.deg2rad(24.0), np.deg2rad(-25.0))
     gamma_max: float = np.deg2rad(3.0)
     kappa: dict = field(default_factory=lambda: {"V": 0.005,
                                                  "gamma": 0.005,
