@@ -230,11 +230,17 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
         V_r -> [V prefilter] -V_ref, V_ref_dot-> [V ctrl] -phi_cd-> [phi filter]
                                                     ^          -phi_c-> [actuators] -phi->
         h_r -> [h prefilter] -h_ref, h_ref_dot-> [converter] -gamma_cd-> [gamma filter]
-           -gamma_c, gamma_c_dot-> [altitude ctrl] -alpha_cd-> [alpha filter] -alpha_c->
-           [altitude ctrl] -Q_cd-> [Q filter] -Q_c-> [altitude ctrl] -delta_e_cd->
-           [delta_e filter] -delta_e_c-> [actuators] -delta_e-> [AHV plant]
+           -gamma_c, gamma_c_dot-> [altitude ctrl] -alpha_cd-> [alpha protection]
+           -alpha_cdp-> [alpha filter] -alpha_c-> [altitude ctrl] -Q_cd-> [Q filter]
+           -Q_c-> [altitude ctrl] -delta_e_cd-> [delta_e filter] -delta_e_c->
+           [actuators] -delta_e-> [AHV plant]
+        [actuators] -delta_e-> [elevator low-pass] -delta_e_lp-> [altitude ctrl]
         [AHV plant] -> V, h, gamma, alpha, Q, gamma_dot, qbar (, eta) -> controllers
         w_V, w_h (process noise) -> [AHV plant]   (truth model only)
+
+    The α protection and the elevator low-pass are there when
+    ``settings.alpha_protection`` and ``settings.delta_e_lowpass`` are set
+    (the default design); without the protection α_cd feeds the α filter.
 
     Parameters
     ----------
