@@ -9,6 +9,12 @@ Both loops are built with the generic builder
   γ → α → Q → δe; the middle step has known dynamics α̇ = Q − γ̇ (drift −γ̇
   from the measured γ̇, ĝ = 1).
 
+Two blocks of the project's design sit beside the paper's
+(:class:`~iictrl.studies.ahv.AHVSettings`): :func:`elevator_lowpass`, the
+measured δe at which the γ step evaluates the elevator lift, and
+:func:`alpha_protection`, a limit on the α command from the elevator
+authority left.
+
 Parameter names carry a loop prefix (``v_``, ``g_``, ``q_``), see
 :mod:`iictrl.plants.ahv_regressors`.
 """

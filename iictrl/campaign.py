@@ -352,6 +352,9 @@ def _watch_parent(parent):
     # a forked worker inherits the parent's SIGTERM handler: the pool's
     # terminate() must end it
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # forked with the stop signals blocked (_ForkGuard): deliver them now
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
     ppid = os.getppid()
 
     def watch():
@@ -373,6 +376,36 @@ def _watch_parent(parent):
 def _pool(workers):
     return cf.ProcessPoolExecutor(workers, initializer=_watch_parent,
                                   initargs=(os.getpid(),))
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _ForkGuard:
+    """Block SIGINT and SIGTERM in the main thread while the pool forks.
+
+    The pool forks its workers inside ``submit``. A stop signal handled
+    around that moment was measured to reach a worker before it had reset
+    the inherited handlers (2 of 3 signal tests of one suite run: the
+    campaign ran to its end, or hung on a worker that ignored
+    ``terminate()``). With the signals blocked, a signal stays pending for
+    the campaign's process and is handled there right after the fork; the
+    workers start with the signals blocked and unblock them in
+    :func:`_watch_parent`, after resetting the handlers. Outside the main
+    thread (no handlers there) it does nothing.
+    """
+
+    def __init__(self, active):
+        self.active = active and hasattr(signal, "pthread_sigmask")
+
+    def __enter__(self):
+        if self.active:
+            signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+
+    def __exit__(self, *exc):
+        if self.active:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
+        return False
 
 
 def _terminate(ex):
@@ -628,8 +661,9 @@ def _run_chunks(st, chunks, meta, law, start, executor, workers, window,
         while pending or inflight:
             while pending and len(inflight) < window:
                 c = pending.pop(0)
-                fut = ex.submit(run_chunk, scenario, seed, c, horizon,
-                                spread, dt, law, start)
+                with _ForkGuard(main and own):   # submit forks workers
+                    fut = ex.submit(run_chunk, scenario, seed, c, horizon,
+                                    spread, dt, law, start)
                 inflight[fut] = (c, time.perf_counter())
             finished, _ = cf.wait(list(inflight), timeout=0.2,
                                   return_when=cf.FIRST_COMPLETED)

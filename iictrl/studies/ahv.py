@@ -4,20 +4,28 @@ Settings not given by the paper (gains, filters, limits, manoeuvre, noise
 sample time) are the project's choices, fixed in :class:`AHVSettings`.
 The loop (paper Fig. 4) is drawn in :func:`ahv_closed_loop`.
 
-Two findings shaped the gains (measured with `control.linearize` on the
-closed loop at the nominal trim, exact parameters, adaptation off):
+Findings that shaped the design (README, "Deviations from the paper"):
 
 * with the paper's φ_γ1, which contains the instantaneous δe, the
   γ → α → Q → δe chain inverts the non-minimum-phase zero of γ/δe
   (+3.56 1/s) and has a fast unstable real pole (+16 to +19 1/s for every
-  gain set tried); the elevator-lift entry is therefore evaluated at the
-  trim deflection (:func:`~iictrl.ahv_control.altitude_model`);
-* the achievable γ bandwidth is below that zero: k_γ = 0.3 (k_γ = 1.2
-  gives a pole at +1.7 ± 5.1j), k_α = 2, and k_Q = 2 (k_Q = 8 leaves a
-  mode at ζ = 0.16, 7 rad/s, which the 60 deg/s elevator rate limit turns
-  into a divergence). k_γ < 1 is inside Theorem 1: its k_j > 1 comes from
-  the paper's unweighted bounds; re-derived, any k_j > 0 gives the
+  gain set tried, measured with `control.linearize` at the nominal trim,
+  exact parameters, adaptation off); the elevator-lift entry is therefore
+  evaluated at the measured δe through a 0.5 rad/s low-pass
+  (:func:`~iictrl.ahv_control.elevator_lowpass`; the previous design froze
+  it at the nominal trim deflection);
+* flown from each vehicle's own trim, a vehicle is lost when the α command
+  asks for more trim elevator than the actuator has (the airframe is
+  statically unstable): :func:`~iictrl.ahv_control.alpha_protection`
+  limits the α command by the elevator authority left;
+* gains and command filters come from a search over truth-trim starts of
+  the hard cases, checked on the 1000-case campaign: k_γ = 0.11,
+  k_α = 1.4, k_Q = 9.5, a 2.2 rad/s α command filter, integral action in
+  the altitude converter. k_γ < 1 is inside Theorem 1: its k_j > 1 comes
+  from the paper's unweighted bounds; re-derived, any k_j > 0 gives the
   ultimate bound (see :class:`~iictrl.adaptive.StepGains`, Notes).
+
+:meth:`AHVSettings.previous` keeps the earlier design for comparison.
 """
 
 import warnings
@@ -41,8 +49,9 @@ from ..simulation import simulate
 from ..trim import trim
 from ..wiring import closed_loop, initial_state, rebuild, rest_state
 
-__all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv", "ahv_initial_state",
-           "ahv_start_values", "ahv_feasibility", "STARTS",
+__all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
+           "ahv_initial_state", "ahv_start_values", "ahv_feasibility",
+           "STARTS",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
@@ -84,8 +93,8 @@ class AHVSettings:
     """Settings of the AHV study (US units; angles in rad).
 
     The defaults are the design that holds over the ±40 % box from each
-    vehicle's own trim (README, "AHV design"); :meth:`previous` gives the
-    earlier design, for comparison.
+    vehicle's own trim (README, "Deviations from the paper");
+    :meth:`previous` gives the earlier design, for comparison.
 
     Attributes
     ----------
@@ -165,7 +174,9 @@ class AHVSettings:
         """The earlier design (k_Q = k_α = 2, k_γ = 0.3, faster α and Q
         command filters, h prefilter 0.1 rad/s, static converter, elevator
         lift frozen at the nominal trim δe), with `changes` on top."""
-        return cls(**{**PREVIOUS_DESIGN, **changes})
+        return cls(**{**PREVIOUS_DESIGN,
+                      "filters": dict(PREVIOUS_DESIGN["filters"]),
+                      **changes})
 
 
 def _regressor_scales(p, point):
@@ -230,11 +241,13 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
         V_r -> [V prefilter] -V_ref, V_ref_dot-> [V ctrl] -phi_cd-> [phi filter]
                                                     ^          -phi_c-> [actuators] -phi->
         h_r -> [h prefilter] -h_ref, h_ref_dot-> [converter] -gamma_cd-> [gamma filter]
-           -gamma_c, gamma_c_dot-> [altitude ctrl] -alpha_cd-> [alpha protection]
-           -alpha_cdp-> [alpha filter] -alpha_c-> [altitude ctrl] -Q_cd-> [Q filter]
-           -Q_c-> [altitude ctrl] -delta_e_cd-> [delta_e filter] -delta_e_c->
-           [actuators] -delta_e-> [AHV plant]
-        [actuators] -delta_e-> [elevator low-pass] -delta_e_lp-> [altitude ctrl]
+           -gamma_c, gamma_c_dot-> [altitude ctrl] -alpha_cd->
+           [alpha protection] -alpha_cdp-> [alpha filter] -alpha_c->
+           [altitude ctrl] -Q_cd-> [Q filter] -Q_c-> [altitude ctrl]
+           -delta_e_cd-> [delta_e filter] -delta_e_c-> [actuators]
+           -delta_e-> [AHV plant]
+        [actuators] -delta_e-> [elevator low-pass] -delta_e_lp->
+           [altitude ctrl]
         [AHV plant] -> V, h, gamma, alpha, Q, gamma_dot, qbar (, eta) -> controllers
         w_V, w_h (process noise) -> [AHV plant]   (truth model only)
 
