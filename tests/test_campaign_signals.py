@@ -55,12 +55,22 @@ def _start(store, n, workers):
     return cmd, proc
 
 
+def _is_tracker(pid):
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return b"resource_tracker" in fh.read()
+    except OSError:
+        return False
+
+
 def _wait_for_workers(proc, count, timeout=120):
+    """The pool's worker processes, once `count` of them run (the
+    resource tracker, also a child, is not counted)."""
     deadline = time.time() + timeout
     while time.time() < deadline and proc.poll() is None:
-        # the pool's workers (the resource tracker may be a child too)
         kids = [k for k in _children(proc.pid) if _alive(k)]
-        if len(kids) >= count:
+        workers = [k for k in kids if not _is_tracker(k)]
+        if len(workers) >= count:
             return kids
         time.sleep(0.1)
     raise AssertionError(f"no {count} workers started (rc {proc.poll()})")
