@@ -667,7 +667,9 @@ def _run_chunks(st, chunks, meta, law, start, executor, workers, window,
                 inflight[fut] = (c, time.perf_counter())
             finished, _ = cf.wait(list(inflight), timeout=0.2,
                                   return_when=cf.FIRST_COMPLETED)
-            for fut in finished:
+            # in submission order (cf.wait returns a set): chunks done
+            # together are stored in the same order on every run
+            for fut in [f for f in inflight if f in finished]:
                 c, _ = inflight.pop(fut)
                 try:
                     rows = fut.result()

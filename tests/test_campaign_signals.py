@@ -98,7 +98,7 @@ def _cleanup(proc, kids):
 
 @pytest.mark.parametrize("sig", [
     signal.SIGKILL, signal.SIGTERM,
-    # known issue, open: in 2 of 2 full-suite runs (713 and 718 s) the main
+    # known issue, open: in 3 of 3 full-suite runs (713 to 725 s) the main
     # process did not end within 30 s of this SIGINT, while the case passed
     # 16 of 16 times alone, after tests/test_campaign.py, and beside a
     # 2-core CPU load; not yet explained
