@@ -246,7 +246,7 @@ class _AlphaProtection:
 
     def __call__(self, t, x, u, params):
         a_cd, a, de = u
-        hi = a + (self.upper - de) / self.slope   # δe: the deflection
+        hi = a + (self.upper - de) / self.slope
         lo = a - (de - self.lower) / self.slope
         return np.array([np.minimum(np.maximum(a_cd, lo), hi)])
 
@@ -265,10 +265,10 @@ def alpha_protection(slope, delta_e_upper, delta_e_lower,
     (∂δe_trim/∂α = (∂C_M/∂α)/|C_M^δe| > 0), so an α command is only
     useful while the deflection it needs stays inside the actuator's
     range. With the measured deflection δe (or another signal named by
-    `deflection`) and a slope estimate s, the α at
-    which the trim deflection would reach δe_upper (δe_lower) is about
-    α + (δe_upper − δe_lp)/s (α − (δe_lp − δe_lower)/s); the block limits
-    the γ step's α command to that range::
+    `deflection`) and a slope estimate s, the α at which the trim
+    deflection would reach δe_upper (δe_lower) is about
+    α + (δe_upper − δe)/s (α − (δe − δe_lower)/s); the block limits the
+    γ step's α command to that range::
 
         α_cd,p = min(max(α_cd, α − (δe − δe_lower)/s),
                      α + (δe_upper − δe)/s)

@@ -316,11 +316,10 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
         reference_prefilter(s.h_omega, input="h_r",
                             outputs=["h_ref", "h_ref_dot"], name="h_pre"),
         command_converter(s.k_h, s.gamma_max, s.k_hi), v_ctrl, h_ctrl,
-        *filt.values(), ahv_actuators(), body]
-    if lowpass:
-        blocks.insert(-2, elevator_lowpass(s.delta_e_lowpass))
-    if protect:
-        blocks.insert(-3, alpha_protection(*s.alpha_protection))
+        *filt.values(),
+        *([alpha_protection(*s.alpha_protection)] if protect else []),
+        *([elevator_lowpass(s.delta_e_lowpass)] if lowpass else []),
+        ahv_actuators(), body]
     noise = ["w_V", "w_h"] if plant == "flexible" else []
     # the process noise of Fig. 6 is 0 unless given
     return closed_loop(blocks, inputs=["V_r", "h_r"] + noise,
