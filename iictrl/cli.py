@@ -432,6 +432,7 @@ def _margins_report(args):
             ("delay_margin", "DM [s]"), ("disk_margin", "disk α"),
             ("disk_gain_margin_dB", "disk GM [dB]"),
             ("disk_phase_margin", "disk PM [deg]"),
+            ("disk_margin_full", "coupled α"),
             ("closed_loop_max_real_pole", "max Re cl")]
     print(f"{'loop':8s} " + " ".join(f"{h:>13s}" for _, h in keys))
     for row in margins_table(margins):

@@ -34,7 +34,8 @@ from .backstepping import controller_law, find_law
 from .errors import SimulationError
 
 __all__ = ["freeze_at", "frozen_loop", "loop_transfer", "loop_margins",
-           "disk_margin", "crossovers", "margins_table", "jsonable", "state_at",
+           "disk_margin", "balanced_sensitivity", "crossovers",
+           "margins_table", "jsonable", "state_at",
            "refine_equilibrium", "sweep_configurations", "sweep_rows",
            "FREEZINGS",
            "LINEARIZATIONS"]
@@ -142,8 +143,12 @@ def loop_margins(L, omega=None, crossover_omega=None):
         that sets it,
         ``disk_margin`` α (balanced, :func:`disk_margin`),
         ``disk_gain_margin`` [-] (and in dB), ``disk_phase_margin``
-        [deg]. MIMO: the
-        disk margins only (simultaneous perturbations of all channels).
+        [deg]. MIMO: the disk margins only, for independent simultaneous
+        perturbations of every channel (:func:`disk_margin`,
+        ``structure='diagonal'``, python-control's definition), and
+        ``disk_margin_full`` [-], the smaller margin against a full
+        complex perturbation that also couples the channels (it depends
+        on the channels' units).
     """
     omega = np.logspace(-3, 3, 2000) if omega is None else np.asarray(omega)
     out = {}
@@ -195,6 +200,8 @@ def loop_margins(L, omega=None, crossover_omega=None):
             out["delay_margin_frequency"] = None
     dm = disk_margin(L, omega)
     out["disk_margin"] = dm
+    if L.ninputs > 1:
+        out["disk_margin_full"] = disk_margin(L, omega, "full")
     # balanced (skew 0) disk: gains in [(1−α/2)/(1+α/2), (1+α/2)/(1−α/2)]
     # and phases ±2 atan(α/2)
     half = dm / 2
@@ -282,24 +289,138 @@ def crossovers(L, omega=None):
     return w_gc, pm, w_pc, gm
 
 
-def disk_margin(L, omega):
-    """Balanced (skew 0) disk margin α = 1 / max_ω σ̄(½(S − T)).
+def disk_margin(L, omega, structure="diagonal"):
+    """Balanced (skew 0) disk margin α of a SISO or MIMO loop.
 
-    S = (I + L)⁻¹, T = L(I + L)⁻¹, on the grid `omega` [rad/s]; works for
-    SISO and MIMO loops without slycot (python-control's
-    `disk_margins` needs slycot for MIMO; for SISO the two agree, tested).
+    With S = (I + L)⁻¹, T = L(I + L)⁻¹ and M(jω) = ½(S − T) on the grid
+    `omega` [rad/s]:
+
+    * SISO: α = 1 / max_ω |M(jω)|.
+    * MIMO, ``structure='diagonal'`` (default): the multiloop margin, for
+      independent simultaneous gain and phase variations in every loop
+      (a diagonal complex perturbation at the broken inputs):
+      α = 1 / max_ω μ(M(jω)), with μ computed as
+      inf_D σ̄(D M D⁻¹) over positive diagonal D. The bound is exact for
+      up to three loops (and an upper bound on μ, so α is conservative,
+      beyond). It does not depend on the units of the channels. This is
+      what python-control's `disk_margins` computes with slycot's
+      ``ab13md`` (tested when slycot is installed); here without slycot.
+    * MIMO, ``structure='full'``: α = 1 / max_ω σ̄(M(jω)), a full complex
+      perturbation that also couples the channels. It is never larger
+      than the diagonal margin and depends on the channels' units (a
+      rescaled input changes it).
+
+    Parameters
+    ----------
+    L : StateSpace
+        Square loop transfer function.
+    omega : array_like
+        Frequencies [rad/s].
+    structure : {'diagonal', 'full'}, optional
+        Perturbation structure of a MIMO loop (ignored for SISO).
+
+    Returns
+    -------
+    float
+        α [-] (inf when M vanishes on the grid). Grid points where L(jω)
+        is not finite (a pole on the imaginary axis) are skipped.
     """
-    resp = L(1j * np.asarray(omega, float))
-    H = np.asarray(resp).reshape(L.noutputs, L.ninputs, -1)
-    n = H.shape[0]
-    worst = 0.0
-    eye = np.eye(n)
-    for k in range(H.shape[2]):
-        Lk = H[:, :, k]
-        S = np.linalg.inv(eye + Lk)
-        T = Lk @ S
-        worst = max(worst, np.linalg.norm(0.5 * (S - T), 2))
+    _, size = balanced_sensitivity(L, omega, structure)
+    worst = float(np.max(size))
     return float(1.0 / worst) if worst > 0 else np.inf
+
+
+def balanced_sensitivity(L, omega, structure="diagonal"):
+    """Size of M(jω) = ½(S − T) over frequency, whose peak sets the disk
+    margin (:func:`disk_margin`).
+
+    Parameters
+    ----------
+    L : StateSpace
+        Square loop transfer function.
+    omega : array_like
+        Frequencies [rad/s].
+    structure : {'diagonal', 'full'}, optional
+        MIMO: μ(M) for independent perturbations in every loop, or σ̄(M);
+        SISO: |M| either way.
+
+    Returns
+    -------
+    omega : ndarray
+        The frequencies [rad/s] where L(jω) is finite.
+    size : ndarray
+        μ(M(jω)) or σ̄(M(jω)) [-] there.
+    """
+    if structure not in ("diagonal", "full"):
+        raise ValueError(f"structure must be 'diagonal' or 'full', got "
+                         f"{structure!r}")
+    omega = np.asarray(omega, float)
+    resp = L(1j * omega)
+    H = np.asarray(resp).reshape(L.noutputs, L.ninputs, -1)
+    H = np.moveaxis(H, 2, 0)                       # (frequencies, n, n)
+    n = H.shape[1]
+    # a pole of L on the imaginary axis at a grid point gives no finite
+    # response there; that point is skipped (|L| → ∞ is far from −1)
+    finite = np.all(np.isfinite(H), axis=(1, 2))
+    if not finite.any():
+        raise ValueError("omega: L(jω) is not finite at any grid point")
+    H = H[finite]
+    S = np.linalg.inv(np.eye(n) + H)
+    M = 0.5 * (S - H @ S)
+    if n == 1 or structure == "full":
+        return omega[finite], _sigma_max(M)
+    return omega[finite], _mu_diagonal(M)
+
+
+def _sigma_max(M):
+    return np.linalg.norm(M, 2, axis=(-2, -1))
+
+
+def _mu_diagonal(M, iterations=60):
+    """inf over positive diagonal D of σ̄(D M D⁻¹), for a stack of square
+    matrices M (frequencies, n, n).
+
+    σ̄(e^X M e^−X) is convex in the diagonal X (Sezginer and Overton), so
+    a golden-section search on log d is exact for two loops (vectorized
+    over frequencies); more loops use a coordinate search, cycle by cycle,
+    on the same convex function.
+    """
+    n = M.shape[1]
+    logd = np.zeros((M.shape[0], n))
+    # start at the scaling that balances the off-diagonal moduli (Osborne)
+    off = np.abs(M)
+    for i in range(1, n):
+        num, den = off[:, i, 0], off[:, 0, i]
+        ok = (num > 0) & (den > 0)
+        logd[ok, i] = -0.5 * np.log(num[ok] / den[ok])
+    golden = (np.sqrt(5.0) - 1.0) / 2.0
+
+    def value(ld):
+        d = np.exp(ld)
+        return _sigma_max(d[:, :, None] * M / d[:, None, :])
+
+    for _ in range(1 if n == 2 else 4):
+        for i in range(1, n):
+            lo, hi = logd[:, i] - 25.0, logd[:, i] + 25.0
+            a = hi - golden * (hi - lo)
+            b = lo + golden * (hi - lo)
+
+            def at(x):
+                ld = logd.copy()
+                ld[:, i] = x
+                return value(ld)
+
+            fa, fb = at(a), at(b)
+            for _ in range(iterations):
+                left = fa < fb
+                hi = np.where(left, b, hi)
+                lo = np.where(left, lo, a)
+                a_new = hi - golden * (hi - lo)
+                b_new = lo + golden * (hi - lo)
+                a, b = a_new, b_new
+                fa, fb = at(a), at(b)
+            logd[:, i] = 0.5 * (lo + hi)
+    return np.minimum(value(logd), _sigma_max(M))
 
 
 def frozen_loop(sys, x_op, u_op, mode, cut=None, t=0.0):
@@ -426,8 +547,11 @@ def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):
         # find_operating_point stops at its solver's default tolerance;
         # restarting from its result tightens the residual
         try:
-            # inputs held at u_op: a root of the dynamics only
-            op = ct.find_operating_point(sys, x_eq, u_op)
+            # inputs held at u_op: a root of the dynamics only; the solver
+            # may try states where the model overflows (exp of the
+            # atmosphere far off the trim): those give a failed solve
+            with np.errstate(over="ignore", invalid="ignore"):
+                op = ct.find_operating_point(sys, x_eq, u_op)
         except SimulationError as exc:
             raise ValueError(f"no equilibrium of {sys.name} found near "
                              f"x_guess: the solver stepped where the loop "
@@ -454,7 +578,8 @@ def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):
 TABLE_COLUMNS = ("gain_margin_dB", "gain_margin_lower_dB",
                  "gain_margin_upper_dB", "phase_margin", "delay_margin",
                  "disk_margin", "disk_gain_margin_dB", "disk_phase_margin",
-                 "gain_crossover_max", "phase_crossover_min",
+                 "disk_margin_full", "gain_crossover_max",
+                 "phase_crossover_min",
                  "open_loop_unstable_poles", "closed_loop_max_real_pole",
                  "closed_loop_stable")
 
@@ -478,6 +603,7 @@ def margins_table(margins, **labels):
         ``gain_margin_upper_dB`` [dB] (−inf / inf when there is none),
         ``phase_margin`` [deg],
         ``delay_margin`` [s], disk margins (α [-], [dB], [deg]),
+        ``disk_margin_full`` [-] (MIMO only, NaN otherwise),
         ``gain_crossover_max`` [rad/s] (the highest gain crossover) and
         ``phase_crossover_min`` [rad/s] (the lowest phase crossover; NaN
         when there is none or the loop is MIMO), the open-loop unstable
@@ -499,6 +625,7 @@ def margins_table(margins, **labels):
             "disk_margin": m["disk_margin"],
             "disk_gain_margin_dB": m["disk_gain_margin_dB"],
             "disk_phase_margin": m["disk_phase_margin"],
+            "disk_margin_full": m.get("disk_margin_full"),
             "gain_crossover_max": max(gc) if gc else math.nan,
             "phase_crossover_min": min(pc) if pc else math.nan,
             "open_loop_unstable_poles": m["open_loop_unstable_poles"],

@@ -188,8 +188,8 @@ def plot_loop_margins(L, margins, title="", omega=None, note=""):
     SISO: magnitude [dB] and phase [deg] with the gain crossovers (phase
     margins) and phase crossovers (gain margins) marked, and the Nyquist
     curve near −1 with the unit circle and the region the disk margin
-    excludes. MIMO: σ̄(½(S − T)) [-] against frequency with the level 1/α
-    that sets the disk margin α.
+    excludes. MIMO: μ(½(S − T)) and σ̄(½(S − T)) [-] against frequency
+    with the level 1/α that sets the (multiloop) disk margin α.
 
     Parameters
     ----------
@@ -222,12 +222,11 @@ def plot_loop_margins(L, margins, title="", omega=None, note=""):
                f"\n{note}" if note else "")
     if L.ninputs > 1:
         fig, ax = plt.subplots(figsize=(7, 4.5))
-        n = H.shape[0]
-        vals = []
-        for k in range(H.shape[2]):
-            S = np.linalg.inv(np.eye(n) + H[:, :, k])
-            vals.append(np.linalg.norm(0.5 * (S - H[:, :, k] @ S), 2))
-        ax.loglog(w, vals, label="σ̄(½(S − T))")
+        from .margins import balanced_sensitivity
+        ax.loglog(*balanced_sensitivity(L, w, "diagonal"),
+                  label="μ(½(S − T)), independent loops")
+        ax.loglog(*balanced_sensitivity(L, w, "full"), color="0.6", lw=1,
+                  label="σ̄(½(S − T)), coupled perturbation")
         a = margins["disk_margin"]
         ax.axhline(1 / a, color="C3", ls="--",
                    label=f"1/α, disk margin α = {a:.3g} "

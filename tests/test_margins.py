@@ -1,5 +1,7 @@
 """Frozen-parameter loop analysis (issue 5, first part)."""
 
+import warnings
+
 import numpy as np
 import pytest
 import control as ct
@@ -39,6 +41,75 @@ def test_mimo_disk_margin_of_decoupled_loops_is_the_worst_channel():
     L = ct.append(L1, L2)
     assert disk_margin(L, w) == pytest.approx(
         min(disk_margin(L1, w), disk_margin(L2, w)), rel=1e-12)
+
+
+def _coupled_loop():
+    """A 2x2 loop with strong cross-coupling (the spinning satellite of
+    python-control's disk-margin example)."""
+    P = ct.ss([[0, 10], [-10, 0]], np.eye(2), [[1, 10], [-10, 1]], 0)
+    K = ct.ss([], [], [], [[1, -2], [0, 1]])
+    return P * K
+
+
+def test_mimo_disk_margin_of_a_decoupled_loop_written_out():
+    # L = diag(L1, L2): M = ½(S − T) is diagonal, μ(M) = max|M_ii| and
+    # σ̄(M) too; |M_ii| = |½(1 − L_i)/(1 + L_i)| by hand
+    w = np.logspace(-2, 2, 500)
+    L = ct.append(ct.ss(ct.tf([4], [1, 2, 1])), ct.ss(ct.tf([2], [1, 1])))
+    s = 1j * w
+    m1 = np.abs(0.5 * (1 - 4 / (s + 1) ** 2) / (1 + 4 / (s + 1) ** 2))
+    m2 = np.abs(0.5 * (1 - 2 / (s + 1)) / (1 + 2 / (s + 1)))
+    hand = 1 / np.max(np.maximum(m1, m2))
+    assert disk_margin(L, w) == pytest.approx(hand, rel=1e-9)
+    assert disk_margin(L, w, "full") == pytest.approx(hand, rel=1e-9)
+
+
+def test_mimo_disk_margin_is_the_mu_bound_and_independent_of_units():
+    w = np.logspace(-1, 3, 1001)
+    L = _coupled_loop()
+    diag, full = disk_margin(L, w), disk_margin(L, w, "full")
+    assert full < diag
+    # the optimum over D is a minimum: no scaling on a grid does better
+    resp = np.moveaxis(np.asarray(L(1j * w)), 2, 0)
+    ok = np.all(np.isfinite(resp), axis=(1, 2))
+    resp = resp[ok]
+    S = np.linalg.inv(np.eye(2) + resp)
+    M = 0.5 * (S - resp @ S)
+    best = np.full(len(M), np.inf)
+    for d in np.logspace(-3, 3, 601):
+        D = np.diag([1.0, d])
+        best = np.minimum(best, np.linalg.norm(
+            D @ M @ np.linalg.inv(D), 2, axis=(1, 2)))
+    assert diag >= 1 / best.max() - 1e-12
+    assert diag == pytest.approx(1 / best.max(), rel=1e-3)
+    # rescaling a channel (units: rad -> deg on input and output) leaves
+    # the multiloop margin unchanged and changes the full-block one
+    D = ct.ss([], [], [], np.diag([1.0, 57.3]))
+    Di = ct.ss([], [], [], np.diag([1.0, 1 / 57.3]))
+    scaled = D * L * Di
+    assert disk_margin(scaled, w) == pytest.approx(diag, rel=1e-9)
+    assert abs(disk_margin(scaled, w, "full") - full) > 1e-3
+    with pytest.raises(ValueError, match="structure must be"):
+        disk_margin(L, w, "block")
+
+
+def test_mimo_disk_margin_equals_python_control_with_slycot():
+    pytest.importorskip("slycot")
+    w = np.logspace(-1, 3, 1001)
+    L = _coupled_loop()
+    with warnings.catch_warnings():
+        # the grid hits the satellite's pole at 10 rad/s
+        warnings.simplefilter("ignore", RuntimeWarning)
+        dm = ct.disk_margins(L, w)[0]
+        ours = disk_margin(L, w)
+    assert ours == pytest.approx(dm, rel=1e-9)
+    # three loops: the bound is still exact (three scalar blocks)
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(6, 6))
+    A -= (np.max(np.linalg.eigvals(A).real) + 0.5) * np.eye(6)
+    L3 = ct.ss(A, rng.normal(size=(6, 3)), 3 * rng.normal(size=(3, 6)), 0)
+    assert disk_margin(L3, w) == pytest.approx(ct.disk_margins(L3, w)[0],
+                                               rel=1e-7)
 
 
 def test_freezings_hold_the_right_things(mds_point, rng):
