@@ -150,9 +150,9 @@ def _start_state(sys_, vals):
     return x
 
 
-def _setup(scenario, horizon, law="ii-sigma"):
+def _setup(scenario, horizon, law="ii-sigma", design="default"):
     """Loop, time grid and inputs of a scenario (cached per process)."""
-    key = (scenario, horizon, law)
+    key = (scenario, horizon, law, design)
     if key not in _CACHE:
         import warnings
         from .adaptive import TheoremAssumptionWarning
@@ -161,7 +161,7 @@ def _setup(scenario, horizon, law="ii-sigma"):
         from .plants.ahv import calibrate_flexible
         from .studies import ahv as study
         warnings.simplefilter("ignore", TheoremAssumptionWarning)
-        s = study.AHVSettings()
+        s = study.design_settings(design)
         noise, grid, fault = SCENARIOS[scenario]
         if fault is None:
             sys_ = ahv_law_loop(law, s)
@@ -202,13 +202,14 @@ def _case_metrics(resp, settings):
 
 
 def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
-              law="ii-sigma", start="truth-trim"):
+              law="ii-sigma", start="truth-trim", design="default"):
     """Run some cases of a campaign together (what a worker executes).
 
     `law` is a name of :data:`iictrl.compare.LAWS` (the adaptive law of
     both controllers; default the paper's σ-modification); `start` one of
     :data:`iictrl.studies.ahv.STARTS` (default 'truth-trim': each case
-    starts trimmed for its own ΔC, the estimates at nominal).
+    starts trimmed for its own ΔC, the estimates at nominal); `design` one
+    of :data:`iictrl.studies.ahv.DESIGNS` (default the default design).
 
     A case whose vehicle cannot fly the manoeuvre within the actuator
     limits (:func:`~iictrl.studies.ahv.ahv_feasibility`, by trim alone) is
@@ -226,7 +227,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
         raise ValueError(f"start must be one of {study.STARTS}, got "
                          f"{start!r}")
     s, sys_, cs, x0, T, (noise, fault), base = _setup(scenario, horizon,
-                                                      law)
+                                                      law, design)
     t0 = time.perf_counter()
     rows_infeasible = []
     keep, draws, X0 = [], [], []
@@ -454,7 +455,8 @@ def _check_sizes(store, n_todo, chunk, window, horizon, dt, own):
 def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  executor=None, chunk=None, resume=False, horizon=150.0,
                  spread=0.4, dt=0.01, progress=None, law="ii-sigma",
-                 timeout=None, oversubscribe=False, start="truth-trim"):
+                 timeout=None, oversubscribe=False, start="truth-trim",
+                 design="default"):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
 
     The store has one writer at a time (:class:`~iictrl.store.CampaignStore`
@@ -517,6 +519,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         trim (the paper's study). Part of the campaign's identity
         (recorded when not 'nominal-trim', so stores made before the
         option stay valid).
+    design : {'default', 'previous'}
+        The AHV design (:func:`iictrl.studies.ahv.design_settings`); part
+        of the campaign's identity (recorded when not 'default').
 
     Returns
     -------
@@ -539,9 +544,12 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     """
     from ._validate import real_scalar
     from .compare import LAWS
-    from .studies.ahv import STARTS
+    from .studies.ahv import DESIGNS, STARTS
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+    if design not in DESIGNS:
+        raise ValueError(f"design must be one of {DESIGNS}, got "
+                         f"{design!r}")
     if scenario == "ahv-corners":
         m = len(corner_draws())     # the same count for any spread
         if n is None:
@@ -584,6 +592,8 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         meta["law"] = law
     if start != "nominal-trim":
         meta["start"] = start
+    if design != "default":
+        meta["design"] = design
     if resume and not os.path.exists(store):
         raise ValueError(f"store {store!r} does not exist: nothing to "
                          f"resume (check the path, or drop --resume to "
@@ -618,23 +628,23 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     # a step the loop's fastest linear block makes unstable would report
     # every case as diverged: refuse it before the store is touched
     from .compiled import _check_rk4_step
-    _check_rk4_step(_setup(scenario, horizon, law)[2], dt)
+    _check_rk4_step(_setup(scenario, horizon, law, design)[2], dt)
     with CampaignStore(store, meta) as st:
         done = st.done()
         # infrastructure failures are retried on resume
         done = done - st.failed() if resume else done
         todo = [c for c in range(n) if c not in done]
         chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
-        ran = _run_chunks(st, chunks, meta, law, start, executor, workers,
-                          window, timeout, progress, n)
+        ran = _run_chunks(st, chunks, meta, law, start, design, executor,
+                          workers, window, timeout, progress, n)
         out = summarize(st)
     out["wall_time"] = time.perf_counter() - t0
     out["ran"] = ran
     return out
 
 
-def _run_chunks(st, chunks, meta, law, start, executor, workers, window,
-                timeout, progress, n):
+def _run_chunks(st, chunks, meta, law, start, design, executor, workers,
+                window, timeout, progress, n):
     """Run `chunks` through the executor into the store `st`; returns the
     number of cases run."""
     scenario, seed, spread = meta["scenario"], meta["seed"], meta["spread"]
@@ -663,7 +673,7 @@ def _run_chunks(st, chunks, meta, law, start, executor, workers, window,
                 c = pending.pop(0)
                 with _ForkGuard(main and own):   # submit forks workers
                     fut = ex.submit(run_chunk, scenario, seed, c, horizon,
-                                    spread, dt, law, start)
+                                    spread, dt, law, start, design)
                 inflight[fut] = (c, time.perf_counter())
             finished, _ = cf.wait(list(inflight), timeout=0.2,
                                   return_when=cf.FIRST_COMPLETED)

@@ -137,6 +137,11 @@ def build_parser():
                          "for its own ΔC, the estimates at nominal; "
                          "nominal-trim: every case at the nominal trim "
                          "(the paper's study)")
+    mc.add_argument("--design", choices=["default", "previous"],
+                    default="default",
+                    help="AHV design: default (AHVSettings()) or previous "
+                         "(AHVSettings.previous(), the earlier design, for "
+                         "comparison)")
     mc.add_argument("--seed", type=_seed, default=0)
     mc.add_argument("--store", required=True, help="SQLite file")
     mc.add_argument("--workers", type=_count, default=None,
@@ -338,7 +343,8 @@ def _montecarlo(args):
                            chunk=args.chunk, resume=args.resume,
                            horizon=args.horizon, timeout=args.timeout,
                            law=args.law, oversubscribe=args.oversubscribe,
-                           start=args.start, dt=args.dt)
+                           start=args.start, dt=args.dt,
+                           design=args.design)
     finally:
         if executor is not None:
             executor.close()
@@ -349,7 +355,8 @@ def _montecarlo(args):
     if args.json:
         print(json.dumps(jsonable(out), indent=2, allow_nan=False))
         return code
-    print(f"campaign {args.scenario} from the {args.start}, "
+    print(f"campaign {args.scenario} ({args.design} design) from the "
+          f"{args.start}, "
           f"{out['cases']} cases (seed {args.seed}) in {args.store}; ran "
           f"{out['ran']} now in {out['wall_time']:.1f} s")
     print("status: " + ", ".join(f"{k} {v}" for k, v in

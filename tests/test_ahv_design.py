@@ -120,6 +120,24 @@ def test_default_and_previous_designs():
         names(study.ahv_closed_loop("sigma", old, "rigid")))
 
 
+def test_command_filter_damping_from_the_settings():
+    # δe filter of the default design: ω = 100 rad/s, ζ = 0.5, so away
+    # from its limits δe_c'' = ω²(δe_cd − δe_c) − 2ζω δe_c', poles
+    # −ζω ± jω√(1 − ζ²); a 4-tuple keeps ζ = 1 (a double pole at −ω)
+    import control as ct
+    new, old = study.AHVSettings(), study.AHVSettings.previous()
+    assert new.filters["delta_e"][0] == 100.0
+    assert new.filters["delta_e"][4] == 0.5
+    for s, want in ((new, np.roots([1.0, 100.0, 100.0 ** 2])),
+                    (old, np.array([-40.0, -40.0]))):
+        loop = study.ahv_closed_loop("sigma", s, "rigid")
+        filt = next(b for b in loop.syslist if b.name == "delta_e_filter")
+        lin = ct.linearize(filt, np.array([0.1, 0.0]), np.array([0.1]))
+        got = np.sort_complex(np.linalg.eigvals(lin.A))
+        np.testing.assert_allclose(got, np.sort_complex(want.astype(complex)),
+                                   rtol=1e-6, atol=1e-6)
+
+
 def test_truth_trim_start_puts_the_lowpass_on_the_trim_deflection():
     s = study.AHVSettings(uncertainty={"CM_de": -0.4})
     loop = study.ahv_closed_loop("sigma", s)
@@ -145,3 +163,17 @@ def test_hard_corners_keep_the_loop_from_their_own_trim():
     for r in rows:
         assert r["status"] == "ok", (r["case"], r["reason"])
         assert r["metrics"]["alpha_max_deg"] < 10.0
+    # the same campaign code with the previous design loses C_M^δe = −0.4
+    (old,) = run_chunk("ahv-corners", 0, [38], horizon=20.0,
+                       design="previous")
+    assert old["status"] == "diverged" and old["metrics"]["t_fail"] < 5.0
+
+
+def test_named_designs():
+    assert study.design_settings() == study.AHVSettings()
+    assert study.design_settings("previous") == study.AHVSettings.previous()
+    with pytest.raises(ValueError, match="design must be one of"):
+        study.design_settings("margins")
+    from iictrl.campaign import run_campaign
+    with pytest.raises(ValueError, match="design must be one of"):
+        run_campaign("unused.sqlite", n=2, design="margins")

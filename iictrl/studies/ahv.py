@@ -21,7 +21,11 @@ Findings that shaped the design (README, "Deviations from the paper"):
 * gains and command filters come from a search over truth-trim starts of
   the hard cases, checked on the 1000-case campaign: k_γ = 0.11,
   k_α = 1.4, k_Q = 9.5, a 2.2 rad/s α command filter, integral action in
-  the altitude converter. k_γ < 1 is inside Theorem 1: its k_j > 1 comes
+  the altitude converter;
+* the δe command filter (100 rad/s, ζ = 0.5) is chosen for the margins
+  at the elevator, measured with the frozen loops of :func:`ahv_margins`:
+  it adds 19° of phase margin at the nominal point, and the campaigns
+  are unchanged. k_γ < 1 is inside Theorem 1: its k_j > 1 comes
   from the paper's unweighted bounds; re-derived, any k_j > 0 gives the
   ultimate bound (see :class:`~iictrl.adaptive.StepGains`, Notes).
 
@@ -55,7 +59,8 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
-           "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep"]
+           "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
+           "DESIGNS", "design_settings"]
 
 LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
@@ -83,8 +88,11 @@ def _filters():
         "alpha": (2.2, -np.deg2rad(5.0), np.deg2rad(10.0), np.deg2rad(11.0)),
         "Q": (30.0, -np.deg2rad(10.0), np.deg2rad(10.0), np.deg2rad(17.0)),
         "phi": (20.0, 0.05, 1.2, 1.0),
-        "delta_e": (35.0, -np.deg2rad(30.0), np.deg2rad(30.0),
-                    np.deg2rad(60.0)),
+        # 100 rad/s, ζ = 0.5: 12° less phase lag at the elevator crossover
+        # than the earlier 35 rad/s, ζ = 1, and still |λ|·dt = 1 for the
+        # campaigns' 10 ms RK4 step (150 rad/s lost the step's stability)
+        "delta_e": (100.0, -np.deg2rad(30.0), np.deg2rad(30.0),
+                    np.deg2rad(60.0), 0.5),
     }
 
 
@@ -127,8 +135,9 @@ class AHVSettings:
         :func:`~iictrl.ahv_control.gains_from_scales` (fraction per second
         [-], reference error [ft/s, rad, rad/s], leakage time constant [s]).
     filters : dict
-        Command filters: ``{name: (omega_n [rad/s], lower, upper, rate)}``
-        for gamma, alpha, Q, phi, delta_e (units of the signal).
+        Command filters: ``{name: (omega_n [rad/s], lower, upper, rate[,
+        zeta])}`` for gamma, alpha, Q, phi, delta_e (units of the signal;
+        damping ratio ζ [-], default 1).
     uncertainty : dict or str
         ΔC of the truth model (default the paper's hard case).
     noise_variance : float
@@ -304,9 +313,10 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
     protect = s.alpha_protection is not None
     filt = {}
     for key in ("gamma", "alpha", "Q", "phi", "delta_e"):
-        w, lo, hi, rate = s.filters[key]
+        w, lo, hi, rate, *zeta = s.filters[key]
         src = "alpha_cdp" if key == "alpha" and protect else f"{key}_cd"
-        filt[key] = command_filter(src, w, 1.0, lo, hi, rate,
+        filt[key] = command_filter(src, w, zeta[0] if zeta else 1.0, lo,
+                                   hi, rate,
                                    outputs=[f"{key}_c", f"{key}_c_dot"],
                                    name=f"{key}_filter")
     body = ahv_flexible(truth) if plant == "flexible" else ahv_rigid(truth)
@@ -325,6 +335,27 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
     return closed_loop(blocks, inputs=["V_r", "h_r"] + noise,
                        defaults=dict.fromkeys(noise, 0.0),
                        name=f"ahv_{law}_{plant}")
+
+
+#: Named designs (campaigns: ``iictrl montecarlo --design``): the default
+#: :class:`AHVSettings` and :meth:`AHVSettings.previous`.
+DESIGNS = ("default", "previous")
+
+
+def design_settings(design="default"):
+    """The :class:`AHVSettings` of a named design.
+
+    Parameters
+    ----------
+    design : {'default', 'previous'}
+
+    Returns
+    -------
+    AHVSettings
+    """
+    if design not in DESIGNS:
+        raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
+    return AHVSettings() if design == "default" else AHVSettings.previous()
 
 
 #: Campaign and study starts: the nominal vehicle's trim (what the
@@ -551,7 +582,7 @@ def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
             "max": float(np.max(np.abs(e))),
             "rms_last": float(np.sqrt(np.mean(e[tail] ** 2))),
             "max_last": float(np.max(np.abs(e[tail])))}
-    w, lo, hi, rate = settings.filters["alpha"]
+    w, lo, hi, rate = settings.filters["alpha"][:4]
     out["alpha_peak"] = {"max": float(np.max(y["alpha"])),
                          "min": float(np.min(y["alpha"])),
                          "command_limits": [float(lo), float(hi)]}
