@@ -37,10 +37,18 @@ _seed = _int_at_least(0)
 _count = _int_at_least(1)
 
 
+#: Help of ``--design`` (``iictrl.studies.ahv.DESIGNS``).
+DESIGN_HELP = ("AHV design: default (AHVSettings()), previous "
+               "(AHVSettings.previous(), the earlier design) or margins "
+               "(AHVSettings.margin_design(), shaped for the frozen-loop "
+               "margins)")
+
+
 def build_parser():
     """The argument parser of ``iictrl``."""
     from .reproduce import FIGURES
     from .compiled import BACKENDS
+    from .studies.ahv import DESIGNS
     parser = argparse.ArgumentParser(
         prog="iictrl",
         description="I&I adaptive control with σ-modification: reproduce "
@@ -103,11 +111,13 @@ def build_parser():
     mg.add_argument("--plant", choices=["flexible", "rigid"],
                     default="flexible",
                     help="AHV truth model (flexible data ILLUSTRATIVE)")
+    mg.add_argument("--design", choices=list(DESIGNS), default="default",
+                    help=DESIGN_HELP)
     mg.add_argument("--json", action="store_true",
                     help="print JSON (infinite margins as \"inf\")")
     mg.add_argument("--plot", default=None, metavar="DIR",
                     help="save Bode and Nyquist plots with margins marked "
-                         "(MIMO: σ̄(½(S − T)) with the disk margin)")
+                         "(MIMO: μ and σ̄ of ½(S − T) with the disk margin)")
     mc = sub.add_parser(
         "montecarlo", help="Monte Carlo campaign over ΔC (uniform ±40 %% per "
                            "coefficient) into an SQLite store; resumable",
@@ -137,11 +147,8 @@ def build_parser():
                          "for its own ΔC, the estimates at nominal; "
                          "nominal-trim: every case at the nominal trim "
                          "(the paper's study)")
-    mc.add_argument("--design", choices=["default", "previous"],
-                    default="default",
-                    help="AHV design: default (AHVSettings()) or previous "
-                         "(AHVSettings.previous(), the earlier design, for "
-                         "comparison)")
+    mc.add_argument("--design", choices=list(DESIGNS), default="default",
+                    help=DESIGN_HELP)
     mc.add_argument("--seed", type=_seed, default=0)
     mc.add_argument("--store", required=True, help="SQLite file")
     mc.add_argument("--workers", type=_count, default=None,
@@ -401,8 +408,9 @@ def _margins_report(args):
     else:
         import dataclasses
         from .studies import ahv as study
-        s = dataclasses.replace(study.AHVSettings(), uncertainty={} if
-                                args.case == "nominal" else "paper")
+        s = dataclasses.replace(study.design_settings(args.design),
+                                uncertainty={} if args.case == "nominal"
+                                else "paper")
         sys_, x_op, u_op, res = study.ahv_operating_point(
             args.law, s, plant=args.plant, at=args.at)
         loops = study.ahv_loop_transfers(sys_, x_op, u_op, args.freeze)
@@ -413,6 +421,7 @@ def _margins_report(args):
             args.plant == "flexible" else "rigid truth model"
     margins = {name: loop_margins(L) for name, L in loops.items()}
     report = {"system": args.system, "case": args.case, "law": args.law,
+              "design": args.design,
               "freeze": args.freeze, "operating_point": point,
               "operating_point_residual": res, "margins": margins}
     if args.plot:

@@ -513,7 +513,9 @@ def state_at(resp, t):
 def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):
     """Equilibrium of `sys` near `x_guess` with the inputs held at `u_op`.
 
-    A Newton-type solve (`control.find_operating_point`) from a guess, for
+    A Newton-type solve (`control.find_operating_point`, Powell's hybrid
+    method, with a Levenberg–Marquardt pass when a pass makes no progress)
+    from a guess, for
     example a simulated state (:func:`state_at`) or the equilibrium of a
     neighbouring design: much cheaper than simulating until the loop
     settles. With σ > 0 the adaptive loop's equilibrium is isolated; with
@@ -543,6 +545,12 @@ def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):
     x_guess = np.asarray(x_guess, float)
     u_op = np.asarray(u_op, float)
     x_eq = x_guess
+    with np.errstate(over="ignore", invalid="ignore"):
+        dx0 = np.asarray(sys.dynamics(0.0, x_guess, u_op), float)
+    best = float(np.max(np.abs(dx0))) if dx0.size else 0.0
+    if not np.isfinite(best):
+        best = np.inf
+    method, res, dx = "hybr", best, dx0
     for _ in range(passes):
         # find_operating_point stops at its solver's default tolerance;
         # restarting from its result tightens the residual
@@ -551,13 +559,17 @@ def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):
             # may try states where the model overflows (exp of the
             # atmosphere far off the trim): those give a failed solve
             with np.errstate(over="ignore", invalid="ignore"):
-                op = ct.find_operating_point(sys, x_eq, u_op)
+                op = ct.find_operating_point(sys, x_eq, u_op,
+                                             root_method=method)
         except SimulationError as exc:
             raise ValueError(f"no equilibrium of {sys.name} found near "
                              f"x_guess: the solver stepped where the loop "
                              f"is not defined ({exc})") from exc
         if op.states is None:
             # python-control returns no point when its solver fails
+            if method == "hybr":
+                method = "lm"
+                continue
             msg = " ".join(str(getattr(op.result, "message", "")).split())
             raise ValueError(f"no equilibrium of {sys.name} found near "
                              f"x_guess: the solver failed ({msg})")
@@ -566,6 +578,12 @@ def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):
         res = float(np.max(np.abs(dx))) if dx.size else 0.0
         if res <= tol:
             break
+        # Powell's hybrid method can stall where the loop has a kink (a
+        # limit, a σ-leakage direction 1000x slower than the rest: seen
+        # with SciPy 1.17 from the end of the MDS Fig. 2 run); the next
+        # pass then takes Levenberg–Marquardt, and after it Powell again
+        method = "lm" if method == "hybr" and not res < best else "hybr"
+        best = min(best, res)
     if not res <= tol:
         j = int(np.argmax(np.abs(dx)))
         raise ValueError(

@@ -172,8 +172,14 @@ def test_hard_corners_keep_the_loop_from_their_own_trim():
 def test_named_designs():
     assert study.design_settings() == study.AHVSettings()
     assert study.design_settings("previous") == study.AHVSettings.previous()
+    m = study.design_settings("margins")
+    assert (m.k_alpha, m.k_Q, m.kappa["Q"], m.filters["alpha"][0]) == \
+        (2.0, 8.0, 0.001, 3.0)
+    # everything else is the default design's
+    assert m.filters["delta_e"] == study.AHVSettings().filters["delta_e"]
+    assert m.alpha_protection == study.AHVSettings().alpha_protection
     with pytest.raises(ValueError, match="design must be one of"):
-        study.design_settings("margins")
+        study.design_settings("robust")
     from iictrl.campaign import run_campaign
     with pytest.raises(ValueError, match="design must be one of"):
-        run_campaign("unused.sqlite", n=2, design="margins")
+        run_campaign("unused.sqlite", n=2, design="robust")

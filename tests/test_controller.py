@@ -279,9 +279,12 @@ def test_vanishing_effectiveness_stops_the_run(mds_settings):
     err = info.value
     assert err.step == 2 and abs(err.value) < s.g_min
     assert f"t = {err.t:.6g} s" in str(err)
-    # just before the reported time the run is fine and ĝ_2 is on its way
-    # down from 2 (its initial value) to the guard
-    T_before = np.linspace(0, 0.98 * err.t, 200)
+    # before the reported time the run is fine and ĝ_2 is on its way down
+    # from 2 (its initial value) to the guard. Near ĝ = 0 the law divides
+    # by ĝ and the loop is stiff: where the guard fires depends on the
+    # solver's steps by a few percent (1.4857 s on a 5 s grid, 1.4533 s on
+    # a grid ending at 1.456 s with SciPy 1.17), hence 0.9 t
+    T_before = np.linspace(0, 0.9 * err.t, 200)
     resp = iictrl.simulate(sys, T_before, {"r": 1.0})
     g = resp.outputs["ghat_x2"]
     assert g[0] == pytest.approx(2.0)

@@ -84,8 +84,13 @@ def test_fig2_case_tracks_and_respects_limits():
         assert abs(resp.outputs["x1"][-1] - 1.0) < 1e-3
         m = mds_metrics(resp, s)
         for sig, entry in m["limits"].items():
-            # the filters hold every limit (tolerance: rounding, 1e-9 rel.)
-            assert entry["max_abs"] <= entry["limit"] * (1 + 1e-9), sig
+            # the filters hold every limit: exactly for the magnitudes, and
+            # for the rates up to the solver's error (a rate state tends
+            # to its limit from below, ẋ = 2ζω(limit − x), and an RK45
+            # step may overshoot by its local error: 2.4e-8 relative was
+            # seen with SciPy 1.17 at rtol = 1e-8)
+            tol = 10 * s.rtol if sig.endswith("_dot") else 1e-9
+            assert entry["max_abs"] <= entry["limit"] * (1 + tol), sig
         # paper-notes: x_2c magnitude, its rate and u_c magnitude are
         # reached during the transient
         for sig in ("x2_c", "x2_c_dot", "u_c"):

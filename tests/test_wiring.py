@@ -113,10 +113,17 @@ def test_operating_point_and_linearization_of_the_mds_loop():
         truth[p] for p in ("est_kp_m", "est_kv_m", "est_d_m", "est_inv_m")))
     sys = mds_closed_loop("sigma", s)
     resp = iictrl.simulate(sys, np.linspace(0, 30, 301), {"r": 1.0})
+    # from the 30-s state python-control's default solver (Powell's hybrid
+    # method) stalls with SciPy 1.17 (it converged with earlier SciPy);
+    # Levenberg–Marquardt gets there, and refine_equilibrium retries so
     op = ct.find_operating_point(sys, resp.states[:, -1], [1.0, 0.0],
-                                 return_result=True)
+                                 root_method="lm", return_result=True)
     assert op.result.success
-    xeq = op.states
+    from iictrl.margins import refine_equilibrium
+    xeq, res = refine_equilibrium(sys, resp.states[:, -1], [1.0, 0.0],
+                                  tol=1e-9)
+    assert res < 1e-9
+    np.testing.assert_allclose(xeq, op.states, atol=1e-4)
     assert np.abs(sys.dynamics(0, xeq, [1.0, 0.0])).max() < 1e-9
     assert xeq[sys.state_labels.index("mds_x1")] == pytest.approx(1.0,
                                                                   abs=1e-9)

@@ -60,7 +60,7 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
            "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
-           "DESIGNS", "design_settings"]
+           "DESIGNS", "design_settings", "MARGIN_DESIGN"]
 
 LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
@@ -80,6 +80,16 @@ PREVIOUS_DESIGN = dict(
         "delta_e": (40.0, -np.deg2rad(30.0), np.deg2rad(30.0),
                     np.deg2rad(60.0)),
     })
+
+
+#: A design shaped for the frozen-loop margins alone (README, "Margins
+#: against the campaign"): every margin target of the hard case is met,
+#: and it keeps fewer vehicles of the ±40 % box than the default.
+MARGIN_DESIGN = dict(
+    k_alpha=2.0, k_Q=8.0,
+    kappa={"V": 0.005, "gamma": 0.001, "Q": 0.001},
+    filters={"alpha": (3.0, -np.deg2rad(5.0), np.deg2rad(10.0),
+                       np.deg2rad(11.0))})
 
 
 def _filters():
@@ -185,6 +195,16 @@ class AHVSettings:
         lift frozen at the nominal trim δe), with `changes` on top."""
         return cls(**{**PREVIOUS_DESIGN,
                       "filters": dict(PREVIOUS_DESIGN["filters"]),
+                      **changes})
+
+    @classmethod
+    def margin_design(cls, **changes):
+        """The default design with the inner loops shaped for the margins
+        at δe (k_α = 2, k_Q = 8, a 3 rad/s α command filter, κ = 0.001/s
+        in the γ and Q steps), with `changes` on top."""
+        return cls(**{**MARGIN_DESIGN,
+                      "filters": {**_filters(), **MARGIN_DESIGN["filters"]},
+                      "kappa": dict(MARGIN_DESIGN["kappa"]),
                       **changes})
 
 
@@ -337,9 +357,10 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                        name=f"ahv_{law}_{plant}")
 
 
-#: Named designs (campaigns: ``iictrl montecarlo --design``): the default
-#: :class:`AHVSettings` and :meth:`AHVSettings.previous`.
-DESIGNS = ("default", "previous")
+#: Named designs (``iictrl montecarlo|margins --design``): the default
+#: :class:`AHVSettings`, :meth:`AHVSettings.previous` and
+#: :meth:`AHVSettings.margin_design`.
+DESIGNS = ("default", "previous", "margins")
 
 
 def design_settings(design="default"):
@@ -347,7 +368,7 @@ def design_settings(design="default"):
 
     Parameters
     ----------
-    design : {'default', 'previous'}
+    design : {'default', 'previous', 'margins'}
 
     Returns
     -------
@@ -355,7 +376,8 @@ def design_settings(design="default"):
     """
     if design not in DESIGNS:
         raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
-    return AHVSettings() if design == "default" else AHVSettings.previous()
+    return {"default": AHVSettings, "previous": AHVSettings.previous,
+            "margins": AHVSettings.margin_design}[design]()
 
 
 #: Campaign and study starts: the nominal vehicle's trim (what the
