@@ -198,10 +198,12 @@ def loop_margins(L, omega=None, crossover_omega=None):
         else:
             out["delay_margin"] = np.inf
             out["delay_margin_frequency"] = None
-    dm = disk_margin(L, omega)
+    # one frequency response serves both MIMO margins
+    M = _balanced_matrix(L, omega)[1]
+    dm = _alpha(_size(M, "diagonal"))
     out["disk_margin"] = dm
     if L.ninputs > 1:
-        out["disk_margin_full"] = disk_margin(L, omega, "full")
+        out["disk_margin_full"] = _alpha(_size(M, "full"))
     # balanced (skew 0) disk: gains in [(1−α/2)/(1+α/2), (1+α/2)/(1−α/2)]
     # and phases ±2 atan(α/2)
     half = dm / 2
@@ -325,9 +327,8 @@ def disk_margin(L, omega, structure="diagonal"):
         α [-] (inf when M vanishes on the grid). Grid points where L(jω)
         is not finite (a pole on the imaginary axis) are skipped.
     """
-    _, size = balanced_sensitivity(L, omega, structure)
-    worst = float(np.max(size))
-    return float(1.0 / worst) if worst > 0 else np.inf
+    _check_structure(structure)
+    return _alpha(_size(_balanced_matrix(L, omega)[1], structure))
 
 
 def balanced_sensitivity(L, omega, structure="diagonal"):
@@ -351,9 +352,20 @@ def balanced_sensitivity(L, omega, structure="diagonal"):
     size : ndarray
         μ(M(jω)) or σ̄(M(jω)) [-] there.
     """
+    _check_structure(structure)
+    w, M = _balanced_matrix(L, omega)
+    return w, _size(M, structure)
+
+
+def _check_structure(structure):
     if structure not in ("diagonal", "full"):
         raise ValueError(f"structure must be 'diagonal' or 'full', got "
                          f"{structure!r}")
+
+
+def _balanced_matrix(L, omega):
+    """The grid points [rad/s] where L(jω) is finite and M = ½(S − T)
+    there, stacked (frequencies, n, n)."""
     omega = np.asarray(omega, float)
     resp = L(1j * omega)
     H = np.asarray(resp).reshape(L.noutputs, L.ninputs, -1)
@@ -366,10 +378,20 @@ def balanced_sensitivity(L, omega, structure="diagonal"):
         raise ValueError("omega: L(jω) is not finite at any grid point")
     H = H[finite]
     S = np.linalg.inv(np.eye(n) + H)
-    M = 0.5 * (S - H @ S)
-    if n == 1 or structure == "full":
-        return omega[finite], _sigma_max(M)
-    return omega[finite], _mu_diagonal(M)
+    return omega[finite], 0.5 * (S - H @ S)
+
+
+def _size(M, structure):
+    """μ(M) (structure 'diagonal', MIMO) or σ̄(M) per frequency."""
+    if M.shape[1] == 1 or structure == "full":
+        return _sigma_max(M)
+    return _mu_diagonal(M)
+
+
+def _alpha(size):
+    """Disk margin α = 1 / max size (inf when M vanishes)."""
+    worst = float(np.max(size))
+    return float(1.0 / worst) if worst > 0 else np.inf
 
 
 def _sigma_max(M):

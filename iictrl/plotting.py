@@ -213,7 +213,6 @@ def plot_loop_margins(L, margins, title="", omega=None, note=""):
     import matplotlib.pyplot as plt
 
     w = np.logspace(-3, 3, 3000) if omega is None else np.asarray(omega)
-    H = np.asarray(L(1j * w)).reshape(L.noutputs, L.ninputs, -1)
     stab = ("stable" if margins["closed_loop_max_real_pole"] < 1e-9 else
             f"UNSTABLE (pole at {margins['closed_loop_max_real_pole']:+.3g}"
             " 1/s)")
@@ -222,10 +221,11 @@ def plot_loop_margins(L, margins, title="", omega=None, note=""):
                f"\n{note}" if note else "")
     if L.ninputs > 1:
         fig, ax = plt.subplots(figsize=(7, 4.5))
-        from .margins import balanced_sensitivity
-        ax.loglog(*balanced_sensitivity(L, w, "diagonal"),
+        from .margins import _balanced_matrix, _size
+        wf, M = _balanced_matrix(L, w)      # one response for both curves
+        ax.loglog(wf, _size(M, "diagonal"),
                   label="μ(½(S − T)), independent loops")
-        ax.loglog(*balanced_sensitivity(L, w, "full"), color="0.6", lw=1,
+        ax.loglog(wf, _size(M, "full"), color="0.6", lw=1,
                   label="σ̄(½(S − T)), coupled perturbation")
         a = margins["disk_margin"]
         ax.axhline(1 / a, color="C3", ls="--",
@@ -237,7 +237,7 @@ def plot_loop_margins(L, margins, title="", omega=None, note=""):
         ax.grid(True, which="both", alpha=0.3)
         fig.tight_layout()
         return fig
-    Lw = H[0, 0]
+    Lw = np.asarray(L(1j * w)).reshape(-1)
     fig = plt.figure(figsize=(12, 5.5))
     gs = fig.add_gridspec(2, 2, width_ratios=[1.3, 1])
     ax_m = fig.add_subplot(gs[0, 0])

@@ -98,9 +98,10 @@ def _filters():
         "alpha": (2.2, -np.deg2rad(5.0), np.deg2rad(10.0), np.deg2rad(11.0)),
         "Q": (30.0, -np.deg2rad(10.0), np.deg2rad(10.0), np.deg2rad(17.0)),
         "phi": (20.0, 0.05, 1.2, 1.0),
-        # 100 rad/s, ζ = 0.5: 12° less phase lag at the elevator crossover
-        # than the earlier 35 rad/s, ζ = 1, and still |λ|·dt = 1 for the
-        # campaigns' 10 ms RK4 step (150 rad/s lost the step's stability)
+        # 100 rad/s, ζ = 0.5: at the 8.3 rad/s elevator crossover the
+        # filter lags 4.8° instead of the earlier 35 rad/s, ζ = 1 filter's
+        # 26.7°, and still |λ|·dt = 1 for the campaigns' 10 ms RK4 step
+        # (150 rad/s lost the step's stability)
         "delta_e": (100.0, -np.deg2rad(30.0), np.deg2rad(30.0),
                     np.deg2rad(60.0), 0.5),
     }
