@@ -28,7 +28,8 @@ from .backstepping import StrictFeedbackModel, StrictFeedbackStep
 from .plants import ahv_regressors as R
 
 __all__ = ["velocity_model", "altitude_model", "command_converter",
-           "elevator_lowpass", "alpha_protection", "gains_from_scales"]
+           "elevator_lowpass", "alpha_protection", "throttle_protection",
+           "gains_from_scales"]
 
 
 class _Drift:
@@ -240,7 +241,10 @@ def elevator_lowpass(omega, name="elevator_lowpass"):
                  states=["delta_e_lp"], name=name)
 
 
-class _AlphaProtection:
+class _AuthorityLimit:
+    """cmd limited to x − (δe − lower)/s … x + (upper − δe)/s, where s is
+    ∂δe_trim/∂x (shared by the α and the throttle protection)."""
+
     def __init__(self, slope, upper, lower):
         self.slope, self.upper, self.lower = slope, upper, lower
 
@@ -251,10 +255,24 @@ class _AlphaProtection:
         return np.array([np.minimum(np.maximum(a_cd, lo), hi)])
 
     def kernel(self, params=None):
-        """Numba kernel (:mod:`iictrl.fused`): p = [slope, δe_upper,
-        δe_lower]."""
+        """Numba kernel (:mod:`iictrl.fused`): u = [command, x, δe],
+        p = [slope, δe_upper, δe_lower]."""
         return BlockKernel(None, "iictrl.kernels:alpha_protection_output",
                            (self.slope, self.upper, self.lower))
+
+
+def _authority_limit(signal, slope, slope_name, delta_e_upper,
+                     delta_e_lower, deflection, name):
+    """The block of :class:`_AuthorityLimit` on `signal`: inputs
+    ``<signal>_cd``, `signal`, `deflection`; output ``<signal>_cdp``."""
+    slope = float(v.positive(slope, slope_name))
+    upper = v.real_scalar(delta_e_upper, "delta_e_upper [rad]")
+    lower = v.real_scalar(delta_e_lower, "delta_e_lower [rad]",
+                          high=upper, high_open=True)
+    blk = _AuthorityLimit(slope, upper, lower)
+    sys = ct.nlsys(None, blk, inputs=[f"{signal}_cd", signal, deflection],
+                   outputs=[f"{signal}_cdp"], name=name)
+    return set_kernel(set_batch(sys), blk.kernel)
 
 
 def alpha_protection(slope, delta_e_upper, delta_e_lower,
@@ -296,14 +314,50 @@ def alpha_protection(slope, delta_e_upper, delta_e_lower,
         [rad] and `deflection` [rad]; output ``alpha_cdp`` [rad]; no
         states, no params.
     """
-    slope = float(v.positive(slope, "slope [rad/rad]"))
-    upper = v.real_scalar(delta_e_upper, "delta_e_upper [rad]")
-    lower = v.real_scalar(delta_e_lower, "delta_e_lower [rad]",
-                          high=upper, high_open=True)
-    blk = _AlphaProtection(slope, upper, lower)
-    sys = ct.nlsys(None, blk, inputs=["alpha_cd", "alpha", deflection],
-                   outputs=["alpha_cdp"], name=name)
-    return set_kernel(set_batch(sys), blk.kernel)
+    return _authority_limit("alpha", slope, "slope [rad/rad]", delta_e_upper,
+                            delta_e_lower, deflection, name)
+
+
+def throttle_protection(slope, delta_e_upper, delta_e_lower,
+                        deflection="delta_e", name="throttle_protection"):
+    """Throttle command limits from the elevator authority left.
+
+    The thrust line lies below the centre of gravity (z_T > 0), so thrust
+    pitches the nose up and the trim elevator grows with the throttle:
+    ∂δe_trim/∂φ = z_T C_Tφ(α)/(c̄ |C_M^δe|) (0.079 rad at the nominal trim,
+    0.13 rad with C_M^δe at −40 %). While the elevator is near its limit, a
+    throttle increase from the speed loop adds a nose-up moment that the
+    elevator can no longer balance. With the measured deflection δe and a
+    slope estimate s, the block limits the speed step's throttle command
+    the way :func:`alpha_protection` limits the α command::
+
+        φ_cd,p = min(max(φ_cd, φ − (δe − δe_lower)/s),
+                     φ + (δe_upper − δe)/s)
+
+    so the throttle may move only as far as the elevator can trim it. It
+    sits between the speed step and the φ command filter; the filter's
+    compensation ξ_V sees the limit like a filter limit (speed yields to
+    attitude: pitch priority).
+
+    Parameters
+    ----------
+    slope : float
+        s, the assumed ∂δe_trim/∂φ [rad per unit φ], > 0.
+    delta_e_upper, delta_e_lower : float
+        Usable deflection range [rad], lower < upper.
+    deflection : str, optional
+        The measured deflection signal read [rad] (default ``delta_e``).
+    name : str, optional
+
+    Returns
+    -------
+    NonlinearIOSystem
+        Inputs ``phi_cd`` [-] (the speed step's throttle command), ``phi``
+        [-] (the actuator's throttle) and `deflection` [rad]; output
+        ``phi_cdp`` [-]; no states, no params.
+    """
+    return _authority_limit("phi", slope, "slope [rad per unit phi]",
+                            delta_e_upper, delta_e_lower, deflection, name)
 
 
 def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,

@@ -108,8 +108,9 @@ def converter_output(t, x, u, p):
 
 @_jit
 def alpha_protection_output(t, x, u, p):
-    """α command limited by the elevator authority left,
-    :func:`iictrl.ahv_control.alpha_protection`; u = [α_cd, α, δe],
+    """A command limited by the elevator authority left,
+    :func:`iictrl.ahv_control.alpha_protection` (u = [α_cd, α, δe]) and
+    :func:`iictrl.ahv_control.throttle_protection` (u = [φ_cd, φ, δe]);
     p = [slope, δe_upper, δe_lower]."""
     y = np.empty(1)
     hi = u[1] + (p[1] - u[2]) / p[0]

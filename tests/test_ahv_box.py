@@ -161,3 +161,25 @@ def test_rk4_step_too_long_for_a_fast_linear_block_is_refused(tmp_path):
         run_campaign(str(tmp_path / "d.sqlite"), "ahv-input-delay", n=2,
                      horizon=HORIZON)
     assert not (tmp_path / "d.sqlite").exists()
+
+
+def test_pitch_recovery_bound_full_throttle_takes_away_the_authority():
+    """Case 322 of seed 0 (ΔC_M^δe = −0.39, ΔC_M^0 = +0.37), from the
+    nominal trim: full nose-down elevator at once arrests its pitch-up
+    with the throttle held at trim, but not with the throttle at its
+    upper limit (the thrust's nose-up moment): no controller could then
+    keep it, which is what the throttle protection prevents."""
+    from iictrl.campaign import case_draw
+    p = calibrate_flexible().with_uncertainty(case_draw("ahv-fig5", 0, 322))
+    held = study.ahv_pitch_recovery(p, horizon=2.0)
+    assert held["arrested"] and 0.0 < held["t_arrest"] < 2.0
+    assert held["alpha_peak"] < np.deg2rad(10.0)
+    full = study.ahv_pitch_recovery(p, phi=1.2, horizon=2.0)
+    assert not full["arrested"] and full["t_arrest"] is None
+    assert full["alpha_peak"] > np.deg2rad(10.0)
+    with pytest.raises(ValueError, match="reaction"):
+        study.ahv_pitch_recovery(p, reaction=-0.1)
+    with pytest.raises(ValueError, match="horizon must exceed reaction"):
+        study.ahv_pitch_recovery(p, reaction=2.0, horizon=1.0)
+    with pytest.raises(ValueError, match=r"phi must be within .*1\.2"):
+        study.ahv_pitch_recovery(p, phi=1.5)

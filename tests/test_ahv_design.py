@@ -1,13 +1,14 @@
 """The blocks of the AHV redesign against their equations written out by
-hand: the elevator low-pass, the α protection, φ_γ1 at a named deflection
-signal; the settings of the new and the previous design; and a short run
-of the hard corner cases through the campaign code."""
+hand: the elevator low-pass, the α and throttle protections, φ_γ1 at a
+named deflection signal; the settings of the new and the previous design;
+and short runs of hard cases through the campaign code."""
 
 import numpy as np
 import pytest
 
 import iictrl
-from iictrl.ahv_control import alpha_protection, elevator_lowpass
+from iictrl.ahv_control import (alpha_protection, elevator_lowpass,
+                                 throttle_protection)
 from iictrl.campaign import corner_draws, run_chunk
 from iictrl.plants import ahv_regressors as R
 from iictrl.studies import ahv as study
@@ -30,39 +31,51 @@ def test_elevator_lowpass_is_first_order_at_omega():
             elevator_lowpass(bad)
 
 
-def _protected(a_cd, a, de, s, hi, lo):
-    # α_cd,p = min(max(α_cd, α − (δe − δe_lower)/s), α + (δe_upper − δe)/s)
-    upper = a + (hi - de) / s
-    lower = a - (de - lo) / s
-    return min(max(a_cd, lower), upper)
+def _protected(cmd, x, de, s, hi, lo):
+    # cmd_p = min(max(cmd, x − (δe − δe_lower)/s), x + (δe_upper − δe)/s)
+    upper = x + (hi - de) / s
+    lower = x - (de - lo) / s
+    return min(max(cmd, lower), upper)
 
 
-def test_alpha_protection_is_the_authority_limit(rng):
-    s, hi, lo = 4.0, np.deg2rad(24.0), np.deg2rad(-25.0)
-    blk = alpha_protection(s, hi, lo)
-    assert blk.input_labels == ["alpha_cd", "alpha", "delta_e"]
-    assert blk.output_labels == ["alpha_cdp"]
+# (builder, signal, slope [rad per unit of the signal], command range,
+#  signal range): the α protection and the throttle protection
+PROTECTIONS = [
+    (alpha_protection, "alpha", 4.0, (-0.2, 0.3), (-0.05, 0.1)),
+    (throttle_protection, "phi", 0.13, (0.0, 1.3), (0.05, 1.2)),
+]
+
+
+@pytest.mark.parametrize("build, sig, s, cmd_range, x_range", PROTECTIONS,
+                         ids=["alpha", "throttle"])
+def test_protection_is_the_authority_limit(rng, build, sig, s, cmd_range,
+                                           x_range):
+    hi, lo = np.deg2rad(24.0), np.deg2rad(-25.0)
+    blk = build(s, hi, lo)
+    assert blk.input_labels == [f"{sig}_cd", sig, "delta_e"]
+    assert blk.output_labels == [f"{sig}_cdp"]
     hits = {"upper": 0, "lower": 0, "free": 0}
     for _ in range(300):
-        a_cd = rng.uniform(-0.2, 0.3)
-        a = rng.uniform(-0.05, 0.1)
-        de = rng.uniform(-0.5, 0.5)
-        want = _protected(a_cd, a, de, s, hi, lo)
-        got = blk.output(0.0, [], [a_cd, a, de])[0]
+        cmd, x = rng.uniform(*cmd_range), rng.uniform(*x_range)
+        de = rng.uniform(-0.55, 0.55)
+        want = _protected(cmd, x, de, s, hi, lo)
+        got = blk.output(0.0, [], [cmd, x, de])[0]
         assert got == pytest.approx(want, rel=1e-14, abs=1e-16)
-        key = "free" if want == a_cd else (
-            "upper" if want < a_cd else "lower")
+        key = "free" if want == cmd else ("upper" if want < cmd else "lower")
         hits[key] += 1
     # every branch of the limit was exercised
     assert min(hits.values()) > 10
 
 
-def test_alpha_protection_batch_and_kernel_equal_the_block(rng):
+@pytest.mark.parametrize("build, sig, s, cmd_range, x_range", PROTECTIONS,
+                         ids=["alpha", "throttle"])
+def test_protection_batch_and_kernel_equal_the_block(rng, build, sig, s,
+                                                     cmd_range, x_range):
     pytest.importorskip("numba")
     from iictrl import kernels
-    s, hi, lo = 3.0, 0.4, -0.4
-    blk = alpha_protection(s, hi, lo)
-    U = np.vstack([rng.uniform(-0.2, 0.3, 50), rng.uniform(-0.05, 0.1, 50),
+    hi, lo = 0.4, -0.4
+    blk = build(s, hi, lo)
+    U = np.vstack([rng.uniform(*cmd_range, 50), rng.uniform(*x_range, 50),
                    rng.uniform(-0.5, 0.5, 50)])
     batch = blk.outfcn(0.0, np.zeros((0, 50)), U, {})[0]
     p = np.array([s, hi, lo])
@@ -73,11 +86,36 @@ def test_alpha_protection_batch_and_kernel_equal_the_block(rng):
                                                p)[0] == one
 
 
-def test_alpha_protection_rejects_bad_limits():
+@pytest.mark.parametrize("build", [alpha_protection, throttle_protection])
+def test_protection_rejects_bad_limits(build):
     with pytest.raises(ValueError, match="slope"):
-        alpha_protection(0.0, 0.4, -0.4)
+        build(0.0, 0.4, -0.4)
+    with pytest.raises(ValueError, match="slope"):
+        build(-0.1, 0.4, -0.4)
     with pytest.raises(ValueError, match="delta_e_lower"):
-        alpha_protection(4.0, 0.1, 0.2)
+        build(4.0, 0.1, 0.2)
+
+
+def test_trim_elevator_slope_in_throttle_is_the_thrust_moment():
+    """∂δe_trim/∂φ at fixed α = z_T C_Tφ(α)/(c̄ |C_M^δe|): the pitching
+    moment of iictrl.plants.ahv.ahv_forces set to zero for two throttles
+    (the slope the throttle protection's s stands for)."""
+    from scipy.optimize import brentq
+    from iictrl.plants.ahv import ahv_forces
+    p = iictrl.AHVParameters()
+    c = p.coefficients()
+    V, h, a = 7846.4, 85000.0, 0.0265
+
+    def trim_de(phi):
+        return brentq(lambda de: ahv_forces(V, h, a, phi, de, p)[4],
+                      -1.0, 1.0, xtol=1e-14)
+
+    slope = (trim_de(0.8) - trim_de(0.3)) / 0.5
+    ct_phi = (c["CT_phi_a3"] * a ** 3 + c["CT_phi_a2"] * a ** 2
+              + c["CT_phi_a1"] * a + c["CT_phi"])
+    want = p.zT * ct_phi / (p.cbar * abs(c["CM_de"] + p.k_ec * c["CM_dc"]))
+    assert slope > 0                # more throttle needs more nose-down δe
+    assert slope == pytest.approx(want, rel=1e-9)
 
 
 def test_flight_path_regressor_at_a_named_deflection_signal(rng):
@@ -114,10 +152,19 @@ def test_default_and_previous_designs():
     assert new.delta_e_lowpass == 0.5 and new.alpha_protection is not None
     assert study.AHVSettings.previous(k_Q=3.0).k_Q == 3.0
     names = lambda loop: [b.name for b in loop.syslist]   # noqa: E731
-    assert {"elevator_lowpass", "alpha_protection"} <= set(
-        names(study.ahv_closed_loop("sigma", new, "rigid")))
-    assert not {"elevator_lowpass", "alpha_protection"} & set(
-        names(study.ahv_closed_loop("sigma", old, "rigid")))
+    assert old.throttle_protection is None
+    assert new.throttle_protection is not None
+    added = {"elevator_lowpass", "alpha_protection", "throttle_protection"}
+    loop = study.ahv_closed_loop("sigma", new, "rigid")
+    assert added <= set(names(loop))
+    assert not added & set(names(study.ahv_closed_loop("sigma", old,
+                                                        "rigid")))
+    # the φ filter reads the protected command, the protection the speed
+    # step's command and the actuator's throttle and elevator
+    filt = next(b for b in loop.syslist if b.name == "phi_filter")
+    prot = next(b for b in loop.syslist if b.name == "throttle_protection")
+    assert filt.input_labels == ["phi_cdp"]
+    assert prot.input_labels == ["phi_cd", "phi", "delta_e"]
 
 
 def test_command_filter_damping_from_the_settings():
@@ -183,3 +230,33 @@ def test_named_designs():
     from iictrl.campaign import run_campaign
     with pytest.raises(ValueError, match="design must be one of"):
         run_campaign("unused.sqlite", n=2, design="robust")
+
+
+def test_throttle_protection_keeps_a_vehicle_the_loop_lost_from_nominal():
+    """Case 7 of seed 0 (ΔC_M^δe = −0.34, ΔC_M^α = +0.33, ΔC_M^0 = +0.27)
+    started at the nominal trim, through the campaign's RK4 batch path:
+    without the throttle protection the speed loop drives φ up while the
+    elevator is at +30° and the loop is lost in the first 3 s; with it
+    the loop is kept and α stays below the 10° command limit."""
+    from dataclasses import replace
+    from iictrl.campaign import case_draw
+    from iictrl.compiled import compile_system, simulate_batch
+    T = np.arange(0.0, 4.0 + 1e-9, 0.02)
+    out = {}
+    for key, prot in (("with", study.AHVSettings().throttle_protection),
+                      ("without", None)):
+        s = replace(study.AHVSettings(), throttle_protection=prot,
+                    uncertainty=case_draw("ahv-fig5", 0, 7))
+        loop = study.ahv_closed_loop("sigma", s)
+        x0, _ = study.ahv_initial_state(loop, s, start="nominal-trim")
+        out[key] = simulate_batch(compile_system(loop), T,
+                                  {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh},
+                                  x0[None, :], n=1, dt=0.01)
+    assert out["without"].status[0] != "ok"
+    assert out["without"].failed_at[0] < 3.0
+    assert out["with"].status[0] == "ok"
+    kept = out["with"].response(0)
+    assert np.rad2deg(kept.outputs["alpha"].max()) < 10.0
+    # the protection acted: φ_cdp fell below the speed step's φ_cd
+    cut = kept.outputs["phi_cd"] - kept.outputs["phi_cdp"]
+    assert cut.max() > 0.05

@@ -12,6 +12,10 @@ from iictrl.campaign import (CampaignStore, draw_uncertainty, run_campaign,
 from iictrl.plants.ahv_params import AHVParameters
 
 HORIZON = 61.0          # the metrics need the last 60 s
+# The mechanics (resume, executors, timeouts) do not need the 10 ms
+# step of the campaigns: 20 ms halves the cost and keeps |λ|·dt = 2
+# (< 2.5, the RK4 check) for the fastest block, the δe filter.
+DT = 0.02
 
 
 class SerialExecutor(cf.Executor):
@@ -32,7 +36,7 @@ class SerialExecutor(cf.Executor):
 
 
 META = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
-        "horizon": HORIZON, "dt": 0.01, "start": "truth-trim"}
+        "horizon": HORIZON, "dt": DT, "start": "truth-trim"}
 
 
 def _rows(path):
@@ -50,7 +54,7 @@ def serial_store(tmp_path_factory):
     process (seed 0, each case from its own trim: case 0 is infeasible)."""
     path = tmp_path_factory.mktemp("ref") / "full.sqlite"
     out = run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
-                       chunk=1, horizon=HORIZON, progress=False)
+                       chunk=1, horizon=HORIZON, dt=DT, progress=False)
     assert out["cases"] == 3
     return path
 
@@ -79,16 +83,16 @@ def test_an_interrupted_campaign_resumes_without_loss_or_duplicates(
     # reason, and the campaign goes on
     first = run_campaign(str(part), n=3, seed=0,
                          executor=SerialExecutor(fail_at=2), chunk=1,
-                         horizon=HORIZON, progress=False)
+                         horizon=HORIZON, dt=DT, progress=False)
     assert first["cases"] == 3 and first["status"].get("failed") == 1
     (bad,) = [f for f in first["failed"] if f["status"] == "failed"]
     assert bad["reason"] == "worker error: RuntimeError: worker lost"
     assert bad["draw"] == draw_uncertainty(0, bad["case"])
     with pytest.raises(ValueError, match="resume"):
         run_campaign(str(part), n=3, seed=0, executor=SerialExecutor(),
-                     chunk=1, horizon=HORIZON, progress=False)
+                     chunk=1, horizon=HORIZON, dt=DT, progress=False)
     out = run_campaign(str(part), n=3, seed=0, executor=SerialExecutor(),
-                       chunk=1, horizon=HORIZON, resume=True,
+                       chunk=1, horizon=HORIZON, dt=DT, resume=True,
                        progress=False)
     assert out["ran"] == 1 and out["cases"] == 3
     con = sqlite3.connect(part)
@@ -106,7 +110,7 @@ def test_an_interrupted_campaign_resumes_without_loss_or_duplicates(
 
 def test_a_store_of_another_campaign_or_kind_is_refused(tmp_path):
     meta = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
-            "horizon": HORIZON, "dt": 0.01, "start": "truth-trim"}
+            "horizon": HORIZON, "dt": DT, "start": "truth-trim"}
     path = tmp_path / "s.sqlite"
     CampaignStore(str(path), meta).close()
     with pytest.raises(ValueError, match=r"another campaign .*\['seed'\]"):
@@ -132,7 +136,7 @@ def test_montecarlo_cli_refuses_to_overwrite(tmp_path, capsys):
                               "spread": 0.4, "horizon": HORIZON,
                               "dt": 0.01, "start": "truth-trim"}).close()
     assert main(["montecarlo", "--n", "3", "--store", str(path),
-                 "--horizon", str(HORIZON)]) == 2
+                 "--horizon", str(HORIZON), "--dt", str(DT)]) == 2
     err = capsys.readouterr().err
     assert "another campaign" in err and "Traceback" not in err
 
@@ -149,7 +153,7 @@ def test_dask_executor_gives_the_serial_results(tmp_path, serial_store):
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
         run_campaign(str(viadask), n=3, seed=0, executor=client, chunk=3,
-                     horizon=HORIZON, progress=False)
+                     horizon=HORIZON, dt=DT, progress=False)
     ra, rb = _rows(serial_store), _rows(viadask)
     assert len(ra) == 3 and json.dumps(ra) == json.dumps(rb)
     # seed 0, from each vehicle's trim: case 0 needs φ = 1.85 > 1.2 to trim
@@ -172,7 +176,8 @@ def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
     store = tmp_path / "k.sqlite"
     cmd = [sys.executable, "-m", "iictrl", "montecarlo", "--scenario",
            "ahv-fig5", "--n", "3", "--seed", "0", "--store", str(store),
-           "--workers", "1", "--chunk", "1", "--horizon", str(HORIZON)]
+           "--workers", "1", "--chunk", "1", "--horizon", str(HORIZON),
+           "--dt", str(DT)]
     proc = subprocess.Popen(cmd, start_new_session=True,
                             stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -212,11 +217,11 @@ def test_the_noise_scenario_draws_its_noise_per_case():
     """ahv-fig6: the process noise of a case comes from (seed, case), so
     the case gives the same result alone and beside another case."""
     from iictrl.campaign import run_chunk
-    alone = run_chunk("ahv-fig6", 0, [2], horizon=HORIZON)
-    pair = run_chunk("ahv-fig6", 0, [2, 5], horizon=HORIZON)
+    alone = run_chunk("ahv-fig6", 0, [2], horizon=HORIZON, dt=DT)
+    pair = run_chunk("ahv-fig6", 0, [2, 5], horizon=HORIZON, dt=DT)
     assert json.dumps(alone[0]["metrics"]) == json.dumps(pair[0]["metrics"])
     assert alone[0]["draw"] == draw_uncertainty(0, 2)
-    quiet = run_chunk("ahv-fig5", 0, [2], horizon=HORIZON)
+    quiet = run_chunk("ahv-fig5", 0, [2], horizon=HORIZON, dt=DT)
     # the same ΔC without noise: the noise changed the outcome
     assert quiet[0]["draw"] == alone[0]["draw"]
     assert (alone[0]["status"], alone[0]["metrics"]) != \
@@ -238,13 +243,13 @@ def test_a_hanging_worker_times_out_and_the_campaign_goes_on(tmp_path):
     as failed with the reason, the other two finish; resume retries it."""
     path = str(tmp_path / "h.sqlite")
     out = run_campaign(path, n=3, seed=0, executor=HangingExecutor(fail_at=2),
-                       chunk=1, horizon=HORIZON, progress=False, timeout=3.0,
-                       workers=1)
+                       chunk=1, horizon=HORIZON, dt=DT, progress=False,
+                       timeout=3.0, workers=1)
     assert out["cases"] == 3 and out["status"].get("failed") == 1
     (bad,) = [f for f in out["failed"] if f["status"] == "failed"]
     assert bad["case"] == 1 and bad["reason"].startswith("timeout:")
     again = run_campaign(path, n=3, seed=0, executor=SerialExecutor(),
-                         chunk=1, horizon=HORIZON, progress=False,
+                         chunk=1, horizon=HORIZON, dt=DT, progress=False,
                          resume=True)
     assert again["ran"] == 1 and "failed" not in again["status"]
     with pytest.raises(ValueError, match="timeout must be > 0"):
@@ -259,7 +264,7 @@ def test_the_pool_of_a_timed_out_chunk_is_replaced(tmp_path):
     import time
     t0 = time.perf_counter()
     out = run_campaign(str(tmp_path / "p.sqlite"), n=2, seed=1, chunk=1,
-                       workers=1, horizon=HORIZON, progress=False,
+                       workers=1, horizon=HORIZON, dt=DT, progress=False,
                        timeout=0.5)
     assert time.perf_counter() - t0 < 30
     assert out["status"] == {"failed": 2}

@@ -18,6 +18,7 @@ pytestmark = pytest.mark.skipif(not os.path.isdir("/proc/self"),
                                 reason="finds worker processes in /proc")
 
 HORIZON = 61.0
+DT = 0.02               # as in test_campaign: the mechanics only
 
 
 def _children(pid):
@@ -48,7 +49,7 @@ def _start(store, n, workers):
     cmd = [sys.executable, "-m", "iictrl", "montecarlo", "--scenario",
            "ahv-fig5", "--n", str(n), "--seed", "0", "--store", str(store),
            "--workers", str(workers), "--chunk", "1", "--horizon",
-           str(HORIZON)]
+           str(HORIZON), "--dt", str(DT)]
     proc = subprocess.Popen(cmd, start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)

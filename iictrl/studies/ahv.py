@@ -18,6 +18,12 @@ Findings that shaped the design (README, "Deviations from the paper"):
   asks for more trim elevator than the actuator has (the airframe is
   statically unstable): :func:`~iictrl.ahv_control.alpha_protection`
   limits the α command by the elevator authority left;
+* started at the nominal trim, a vehicle with a weak elevator and a
+  nose-up moment error saturates the elevator within 0.4 s, and the speed
+  loop's throttle then adds thrust below the centre of gravity (a nose-up
+  moment) that no elevator history can balance:
+  :func:`~iictrl.ahv_control.throttle_protection` lets the throttle move
+  only as far as the elevator authority left can trim it (pitch priority);
 * gains and command filters come from a search over truth-trim starts of
   the hard cases, checked on the 1000-case campaign: k_γ = 0.11,
   k_α = 1.4, k_Q = 9.5, a 2.2 rad/s α command filter, integral action in
@@ -35,13 +41,16 @@ Findings that shaped the design (README, "Deviations from the paper"):
 import warnings
 from dataclasses import dataclass, field
 
+import control as ct
 import numpy as np
 
 from .._limits import run_signals, time_grid
+from .._validate import nonnegative, positive
 from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..ahv_control import (alpha_protection, altitude_model,
                            command_converter, elevator_lowpass,
-                           gains_from_scales, velocity_model)
+                           gains_from_scales, throttle_protection,
+                           velocity_model)
 from ..backstepping import ii_controller
 from ..compiled import for_backend
 from ..filters import command_filter, reference_prefilter
@@ -60,7 +69,8 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
            "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
-           "DESIGNS", "design_settings", "MARGIN_DESIGN"]
+           "DESIGNS", "design_settings", "MARGIN_DESIGN",
+           "ahv_pitch_recovery"]
 
 LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
@@ -70,7 +80,7 @@ CASES = ("fig5", "fig6")
 #: to compare with: :meth:`AHVSettings.previous`.
 PREVIOUS_DESIGN = dict(
     h_omega=0.1, k_h=0.6, k_hi=0.0, k_gamma=0.3, k_alpha=2.0, k_Q=2.0,
-    delta_e_lowpass=None, alpha_protection=None,
+    delta_e_lowpass=None, alpha_protection=None, throttle_protection=None,
     filters={
         "gamma": (5.0, -np.deg2rad(3.0), np.deg2rad(3.0), np.deg2rad(1.0)),
         "alpha": (20.0, -np.deg2rad(5.0), np.deg2rad(10.0),
@@ -174,6 +184,7 @@ class AHVSettings:
     k_Q: float = 9.5
     delta_e_lowpass: object = 0.5
     alpha_protection: object = (6.0, np.deg2rad(24.0), np.deg2rad(-25.0))
+    throttle_protection: object = (0.25, np.deg2rad(26.0), np.deg2rad(-25.0))
     gamma_max: float = np.deg2rad(3.0)
     kappa: dict = field(default_factory=lambda: {"V": 0.005,
                                                  "gamma": 0.005,
@@ -268,8 +279,8 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
 
     ::
 
-        V_r -> [V prefilter] -V_ref, V_ref_dot-> [V ctrl] -phi_cd-> [phi filter]
-                                                    ^          -phi_c-> [actuators] -phi->
+        V_r -> [V prefilter] -V_ref, V_ref_dot-> [V ctrl] -phi_cd->
+           [throttle protection] -phi_cdp-> [phi filter] -phi_c-> [actuators] -phi->
         h_r -> [h prefilter] -h_ref, h_ref_dot-> [converter] -gamma_cd-> [gamma filter]
            -gamma_c, gamma_c_dot-> [altitude ctrl] -alpha_cd->
            [alpha protection] -alpha_cdp-> [alpha filter] -alpha_c->
@@ -278,12 +289,14 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
            -delta_e-> [AHV plant]
         [actuators] -delta_e-> [elevator low-pass] -delta_e_lp->
            [altitude ctrl]
+        [actuators] -phi, delta_e-> [throttle protection], [alpha protection]
         [AHV plant] -> V, h, gamma, alpha, Q, gamma_dot, qbar (, eta) -> controllers
         w_V, w_h (process noise) -> [AHV plant]   (truth model only)
 
-    The α protection and the elevator low-pass are there when
-    ``settings.alpha_protection`` and ``settings.delta_e_lowpass`` are set
-    (the default design); without the protection α_cd feeds the α filter.
+    The α and throttle protections and the elevator low-pass are there
+    when ``settings.alpha_protection``, ``settings.throttle_protection``
+    and ``settings.delta_e_lowpass`` are set (the default design); without
+    a protection α_cd (φ_cd) feeds its filter directly.
 
     Parameters
     ----------
@@ -332,10 +345,12 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                            reference=("gamma_c", "gamma_c_dot"),
                            name="hctrl")
     protect = s.alpha_protection is not None
+    throttle = s.throttle_protection is not None
+    protected = {"alpha": protect, "phi": throttle}
     filt = {}
     for key in ("gamma", "alpha", "Q", "phi", "delta_e"):
         w, lo, hi, rate, *zeta = s.filters[key]
-        src = "alpha_cdp" if key == "alpha" and protect else f"{key}_cd"
+        src = f"{key}_cdp" if protected.get(key) else f"{key}_cd"
         filt[key] = command_filter(src, w, zeta[0] if zeta else 1.0, lo,
                                    hi, rate,
                                    outputs=[f"{key}_c", f"{key}_c_dot"],
@@ -349,6 +364,8 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
         command_converter(s.k_h, s.gamma_max, s.k_hi), v_ctrl, h_ctrl,
         *filt.values(),
         *([alpha_protection(*s.alpha_protection)] if protect else []),
+        *([throttle_protection(*s.throttle_protection)] if throttle
+          else []),
         *([elevator_lowpass(s.delta_e_lowpass)] if lowpass else []),
         ahv_actuators(), body]
     noise = ["w_V", "w_h"] if plant == "flexible" else []
@@ -891,7 +908,6 @@ def ahv_delayed_loop(tau, law="sigma", settings=AHVSettings(), order=3):
     x0 : ndarray
         The usual initial state, the delay block at rest on δe_c(0).
     """
-    import control as ct
     if not tau > 0:
         raise ValueError(f"tau must be > 0 [s], got {tau!r}")
     base = ahv_closed_loop(law, settings)
@@ -916,6 +932,91 @@ def ahv_delayed_loop(tau, law="sigma", settings=AHVSettings(), order=3):
     for k in range(delay.nstates):
         vals[f"delay.d{k}"] = xd[k]
     return sys, initial_state(sys, vals)
+
+
+def ahv_pitch_recovery(params, settings=AHVSettings(), reaction=0.0,
+                       phi=None, horizon=3.0, alpha_limit=np.deg2rad(10.0)):
+    """Whether full nose-down elevator arrests a vehicle's pitch-up from
+    the nominal trim: an upper bound on what any controller can do.
+
+    The truth model `params` with its actuators, open loop, starts at the
+    nominal vehicle's trim (plant and actuators, as ``start='nominal-trim'``).
+    The elevator command stays at the nominal trim deflection for
+    `reaction` seconds, then goes to the actuator's upper limit (+30°,
+    full nose-down, through the 60°/s rate limit); the throttle command is
+    held at `phi`. The short-period pair is cooperative (∂α̇/∂Q = 1 and
+    ∂Q̇/∂α ∝ ∂C_M/∂α > 0 on this statically unstable airframe; a larger δe
+    lowers Q̇ and raises the lift), so no elevator history gives a lower
+    α(t) than this one over the few seconds considered (the speed, γ and
+    flexible states move little then): when it does not arrest the
+    pitch-up, no controller with this actuator can.
+
+    Parameters
+    ----------
+    params : AHVParameters
+        The truth vehicle (ΔC applied).
+    settings : AHVSettings, optional
+        V0 and h0 of the trim.
+    reaction : float, optional
+        Delay before the elevator command goes to its limit [s], >= 0.
+    phi : float, optional
+        Throttle command held throughout [-], within the actuator's
+        [0.05, 1.2] (default the nominal trim's).
+    horizon : float, optional
+        Simulated time [s], > reaction.
+    alpha_limit : float, optional
+        The pitch-up counts as arrested when Q turns negative before α
+        exceeds this [rad], > 0 (default 10°, the α command limit).
+
+    Returns
+    -------
+    dict
+        ``arrested`` (bool), ``t_arrest`` [s] (None when not arrested),
+        ``alpha_peak`` [rad] (up to the arrest, or over the run),
+        ``reaction`` [s] and ``phi`` [-].
+    """
+    reaction = float(nonnegative(reaction, "reaction [s]"))
+    horizon = float(positive(horizon, "horizon [s]"))
+    if not horizon > reaction:
+        raise ValueError(f"horizon must exceed reaction ({reaction:g} s), "
+                         f"got {horizon:g} s")
+    alpha_limit = float(positive(alpha_limit, "alpha_limit [rad]"))
+    lim = ACTUATOR_LIMITS["phi"]
+    if phi is not None and not lim["lower"] <= phi <= lim["upper"]:
+        raise ValueError(f"phi must be within the actuator's "
+                         f"[{lim['lower']:g}, {lim['upper']:g}], got {phi!r}")
+    nominal = calibrate_flexible()
+    start = trim(ahv_flexible(nominal), settings.V0, settings.h0,
+                 params=nominal)
+    phi = start.inputs["phi"] if phi is None else float(phi)
+    body = ahv_flexible(params)
+    ol = ct.interconnect(
+        [body, ahv_actuators()],
+        inplist=["actuators.phi_c", "actuators.delta_e_c"],
+        inputs=["phi_c", "delta_e_c"],
+        outlist=["ahv.alpha", "ahv.Q"], outputs=["alpha", "Q"],
+        connections=[["ahv.phi", "actuators.phi"],
+                     ["ahv.delta_e", "actuators.delta_e"]],
+        check_unused=False)
+    vals = {f"ahv.{k}": v for k, v in start.states.items()}
+    vals.update({"actuators.phi": start.inputs["phi"],
+                 "actuators.delta_e": start.inputs["delta_e"]})
+    x0 = initial_state(ol, vals)
+    T = np.linspace(0.0, horizon, int(round(horizon / 0.005)) + 1)
+    up = ACTUATOR_LIMITS["delta_e"]["upper"]
+    U = np.vstack([np.full_like(T, phi),
+                   np.where(T < reaction, start.inputs["delta_e"], up)])
+    resp = ct.input_output_response(
+        ol, T, U, x0, solve_ivp_kwargs=dict(rtol=1e-8, atol=1e-10,
+                                            max_step=0.005))
+    alpha, Q = resp.outputs
+    down = np.flatnonzero((T > reaction) & (T > 0.0) & (Q < 0.0))
+    end = down[0] + 1 if len(down) else len(T)
+    peak = float(alpha[:end].max())
+    arrested = bool(len(down) and peak < alpha_limit)
+    return {"arrested": arrested,
+            "t_arrest": float(T[down[0]]) if arrested else None,
+            "alpha_peak": peak, "reaction": reaction, "phi": phi}
 
 
 def ahv_delay_margin_by_simulation(law="sigma", settings=AHVSettings(),
