@@ -985,9 +985,8 @@ def ahv_pitch_recovery(params, settings=AHVSettings(), reaction=0.0,
     if phi is not None and not lim["lower"] <= phi <= lim["upper"]:
         raise ValueError(f"phi must be within the actuator's "
                          f"[{lim['lower']:g}, {lim['upper']:g}], got {phi!r}")
-    nominal = calibrate_flexible()
-    start = trim(ahv_flexible(nominal), settings.V0, settings.h0,
-                 params=nominal)
+    # the nominal-trim start of the closed loop, plant and actuators only
+    vals, start = ahv_start_values(settings)
     phi = start.inputs["phi"] if phi is None else float(phi)
     body = ahv_flexible(params)
     ol = ct.interconnect(
@@ -998,10 +997,8 @@ def ahv_pitch_recovery(params, settings=AHVSettings(), reaction=0.0,
         connections=[["ahv.phi", "actuators.phi"],
                      ["ahv.delta_e", "actuators.delta_e"]],
         check_unused=False)
-    vals = {f"ahv.{k}": v for k, v in start.states.items()}
-    vals.update({"actuators.phi": start.inputs["phi"],
-                 "actuators.delta_e": start.inputs["delta_e"]})
-    x0 = initial_state(ol, vals)
+    x0 = initial_state(ol, {k: v for k, v in vals.items()
+                            if k.split(".")[0] in ("ahv", "actuators")})
     T = np.linspace(0.0, horizon, int(round(horizon / 0.005)) + 1)
     up = ACTUATOR_LIMITS["delta_e"]["upper"]
     U = np.vstack([np.full_like(T, phi),
@@ -1010,7 +1007,7 @@ def ahv_pitch_recovery(params, settings=AHVSettings(), reaction=0.0,
         ol, T, U, x0, solve_ivp_kwargs=dict(rtol=1e-8, atol=1e-10,
                                             max_step=0.005))
     alpha, Q = resp.outputs
-    down = np.flatnonzero((T > reaction) & (T > 0.0) & (Q < 0.0))
+    down = np.flatnonzero((T > reaction) & (Q < 0.0))
     end = down[0] + 1 if len(down) else len(T)
     peak = float(alpha[:end].max())
     arrested = bool(len(down) and peak < alpha_limit)
