@@ -198,6 +198,9 @@ def build_parser():
                                          "(default 3000)")
     cp.add_argument("--n", type=_count, default=200,
                     help="AHV cases per law (default 200)")
+    cp.add_argument("--dt", type=_positive_float, default=0.01,
+                    help="AHV: RK4 step of the campaigns [s], at most 0.05 "
+                         "(default 0.01)")
     cp.add_argument("--seed", type=_seed, default=0,
                     help="AHV campaign seed (default 0)")
     cp.add_argument("--scenario", choices=["ahv-fig6", "ahv-fig5"],
@@ -290,7 +293,7 @@ def _compare(args):
         out["montecarlo"] = C.compare_ahv(
             n=args.n, seed=args.seed, scenario=args.scenario,
             horizon=horizon, store_dir=args.store_dir, workers=args.workers,
-            resume=args.resume, progress=None)
+            resume=args.resume, progress=None, dt=args.dt)
     if args.out:
         make_folder(args.out, "--out")
         with replacing(os.path.join(args.out,

@@ -319,7 +319,7 @@ AHV_COLUMNS = ("V_err_max_last", "h_err_max_last", "V_err_rms", "h_err_rms",
 
 def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
                 horizon=150.0, store_dir=None, workers=None, executor=None,
-                resume=False, progress=False):
+                resume=False, progress=False, dt=0.01):
     """Monte Carlo over ΔC (±40 %, :func:`~iictrl.campaign.draw_uncertainty`)
     for every law: one campaign per law on the same draws and noise.
 
@@ -337,8 +337,9 @@ def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
     store_dir : str, optional
         Folder of the stores ``<law>.sqlite`` (kept, resumable with
         `resume`); default a temporary folder, removed afterwards.
-    workers, executor, resume, progress
-        As in :func:`~iictrl.campaign.run_campaign`.
+    workers, executor, resume, progress, dt
+        As in :func:`~iictrl.campaign.run_campaign` (`dt`: the RK4 step
+        [s], default the campaigns' 10 ms).
 
     Returns
     -------
@@ -360,7 +361,7 @@ def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
         store_dir = tmp.name
     os.makedirs(store_dir, exist_ok=True)
     out = {"n": n, "seed": seed, "scenario": scenario, "horizon": horizon,
-           "laws": {}}
+           "dt": dt, "laws": {}}
     try:
         for name in laws:
             path = os.path.join(store_dir, f"{name}.sqlite")
@@ -368,7 +369,8 @@ def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
             res = run_campaign(path, scenario, n, seed, workers=workers,
                                executor=executor,
                                resume=resume and os.path.exists(path),
-                               horizon=horizon, progress=progress, law=name)
+                               horizon=horizon, dt=dt, progress=progress,
+                               law=name)
             reasons = {}
             for f in res["failed"]:
                 key = _reason_key(f["reason"])

@@ -322,14 +322,14 @@ def test_ahv_laws_carry_their_modification_to_every_adaptive_step():
 
 
 def test_compare_ahv_runs_each_law_on_the_same_draws(tmp_path):
-    """One 61 s case per law (the pipe, not the statistics): the stores
-    hold the same ΔC draw for every law, and the summary has the table's
-    fields."""
+    """One 61 s case per law (the pipe, not the statistics, so a 20 ms
+    step): the stores hold the same ΔC draw and step for every law, and
+    the summary has the table's fields."""
     import json
     import sqlite3
     from iictrl.compare import compare_ahv, format_comparison
     out = compare_ahv(laws=("ii-sigma", "ii-projection"), n=1, seed=3,
-                      scenario="ahv-fig5", horizon=61.0,
+                      scenario="ahv-fig5", horizon=61.0, dt=0.02,
                       store_dir=str(tmp_path), workers=1)
     draws = []
     for name in ("ii-sigma", "ii-projection"):
@@ -338,6 +338,7 @@ def test_compare_ahv_runs_each_law_on_the_same_draws(tmp_path):
         meta = dict(con.execute("SELECT key, value FROM meta"))
         con.close()
         assert ("law" in meta) == (name != "ii-sigma")
+        assert json.loads(meta["dt"]) == 0.02
         m = out["laws"][name]
         assert 0 <= m["tracking_rate"] <= m["success_rate"] <= 1
         assert sum(m["status"].values()) == 1
