@@ -39,9 +39,10 @@ _count = _int_at_least(1)
 
 #: Help of ``--design`` (``iictrl.studies.ahv.DESIGNS``).
 DESIGN_HELP = ("AHV design: default (AHVSettings()), previous "
-               "(AHVSettings.previous(), the earlier design) or margins "
+               "(AHVSettings.previous(), the earlier design), margins "
                "(AHVSettings.margin_design(), shaped for the frozen-loop "
-               "margins)")
+               "margins) or slow-gamma (AHVSettings.slow_gamma(), a ten "
+               "times slower gamma-step adaptation)")
 
 
 def build_parser():

@@ -3,6 +3,8 @@ hand: the elevator low-pass, the α and throttle protections, φ_γ1 at a
 named deflection signal; the settings of the new and the previous design;
 and short runs of hard cases through the campaign code."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -219,6 +221,15 @@ def test_hard_corners_keep_the_loop_from_their_own_trim():
 def test_named_designs():
     assert study.design_settings() == study.AHVSettings()
     assert study.design_settings("previous") == study.AHVSettings.previous()
+    slow = study.design_settings("slow-gamma")
+    new = study.AHVSettings()
+    # the default with the γ step adapting ten times slower
+    assert (slow.kappa["gamma"], new.kappa["gamma"]) == (0.0005, 0.005)
+    assert (slow.k_alpha, slow.k_Q) == (1.5, 9.0)
+    assert slow.kappa["V"] == new.kappa["V"] and \
+        slow.kappa["Q"] == new.kappa["Q"]
+    assert dataclasses.replace(slow, k_alpha=new.k_alpha, k_Q=new.k_Q,
+                               kappa=new.kappa) == new
     m = study.design_settings("margins")
     assert (m.k_alpha, m.k_Q, m.kappa["Q"], m.filters["alpha"][0]) == \
         (2.0, 8.0, 0.001, 3.0)

@@ -69,7 +69,7 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
            "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
-           "DESIGNS", "design_settings", "MARGIN_DESIGN",
+           "DESIGNS", "design_settings", "MARGIN_DESIGN", "SLOW_GAMMA_DESIGN",
            "ahv_pitch_recovery"]
 
 LAWS = ("sigma", "pure")
@@ -90,6 +90,16 @@ PREVIOUS_DESIGN = dict(
         "delta_e": (40.0, -np.deg2rad(30.0), np.deg2rad(30.0),
                     np.deg2rad(60.0)),
     })
+
+
+#: The default with a ten times slower γ-step adaptation (κ_γ =
+#: 0.0005/s) and k_α = 1.5, k_Q = 9 (README, "Margins against the
+#: campaign"): it removes corner 5's limit cycle and meets every
+#: frozen-loop margin target of the hard case, and its altitude settles
+#: about three times slower: :meth:`AHVSettings.slow_gamma`.
+SLOW_GAMMA_DESIGN = dict(
+    k_alpha=1.5, k_Q=9.0,
+    kappa={"V": 0.005, "gamma": 0.0005, "Q": 0.005})
 
 
 #: A design shaped for the frozen-loop margins alone (README, "Margins
@@ -207,6 +217,15 @@ class AHVSettings:
         lift frozen at the nominal trim δe), with `changes` on top."""
         return cls(**{**PREVIOUS_DESIGN,
                       "filters": dict(PREVIOUS_DESIGN["filters"]),
+                      **changes})
+
+    @classmethod
+    def slow_gamma(cls, **changes):
+        """The default with a ten times slower γ-step adaptation
+        (κ_γ = 0.0005/s) and k_α = 1.5, k_Q = 9, with `changes` on
+        top."""
+        return cls(**{**SLOW_GAMMA_DESIGN,
+                      "kappa": dict(SLOW_GAMMA_DESIGN["kappa"]),
                       **changes})
 
     @classmethod
@@ -378,7 +397,7 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
 #: Named designs (``iictrl montecarlo|margins --design``): the default
 #: :class:`AHVSettings`, :meth:`AHVSettings.previous` and
 #: :meth:`AHVSettings.margin_design`.
-DESIGNS = ("default", "previous", "margins")
+DESIGNS = ("default", "previous", "margins", "slow-gamma")
 
 
 def design_settings(design="default"):
@@ -386,7 +405,7 @@ def design_settings(design="default"):
 
     Parameters
     ----------
-    design : {'default', 'previous', 'margins'}
+    design : {'default', 'previous', 'margins', 'slow-gamma'}
 
     Returns
     -------
@@ -395,7 +414,8 @@ def design_settings(design="default"):
     if design not in DESIGNS:
         raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
     return {"default": AHVSettings, "previous": AHVSettings.previous,
-            "margins": AHVSettings.margin_design}[design]()
+            "margins": AHVSettings.margin_design,
+            "slow-gamma": AHVSettings.slow_gamma}[design]()
 
 
 #: Campaign and study starts: the nominal vehicle's trim (what the
