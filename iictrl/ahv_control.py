@@ -364,9 +364,10 @@ def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,
                       tau):
     """Per-entry adaptation gain r and σ from physical scales.
 
-    r_j = κ |θ_j| / (|Φ_j| k e_ref): a compensated error e_ref held for one
-    second moves θ̂_j by the fraction κ of its nominal size; σ_j = 1/(τ r_j):
-    the leakage toward the σ-centre has time constant τ.
+    r_j = κ_j |θ_j| / (|Φ_j| k e_ref): a compensated error e_ref held for
+    one second moves θ̂_j by the fraction κ_j of its nominal size;
+    σ_j = 1/(τ r_j): the leakage toward the σ-centre has time constant τ
+    whatever κ_j.
 
     Parameters
     ----------
@@ -378,8 +379,9 @@ def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,
         Typical |Φ_j| at the operating point per name (nonzero).
     k : float
         The step's gain k_i [1/s].
-    kappa : float
-        Fraction of |θ_j| per second per e_ref [-].
+    kappa : float or sequence of float
+        Fraction of |θ_j| per second per e_ref [1/s], > 0: one for every
+        entry, or one per name.
     e_ref : float
         Reference compensated error [unit of x_i].
     tau : float or None
@@ -389,8 +391,19 @@ def gains_from_scales(names, theta_nominal, regressor_scale, k, kappa, e_ref,
     -------
     r, sigma : ndarray
     """
-    r = np.array([kappa * abs(theta_nominal[n])
-                  / (abs(regressor_scale[n]) * k * e_ref) for n in names])
+    kap = np.asarray(kappa, dtype=float)
+    if kap.ndim == 0:
+        kap = np.full(len(names), float(kap))
+    if kap.shape != (len(names),):
+        raise ValueError(f"gains_from_scales: kappa must be a scalar or have "
+                         f"one entry per name ({len(names)}), got shape "
+                         f"{kap.shape}")
+    if not (np.isfinite(kap).all() and (kap > 0).all()):
+        raise ValueError(f"gains_from_scales: kappa must be finite and > 0 "
+                         f"[1/s], got {kappa!r}")
+    r = np.array([kj * abs(theta_nominal[n])
+                  / (abs(regressor_scale[n]) * k * e_ref)
+                  for kj, n in zip(kap, names)])
     if (r <= 0).any() or not np.isfinite(r).all():
         bad = [n for n, val in zip(names, r) if not (val > 0 and
                                                     np.isfinite(val))]

@@ -176,3 +176,15 @@ def test_gains_from_scales():
     assert s0[0] == 0
     with pytest.raises(ValueError, match="zero nominal value"):
         gains_from_scales(["a"], {"a": 0.0}, {"a": 1.0}, 1.5, 0.1, 1.0, 1.0)
+    # one κ per entry: r_j = κ_j|θ_j|/(|Φ_j| k e_ref), σ_j r_j = 1/τ still
+    r2, s2 = gains_from_scales(["a", "b"], {"a": 2.0, "b": -0.5},
+                               {"a": 10.0, "b": 0.1}, k=2.0,
+                               kappa=[0.01, 0.001], e_ref=0.5, tau=20.0)
+    np.testing.assert_allclose(r2, [0.01 * 2 / (10 * 2 * 0.5),
+                                    0.001 * 0.5 / (0.1 * 2 * 0.5)])
+    np.testing.assert_allclose(r2 * s2, 1 / 20.0)
+    with pytest.raises(ValueError, match="one entry per name"):
+        gains_from_scales(["a", "b"], {"a": 1.0, "b": 1.0},
+                          {"a": 1.0, "b": 1.0}, 1.5, [0.1], 1.0, 1.0)
+    with pytest.raises(ValueError, match="kappa must be finite and > 0"):
+        gains_from_scales(["a"], {"a": 1.0}, {"a": 1.0}, 1.5, 0.0, 1.0, 1.0)

@@ -271,3 +271,37 @@ def test_throttle_protection_keeps_a_vehicle_the_loop_lost_from_nominal():
     # the protection acted: φ_cdp fell below the speed step's φ_cd
     cut = kept.outputs["phi_cd"] - kept.outputs["phi_cdp"]
     assert cut.max() > 0.05
+
+
+def test_kappa_entries_set_single_adaptation_gains():
+    """``AHVSettings.kappa_entries`` replaces the loop's κ for the named
+    entries only: r_j scales with κ_j, σ_j r_j = 1/τ stays, the other
+    entries keep their r."""
+    from iictrl.backstepping import controller_law
+
+    def steps(s):
+        loop = study.ahv_closed_loop("sigma", s, "rigid")
+        law = controller_law(next(b for b in loop.syslist
+                                  if b.name == "hctrl"))
+        return {st.spec.state: st for st in law.steps}
+
+    base = study.AHVSettings(kappa_entries={})
+    kq = base.kappa["Q"]
+    s = dataclasses.replace(base, kappa_entries={"q_CT_0": kq / 5,
+                                                 "g_CL_alpha": 1e-4})
+    b, c = steps(base), steps(s)
+    for state, name, kap, loop in (("Q", "q_CT_0", kq / 5, "Q"),
+                                   ("gamma", "g_CL_alpha", 1e-4, "gamma")):
+        j = list(b[state].estimated).index(name)
+        np.testing.assert_allclose(c[state].r[j],
+                                   b[state].r[j] * kap / base.kappa[loop],
+                                   rtol=1e-12)
+        np.testing.assert_allclose(c[state].r * c[state].sigma,
+                                   1.0 / base.tau[loop], rtol=1e-12)
+        others = np.arange(len(b[state].r)) != j
+        np.testing.assert_array_equal(c[state].r[others],
+                                      b[state].r[others])
+    with pytest.raises(ValueError, match="kappa_entries: no estimated "
+                                         "parameter named"):
+        study.ahv_closed_loop("sigma", dataclasses.replace(
+            base, kappa_entries={"q_CT_9": 0.001}), "rigid")

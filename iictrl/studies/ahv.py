@@ -164,7 +164,13 @@ class AHVSettings:
     kappa, e_ref, tau : dict
         Per loop ('V', 'gamma', 'Q'): adaptation scales for
         :func:`~iictrl.ahv_control.gains_from_scales` (fraction per second
-        [-], reference error [ft/s, rad, rad/s], leakage time constant [s]).
+        [1/s], reference error [ft/s, rad, rad/s], leakage time constant
+        [s]).
+    kappa_entries : dict
+        κ [1/s] of single estimated parameters, by name (e.g.
+        ``'q_CT_0'``, see :mod:`iictrl.plants.ahv_regressors`), in place
+        of their loop's κ; σ_j = 1/(τ r_j) keeps the loop's leakage time
+        constant. Empty: every entry takes its loop's κ.
     filters : dict
         Command filters: ``{name: (omega_n [rad/s], lower, upper, rate[,
         zeta])}`` for gamma, alpha, Q, phi, delta_e (units of the signal;
@@ -203,6 +209,7 @@ class AHVSettings:
                                                  "Q": 1e-3})
     tau: dict = field(default_factory=lambda: {"V": 50.0, "gamma": 50.0,
                                                "Q": 50.0})
+    kappa_entries: dict = field(default_factory=dict)
     filters: dict = field(default_factory=_filters)
     uncertainty: object = "paper"
     noise_variance: float = 100.0
@@ -257,10 +264,17 @@ def _loop_gains(s, law, nominal, point, modification=None,
                 estimator="ii"):
     theta0 = R.true_theta(nominal)
     scale = _regressor_scales(nominal, point)
+    known = (R.THETA_V1 + R.THETA_V2 + R.THETA_G1 + R.THETA_G2 + R.THETA_Q1
+             + R.THETA_Q2)
+    unknown = sorted(set(s.kappa_entries) - set(known))
+    if unknown:
+        raise ValueError(f"settings.kappa_entries: no estimated parameter "
+                         f"named {unknown}; the names are {known}")
 
     def step(loop, names, k):
         tau = None if law == "pure" else s.tau[loop]
-        r, sigma = gains_from_scales(names, theta0, scale, k, s.kappa[loop],
+        kappa = [s.kappa_entries.get(n, s.kappa[loop]) for n in names]
+        r, sigma = gains_from_scales(names, theta0, scale, k, kappa,
                                      s.e_ref[loop], tau)
         th = [theta0[n] for n in names]
         mod = None
@@ -857,10 +871,12 @@ def scaled_adaptation(settings, sigma_scale=1.0, r_scale=1.0):
     if not (np.isfinite(r_scale) and r_scale > 0):
         raise ValueError(f"r_scale must be finite and > 0, got {r_scale!r}")
     kappa = {k: v * r_scale for k, v in settings.kappa.items()}
+    entries = {k: v * r_scale for k, v in settings.kappa_entries.items()}
     # sigma_scale 0: τ is left as it is; the pure law does not read it
     tau = {k: (v / (sigma_scale * r_scale) if sigma_scale > 0 else v)
            for k, v in settings.tau.items()}
-    return dataclasses.replace(settings, kappa=kappa, tau=tau)
+    return dataclasses.replace(settings, kappa=kappa, kappa_entries=entries,
+                               tau=tau)
 
 
 def ahv_margin_sweep(sigma_scales=(0.25, 0.5, 1.0, 2.0, 4.0),
