@@ -519,8 +519,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         trim (the paper's study). Part of the campaign's identity
         (recorded when not 'nominal-trim', so stores made before the
         option stay valid).
-    design : {'default', 'previous', 'margins'}
-        The AHV design (:func:`iictrl.studies.ahv.design_settings`); part
+    design : str
+        One of :data:`iictrl.studies.ahv.DESIGNS`, the AHV design
+        (:func:`iictrl.studies.ahv.design_settings`); part
         of the campaign's identity (recorded when not 'default').
 
     Returns

@@ -41,8 +41,10 @@ _count = _int_at_least(1)
 DESIGN_HELP = ("AHV design: default (AHVSettings()), previous "
                "(AHVSettings.previous(), the earlier design), margins "
                "(AHVSettings.margin_design(), shaped for the frozen-loop "
-               "margins) or slow-gamma (AHVSettings.slow_gamma(), a ten "
-               "times slower gamma-step adaptation)")
+               "margins), slow-gamma (AHVSettings.slow_gamma(), a ten "
+               "times slower gamma-step adaptation) or slow-lift-slope "
+               "(AHVSettings.slow_lift_slope(), the gamma step's C_L^alpha "
+               "estimate 3.3 times slower, k_Q 8)")
 
 
 def build_parser():

@@ -230,6 +230,10 @@ def test_named_designs():
         slow.kappa["Q"] == new.kappa["Q"]
     assert dataclasses.replace(slow, k_alpha=new.k_alpha, k_Q=new.k_Q,
                                kappa=new.kappa) == new
+    lift = study.design_settings("slow-lift-slope")
+    # the default with the γ step's ĝ entry (C_L^α) adapting 3.3x slower
+    assert lift.kappa_entries == {"g_CL_alpha": 0.0015} and lift.k_Q == 8.0
+    assert dataclasses.replace(lift, k_Q=new.k_Q, kappa_entries={}) == new
     m = study.design_settings("margins")
     assert (m.k_alpha, m.k_Q, m.kappa["Q"], m.filters["alpha"][0]) == \
         (2.0, 8.0, 0.001, 3.0)

@@ -70,6 +70,7 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
            "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
            "DESIGNS", "design_settings", "MARGIN_DESIGN", "SLOW_GAMMA_DESIGN",
+           "SLOW_LIFT_SLOPE_DESIGN",
            "ahv_pitch_recovery"]
 
 LAWS = ("sigma", "pure")
@@ -100,6 +101,16 @@ PREVIOUS_DESIGN = dict(
 SLOW_GAMMA_DESIGN = dict(
     k_alpha=1.5, k_Q=9.0,
     kappa={"V": 0.005, "gamma": 0.0005, "Q": 0.005})
+
+
+#: The default with the γ step's control-effectiveness estimate (C_L^α,
+#: θ_γ2) adapting 3.3 times slower (κ = 0.0015/s) and k_Q = 8 (README,
+#: "Retuning around slow-gamma, and single adaptation entries"): it
+#: removes corner 5's limit cycle, keeps the default's campaign from each
+#: vehicle's trim and raises the hard-case δe phase and delay margins, at
+#: 0.5 dB less gain-reduction margin and a larger altitude transient:
+#: :meth:`AHVSettings.slow_lift_slope`.
+SLOW_LIFT_SLOPE_DESIGN = dict(k_Q=8.0, kappa_entries={"g_CL_alpha": 0.0015})
 
 
 #: A design shaped for the frozen-loop margins alone (README, "Margins
@@ -233,6 +244,16 @@ class AHVSettings:
         top."""
         return cls(**{**SLOW_GAMMA_DESIGN,
                       "kappa": dict(SLOW_GAMMA_DESIGN["kappa"]),
+                      **changes})
+
+    @classmethod
+    def slow_lift_slope(cls, **changes):
+        """The default with the γ step's C_L^α estimate adapting 3.3 times
+        slower (``kappa_entries={'g_CL_alpha': 0.0015}``) and k_Q = 8,
+        with `changes` on top."""
+        return cls(**{**SLOW_LIFT_SLOPE_DESIGN,
+                      "kappa_entries": dict(
+                          SLOW_LIFT_SLOPE_DESIGN["kappa_entries"]),
                       **changes})
 
     @classmethod
@@ -409,9 +430,10 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
 
 
 #: Named designs (``iictrl montecarlo|margins --design``): the default
-#: :class:`AHVSettings`, :meth:`AHVSettings.previous` and
-#: :meth:`AHVSettings.margin_design`.
-DESIGNS = ("default", "previous", "margins", "slow-gamma")
+#: :class:`AHVSettings`, :meth:`AHVSettings.previous`,
+#: :meth:`AHVSettings.margin_design`, :meth:`AHVSettings.slow_gamma` and
+#: :meth:`AHVSettings.slow_lift_slope`.
+DESIGNS = ("default", "previous", "margins", "slow-gamma", "slow-lift-slope")
 
 
 def design_settings(design="default"):
@@ -419,7 +441,8 @@ def design_settings(design="default"):
 
     Parameters
     ----------
-    design : {'default', 'previous', 'margins', 'slow-gamma'}
+    design : {'default', 'previous', 'margins', 'slow-gamma', \
+'slow-lift-slope'}
 
     Returns
     -------
@@ -429,7 +452,8 @@ def design_settings(design="default"):
         raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
     return {"default": AHVSettings, "previous": AHVSettings.previous,
             "margins": AHVSettings.margin_design,
-            "slow-gamma": AHVSettings.slow_gamma}[design]()
+            "slow-gamma": AHVSettings.slow_gamma,
+            "slow-lift-slope": AHVSettings.slow_lift_slope}[design]()
 
 
 #: Campaign and study starts: the nominal vehicle's trim (what the
