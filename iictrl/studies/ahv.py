@@ -285,12 +285,11 @@ def _loop_gains(s, law, nominal, point, modification=None,
                 estimator="ii"):
     theta0 = R.true_theta(nominal)
     scale = _regressor_scales(nominal, point)
-    known = (R.THETA_V1 + R.THETA_V2 + R.THETA_G1 + R.THETA_G2 + R.THETA_Q1
-             + R.THETA_Q2)
-    unknown = sorted(set(s.kappa_entries) - set(known))
+    # theta0 holds every estimated parameter, by name
+    unknown = sorted(set(s.kappa_entries) - set(theta0))
     if unknown:
         raise ValueError(f"settings.kappa_entries: no estimated parameter "
-                         f"named {unknown}; the names are {known}")
+                         f"named {unknown}; the names are {tuple(theta0)}")
 
     def step(loop, names, k):
         tau = None if law == "pure" else s.tau[loop]
