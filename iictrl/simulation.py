@@ -148,6 +148,12 @@ def simulate(sys, T, U=None, X0=None, params=None, hold="linear",
         themselves, naming the block).
     VanishingEffectivenessError
         If a controller's |ĝ_i| falls below its guard.
+
+        Guards judge the solution, not the solver's trials: a guard that
+        trips only inside a step the solver then rejects (the stages of an
+        explicit Runge-Kutta step, a predictor) makes the solver shorten
+        the step; the error is raised when the solver cannot step past the
+        trip, i.e. where the trajectory itself reaches it.
     SimulationError
         If the solver fails. Every error raised during the run carries the
         run up to the last output time before the failure as its
@@ -269,21 +275,73 @@ def _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol, max_step):
             X[:, k + 1] = seg[:, -1]
 
 
+#: Explicit Runge-Kutta methods: scipy rejects a step whose error estimate
+#: is not finite, so a guard that trips inside a trial step only shrinks it.
+_EXPLICIT = (si.RK45, si.DOP853, si.RK23)
+
+
 def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
                first_step=None, return_step=False, out=None):
     """States at the times T (first = start) from one solver run (into
-    `out` when given, column by column as the solver passes them)."""
+    `out` when given, column by column as the solver passes them).
+
+    A guard (a :class:`~iictrl.errors.SimulationError` raised by `fun`)
+    stops the run only where the solution itself trips it. A solver
+    evaluates `fun` at trial states too (the stages of a step that its
+    error control will reject, a predictor): a trip there is not the
+    system's. Explicit Runge-Kutta methods see a non-finite derivative and
+    reject the step; LSODA, BDF and Radau restart from the last accepted
+    state with a step bound a quarter of the way to the trip. The trip is
+    raised when the solver cannot step past it any more (its step falls
+    to the spacing of floating-point numbers at t) — the trajectory
+    reaches the guard there.
+    """
     span = T[-1] - T[0]
-    solver = solver_cls(fun, T[0], x0, T[-1], rtol=rtol, atol=atol,
-                        max_step=max_step,
-                        first_step=None if first_step is None
-                        else min(first_step, span))
+    explicit = solver_cls in _EXPLICIT
+    trip = [None]
+
+    if explicit:
+        def rhs(t, x):
+            if not np.isfinite(x).all():     # a stage after a tripped one
+                return np.full(len(x), np.nan)
+            try:
+                return fun(t, x)
+            except SimulationError as exc:
+                trip[0] = exc
+                return np.full(len(x), np.nan)
+    else:
+        rhs = fun
+
+    def start(t0, y0, bound, h0):
+        return solver_cls(rhs, t0, y0, T[-1], rtol=rtol, atol=atol,
+                          max_step=bound,
+                          first_step=None if h0 is None
+                          else min(h0, T[-1] - t0))
+
+    solver = start(T[0], x0, max_step,
+                   None if first_step is None else min(first_step, span))
+    bound, lift_at = max_step, None      # restart bound (implicit methods)
     X = np.empty((len(x0), len(T))) if out is None else out
     X[:, 0] = x0
     k = 1
     while k < len(T):
-        msg = solver.step()
+        trip[0] = None
+        try:
+            msg = solver.step()
+        except SimulationError as exc:
+            # not explicit: a trip while the solver tried its next step
+            t_acc = solver.t
+            reach = (exc.t if exc.t is not None and exc.t > t_acc
+                     else t_acc + min(bound, span))
+            bound = 0.25 * (reach - t_acc)
+            if bound <= 64 * np.spacing(max(abs(t_acc), 1.0)):
+                raise
+            solver = start(t_acc, solver.y.copy(), bound, bound)
+            lift_at = t_acc + 64 * bound
+            continue
         if solver.status == "failed":
+            if trip[0] is not None:
+                raise trip[0]
             raise SimulationError(
                 f"simulation of '{name}': the solver failed at t = "
                 f"{solver.t:.6g} s: {msg}", t=float(solver.t), block=name)
@@ -309,6 +367,11 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
                                   f"at t = {solver.t:.6g} s before "
                                   f"t = {T[-1]:.6g} s", t=float(solver.t),
                                   block=name)
+        if lift_at is not None and solver.t >= lift_at and k < len(T):
+            # past the trouble: the caller's step bound again
+            bound, lift_at = max_step, None
+            solver = start(solver.t, solver.y.copy(), max_step,
+                           getattr(solver, "step_size", None))
     if return_step:
         # carry the step size over to the next interval (skips the
         # initial-step search; explicit RK solvers expose it)

@@ -33,16 +33,19 @@ def test_linear_hold_matches_input_output_response(rng):
                                atol=1e-12)
 
 
-def test_blow_up_stops_with_time_and_reason():
+@pytest.mark.parametrize("method", ["RK45", "LSODA"])
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
+def test_blow_up_stops_with_time_and_reason(hold, method):
+    """x' = x² from 1: x = 1/(1 − t) escapes at t = 1 s; the run stops
+    there, the error naming the time."""
     sys = ct.nlsys(lambda t, x, u, p: x ** 2, None, inputs=0, states="x",
                    outputs="x", name="blowup")
     T = np.linspace(0, 2, 201)
-    for hold in ("linear", "zoh"):
-        with pytest.raises(SimulationError, match=r"t = |t=|t [0-9.]") \
-                as info:
-            iictrl.simulate(sys, T, 0.0, [1.0], hold=hold)
-        assert info.value.t is None or 0.9 < info.value.t <= 1.1 or hold \
-            == "linear"
+    with np.errstate(over="ignore"), \
+            pytest.raises(SimulationError, match=r"at t = 1 s") as info:
+        iictrl.simulate(sys, T, 0.0, [1.0], hold=hold, method=method)
+    assert info.value.t == pytest.approx(1.0, abs=1e-3)
+    assert info.value.response.time[-1] <= info.value.t
 
 
 def test_nonfinite_state_is_named():
@@ -101,3 +104,55 @@ def test_a_guard_keeps_the_run_up_to_the_failure(hold, backend):
     n = len(part.time)
     np.testing.assert_array_equal(part.states, ref.states[:, :n])
     assert np.all(np.abs(part.outputs["ghat_x2"]) >= 1.8)
+
+
+def _guarded_decay(g_min, rate, trips):
+    """x' = −rate·x (rate = 0: x' = −1) with a guard that stops when
+    x < g_min, the way a controller stops on a vanishing ĝ; every
+    evaluation that trips it is counted in `trips`."""
+    def update(t, x, u, params):
+        if x[0] < g_min:
+            trips.append(float(t))
+            raise iictrl.VanishingEffectivenessError(
+                f"'decay': x = {x[0]:.3g} < {g_min} at t = {t:.6g} s",
+                t=float(t), block="decay", signal="x", value=float(x[0]),
+                g_min=g_min)
+        return -rate * x if rate else -np.ones(1)
+    return ct.nlsys(update, None, inputs=0, states="x", outputs="x",
+                    name="decay")
+
+
+@pytest.mark.parametrize("method", ["RK45", "DOP853", "RK23"])
+def test_a_guard_tripped_only_inside_trial_steps_does_not_stop_the_run(
+        method):
+    """x' = −x from 1 never reaches 0, but once x is far below atol the
+    explicit methods try stages with x < 0 (RK45 about 240 over 200 s, the
+    stages of steps their error control rejects): the run must go on, and
+    the solution stays positive and within 1e-7 of e^{−t}. (The implicit
+    methods' accepted solutions themselves go below 0 here, at 1e-18; the
+    restart path they use is exercised by the test below.)"""
+    trips = []
+    T = np.linspace(0, 200, 401)
+    resp = iictrl.simulate(_guarded_decay(0.0, 1.0, trips), T, None, [1.0],
+                           method=method, rtol=1e-8, atol=1e-10)
+    x = resp.outputs["x"]
+    assert np.all(x > 0) and x[-1] < 1e-80
+    np.testing.assert_allclose(x, np.exp(-T), rtol=0, atol=1e-7)
+    assert len(trips) > 50          # the trial path was exercised
+
+
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
+@pytest.mark.parametrize("method", ["RK45", "DOP853", "RK23", "LSODA",
+                                    "BDF", "Radau"])
+def test_a_guard_the_solution_reaches_stops_at_that_time(hold, method):
+    """x' = −1 from 1 reaches the guard x < 0.1 at t = 0.9 s: every method
+    stops there with the guard's own error, not a solver failure."""
+    trips = []
+    with pytest.raises(iictrl.VanishingEffectivenessError,
+                       match="'decay'") as info:
+        iictrl.simulate(_guarded_decay(0.1, 0.0, trips),
+                        np.linspace(0, 2, 21), None, [1.0], hold=hold,
+                        method=method)
+    assert info.value.t == pytest.approx(0.9, abs=1e-6)
+    part = info.value.response
+    assert part.time[-1] <= 0.9 and np.all(part.outputs["x"] >= 0.1)
