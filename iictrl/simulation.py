@@ -291,10 +291,12 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
     error control will reject, a predictor): a trip there is not the
     system's. Explicit Runge-Kutta methods see a non-finite derivative and
     reject the step; LSODA, BDF and Radau restart from the last accepted
-    state with a step bound a quarter of the way to the trip. The trip is
-    raised when the solver cannot step past it any more (its step falls
-    to the spacing of floating-point numbers at t) — the trajectory
-    reaches the guard there.
+    state. Either way the following steps are bounded to a quarter of the
+    way to the trip (lifted after 64 such steps without one), so that the
+    solver cannot step over a thin guard band such as |ĝ| < g_min while
+    ĝ changes sign. The trip is raised when the bound falls to the
+    spacing of floating-point numbers at t (or the solver fails on it):
+    the trajectory reaches the guard there.
     """
     span = T[-1] - T[0]
     explicit = solver_cls in _EXPLICIT
@@ -320,25 +322,40 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
 
     solver = start(T[0], x0, max_step,
                    None if first_step is None else min(first_step, span))
-    bound, lift_at = max_step, None      # restart bound (implicit methods)
+    bound, lift_at = max_step, None
+
+    def tighten(t_from, exc):
+        # bound the steps to a quarter of the way to the trip, so that
+        # the solver approaches it in small steps and cannot step over
+        # the guard's band; a bound at the spacing of floating-point
+        # numbers means the solution itself reaches the guard
+        reach = (exc.t if exc.t is not None and exc.t > t_from
+                 else t_from + min(bound, span))
+        new = min(bound, 0.25 * (reach - t_from))
+        if new <= 64 * np.spacing(max(abs(t_from), 1.0)):
+            raise exc
+        return new
+
     X = np.empty((len(x0), len(T))) if out is None else out
     X[:, 0] = x0
     k = 1
     while k < len(T):
         trip[0] = None
+        t_from = solver.t
         try:
             msg = solver.step()
         except SimulationError as exc:
-            # not explicit: a trip while the solver tried its next step
-            t_acc = solver.t
-            reach = (exc.t if exc.t is not None and exc.t > t_acc
-                     else t_acc + min(bound, span))
-            bound = 0.25 * (reach - t_acc)
-            if bound <= 64 * np.spacing(max(abs(t_acc), 1.0)):
-                raise
-            solver = start(t_acc, solver.y.copy(), bound, bound)
-            lift_at = t_acc + 64 * bound
+            # LSODA, BDF, Radau: a trip while the solver tried its next
+            # step; restart from the last accepted state
+            bound = tighten(t_from, exc)
+            solver = start(t_from, solver.y.copy(), bound, bound)
+            lift_at = t_from + 64 * bound
             continue
+        if trip[0] is not None and solver.status != "failed":
+            # explicit: the step was taken after trial stages tripped
+            bound = tighten(t_from, trip[0])
+            solver.max_step = bound
+            lift_at = solver.t + 64 * bound
         if solver.status == "failed":
             if trip[0] is not None:
                 raise trip[0]
@@ -370,8 +387,11 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
         if lift_at is not None and solver.t >= lift_at and k < len(T):
             # past the trouble: the caller's step bound again
             bound, lift_at = max_step, None
-            solver = start(solver.t, solver.y.copy(), max_step,
-                           getattr(solver, "step_size", None))
+            if explicit:
+                solver.max_step = max_step
+            else:
+                solver = start(solver.t, solver.y.copy(), max_step,
+                               getattr(solver, "step_size", None))
     if return_step:
         # carry the step size over to the next interval (skips the
         # initial-step search; explicit RK solvers expose it)

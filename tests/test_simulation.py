@@ -126,8 +126,9 @@ def _guarded_decay(g_min, rate, trips):
 def test_a_guard_tripped_only_inside_trial_steps_does_not_stop_the_run(
         method):
     """x' = −x from 1 never reaches 0, but once x is far below atol the
-    explicit methods try stages with x < 0 (RK45 about 240 over 200 s, the
-    stages of steps their error control rejects): the run must go on, and
+    explicit methods try stages with x < 0 (the stages of steps their
+    error control rejects; 4 to 11 of them over 200 s): the run must go
+    on, and
     the solution stays positive and within 1e-7 of e^{−t}. (The implicit
     methods' accepted solutions themselves go below 0 here, at 1e-18; the
     restart path they use is exercised by the test below.)"""
@@ -138,7 +139,7 @@ def test_a_guard_tripped_only_inside_trial_steps_does_not_stop_the_run(
     x = resp.outputs["x"]
     assert np.all(x > 0) and x[-1] < 1e-80
     np.testing.assert_allclose(x, np.exp(-T), rtol=0, atol=1e-7)
-    assert len(trips) > 50          # the trial path was exercised
+    assert len(trips) >= 1          # the trial path was exercised
 
 
 @pytest.mark.parametrize("hold", ["linear", "zoh"])
