@@ -300,7 +300,7 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
     """
     span = T[-1] - T[0]
     explicit = solver_cls in _EXPLICIT
-    trip = [None]
+    trips = []                  # the trips of the current step attempt
 
     if explicit:
         def rhs(t, x):
@@ -309,16 +309,30 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
             try:
                 return fun(t, x)
             except SimulationError as exc:
-                trip[0] = exc
+                trips.append(exc)
                 return np.full(len(x), np.nan)
-    else:
-        rhs = fun
 
-    def start(t0, y0, bound, h0):
-        return solver_cls(rhs, t0, y0, T[-1], rtol=rtol, atol=atol,
-                          max_step=bound,
-                          first_step=None if h0 is None
-                          else min(h0, T[-1] - t0))
+        def start(t0, y0, bound, h0):
+            trips.clear()
+            solver = solver_cls(rhs, t0, y0, T[-1], rtol=rtol, atol=atol,
+                                max_step=bound,
+                                first_step=None if h0 is None
+                                else min(h0, T[-1] - t0))
+            if not np.isfinite(solver.f).all():
+                # the first evaluation is at the accepted start state: a
+                # trip there is the solution's
+                if trips:
+                    raise trips[0]
+                raise NonFiniteSignalError(
+                    f"simulation of '{name}': the state is not finite at "
+                    f"t = {t0:.6g} s", t=float(t0), block=name)
+            return solver
+    else:
+        def start(t0, y0, bound, h0):
+            return solver_cls(fun, t0, y0, T[-1], rtol=rtol, atol=atol,
+                              max_step=bound,
+                              first_step=None if h0 is None
+                              else min(h0, T[-1] - t0))
 
     solver = start(T[0], x0, max_step,
                    None if first_step is None else min(first_step, span))
@@ -340,7 +354,7 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
     X[:, 0] = x0
     k = 1
     while k < len(T):
-        trip[0] = None
+        trips.clear()
         t_from = solver.t
         try:
             msg = solver.step()
@@ -351,14 +365,14 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
             solver = start(t_from, solver.y.copy(), bound, bound)
             lift_at = t_from + 64 * bound
             continue
-        if trip[0] is not None and solver.status != "failed":
+        if trips and solver.status != "failed":
             # explicit: the step was taken after trial stages tripped
-            bound = tighten(t_from, trip[0])
+            bound = tighten(t_from, trips[-1])
             solver.max_step = bound
             lift_at = solver.t + 64 * bound
         if solver.status == "failed":
-            if trip[0] is not None:
-                raise trip[0]
+            if trips:
+                raise trips[-1]
             raise SimulationError(
                 f"simulation of '{name}': the solver failed at t = "
                 f"{solver.t:.6g} s: {msg}", t=float(solver.t), block=name)

@@ -157,3 +157,16 @@ def test_a_guard_the_solution_reaches_stops_at_that_time(hold, method):
     assert info.value.t == pytest.approx(0.9, abs=1e-6)
     part = info.value.response
     assert part.time[-1] <= 0.9 and np.all(part.outputs["x"] >= 0.1)
+
+
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
+@pytest.mark.parametrize("method", ["RK45", "DOP853", "RK23", "LSODA",
+                                    "BDF", "Radau"])
+def test_a_guard_tripped_at_the_start_stops_at_once(hold, method):
+    """x(0) = 0.05 is already below the guard 0.1: the run stops at
+    t = 0 with the guard's error (a solver given a non-finite first
+    derivative would be left without a step size)."""
+    with pytest.raises(iictrl.VanishingEffectivenessError) as info:
+        iictrl.simulate(_guarded_decay(0.1, 0.0, []), np.linspace(0, 1, 11),
+                        None, [0.05], hold=hold, method=method)
+    assert info.value.t == 0.0
