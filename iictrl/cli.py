@@ -42,9 +42,11 @@ DESIGN_HELP = ("AHV design: default (AHVSettings()), previous "
                "(AHVSettings.previous(), the earlier design), margins "
                "(AHVSettings.margin_design(), shaped for the frozen-loop "
                "margins), slow-gamma (AHVSettings.slow_gamma(), a ten "
-               "times slower gamma-step adaptation) or slow-lift-slope "
+               "times slower gamma-step adaptation), slow-lift-slope "
                "(AHVSettings.slow_lift_slope(), the gamma step's C_L^alpha "
-               "estimate 3.3 times slower, k_Q 8)")
+               "estimate 3.3 times slower, k_Q 8) or slow-thrust "
+               "(AHVSettings.slow_thrust(), the gamma and Q steps' thrust "
+               "entries 5 times slower, the V step's kappa 0.003)")
 
 
 def build_parser():

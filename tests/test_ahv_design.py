@@ -234,6 +234,17 @@ def test_named_designs():
     # the default with the γ step's ĝ entry (C_L^α) adapting 3.3x slower
     assert lift.kappa_entries == {"g_CL_alpha": 0.0015} and lift.k_Q == 8.0
     assert dataclasses.replace(lift, k_Q=new.k_Q, kappa_entries={}) == new
+    thrust = study.design_settings("slow-thrust")
+    # the default with the γ and Q steps' 8 + 8 thrust entries at κ 0.001
+    # and the V step at κ 0.003
+    from iictrl.plants import ahv_regressors as R
+    ct_names = [n for n in R.THETA_G1 + R.THETA_Q1 if "_CT_" in n]
+    assert len(ct_names) == 16
+    assert thrust.kappa_entries == dict.fromkeys(ct_names, 0.001)
+    assert thrust.kappa == {**new.kappa, "V": 0.003}
+    assert dataclasses.replace(thrust, kappa=new.kappa,
+                               kappa_entries={}) == new
+    assert study.AHVSettings.slow_thrust(k_V=1.6).k_V == 1.6
     m = study.design_settings("margins")
     assert (m.k_alpha, m.k_Q, m.kappa["Q"], m.filters["alpha"][0]) == \
         (2.0, 8.0, 0.001, 3.0)

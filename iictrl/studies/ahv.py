@@ -70,7 +70,7 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
            "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
            "DESIGNS", "design_settings", "MARGIN_DESIGN", "SLOW_GAMMA_DESIGN",
-           "SLOW_LIFT_SLOPE_DESIGN",
+           "SLOW_LIFT_SLOPE_DESIGN", "SLOW_THRUST_DESIGN",
            "ahv_pitch_recovery"]
 
 LAWS = ("sigma", "pure")
@@ -111,6 +111,19 @@ SLOW_GAMMA_DESIGN = dict(
 #: 0.5 dB less gain-reduction margin and a larger altitude transient:
 #: :meth:`AHVSettings.slow_lift_slope`.
 SLOW_LIFT_SLOPE_DESIGN = dict(k_Q=8.0, kappa_entries={"g_CL_alpha": 0.0015})
+
+
+#: The default with the thrust entries of the γ and Q steps (the eight
+#: C_T coefficients each, whose regressors grow with the throttle and with
+#: powers of α off trim) adapting five times slower (κ = 0.001/s) and the
+#: velocity step's κ 0.003/s (README, "The slow-thrust design"): every
+#: hard-case margin target is met with the integrators frozen and in the
+#: live loop, at the default's campaign rates: :meth:`AHVSettings.
+#: slow_thrust`.
+SLOW_THRUST_DESIGN = dict(
+    kappa={"V": 0.003, "gamma": 0.005, "Q": 0.005},
+    kappa_entries={n: 0.001 for n in R.THETA_G1 + R.THETA_Q1
+                   if n[2:].startswith("CT_")})
 
 
 #: A design shaped for the frozen-loop margins alone (README, "Margins
@@ -254,6 +267,17 @@ class AHVSettings:
         return cls(**{**SLOW_LIFT_SLOPE_DESIGN,
                       "kappa_entries": dict(
                           SLOW_LIFT_SLOPE_DESIGN["kappa_entries"]),
+                      **changes})
+
+    @classmethod
+    def slow_thrust(cls, **changes):
+        """The default with the γ and Q steps' sixteen thrust entries
+        adapting at κ = 0.001/s and the velocity step at κ = 0.003/s
+        (:data:`SLOW_THRUST_DESIGN`), with `changes` on top."""
+        return cls(**{**SLOW_THRUST_DESIGN,
+                      "kappa": dict(SLOW_THRUST_DESIGN["kappa"]),
+                      "kappa_entries": dict(
+                          SLOW_THRUST_DESIGN["kappa_entries"]),
                       **changes})
 
     @classmethod
@@ -430,9 +454,10 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
 
 #: Named designs (``iictrl montecarlo|margins --design``): the default
 #: :class:`AHVSettings`, :meth:`AHVSettings.previous`,
-#: :meth:`AHVSettings.margin_design`, :meth:`AHVSettings.slow_gamma` and
-#: :meth:`AHVSettings.slow_lift_slope`.
-DESIGNS = ("default", "previous", "margins", "slow-gamma", "slow-lift-slope")
+#: :meth:`AHVSettings.margin_design`, :meth:`AHVSettings.slow_gamma`,
+#: :meth:`AHVSettings.slow_lift_slope` and :meth:`AHVSettings.slow_thrust`.
+DESIGNS = ("default", "previous", "margins", "slow-gamma", "slow-lift-slope",
+           "slow-thrust")
 
 
 def design_settings(design="default"):
@@ -441,7 +466,7 @@ def design_settings(design="default"):
     Parameters
     ----------
     design : {'default', 'previous', 'margins', 'slow-gamma', \
-'slow-lift-slope'}
+'slow-lift-slope', 'slow-thrust'}
 
     Returns
     -------
@@ -452,7 +477,8 @@ def design_settings(design="default"):
     return {"default": AHVSettings, "previous": AHVSettings.previous,
             "margins": AHVSettings.margin_design,
             "slow-gamma": AHVSettings.slow_gamma,
-            "slow-lift-slope": AHVSettings.slow_lift_slope}[design]()
+            "slow-lift-slope": AHVSettings.slow_lift_slope,
+            "slow-thrust": AHVSettings.slow_thrust}[design]()
 
 
 #: Campaign and study starts: the nominal vehicle's trim (what the
