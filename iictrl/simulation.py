@@ -292,7 +292,8 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
     system's. Explicit Runge-Kutta methods see a non-finite derivative and
     reject the step; LSODA, BDF and Radau restart from the last accepted
     state. Either way the following steps are bounded to a quarter of the
-    way to the trip (lifted after 64 such steps without one), so that the
+    way to the trip (lifted once the solver has gone 64 bounds further
+    without another trip), so that the
     solver cannot step over a thin guard band such as |ĝ| < g_min while
     ĝ changes sign. The trip is raised when the bound falls to the
     spacing of floating-point numbers at t (or the solver fails on it):
