@@ -293,9 +293,8 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
     reject the step; LSODA, BDF and Radau restart from the last accepted
     state. Either way the following steps are bounded to a quarter of the
     way to the trip (lifted once the solver has gone 64 bounds further
-    without another trip), so that the
-    solver cannot step over a thin guard band such as |ĝ| < g_min while
-    ĝ changes sign. The trip is raised when the bound falls to the
+    without another trip), so that the solver cannot step over a thin
+    guard band such as |ĝ| < g_min while ĝ changes sign. The trip is raised when the bound falls to the
     spacing of floating-point numbers at t (or the solver fails on it):
     the trajectory reaches the guard there.
     """
@@ -303,37 +302,32 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
     explicit = solver_cls in _EXPLICIT
     trips = []                  # the trips of the current step attempt
 
-    if explicit:
-        def rhs(t, x):
-            if not np.isfinite(x).all():     # a stage after a tripped one
-                return np.full(len(x), np.nan)
-            try:
-                return fun(t, x)
-            except SimulationError as exc:
-                trips.append(exc)
-                return np.full(len(x), np.nan)
+    def rhs(t, x):
+        # explicit methods: a trip inside a trial stage gives a non-finite
+        # derivative, which makes the solver reject the step
+        if not np.isfinite(x).all():         # a stage after a tripped one
+            return np.full(len(x), np.nan)
+        try:
+            return fun(t, x)
+        except SimulationError as exc:
+            trips.append(exc)
+            return np.full(len(x), np.nan)
 
-        def start(t0, y0, bound, h0):
-            trips.clear()
-            solver = solver_cls(rhs, t0, y0, T[-1], rtol=rtol, atol=atol,
-                                max_step=bound,
-                                first_step=None if h0 is None
-                                else min(h0, T[-1] - t0))
-            if not np.isfinite(solver.f).all():
-                # the first evaluation is at the accepted start state: a
-                # trip there is the solution's
-                if trips:
-                    raise trips[0]
-                raise NonFiniteSignalError(
-                    f"simulation of '{name}': the state is not finite at "
-                    f"t = {t0:.6g} s", t=float(t0), block=name)
-            return solver
-    else:
-        def start(t0, y0, bound, h0):
-            return solver_cls(fun, t0, y0, T[-1], rtol=rtol, atol=atol,
-                              max_step=bound,
-                              first_step=None if h0 is None
-                              else min(h0, T[-1] - t0))
+    def start(t0, y0, bound, h0):
+        trips.clear()
+        solver = solver_cls(rhs if explicit else fun, t0, y0, T[-1],
+                            rtol=rtol, atol=atol, max_step=bound,
+                            first_step=None if h0 is None
+                            else min(h0, T[-1] - t0))
+        if explicit and not np.isfinite(solver.f).all():
+            # the first evaluation is at the accepted start state: a trip
+            # there is the solution's
+            if trips:
+                raise trips[0]
+            raise NonFiniteSignalError(
+                f"simulation of '{name}': the state is not finite at "
+                f"t = {t0:.6g} s", t=float(t0), block=name)
+        return solver
 
     solver = start(T[0], x0, max_step,
                    None if first_step is None else min(first_step, span))

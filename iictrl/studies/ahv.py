@@ -151,6 +151,14 @@ def _filters():
     }
 
 
+def _design(design, changes):
+    """Keyword arguments of a named design with `changes` on top; its
+    dict values (κ, filters, entries) are copied, so that a settings
+    object never shares them with the module-level design."""
+    return {**{k: dict(v) if isinstance(v, dict) else v
+               for k, v in design.items()}, **changes}
+
+
 @dataclass(frozen=True)
 class AHVSettings:
     """Settings of the AHV study (US units; angles in rad).
@@ -246,49 +254,37 @@ class AHVSettings:
         """The earlier design (k_Q = k_α = 2, k_γ = 0.3, faster α and Q
         command filters, h prefilter 0.1 rad/s, static converter, elevator
         lift frozen at the nominal trim δe), with `changes` on top."""
-        return cls(**{**PREVIOUS_DESIGN,
-                      "filters": dict(PREVIOUS_DESIGN["filters"]),
-                      **changes})
+        return cls(**_design(PREVIOUS_DESIGN, changes))
 
     @classmethod
     def slow_gamma(cls, **changes):
         """The default with a ten times slower γ-step adaptation
         (κ_γ = 0.0005/s) and k_α = 1.5, k_Q = 9, with `changes` on
         top."""
-        return cls(**{**SLOW_GAMMA_DESIGN,
-                      "kappa": dict(SLOW_GAMMA_DESIGN["kappa"]),
-                      **changes})
+        return cls(**_design(SLOW_GAMMA_DESIGN, changes))
 
     @classmethod
     def slow_lift_slope(cls, **changes):
         """The default with the γ step's C_L^α estimate adapting 3.3 times
         slower (``kappa_entries={'g_CL_alpha': 0.0015}``) and k_Q = 8,
         with `changes` on top."""
-        return cls(**{**SLOW_LIFT_SLOPE_DESIGN,
-                      "kappa_entries": dict(
-                          SLOW_LIFT_SLOPE_DESIGN["kappa_entries"]),
-                      **changes})
+        return cls(**_design(SLOW_LIFT_SLOPE_DESIGN, changes))
 
     @classmethod
     def slow_thrust(cls, **changes):
         """The default with the γ and Q steps' sixteen thrust entries
         adapting at κ = 0.001/s and the velocity step at κ = 0.003/s
         (:data:`SLOW_THRUST_DESIGN`), with `changes` on top."""
-        return cls(**{**SLOW_THRUST_DESIGN,
-                      "kappa": dict(SLOW_THRUST_DESIGN["kappa"]),
-                      "kappa_entries": dict(
-                          SLOW_THRUST_DESIGN["kappa_entries"]),
-                      **changes})
+        return cls(**_design(SLOW_THRUST_DESIGN, changes))
 
     @classmethod
     def margin_design(cls, **changes):
         """The default design with the inner loops shaped for the margins
         at δe (k_α = 2, k_Q = 8, a 3 rad/s α command filter, κ = 0.001/s
         in the γ and Q steps), with `changes` on top."""
-        return cls(**{**MARGIN_DESIGN,
-                      "filters": {**_filters(), **MARGIN_DESIGN["filters"]},
-                      "kappa": dict(MARGIN_DESIGN["kappa"]),
-                      **changes})
+        return cls(**_design(MARGIN_DESIGN, {
+            "filters": {**_filters(), **MARGIN_DESIGN["filters"]},
+            **changes}))
 
 
 def _regressor_scales(p, point):
