@@ -23,12 +23,13 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
-from ._ordered import BlockKernel, RegressorKernel, set_batch, set_kernel
+from ._ordered import (BlockKernel, RegressorKernel, set_batch,
+                       set_feedthrough, set_kernel)
 from .backstepping import StrictFeedbackModel, StrictFeedbackStep
 from .plants import ahv_regressors as R
 
 __all__ = ["velocity_model", "altitude_model", "command_converter",
-           "elevator_lowpass", "alpha_protection", "throttle_protection",
+           "speed_integral", "elevator_lowpass", "alpha_protection", "throttle_protection",
            "gains_from_scales"]
 
 
@@ -210,6 +211,99 @@ def command_converter(k_h, gamma_max, k_hi=0.0, name="converter"):
         sys = ct.nlsys(None, conv, inputs=inputs, outputs=["gamma_cd"],
                        name=name)
     return set_kernel(set_batch(sys), conv.kernel)
+
+
+class _SpeedIntegral:
+    """V̇_ref,i = V̇_ref − (k_Vi/k_V)(V − V_ref), the integration held at a
+    throttle limit (picklable)."""
+
+    def __init__(self, k_Vi, k_V, lower, upper):
+        self.k_Vi, self.k_V = k_Vi, k_V
+        self.shift = k_Vi / k_V
+        self.lower, self.upper = lower, upper
+
+    def output(self, t, x, u, params):
+        return np.array([x[0]])
+
+    def update(self, t, x, u, params):
+        """V̇_ref,i; u = [V, V_ref, V_ref_dot, φ_cd(, φ_cd,p)]. The
+        integral term is held while the throttle command the filter passes
+        on falls short of φ_cd in the direction the error asks for
+        (conditional integration)."""
+        V, V_ref, V_ref_dot, cmd = u[0], u[1], u[2], u[3]
+        limited = u[4] if len(u) > 4 else cmd
+        e = V - V_ref
+        passed = np.minimum(np.maximum(limited, self.lower), self.upper)
+        push = ((passed < cmd) & (e < 0)) | ((passed > cmd) & (e > 0))
+        return np.array([V_ref_dot - self.shift * np.where(push, 0.0, e)])
+
+    def kernel(self, params=None):
+        """Numba kernels (:mod:`iictrl.fused`): x = [V_ref,i], u = [V,
+        V_ref, V̇_ref, φ_cd(, φ_cd,p)], p = [k_Vi/k_V, lower, upper]."""
+        return BlockKernel("iictrl.kernels:speed_integral_update",
+                           "iictrl.kernels:speed_integral_output",
+                           (self.shift, self.lower, self.upper))
+
+
+def speed_integral(k_Vi, k_V, lower, upper, limited="phi_cdp",
+                   name="speed_integral"):
+    """Integral action for the speed step: a shifted speed reference.
+
+    The speed step tracks V_ref,i = V_ref − (k_Vi/k_V) z_V, where
+    z_V = ∫(V − V_ref) dt, so that its command law
+    V̇_cmd = −k_V (V − V_ref,i) + V̇_ref = −k_V (V − V_ref) − k_Vi z_V + V̇_ref
+    is a PI law on the speed error. It removes the steady speed error that
+    the σ-law's equilibrium leaves behind the proportional term (the
+    leakage holds the estimates off the values that would null it).
+
+    The block's state is V_ref,i itself,
+    V̇_ref,i = V̇_ref − (k_Vi/k_V) ż_V, started at V_ref; its output is
+    its state, so it has no direct feedthrough and the throttle command
+    can steer the hold without an algebraic loop. The reference
+    derivative passed to the step stays V̇_ref (the shift moves on the
+    integrator's slow time scale).
+
+    ż_V = V − V_ref is held at 0 while the throttle command falls short of
+    what the speed step asks for in the direction the error pushes
+    (conditional integration, no wind-up): while
+    min(max(φ_cd,p, lower), upper) < φ_cd with V < V_ref, or > φ_cd with
+    V > V_ref, where φ_cd,p is the command after the throttle protection
+    and [lower, upper] the φ command filter's magnitude limits.
+
+    Parameters
+    ----------
+    k_Vi : float
+        Integral gain on the speed error [1/s²], > 0.
+    k_V : float
+        The speed step's gain [1/s], > 0 (the reference moves by
+        k_Vi/k_V [1/s] times the integral).
+    lower, upper : float
+        Magnitude limits of the φ command filter [-], lower < upper.
+    limited : str, optional
+        The throttle command after any protection, as the φ filter
+        receives it (default ``'phi_cdp'``; ``'phi_cd'`` without a
+        protection).
+    name : str, optional
+
+    Returns
+    -------
+    NonlinearIOSystem
+        Inputs ``V`` [ft/s], ``V_ref`` [ft/s], ``V_ref_dot`` [ft/s²],
+        ``phi_cd`` [-] and, unless it is ``'phi_cd'``, `limited` [-];
+        output and state ``V_refi`` [ft/s] (start it at V_ref: then
+        z_V = 0); no params.
+    """
+    k_Vi = float(v.positive(k_Vi, "k_Vi [1/s²]"))
+    k_V = float(v.positive(k_V, "k_V [1/s]"))
+    upper = v.real_scalar(upper, "upper [-]")
+    lower = v.real_scalar(lower, "lower [-]", high=upper, high_open=True)
+    blk = _SpeedIntegral(k_Vi, k_V, lower, upper)
+    inputs = ["V", "V_ref", "V_ref_dot", "phi_cd"] + (
+        [] if limited == "phi_cd"
+        else [v.signal_names(limited, "limited", 1)[0]])
+    sys = ct.nlsys(blk.update, blk.output, inputs=inputs,
+                   outputs=["V_refi"], states=["V_refi"], name=name)
+    return set_kernel(set_batch(set_feedthrough(sys, False)), blk.kernel)
 
 
 def elevator_lowpass(omega, name="elevator_lowpass"):

@@ -176,7 +176,7 @@ def fault_loop(fault, law="ii-sigma", settings=None):
                     outputs=[f"{s}_m" for s in sig], name="sensors")
     aliases = {}
     for b in base.syslist:
-        if b.name in ("vctrl", "hctrl", "converter"):
+        if b.name in ("vctrl", "hctrl", "converter", "speed_integral"):
             for s in b.input_labels:
                 if s in SENSOR_NOISE:
                     aliases[f"{b.name}.{s}"] = f"{s}_m"

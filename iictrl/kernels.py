@@ -144,6 +144,33 @@ def converter_i_update(t, x, u, p):
     return dx
 
 
+@_jit
+def speed_integral_output(t, x, u, p):
+    """V_ref,i, the state, :func:`iictrl.ahv_control.speed_integral`;
+    x = [V_ref,i], u = [V, V_ref, V̇_ref, φ_cd(, φ_cd,p)], p = [k_Vi/k_V,
+    lower, upper]."""
+    y = np.empty(1)
+    y[0] = x[0]
+    return y
+
+
+@_jit
+def speed_integral_update(t, x, u, p):
+    """V̇_ref,i = V̇_ref − (k_Vi/k_V)(V − V_ref), the integral term held
+    while the throttle command passed on falls short of φ_cd in the
+    direction the error pushes; arguments as
+    :func:`speed_integral_output`."""
+    e = u[0] - u[1]
+    limited = u[4] if u.shape[0] > 4 else u[3]
+    passed = _clip(limited, p[1], p[2])
+    dx = np.empty(1)
+    if (passed < u[3] and e < 0.0) or (passed > u[3] and e > 0.0):
+        dx[0] = u[2]
+    else:
+        dx[0] = u[2] - p[0] * e
+    return dx
+
+
 # -- mass-damper-spring ------------------------------------------------------
 @_jit
 def mds_update(t, x, u, p):

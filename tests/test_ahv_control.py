@@ -5,12 +5,15 @@ chain equal the paper's control laws written out by hand (with x̄ in the
 coupling terms, paper-notes), at random states and estimates (1e-12).
 """
 
+import control as ct
 import numpy as np
 import pytest
 
 import iictrl
 from iictrl.ahv_control import (altitude_model, command_converter,
-                                gains_from_scales, velocity_model)
+                                gains_from_scales, speed_integral,
+                                velocity_model)
+from iictrl._ordered import has_feedthrough
 from iictrl.plants import ahv_regressors as R
 
 P = iictrl.AHVParameters()
@@ -162,6 +165,94 @@ def test_converter_kernels_equal_the_block(rng):
                                    conv.output(0, x, u), rtol=1e-12)
         assert kernels.converter_i_update(0.0, x, u, p)[0] == \
             conv.dynamics(0, x, u)[0]
+
+
+def test_speed_integral():
+    """V̇_ref,i = V̇_ref − (k_Vi/k_V)(V − V_ref), so V_ref,i = V_ref −
+    (k_Vi/k_V) z_V with ż_V = V − V_ref, held while the throttle the φ
+    filter passes on (φ_cd,p clipped to [lower, upper]) falls short of
+    φ_cd in the direction the error pushes."""
+    k_Vi, k_V, lo, hi = 0.1, 2.0, 0.05, 1.2
+    blk = speed_integral(k_Vi, k_V, lo, hi)
+    assert blk.state_labels == ["V_refi"]
+    assert blk.input_labels == ["V", "V_ref", "V_ref_dot", "phi_cd",
+                                "phi_cdp"]
+    assert not has_feedthrough(blk)     # output = state
+    assert blk.output(0, [7900.5], [7800.0, 7901.0, 0.3, 0.5, 0.5])[0] \
+        == 7900.5
+
+    def rate(V, V_ref, V_ref_dot, cmd, limited):
+        return blk.dynamics(0, [7900.0], [V, V_ref, V_ref_dot, cmd,
+                                          limited])[0]
+
+    # inside the limits: the integral runs
+    assert rate(7890.0, 7900.0, 0.3, 0.7, 0.7) == pytest.approx(
+        0.3 - (k_Vi / k_V) * (7890.0 - 7900.0), rel=1e-14)
+    # slow (e < 0) with φ_cd above the filter's upper limit: held
+    assert rate(7890.0, 7900.0, 0.3, 1.5, 1.5) == 0.3
+    # ... or cut by the protection (φ_cd,p < φ_cd): held
+    assert rate(7890.0, 7900.0, 0.3, 0.9, 0.6) == 0.3
+    # the same limits while the error pulls back: runs
+    assert rate(7910.0, 7900.0, 0.0, 1.5, 1.5) == pytest.approx(
+        -(k_Vi / k_V) * 10.0, rel=1e-14)
+    # fast (e > 0) with φ_cd below the lower limit: held
+    assert rate(7910.0, 7900.0, 0.0, 0.0, 0.0) == 0.0
+    assert rate(7890.0, 7900.0, 0.0, 0.0, 0.0) == pytest.approx(
+        (k_Vi / k_V) * 10.0, rel=1e-14)
+    # a batch of cases broadcasts (set_batch)
+    U = np.array([[7890.0, 7890.0], [7900.0, 7900.0], [0.3, 0.3],
+                  [0.7, 1.5], [0.7, 1.5]])
+    np.testing.assert_allclose(blk.updfcn(0, np.array([[1.0, 1.0]]), U,
+                                          {})[0], [0.8, 0.3], rtol=1e-14)
+    # without a protection, the command itself is the one passed on
+    bare = speed_integral(k_Vi, k_V, lo, hi, limited="phi_cd")
+    assert bare.input_labels == ["V", "V_ref", "V_ref_dot", "phi_cd"]
+    assert bare.dynamics(0, [0.0], [7890.0, 7900.0, 0.0, 1.5])[0] == 0.0
+    for bad, match in (({"k_Vi": 0.0}, "k_Vi"), ({"k_V": -1.0}, "k_V"),
+                       ({"lower": 1.3}, "lower")):
+        kw = {**dict(k_Vi=k_Vi, k_V=k_V, lower=lo, upper=hi), **bad}
+        with pytest.raises(ValueError, match=match):
+            speed_integral(**kw)
+
+
+def test_speed_integral_is_a_pi_law_on_the_speed_error(rng):
+    """In the loop, the speed step's error is V − V_ref,i = (V − V_ref) +
+    (k_Vi/k_V) z_V: its command −k_V(V − V_ref,i) is the PI law
+    −k_V(V − V_ref) − k_Vi z_V, with z_V = ∫(V − V_ref) dt along a
+    simulated run (the integral never held: commands inside the
+    limits)."""
+    k_Vi, k_V = 0.2, 2.0
+    blk = speed_integral(k_Vi, k_V, 0.05, 1.2, limited="phi_cd")
+    t = np.linspace(0.0, 20.0, 2001)
+    V = 7900.0 + 3.0 * np.sin(0.4 * t)
+    V_ref = 7900.0 + 0.5 * t
+    U = [V, V_ref, np.full_like(t, 0.5), np.full_like(t, 0.6)]
+    res = ct.input_output_response(blk, t, U, [7900.0],
+                                   solve_ivp_kwargs=dict(rtol=1e-10,
+                                                         atol=1e-8))
+    z = (3.0 / 0.4) * (1 - np.cos(0.4 * t)) - 0.25 * t ** 2
+    V_refi = res.y[0]
+    np.testing.assert_allclose(V_refi, V_ref - (k_Vi / k_V) * z, atol=1e-6)
+    np.testing.assert_allclose(-k_V * (V - V_refi),
+                               -k_V * (V - V_ref) - k_Vi * z, atol=1e-5)
+
+
+def test_speed_integral_kernels_equal_the_block(rng):
+    pytest.importorskip("numba")
+    from iictrl import kernels
+    k_Vi, k_V, lo, hi = 0.1, 2.0, 0.05, 1.2
+    p = np.array([k_Vi / k_V, lo, hi])
+    for limited in ("phi_cdp", "phi_cd"):
+        blk = speed_integral(k_Vi, k_V, lo, hi, limited=limited)
+        for _ in range(300):
+            u = np.array([7900 + rng.normal(0, 20), 7900.0,
+                          rng.normal(0, 1), rng.uniform(-0.3, 1.6),
+                          rng.uniform(-0.3, 1.6)])[:blk.ninputs]
+            x = np.array([7900 + rng.normal(0, 5)])
+            assert kernels.speed_integral_output(0.0, x, u, p)[0] == \
+                blk.output(0, x, u)[0]
+            assert kernels.speed_integral_update(0.0, x, u, p)[0] == \
+                blk.dynamics(0, x, u)[0]
 
 
 def test_gains_from_scales():

@@ -49,6 +49,7 @@ from .._validate import nonnegative, positive
 from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..ahv_control import (alpha_protection, altitude_model,
                            command_converter, elevator_lowpass,
+                           speed_integral,
                            gains_from_scales, throttle_protection,
                            velocity_model)
 from ..backstepping import ii_controller
@@ -182,6 +183,10 @@ class AHVSettings:
     k_hi : float
         Integral gain of the command converter on h − h_ref [1/s²]
         (0: the static converter).
+    k_Vi : float
+        Integral gain on V − V_ref [1/s²] of
+        :func:`~iictrl.ahv_control.speed_integral` before the speed step
+        (0: no integrator, the paper's speed step).
     delta_e_lowpass : float or None
         Bandwidth [rad/s] of :func:`~iictrl.ahv_control.elevator_lowpass`,
         the measured elevator at which the γ step evaluates the elevator
@@ -227,6 +232,7 @@ class AHVSettings:
     k_V: float = 2.0
     k_h: float = 0.39
     k_hi: float = 0.032
+    k_Vi: float = 0.0
     k_gamma: float = 0.11
     k_alpha: float = 1.4
     k_Q: float = 9.5
@@ -410,7 +416,8 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
     vel_gains, alt_gains = _loop_gains(s, law, nominal, point, modification,
                                        estimator)
     v_ctrl = ii_controller(velocity_model(nominal), vel_gains,
-                           reference=("V_ref", "V_ref_dot"), name="vctrl")
+                           reference=("V_refi" if s.k_Vi else "V_ref",
+                                      "V_ref_dot"), name="vctrl")
     lowpass = s.delta_e_lowpass is not None
     h_ctrl = ii_controller(altitude_model(
         nominal, "delta_e_lp" if lowpass else nominal_trim.inputs["delta_e"]),
@@ -429,12 +436,18 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                                    outputs=[f"{key}_c", f"{key}_c_dot"],
                                    name=f"{key}_filter")
     body = ahv_flexible(truth) if plant == "flexible" else ahv_rigid(truth)
+    speed_i = []
+    if s.k_Vi:
+        _, phi_lo, phi_hi, *_ = s.filters["phi"]
+        speed_i = [speed_integral(s.k_Vi, s.k_V, phi_lo, phi_hi,
+                                  "phi_cdp" if throttle else "phi_cd")]
     blocks = [
         reference_prefilter(s.V_omega, input="V_r",
                             outputs=["V_ref", "V_ref_dot"], name="V_pre"),
         reference_prefilter(s.h_omega, input="h_r",
                             outputs=["h_ref", "h_ref_dot"], name="h_pre"),
-        command_converter(s.k_h, s.gamma_max, s.k_hi), v_ctrl, h_ctrl,
+        command_converter(s.k_h, s.gamma_max, s.k_hi), *speed_i, v_ctrl,
+        h_ctrl,
         *filt.values(),
         *([alpha_protection(*s.alpha_protection)] if protect else []),
         *([throttle_protection(*s.throttle_protection)] if throttle
@@ -527,6 +540,8 @@ def ahv_start_values(settings=AHVSettings(), params=None, body=None):
                  "actuators.delta_e": res.inputs["delta_e"]})
     if s.delta_e_lowpass is not None:
         vals["elevator_lowpass.delta_e_lp"] = res.inputs["delta_e"]
+    if s.k_Vi:
+        vals["speed_integral.V_refi"] = s.V0
     return vals, res
 
 
