@@ -522,7 +522,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     design : str
         One of :data:`iictrl.studies.ahv.DESIGNS`, the AHV design
         (:func:`iictrl.studies.ahv.design_settings`); part
-        of the campaign's identity (recorded when not 'default').
+        of the campaign's identity, always recorded: a store of the
+        earlier default design (now 'uniform-kappa'), which recorded no
+        design, is refused rather than resumed with the new default.
 
     Returns
     -------
@@ -593,8 +595,10 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         meta["law"] = law
     if start != "nominal-trim":
         meta["start"] = start
-    if design != "default":
-        meta["design"] = design
+    # always recorded: the default design changed with the speed integral
+    # (a store of the earlier default has no 'design' and is not resumed
+    # with the new one; that design is now 'uniform-kappa')
+    meta["design"] = design
     if resume and not os.path.exists(store):
         raise ValueError(f"store {store!r} does not exist: nothing to "
                          f"resume (check the path, or drop --resume to "

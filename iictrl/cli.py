@@ -38,15 +38,19 @@ _count = _int_at_least(1)
 
 
 #: Help of ``--design`` (``iictrl.studies.ahv.DESIGNS``).
-DESIGN_HELP = ("AHV design: default (AHVSettings()), previous "
-               "(AHVSettings.previous(), the earlier design), margins "
+DESIGN_HELP = ("AHV design: default (AHVSettings(): the speed integral, "
+               "slow thrust and C_L^alpha entries), uniform-kappa "
+               "(AHVSettings.uniform_kappa(), the default before the speed "
+               "integral: one kappa 0.005 for every entry), previous "
+               "(AHVSettings.previous(), the first releases), margins "
                "(AHVSettings.margin_design(), shaped for the frozen-loop "
                "margins), slow-gamma (AHVSettings.slow_gamma(), a ten "
                "times slower gamma-step adaptation), slow-lift-slope "
                "(AHVSettings.slow_lift_slope(), the gamma step's C_L^alpha "
                "estimate 3.3 times slower, k_Q 8) or slow-thrust "
                "(AHVSettings.slow_thrust(), the gamma and Q steps' thrust "
-               "entries 5 times slower, the V step's kappa 0.003)")
+               "entries 5 times slower, the V step's kappa 0.003); the "
+               "last four are changes to uniform-kappa")
 
 
 def build_parser():

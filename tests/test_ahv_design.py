@@ -218,39 +218,74 @@ def test_hard_corners_keep_the_loop_from_their_own_trim():
     assert old["status"] == "diverged" and old["metrics"]["t_fail"] < 5.0
 
 
+def test_default_removes_corner_5s_limit_cycle():
+    """Corner 5 (L, M at −40 %, D, T at +40 %) from its own trim, 150 s:
+    uniform-kappa settles into a limit cycle (δe > 10° peak to peak over
+    the last 60 s, README), the default, with C_L^α adapting at
+    κ 0.0015/s, does not and meets the Fig. 5 bounds."""
+    pp = {}
+    for name in ("default", "uniform-kappa"):
+        s = dataclasses.replace(study.design_settings(name),
+                                uncertainty=corner_draws()[5])
+        r = study.run_ahv("fig5", "sigma", settings=s, dt=0.05,
+                          backend="auto", start="truth-trim")
+        m = study.ahv_metrics(r, s)
+        pp[name] = np.degrees(m["late_peak_to_peak"]["delta_e"])
+        if name == "default":
+            assert m["V_error"]["max_last"] <= 1.0
+            assert m["h_error"]["max_last"] <= 10.0
+    assert pp["default"] < 1.0 and pp["uniform-kappa"] > 10.0, pp
+
+
 def test_named_designs():
     assert study.design_settings() == study.AHVSettings()
     assert study.design_settings("previous") == study.AHVSettings.previous()
-    slow = study.design_settings("slow-gamma")
-    new = study.AHVSettings()
-    # the default with the γ step adapting ten times slower
-    assert (slow.kappa["gamma"], new.kappa["gamma"]) == (0.0005, 0.005)
-    assert (slow.k_alpha, slow.k_Q) == (1.5, 9.0)
-    assert slow.kappa["V"] == new.kappa["V"] and \
-        slow.kappa["Q"] == new.kappa["Q"]
-    assert dataclasses.replace(slow, k_alpha=new.k_alpha, k_Q=new.k_Q,
-                               kappa=new.kappa) == new
-    lift = study.design_settings("slow-lift-slope")
-    # the default with the γ step's ĝ entry (C_L^α) adapting 3.3x slower
-    assert lift.kappa_entries == {"g_CL_alpha": 0.0015} and lift.k_Q == 8.0
-    assert dataclasses.replace(lift, k_Q=new.k_Q, kappa_entries={}) == new
-    thrust = study.design_settings("slow-thrust")
-    # the default with the γ and Q steps' 8 + 8 thrust entries at κ 0.001
-    # and the V step at κ 0.003
     from iictrl.plants import ahv_regressors as R
     ct_names = [n for n in R.THETA_G1 + R.THETA_Q1 if "_CT_" in n]
     assert len(ct_names) == 16
+    new = study.AHVSettings()
+    uni = study.design_settings("uniform-kappa")
+    # the default: uniform-kappa with the speed integral, κ_V 0.002, the
+    # 16 thrust entries at 0.001, C_L^α at 0.0015 and k_Q = 8
+    assert (new.k_Vi, new.k_Q, new.kappa) == \
+        (0.1, 8.0, {"V": 0.002, "gamma": 0.005, "Q": 0.005})
+    assert new.kappa_entries == {**dict.fromkeys(ct_names, 0.001),
+                                 "g_CL_alpha": 0.0015}
+    assert (uni.k_Vi, uni.k_Q, uni.kappa_entries) == (0.0, 9.5, {})
+    assert uni.kappa == {"V": 0.005, "gamma": 0.005, "Q": 0.005}
+    assert dataclasses.replace(uni, k_Vi=0.1, k_Q=8.0, kappa=new.kappa,
+                               kappa_entries=new.kappa_entries) == new
+    # a settings object never shares the module's dicts
+    assert new.kappa_entries is not study.DEFAULT_KAPPA_ENTRIES
+    slow = study.design_settings("slow-gamma")
+    # uniform-kappa with the γ step adapting ten times slower
+    assert (slow.kappa["gamma"], uni.kappa["gamma"]) == (0.0005, 0.005)
+    assert (slow.k_alpha, slow.k_Q) == (1.5, 9.0)
+    assert slow.kappa["V"] == uni.kappa["V"] and \
+        slow.kappa["Q"] == uni.kappa["Q"]
+    assert dataclasses.replace(slow, k_alpha=uni.k_alpha, k_Q=uni.k_Q,
+                               kappa=uni.kappa) == uni
+    lift = study.design_settings("slow-lift-slope")
+    # uniform-kappa with the γ step's ĝ entry (C_L^α) adapting 3.3x slower
+    assert lift.kappa_entries == {"g_CL_alpha": 0.0015} and lift.k_Q == 8.0
+    assert dataclasses.replace(lift, k_Q=uni.k_Q, kappa_entries={}) == uni
+    thrust = study.design_settings("slow-thrust")
+    # uniform-kappa with the γ and Q steps' 8 + 8 thrust entries at κ
+    # 0.001 and the V step at κ 0.003
     assert thrust.kappa_entries == dict.fromkeys(ct_names, 0.001)
-    assert thrust.kappa == {**new.kappa, "V": 0.003}
-    assert dataclasses.replace(thrust, kappa=new.kappa,
-                               kappa_entries={}) == new
+    assert thrust.kappa == {**uni.kappa, "V": 0.003}
+    assert dataclasses.replace(thrust, kappa=uni.kappa,
+                               kappa_entries={}) == uni
     assert study.AHVSettings.slow_thrust(k_V=1.6).k_V == 1.6
+    prev = study.design_settings("previous")
+    assert (prev.k_Vi, prev.kappa_entries) == (0.0, {})
     m = study.design_settings("margins")
     assert (m.k_alpha, m.k_Q, m.kappa["Q"], m.filters["alpha"][0]) == \
         (2.0, 8.0, 0.001, 3.0)
-    # everything else is the default design's
-    assert m.filters["delta_e"] == study.AHVSettings().filters["delta_e"]
-    assert m.alpha_protection == study.AHVSettings().alpha_protection
+    # everything else is uniform-kappa's
+    assert m.filters["delta_e"] == uni.filters["delta_e"]
+    assert m.alpha_protection == uni.alpha_protection
+    assert (m.k_Vi, m.kappa_entries) == (0.0, {})
     with pytest.raises(ValueError, match="design must be one of"):
         study.design_settings("robust")
     from iictrl.campaign import run_campaign

@@ -26,7 +26,10 @@ def test_compensated_errors_satisfy_43_51_56_62_along_trajectory(design):
     nominal trim deflection (previous design); both are written out here.
     The α protection of the default design sits before the α filter, so
     its limit enters like a filter error (through ξ_γ) and leaves the
-    lines unchanged. Derivatives come from the closed loop's own
+    lines unchanged. The default's speed integral shifts the reference
+    the speed step tracks (V_ref,i, with derivative V̇_ref passed): (43)
+    holds for x̄_V = V − V_ref,i − ξ_V with V̇_ref, and V̇_ref,i is checked
+    against its own equation. Derivatives come from the closed loop's own
     right-hand side; tolerance: rounding.
     """
     base = study.AHVSettings() if design == "default" else \
@@ -84,12 +87,32 @@ def test_compensated_errors_satisfy_43_51_56_62_along_trajectory(design):
                        + Q["ghat"] * (y["delta_e"] - y["delta_e_c"]),
                        abs(d["ahv_Q"]) + 1e-3),
         }
+        if s.k_Vi:
+            # the speed step tracks V_ref,i (the speed integral) with the
+            # reference derivative V̇_ref: x̄_V = V − V_ref,i − ξ_V, and
+            # V̇_ref,i − V̇_ref = −(k_Vi/k_V)(V − V_ref) unless held at a
+            # throttle limit, so dx̄_V/dt is (43) plus (k_Vi/k_V) ż_V
+            ref_i = x[lab.index("speed_integral_V_refi")]
+            e = y["V"] - y["V_ref"]
+            passed = min(max(y["phi_cdp"], 0.05), 1.2)
+            held = (passed < y["phi_cd"] and e < 0) or \
+                (passed > y["phi_cd"] and e > 0)
+            cases["V_ref,i"] = (
+                d["speed_integral_V_refi"] - d["V_pre_V_ref"],
+                0.0 if held else -(s.k_Vi / s.k_V) * e,
+                abs(d["V_pre_V_ref"]) + 1e-3)
+            cases["xbar_V"] = (V["xbar"], y["V"] - ref_i
+                               - x[lab.index("vctrl_xi_V")], 1.0)
         for key, (lhs, rhs, scale) in cases.items():
             worst[key] = max(worst.get(key, 0.0), abs(lhs - rhs) / scale)
     for key, err in worst.items():
         assert err < 1e-9, (key, err)
-    # the run exercised the loops
+    # the run exercised the loops (and, in the default, the integral)
     assert np.abs(resp.outputs["xbar_Q"]).max() > 1e-4
+    if s.k_Vi:
+        assert "V_ref,i" in worst
+        assert np.abs(resp.states[lab.index("speed_integral_V_refi")]
+                      - resp.states[lab.index("V_pre_V_ref")]).max() > 1e-3
     assert np.abs(resp.outputs["delta_e"] - de_ref).max() > 1e-3
 
 

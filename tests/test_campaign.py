@@ -36,7 +36,8 @@ class SerialExecutor(cf.Executor):
 
 
 META = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
-        "horizon": HORIZON, "dt": DT, "start": "truth-trim"}
+        "horizon": HORIZON, "dt": DT, "start": "truth-trim",
+        "design": "default"}
 
 
 def _rows(path):
@@ -127,6 +128,19 @@ def test_a_store_of_another_campaign_or_kind_is_refused(tmp_path):
     with pytest.raises(ValueError, match="not an iictrl campaign store"):
         CampaignStore(str(junk), meta)
     assert junk.read_bytes() == b"not a database at all" * 100
+
+
+def test_a_store_of_the_earlier_default_design_is_not_resumed(tmp_path):
+    """Stores made before the speed integral recorded no design for the
+    default; the default changed, so such a store is refused (naming
+    'design') instead of being resumed with the new default."""
+    meta = {"scenario": "ahv-fig5", "n": 2, "seed": 0, "spread": 0.4,
+            "horizon": HORIZON, "dt": DT, "start": "truth-trim"}
+    path = tmp_path / "old.sqlite"
+    CampaignStore(str(path), meta).close()
+    with pytest.raises(ValueError, match=r"another campaign .*\['design'\]"):
+        run_campaign(str(path), n=2, seed=0, horizon=HORIZON, dt=DT,
+                     resume=True, workers=1)
 
 
 def test_montecarlo_cli_refuses_to_overwrite(tmp_path, capsys):

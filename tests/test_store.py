@@ -20,7 +20,8 @@ from iictrl.store import CampaignStore, StoreError, StoreLockedError
 
 HORIZON = 61.0
 META = {"scenario": "ahv-fig5", "n": 2, "seed": 0, "spread": 0.4,
-        "horizon": HORIZON, "dt": 0.01, "start": "truth-trim"}
+        "horizon": HORIZON, "dt": 0.01, "start": "truth-trim",
+        "design": "default"}
 ARGS = ["montecarlo", "--n", "2", "--seed", "0", "--horizon", str(HORIZON)]
 
 

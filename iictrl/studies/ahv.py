@@ -72,15 +72,40 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
            "DESIGNS", "design_settings", "MARGIN_DESIGN", "SLOW_GAMMA_DESIGN",
            "SLOW_LIFT_SLOPE_DESIGN", "SLOW_THRUST_DESIGN",
+           "UNIFORM_KAPPA_DESIGN", "DEFAULT_KAPPA_ENTRIES",
            "ahv_pitch_recovery"]
 
 LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
 
 
+#: The thrust entries of the γ and Q steps (the eight C_T coefficients
+#: each, whose regressors grow with the throttle and with powers of α off
+#: trim).
+_THRUST_ENTRIES = tuple(n for n in R.THETA_G1 + R.THETA_Q1
+                        if n[2:].startswith("CT_"))
+
+#: κ [1/s] of single entries in the default design: the sixteen thrust
+#: entries at 0.001 and the γ step's control-effectiveness entry C_L^α
+#: (θ_γ2) at 0.0015; every other entry takes its loop's κ.
+DEFAULT_KAPPA_ENTRIES = {**dict.fromkeys(_THRUST_ENTRIES, 0.001),
+                         "g_CL_alpha": 0.0015}
+
+
+#: The default of the releases before the speed integral (README, "The
+#: integral-speed default"): one κ = 0.005/s for every entry of every
+#: loop, k_Q = 9.5, a proportional speed step (k_Vi = 0). The designs
+#: below that name it as their base are changes to it:
+#: :meth:`AHVSettings.uniform_kappa`.
+UNIFORM_KAPPA_DESIGN = dict(
+    k_Q=9.5, k_Vi=0.0,
+    kappa={"V": 0.005, "gamma": 0.005, "Q": 0.005}, kappa_entries={})
+
+
 #: The design of the first releases (before the ±40 % box work), kept
 #: to compare with: :meth:`AHVSettings.previous`.
 PREVIOUS_DESIGN = dict(
+    UNIFORM_KAPPA_DESIGN,
     h_omega=0.1, k_h=0.6, k_hi=0.0, k_gamma=0.3, k_alpha=2.0, k_Q=2.0,
     delta_e_lowpass=None, alpha_protection=None, throttle_protection=None,
     filters={
@@ -94,43 +119,44 @@ PREVIOUS_DESIGN = dict(
     })
 
 
-#: The default with a ten times slower γ-step adaptation (κ_γ =
+#: uniform-kappa with a ten times slower γ-step adaptation (κ_γ =
 #: 0.0005/s) and k_α = 1.5, k_Q = 9 (README, "Margins against the
 #: campaign"): it removes corner 5's limit cycle and meets every
 #: frozen-loop margin target of the hard case, and its altitude settles
 #: about three times slower: :meth:`AHVSettings.slow_gamma`.
 SLOW_GAMMA_DESIGN = dict(
-    k_alpha=1.5, k_Q=9.0,
+    UNIFORM_KAPPA_DESIGN, k_alpha=1.5, k_Q=9.0,
     kappa={"V": 0.005, "gamma": 0.0005, "Q": 0.005})
 
 
-#: The default with the γ step's control-effectiveness estimate (C_L^α,
+#: uniform-kappa with the γ step's control-effectiveness estimate (C_L^α,
 #: θ_γ2) adapting 3.3 times slower (κ = 0.0015/s) and k_Q = 8 (README,
 #: "Retuning around slow-gamma, and single adaptation entries"): it
-#: removes corner 5's limit cycle, keeps the default's campaign from each
-#: vehicle's trim and raises the hard-case δe phase and delay margins, at
-#: 0.5 dB less gain-reduction margin and a larger altitude transient:
+#: removes corner 5's limit cycle, keeps the campaign from each vehicle's
+#: trim and raises the hard-case δe phase and delay margins, at 0.5 dB
+#: less gain-reduction margin and a larger altitude transient:
 #: :meth:`AHVSettings.slow_lift_slope`.
-SLOW_LIFT_SLOPE_DESIGN = dict(k_Q=8.0, kappa_entries={"g_CL_alpha": 0.0015})
+SLOW_LIFT_SLOPE_DESIGN = dict(UNIFORM_KAPPA_DESIGN, k_Q=8.0,
+                              kappa_entries={"g_CL_alpha": 0.0015})
 
 
-#: The default with the thrust entries of the γ and Q steps (the eight
-#: C_T coefficients each, whose regressors grow with the throttle and with
-#: powers of α off trim) adapting five times slower (κ = 0.001/s) and the
-#: velocity step's κ 0.003/s (README, "The slow-thrust design"): every
-#: hard-case margin target is met with the integrators frozen and in the
-#: live loop, at the default's campaign rates: :meth:`AHVSettings.
-#: slow_thrust`.
+#: uniform-kappa with the sixteen thrust entries of the γ and Q steps
+#: adapting five times slower (κ = 0.001/s) and the velocity step's κ
+#: 0.003/s (README, "The slow-thrust design"): every hard-case margin
+#: target is met with the integrators frozen and in the live loop, at
+#: uniform-kappa's campaign rates; the σ-law's steady speed error is
+#: 0.625 ft/s: :meth:`AHVSettings.slow_thrust`.
 SLOW_THRUST_DESIGN = dict(
+    UNIFORM_KAPPA_DESIGN,
     kappa={"V": 0.003, "gamma": 0.005, "Q": 0.005},
-    kappa_entries={n: 0.001 for n in R.THETA_G1 + R.THETA_Q1
-                   if n[2:].startswith("CT_")})
+    kappa_entries=dict.fromkeys(_THRUST_ENTRIES, 0.001))
 
 
 #: A design shaped for the frozen-loop margins alone (README, "Margins
-#: against the campaign"): every margin target of the hard case is met,
-#: and it keeps fewer vehicles of the ±40 % box than the default.
+#: against the campaign"), on uniform-kappa: every margin target of the
+#: hard case is met, and it keeps fewer vehicles of the ±40 % box.
 MARGIN_DESIGN = dict(
+    UNIFORM_KAPPA_DESIGN,
     k_alpha=2.0, k_Q=8.0,
     kappa={"V": 0.005, "gamma": 0.001, "Q": 0.001},
     filters={"alpha": (3.0, -np.deg2rad(5.0), np.deg2rad(10.0),
@@ -165,8 +191,11 @@ class AHVSettings:
     """Settings of the AHV study (US units; angles in rad).
 
     The defaults are the design that holds over the ±40 % box from each
-    vehicle's own trim (README, "Deviations from the paper");
-    :meth:`previous` gives the earlier design, for comparison.
+    vehicle's own trim and meets the frozen-parameter margin targets
+    (README, "Deviations from the paper" and "The integral-speed
+    default"); :meth:`uniform_kappa` gives the default before the speed
+    integral and :meth:`previous` the first releases' design, for
+    comparison.
 
     Attributes
     ----------
@@ -232,22 +261,23 @@ class AHVSettings:
     k_V: float = 2.0
     k_h: float = 0.39
     k_hi: float = 0.032
-    k_Vi: float = 0.0
+    k_Vi: float = 0.1
     k_gamma: float = 0.11
     k_alpha: float = 1.4
-    k_Q: float = 9.5
+    k_Q: float = 8.0
     delta_e_lowpass: object = 0.5
     alpha_protection: object = (6.0, np.deg2rad(24.0), np.deg2rad(-25.0))
     throttle_protection: object = (0.25, np.deg2rad(26.0), np.deg2rad(-25.0))
     gamma_max: float = np.deg2rad(3.0)
-    kappa: dict = field(default_factory=lambda: {"V": 0.005,
+    kappa: dict = field(default_factory=lambda: {"V": 0.002,
                                                  "gamma": 0.005,
                                                  "Q": 0.005})
     e_ref: dict = field(default_factory=lambda: {"V": 1.0, "gamma": 1e-3,
                                                  "Q": 1e-3})
     tau: dict = field(default_factory=lambda: {"V": 50.0, "gamma": 50.0,
                                                "Q": 50.0})
-    kappa_entries: dict = field(default_factory=dict)
+    kappa_entries: dict = field(
+        default_factory=lambda: dict(DEFAULT_KAPPA_ENTRIES))
     filters: dict = field(default_factory=_filters)
     uncertainty: object = "paper"
     noise_variance: float = 100.0
@@ -263,29 +293,36 @@ class AHVSettings:
         return cls(**_design(PREVIOUS_DESIGN, changes))
 
     @classmethod
+    def uniform_kappa(cls, **changes):
+        """The default before the speed integral (one κ = 0.005/s for
+        every entry, k_Q = 9.5, k_Vi = 0: :data:`UNIFORM_KAPPA_DESIGN`),
+        with `changes` on top."""
+        return cls(**_design(UNIFORM_KAPPA_DESIGN, changes))
+
+    @classmethod
     def slow_gamma(cls, **changes):
-        """The default with a ten times slower γ-step adaptation
+        """uniform-kappa with a ten times slower γ-step adaptation
         (κ_γ = 0.0005/s) and k_α = 1.5, k_Q = 9, with `changes` on
         top."""
         return cls(**_design(SLOW_GAMMA_DESIGN, changes))
 
     @classmethod
     def slow_lift_slope(cls, **changes):
-        """The default with the γ step's C_L^α estimate adapting 3.3 times
+        """uniform-kappa with the γ step's C_L^α estimate adapting 3.3 times
         slower (``kappa_entries={'g_CL_alpha': 0.0015}``) and k_Q = 8,
         with `changes` on top."""
         return cls(**_design(SLOW_LIFT_SLOPE_DESIGN, changes))
 
     @classmethod
     def slow_thrust(cls, **changes):
-        """The default with the γ and Q steps' sixteen thrust entries
+        """uniform-kappa with the γ and Q steps' sixteen thrust entries
         adapting at κ = 0.001/s and the velocity step at κ = 0.003/s
         (:data:`SLOW_THRUST_DESIGN`), with `changes` on top."""
         return cls(**_design(SLOW_THRUST_DESIGN, changes))
 
     @classmethod
     def margin_design(cls, **changes):
-        """The default design with the inner loops shaped for the margins
+        """uniform-kappa with the inner loops shaped for the margins
         at δe (k_α = 2, k_Q = 8, a 3 rad/s α command filter, κ = 0.001/s
         in the γ and Q steps), with `changes` on top."""
         return cls(**_design(MARGIN_DESIGN, {
@@ -462,11 +499,12 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
 
 
 #: Named designs (``iictrl montecarlo|margins --design``): the default
-#: :class:`AHVSettings`, :meth:`AHVSettings.previous`,
+#: :class:`AHVSettings`, :meth:`AHVSettings.uniform_kappa`,
+#: :meth:`AHVSettings.previous`,
 #: :meth:`AHVSettings.margin_design`, :meth:`AHVSettings.slow_gamma`,
 #: :meth:`AHVSettings.slow_lift_slope` and :meth:`AHVSettings.slow_thrust`.
-DESIGNS = ("default", "previous", "margins", "slow-gamma", "slow-lift-slope",
-           "slow-thrust")
+DESIGNS = ("default", "uniform-kappa", "previous", "margins", "slow-gamma",
+           "slow-lift-slope", "slow-thrust")
 
 
 def design_settings(design="default"):
@@ -474,8 +512,8 @@ def design_settings(design="default"):
 
     Parameters
     ----------
-    design : {'default', 'previous', 'margins', 'slow-gamma', \
-'slow-lift-slope', 'slow-thrust'}
+    design : {'default', 'uniform-kappa', 'previous', 'margins', \
+'slow-gamma', 'slow-lift-slope', 'slow-thrust'}
 
     Returns
     -------
@@ -483,7 +521,9 @@ def design_settings(design="default"):
     """
     if design not in DESIGNS:
         raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
-    return {"default": AHVSettings, "previous": AHVSettings.previous,
+    return {"default": AHVSettings,
+            "uniform-kappa": AHVSettings.uniform_kappa,
+            "previous": AHVSettings.previous,
             "margins": AHVSettings.margin_design,
             "slow-gamma": AHVSettings.slow_gamma,
             "slow-lift-slope": AHVSettings.slow_lift_slope,
