@@ -49,9 +49,8 @@ from .._validate import nonnegative, positive
 from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..ahv_control import (alpha_protection, altitude_model,
                            command_converter, elevator_lowpass,
-                           speed_integral,
-                           gains_from_scales, throttle_protection,
-                           velocity_model)
+                           gains_from_scales, speed_integral,
+                           throttle_protection, velocity_model)
 from ..backstepping import ii_controller
 from ..compiled import for_backend
 from ..filters import command_filter, reference_prefilter
@@ -395,7 +394,8 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
 
     ::
 
-        V_r -> [V prefilter] -V_ref, V_ref_dot-> [V ctrl] -phi_cd->
+        V_r -> [V prefilter] -V_ref, V_ref_dot-> [speed integral] -V_refi->
+           [V ctrl] -phi_cd->
            [throttle protection] -phi_cdp-> [phi filter] -phi_c-> [actuators] -phi->
         h_r -> [h prefilter] -h_ref, h_ref_dot-> [converter] -gamma_cd-> [gamma filter]
            -gamma_c, gamma_c_dot-> [altitude ctrl] -alpha_cd->
@@ -412,7 +412,10 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
     The α and throttle protections and the elevator low-pass are there
     when ``settings.alpha_protection``, ``settings.throttle_protection``
     and ``settings.delta_e_lowpass`` are set (the default design); without
-    a protection α_cd (φ_cd) feeds its filter directly.
+    a protection α_cd (φ_cd) feeds its filter directly. The speed
+    integral (:func:`~iictrl.ahv_control.speed_integral`, reading V,
+    φ_cd and φ_cdp) is there when ``settings.k_Vi > 0`` (the default);
+    without it the V controller tracks V_ref.
 
     Parameters
     ----------
