@@ -156,7 +156,7 @@ def _setup(scenario, horizon, law="ii-sigma", design="default"):
     if key not in _CACHE:
         import warnings
         from .adaptive import TheoremAssumptionWarning
-        from .compare import ahv_law_loop
+        from .laws import ahv_law_loop
         from .compiled import compile_system
         from .plants.ahv import calibrate_flexible
         from .studies import ahv as study
@@ -205,7 +205,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
               law="ii-sigma", start="truth-trim", design="default"):
     """Run some cases of a campaign together (what a worker executes).
 
-    `law` is a name of :data:`iictrl.compare.LAWS` (the adaptive law of
+    `law` is a name of :data:`iictrl.laws.LAWS` (the adaptive law of
     both controllers; default the paper's σ-modification); `start` one of
     :data:`iictrl.studies.ahv.STARTS` (default 'truth-trim': each case
     starts trimmed for its own ΔC, the estimates at nominal); `design` one
@@ -507,7 +507,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         cannot be cancelled otherwise). Default None: no limit.
     law : str, optional
         Adaptive law of both controllers, a name of
-        :data:`iictrl.compare.LAWS` (default 'ii-sigma', the paper's). It
+        :data:`iictrl.laws.LAWS` (default 'ii-sigma', the paper's). It
         is part of the campaign's identity in the store (recorded when
         not the default, so stores of the default law made before the
         option existed stay valid).
@@ -546,7 +546,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         resume.
     """
     from ._validate import real_scalar
-    from .compare import LAWS
+    from .laws import LAWS
     from .studies.ahv import DESIGNS, STARTS
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")

@@ -138,7 +138,7 @@ def build_parser():
                "interrupted by SIGINT/SIGTERM (finished chunks are kept: "
                "resume with --resume)")
     from .campaign import SCENARIOS
-    from .compare import LAWS
+    from .laws import LAWS
     from .faults import FAULTS
     mc.add_argument("--scenario", choices=sorted(SCENARIOS),
                     default="ahv-fig5",

@@ -1,7 +1,7 @@
 """Exceptions raised by iictrl blocks and simulations."""
 
 __all__ = ["IictrlError", "SimulationError", "NonFiniteSignalError",
-           "VanishingEffectivenessError"]
+           "VanishingEffectivenessError", "TrimError"]
 
 
 class IictrlError(RuntimeError):
@@ -60,3 +60,21 @@ class VanishingEffectivenessError(SimulationError):
         self.step = step
         self.value = value
         self.g_min = g_min
+
+
+class TrimError(IictrlError):
+    """Trim did not converge; carries the best point found.
+
+    Attributes
+    ----------
+    residual : float
+        Scaled residual of the best point (see
+        :class:`~iictrl.trim.TrimResult`).
+    best : dict
+        States and inputs of the best point, by name.
+    """
+
+    def __init__(self, message, residual=None, best=None):
+        super().__init__(message)
+        self.residual = residual
+        self.best = best

@@ -1,9 +1,9 @@
 """Fault scenarios of the AHV flight-control loop (issue 8).
 
 Each fault is a named modification of the Fig. 5 loop
-(:func:`~iictrl.compare.ahv_law_loop`: hard-case ΔC, flexible truth model
+(:func:`~iictrl.laws.ahv_law_loop`: hard-case ΔC, flexible truth model
 with ILLUSTRATIVE flexible data, the +100 ft/s, +1000 ft manoeuvre), built
-by :func:`fault_loop` for any law of :data:`iictrl.compare.LAWS`, run by
+by :func:`fault_loop` for any law of :data:`iictrl.laws.LAWS`, run by
 :func:`run_fault` and tabulated by :func:`fault_table`; the campaigns
 accept them as scenarios ``ahv-<fault>`` (:data:`iictrl.campaign.SCENARIOS`).
 
@@ -108,7 +108,7 @@ def fault_loop(fault, law="ii-sigma", settings=None):
     fault : str
         A name of :data:`FAULTS`.
     law : str, optional
-        A name of :data:`iictrl.compare.LAWS` (default the paper's σ law).
+        A name of :data:`iictrl.laws.LAWS` (default the paper's σ law).
     settings : AHVSettings, optional
 
     Returns
@@ -119,7 +119,7 @@ def fault_loop(fault, law="ii-sigma", settings=None):
     x0 : ndarray
         The usual initial state (a delay at rest on the trim δe).
     """
-    from .compare import ahv_law_loop
+    from .laws import ahv_law_loop
     from .plants.ahv import ACTUATOR_LIMITS, CoefficientStep, ahv_actuators, \
         ahv_flexible
     from .studies import ahv as study

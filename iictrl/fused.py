@@ -39,7 +39,7 @@ import numpy as np
 from . import _cache
 from ._ordered import block_kernel, regressor_kernel
 from .backstepping import find_law
-from .compiled import CompiledSystem
+from ._compiled_core import CompiledSystem
 from .errors import NonFiniteSignalError
 
 __all__ = ["FusedSystem", "fuse", "numba_available", "cache_dir",

@@ -10,31 +10,13 @@ free and pinned by the output constraint h = h_trim.
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize as so
 import control as ct
 
-from .errors import IictrlError
-from .plants.ahv import FLEX_STATES, _rigid_rates
+from .errors import TrimError
+from .plants.ahv import FLEX_STATES, trim_rigid_fixed_eta
 from .plants.ahv_params import AHVParameters
 
 __all__ = ["trim", "TrimResult", "TrimError", "trim_rigid_fixed_eta"]
-
-
-class TrimError(IictrlError):
-    """Trim did not converge; carries the best point found.
-
-    Attributes
-    ----------
-    residual : float
-        Scaled residual of the best point (see :class:`TrimResult`).
-    best : dict
-        States and inputs of the best point, by name.
-    """
-
-    def __init__(self, message, residual=None, best=None):
-        super().__init__(message)
-        self.residual = residual
-        self.best = best
 
 
 @dataclass
@@ -192,33 +174,3 @@ def trim(sys, V, h, params=None, alpha0=0.03, phi0=0.2, delta_e0=0.2,
                       inputs={k: float(val) for k, val in zip(inputs, u)},
                       residual=float(scaled), residuals=residuals,
                       params={"ahv": p})
-
-
-def trim_rigid_fixed_eta(params, V, h, eta):
-    """Level-flight trim with the modal coordinates held at `eta`.
-
-    Used to calibrate the flexible data: solves V̇ = γ̇ = Q̇ = 0 for
-    (α, φ, δe) at γ = Q = 0 with the η couplings acting at `eta`.
-
-    Returns
-    -------
-    dict
-        ``alpha`` [rad], ``phi`` [-], ``delta_e`` [rad], ``qbar`` [psf].
-    """
-    def residual(z):
-        alpha, phi, delta_e = z
-        rates, _ = _rigid_rates([V, h, 0.0, alpha, 0.0], phi, delta_e,
-                                params, eta)
-        return [rates[0], rates[2], rates[4]]
-
-    sol = so.root(residual, [0.03, 0.2, 0.2], tol=1e-12)
-    worst = np.max(np.abs(residual(sol.x)))
-    # V̇, γ̇, Q̇ are O(1e-3..10) per unit change of the unknowns here
-    if not worst < 1e-10:
-        raise TrimError(f"trim with η fixed at {list(eta)} did not "
-                        f"converge: residual {worst:.3g}; {sol.message}",
-                        residual=worst)
-    alpha, phi, delta_e = sol.x
-    _, qbar = _rigid_rates([V, h, 0.0, alpha, 0.0], phi, delta_e, params,
-                           eta)
-    return {"alpha": alpha, "phi": phi, "delta_e": delta_e, "qbar": qbar}

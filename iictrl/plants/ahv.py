@@ -29,16 +29,19 @@ import copy as _copy
 import dataclasses
 
 import numpy as np
+import scipy.optimize as so
 import control as ct
 
 from .._ordered import BlockKernel, set_batch, set_kernel, set_param_check
+from ..errors import TrimError
 from ..filters import command_filter
 from .ahv_params import ETA0, AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
 
 __all__ = ["ahv_forces", "ahv_rigid", "ahv_flexible", "ahv_actuators",
            "calibrate_flexible", "kernel_parameters", "CoefficientStep",
            "RIGID_STATES",
-           "FLEX_STATES", "ACTUATOR_LIMITS"]
+           "FLEX_STATES", "ACTUATOR_LIMITS", "rigid_rates",
+           "trim_rigid_fixed_eta"]
 
 RIGID_STATES = ("V", "h", "gamma", "alpha", "Q")
 FLEX_STATES = ("eta1", "eta1_dot", "eta2", "eta2_dot", "eta3", "eta3_dot")
@@ -104,7 +107,26 @@ def ahv_forces(V, h, alpha, phi, delta_e, p, eta=(0.0, 0.0, 0.0)):
     return qbar, qS * CL, qS * CD, T, p.zT * T + qS * p.cbar * CM
 
 
-def _rigid_rates(x, phi, delta_e, p, eta):
+def rigid_rates(x, phi, delta_e, p, eta):
+    """The rigid-body rates (36a)–(36e) and the dynamic pressure.
+
+    Parameters
+    ----------
+    x : sequence of 5 float
+        V [ft/s], h [ft], γ [rad], α [rad], Q [rad/s].
+    phi, delta_e : float
+        Fuel-to-air ratio [-] and elevator [rad].
+    p : AHVParameters
+    eta : sequence of 3 float
+        Modal coordinates acting on the forces (zeros: the rigid model).
+
+    Returns
+    -------
+    rates : ndarray
+        V̇ [ft/s²], ḣ [ft/s], γ̇ [rad/s], α̇ [rad/s], Q̇ [rad/s²].
+    qbar : float
+        Dynamic pressure [psf].
+    """
     V, h, gamma, alpha, Q = x
     qbar, L, D, T, M = ahv_forces(V, h, alpha, phi, delta_e, p, eta)
     sa, ca = np.sin(alpha), np.cos(alpha)
@@ -118,13 +140,13 @@ def _rigid_rates(x, phi, delta_e, p, eta):
 
 def _rigid_update(t, x, u, params):
     phi, delta_e = u
-    rates, _ = _rigid_rates(x, phi, delta_e, params["ahv"], (0.0, 0.0, 0.0))
+    rates, _ = rigid_rates(x, phi, delta_e, params["ahv"], (0.0, 0.0, 0.0))
     return rates
 
 
 def _rigid_output(t, x, u, params):
     phi, delta_e = u
-    rates, qbar = _rigid_rates(x, phi, delta_e, params["ahv"],
+    rates, qbar = rigid_rates(x, phi, delta_e, params["ahv"],
                                (0.0, 0.0, 0.0))
     return np.concatenate([x, [rates[2], qbar]])
 
@@ -193,7 +215,7 @@ def _flex_update(t, x, u, params):
     rigid, flex = x[:5], x[5:]
     eta = flex[0::2]
     eta_dot = flex[1::2]
-    rates, qbar = _rigid_rates(rigid, phi, delta_e, p, eta)
+    rates, qbar = rigid_rates(rigid, phi, delta_e, p, eta)
     rates[0] += w_V
     rates[1] += w_h
     f = p.flexible
@@ -213,7 +235,7 @@ def _flex_update(t, x, u, params):
 def _flex_output(t, x, u, params):
     p = _plant_params(params, t)
     phi, delta_e, w_V, w_h = u
-    rates, qbar = _rigid_rates(x[:5], phi, delta_e, p, x[5::2])
+    rates, qbar = rigid_rates(x[:5], phi, delta_e, p, x[5::2])
     return np.concatenate([x, [rates[2], qbar]])
 
 
@@ -412,7 +434,6 @@ def calibrate_flexible(params=None, V=NOMINAL_TRIM_V, h=NOMINAL_TRIM_H,
     AHVParameters
         With ``flexible.n_0`` set.
     """
-    from ..trim import trim_rigid_fixed_eta
     params = _check_params(params)
     eta0 = np.asarray(eta0, dtype=float)
     op = trim_rigid_fixed_eta(params, V, h, eta0)
@@ -473,3 +494,33 @@ def ahv_actuators(limits=None, name="actuators"):
         upper=[lim[k]["upper"] for k in keys],
         rate=[lim[k]["rate"] for k in keys],
         outputs=["phi", "phi_dot", "delta_e", "delta_e_dot"], name=name)
+
+
+def trim_rigid_fixed_eta(params, V, h, eta):
+    """Level-flight trim with the modal coordinates held at `eta`.
+
+    Used to calibrate the flexible data: solves V̇ = γ̇ = Q̇ = 0 for
+    (α, φ, δe) at γ = Q = 0 with the η couplings acting at `eta`.
+
+    Returns
+    -------
+    dict
+        ``alpha`` [rad], ``phi`` [-], ``delta_e`` [rad], ``qbar`` [psf].
+    """
+    def residual(z):
+        alpha, phi, delta_e = z
+        rates, _ = rigid_rates([V, h, 0.0, alpha, 0.0], phi, delta_e,
+                                params, eta)
+        return [rates[0], rates[2], rates[4]]
+
+    sol = so.root(residual, [0.03, 0.2, 0.2], tol=1e-12)
+    worst = np.max(np.abs(residual(sol.x)))
+    # V̇, γ̇, Q̇ are O(1e-3..10) per unit change of the unknowns here
+    if not worst < 1e-10:
+        raise TrimError(f"trim with η fixed at {list(eta)} did not "
+                        f"converge: residual {worst:.3g}; {sol.message}",
+                        residual=worst)
+    alpha, phi, delta_e = sol.x
+    _, qbar = rigid_rates([V, h, 0.0, alpha, 0.0], phi, delta_e, params,
+                           eta)
+    return {"alpha": alpha, "phi": phi, "delta_e": delta_e, "qbar": qbar}

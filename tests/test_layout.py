@@ -1,0 +1,91 @@
+"""The package's layout: no import cycles between its modules.
+
+Every import counts, at module level and inside functions (a deferred
+import hides a cycle from Python's import machinery, not from a reader).
+Importing a parent package (``from . import x`` inside ``iictrl/`` reaches
+``iictrl/__init__``) is not an edge: a package imports its own modules.
+"""
+
+import ast
+import pathlib
+
+PACKAGE = pathlib.Path(__file__).parent.parent / "iictrl"
+
+
+def _modules():
+    out = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+def _imports(name, path, modules):
+    """Modules of the package that module `name` imports."""
+    is_pkg = path.name == "__init__.py"
+    package = name if is_pkg else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")
+                anchor = anchor[:len(anchor) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                found.add(sub if sub in modules else base)
+    return {m for m in found if m in modules and m != name
+            and not name.startswith(m + ".")}
+
+
+def _cycles(graph):
+    """Strongly connected components with more than one module."""
+    order, low, stack, on_stack, comps = {}, {}, [], set(), []
+
+    def visit(v):
+        order[v] = low[v] = len(order)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in order:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], order[w])
+        if low[v] == order[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                comps.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in order:
+            visit(v)
+    return comps
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycles(graph) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_import_cycles_in_the_package():
+    modules = _modules()
+    assert "iictrl.compiled" in modules and "iictrl.plants.ahv" in modules
+    graph = {name: _imports(name, path, modules)
+             for name, path in modules.items()}
+    # the edges the check relies on are seen (module-level and deferred)
+    assert "iictrl.fused" in graph["iictrl.compiled"]
+    assert "iictrl.laws" in graph["iictrl.campaign"]
+    assert _cycles(graph) == []
