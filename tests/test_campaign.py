@@ -175,48 +175,49 @@ def test_dask_executor_gives_the_serial_results(tmp_path, serial_store):
     assert {r["status"] for r in ra[1:]} <= {"ok", "diverged"}
 
 
+#: `iictrl montecarlo` with one change: right after the first chunk is
+#: committed to the store, the process SIGKILLs its own process group
+#: (itself and its pool workers). The kill point is then deterministic: one
+#: case stored, the others running or queued.
+_KILL_AFTER_FIRST_CHUNK = """
+import os, signal, sys
+from iictrl import store
+_write = store.CampaignStore.write
+def write(self, rows):
+    _write(self, rows)
+    os.killpg(os.getpgid(0), signal.SIGKILL)
+store.CampaignStore.write = write
+from iictrl.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
         tmp_path, serial_store):
     """`iictrl montecarlo` in a subprocess (local process pool), SIGKILLed
-    with its workers once the first case is stored, then resumed: exactly
-    N cases, no duplicates, SQLite's integrity check passes, and every
-    case is bit-identical to the uninterrupted serial run (so also across
-    executors: process pool here, serial in the reference)."""
-    import os
+    with its workers right after the first case is committed, then resumed
+    by the plain command: exactly N cases, no duplicates, SQLite's
+    integrity check passes, and every case is bit-identical to the
+    uninterrupted serial run (so also across executors: process pool
+    here, serial in the reference)."""
     import signal
     import subprocess
     import sys
-    import time
     store = tmp_path / "k.sqlite"
-    cmd = [sys.executable, "-m", "iictrl", "montecarlo", "--scenario",
-           "ahv-fig5", "--n", "3", "--seed", "0", "--store", str(store),
-           "--workers", "1", "--chunk", "1", "--horizon", str(HORIZON),
-           "--dt", str(DT)]
-    proc = subprocess.Popen(cmd, start_new_session=True,
-                            stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-
-    def count():
-        if not store.exists():
-            return 0
-        try:
-            con = sqlite3.connect(f"file:{store}?mode=ro", uri=True,
-                                  timeout=5)
-            try:
-                return con.execute("SELECT COUNT(*) FROM cases").fetchone()[0]
-            finally:
-                con.close()
-        except sqlite3.Error:          # tables not created yet
-            return 0
-
-    deadline = time.time() + 120
-    while count() < 1 and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    killed_at = count()
-    assert 1 <= killed_at < 3, killed_at
-    res = subprocess.run(cmd + ["--resume"], capture_output=True, text=True,
+    args = ["montecarlo", "--scenario", "ahv-fig5", "--n", "3", "--seed",
+            "0", "--store", str(store), "--workers", "1", "--chunk", "1",
+            "--horizon", str(HORIZON), "--dt", str(DT)]
+    killed = subprocess.run(
+        [sys.executable, "-c", _KILL_AFTER_FIRST_CHUNK, *args],
+        start_new_session=True, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL, timeout=300)
+    assert killed.returncode == -signal.SIGKILL
+    con = sqlite3.connect(f"file:{store}?mode=ro", uri=True)
+    killed_at = con.execute("SELECT COUNT(*) FROM cases").fetchone()[0]
+    con.close()
+    assert killed_at == 1
+    res = subprocess.run([sys.executable, "-m", "iictrl", *args,
+                          "--resume"], capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0, res.stderr
     con = sqlite3.connect(store)
