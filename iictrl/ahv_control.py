@@ -29,8 +29,8 @@ from .backstepping import StrictFeedbackModel, StrictFeedbackStep
 from .plants import ahv_regressors as R
 
 __all__ = ["velocity_model", "altitude_model", "command_converter",
-           "speed_integral", "elevator_lowpass", "alpha_protection", "throttle_protection",
-           "gains_from_scales"]
+           "speed_integral", "elevator_lowpass", "alpha_protection",
+           "throttle_protection", "gains_from_scales"]
 
 
 class _Drift:
@@ -218,7 +218,6 @@ class _SpeedIntegral:
     throttle limit (picklable)."""
 
     def __init__(self, k_Vi, k_V, lower, upper):
-        self.k_Vi, self.k_V = k_Vi, k_V
         self.shift = k_Vi / k_V
         self.lower, self.upper = lower, upper
 

@@ -294,9 +294,10 @@ def _integrate(fun, T, x0, solver_cls, rtol, atol, max_step, name,
     state. Either way the following steps are bounded to a quarter of the
     way to the trip (lifted once the solver has gone 64 bounds further
     without another trip), so that the solver cannot step over a thin
-    guard band such as |ĝ| < g_min while ĝ changes sign. The trip is raised when the bound falls to the
-    spacing of floating-point numbers at t (or the solver fails on it):
-    the trajectory reaches the guard there.
+    guard band such as |ĝ| < g_min while ĝ changes sign. The trip is
+    raised when the bound falls to the spacing of floating-point numbers
+    at t (or the solver fails on it): the trajectory reaches the guard
+    there.
     """
     span = T[-1] - T[0]
     explicit = solver_cls in _EXPLICIT

@@ -94,7 +94,8 @@ def test_compensated_errors_satisfy_43_51_56_62_along_trajectory(design):
             # throttle limit, so dx̄_V/dt is (43) plus (k_Vi/k_V) ż_V
             ref_i = x[lab.index("speed_integral_V_refi")]
             e = y["V"] - y["V_ref"]
-            passed = min(max(y["phi_cdp"], 0.05), 1.2)
+            _, phi_lo, phi_hi, *_ = s.filters["phi"]
+            passed = min(max(y["phi_cdp"], phi_lo), phi_hi)
             held = (passed < y["phi_cd"] and e < 0) or \
                 (passed > y["phi_cd"] and e > 0)
             cases["V_ref,i"] = (
