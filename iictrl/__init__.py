@@ -11,8 +11,9 @@ that compose with `control.interconnect`:
 - :func:`closed_loop`, :func:`initial_state` (wiring)
 - :func:`simulate` (zero-order-hold inputs, guarded)
 - :func:`compile_system`, :func:`simulate_batch` (fast single runs,
-  batches of cases); blocks declare :func:`set_feedthrough` and
-  :func:`set_batch`
+  batches of cases); :func:`fast_nlsys` and :func:`regressor` bring a
+  block of your own to every backend (blocks may also declare
+  :func:`set_feedthrough` and :func:`set_batch`)
 - :mod:`iictrl.margins` (frozen-parameter loops and their margins)
 """
 
@@ -23,7 +24,7 @@ from .backstepping import (IIController, StrictFeedbackModel,
                            StrictFeedbackStep, controller_law, ii_controller,
                            step_signal_names)
 from .errors import (IictrlError, NonFiniteSignalError, SimulationError,
-                     VanishingEffectivenessError)
+                     SlowPathWarning, VanishingEffectivenessError)
 from .filters import command_filter, filter_output_names, reference_prefilter
 from .plants import mds_plant, mds_strict_feedback_model, mds_true_parameters
 from .plants.ahv import (ahv_actuators, ahv_flexible, ahv_forces, ahv_rigid,
@@ -33,6 +34,7 @@ from .trim import TrimError, TrimResult, trim
 from .simulation import simulate
 from .compiled import compile_system, simulate_batch
 from ._ordered import set_batch, set_feedthrough
+from .fastsys import fast_nlsys, regressor
 from . import margins  # noqa: F401  (iictrl.margins)
 from .wiring import check_param_collisions, closed_loop, initial_state
 
@@ -44,11 +46,11 @@ __all__ = [
     "IIController", "StrictFeedbackModel", "StrictFeedbackStep",
     "controller_law", "ii_controller", "step_signal_names",
     "IictrlError", "NonFiniteSignalError", "SimulationError",
-    "VanishingEffectivenessError",
+    "SlowPathWarning", "VanishingEffectivenessError",
     "command_filter", "filter_output_names", "reference_prefilter",
     "mds_plant", "mds_strict_feedback_model", "mds_true_parameters",
     "simulate", "compile_system", "simulate_batch", "set_batch",
-    "set_feedthrough",
+    "set_feedthrough", "fast_nlsys", "regressor",
     "ahv_actuators", "ahv_flexible", "ahv_forces", "ahv_rigid",
     "calibrate_flexible", "AHVParameters", "FlexibleParameters",
     "TrimError", "TrimResult", "trim",

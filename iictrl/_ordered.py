@@ -41,20 +41,25 @@ class BlockKernel:
 
     Parameters
     ----------
-    update, output : str or None
-        ``'module:function'`` of numba-jitted functions ``f(t, x, u, p)``
-        returning dx [unit/s of each state] and y; None for a block without
-        states, or (output) with outputs equal to its states. Named, not
-        passed as objects, so that the generated right-hand side can be
-        cached on disk.
+    update, output : callable or None
+        Kernels ``f(t, x, u, p)`` returning dx [unit/s of each state] and
+        y: numba-jitted functions (a plain function is jitted when the
+        system is fused); None for a block without states, or (output)
+        with outputs equal to its states. A ``'module:function'`` string
+        is still accepted, with a DeprecationWarning.
     params : array_like
-        The float vector `p` the kernels read (the block's parameters,
-        packed in the order the kernels document).
+        The float values the kernels read, packed in the order the
+        kernels document (or of `fields`).
+    fields : tuple of (str, tuple), optional
+        Names and shapes of the parameters: the kernels then receive `p`
+        as a namedtuple of these fields (scalars for shape ``()``),
+        built from `params` in order, instead of the float vector.
     """
 
-    update: Optional[str]
-    output: Optional[str]
+    update: Optional[object]
+    output: Optional[object]
     params: object = ()
+    fields: Optional[tuple] = None
 
 
 @dataclass(frozen=True)
@@ -64,19 +69,24 @@ class RegressorKernel:
 
     Parameters
     ----------
-    function : str
-        ``'module:function'`` of a numba-jitted ``f(s, p)`` returning the
-        regressor (1-D array, same entries as the Python callable) or the
-        drift (float).
+    function : callable
+        A numba-jitted ``f(s, p)`` (a plain function is jitted when the
+        system is fused) returning the regressor (1-D array, same entries
+        as the Python callable) or the drift (float). A
+        ``'module:function'`` string is still accepted, with a
+        DeprecationWarning.
     signals : tuple of str
         Names of the measured signals `s` holds, in order.
     params : array_like
         Constants `p` [units as the kernel documents].
+    fields : tuple of (str, tuple), optional
+        As for :class:`BlockKernel`: `p` as a namedtuple.
     """
 
-    function: str
+    function: object
     signals: tuple
     params: object = ()
+    fields: Optional[tuple] = None
 
 
 def set_kernel(sys, factory):

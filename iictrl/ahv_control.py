@@ -52,9 +52,10 @@ class _Drift:
         return -s["gamma_dot"]
 
     def _iictrl_kernel(self, name):
+        from . import kernels
         signals = {"velocity": ("gamma",), "flight_path": ("gamma", "V"),
                    "angle_of_attack": ("gamma_dot",)}[name]
-        return RegressorKernel(f"iictrl.kernels:drift_{name}", signals,
+        return RegressorKernel(getattr(kernels, f"drift_{name}"), signals,
                                (self.g,))
 
 
@@ -161,11 +162,12 @@ class _Converter:
     def kernel(self, params=None):
         """Numba kernels (:mod:`iictrl.fused`): p = [k_h, sin γ_max] or,
         with integral action, [k_h, sin γ_max, k_hi]."""
+        from . import kernels
         if self.k_hi:
-            return BlockKernel("iictrl.kernels:converter_i_update",
-                               "iictrl.kernels:converter_i_output",
+            return BlockKernel(kernels.converter_i_update,
+                               kernels.converter_i_output,
                                (self.k_h, self.sin_max, self.k_hi))
-        return BlockKernel(None, "iictrl.kernels:converter_output",
+        return BlockKernel(None, kernels.converter_output,
                            (self.k_h, self.sin_max))
 
 
@@ -239,8 +241,9 @@ class _SpeedIntegral:
     def kernel(self, params=None):
         """Numba kernels (:mod:`iictrl.fused`): x = [V_ref,i], u = [V,
         V_ref, V̇_ref, φ_cd(, φ_cd,p)], p = [k_Vi/k_V, lower, upper]."""
-        return BlockKernel("iictrl.kernels:speed_integral_update",
-                           "iictrl.kernels:speed_integral_output",
+        from . import kernels
+        return BlockKernel(kernels.speed_integral_update,
+                           kernels.speed_integral_output,
                            (self.shift, self.lower, self.upper))
 
 
@@ -350,7 +353,8 @@ class _AuthorityLimit:
     def kernel(self, params=None):
         """Numba kernel (:mod:`iictrl.fused`): u = [command, x, δe],
         p = [slope, δe_upper, δe_lower]."""
-        return BlockKernel(None, "iictrl.kernels:alpha_protection_output",
+        from . import kernels
+        return BlockKernel(None, kernels.alpha_protection_output,
                            (self.slope, self.upper, self.lower))
 
 

@@ -145,13 +145,15 @@ class StrictFeedbackModel:
         ``np.ones_like(x)`` instead of ``1.0`` in a list). The controller
         then declares batch support to the compiled simulation path
         (:mod:`iictrl.compiled`); otherwise that path evaluates it case by
-        case. Default False.
+        case. Default: True when every callable is made by
+        :func:`iictrl.regressor` (which handles batches itself), else
+        False.
     """
 
     steps: Sequence[StrictFeedbackStep]
     input: str
     applied: Optional[str] = None
-    vectorized: bool = False
+    vectorized: Optional[bool] = None
 
     def __post_init__(self):
         steps = tuple(self.steps)
@@ -163,6 +165,11 @@ class StrictFeedbackModel:
                 raise TypeError(f"steps[{j}] must be a StrictFeedbackStep, "
                                 f"got {type(st).__name__}")
         v.signal_names([st.state for st in steps], "steps (state names)")
+        if self.vectorized is None:
+            funs = [f for st in steps for f in (st.phi1, st.phi2, st.drift)
+                    if f is not None]
+            object.__setattr__(self, "vectorized", all(
+                getattr(f, "batch_safe", False) for f in funs))
         names = [p for st in steps for p in st.parameters]
         if len(set(names)) != len(names):
             dup = sorted({p for p in names if names.count(p) > 1})

@@ -25,12 +25,13 @@ correct.
 """
 
 import time
+import warnings
 
 import numpy as np
 import control as ct
 
 from ._compiled_core import _CASE_ERRORS, CompiledSystem
-from .errors import NonFiniteSignalError
+from .errors import NonFiniteSignalError, SlowPathWarning
 from .fused import fuse, numba_available
 
 __all__ = ["CompiledSystem", "compile_system", "simulate_batch",
@@ -254,6 +255,13 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
     t0 = time.perf_counter()
     cs = sys if isinstance(sys, CompiledSystem) else compile_system(sys)
     T = np.asarray(T, float)
+    if cs.safe_blocks:
+        warnings.warn(
+            f"simulate_batch: block(s) {cs.safe_blocks} declare no batch "
+            f"evaluation and run case by case, in Python, at every "
+            f"right-hand side (a batch can then be slower than its cases "
+            f"run one after another); make them with iictrl.fast_nlsys, "
+            f"or declare iictrl.set_batch", SlowPathWarning, stacklevel=2)
     if T.ndim != 1 or len(T) < 2 or not (np.diff(T) > 0).all():
         raise ValueError("T must be a 1-D array of at least 2 strictly "
                          "increasing time points")

@@ -1,7 +1,12 @@
 """Exceptions raised by iictrl blocks and simulations."""
 
 __all__ = ["IictrlError", "SimulationError", "NonFiniteSignalError",
-           "VanishingEffectivenessError", "TrimError"]
+           "VanishingEffectivenessError", "TrimError", "SlowPathWarning"]
+
+
+class SlowPathWarning(UserWarning):
+    """A run takes a path much slower than it could (e.g. blocks of a
+    batch evaluated case by case); the message says what to change."""
 
 
 class IictrlError(RuntimeError):

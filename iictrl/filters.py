@@ -78,8 +78,9 @@ class _FarrellDynamics:
         gain, pole] per channel."""
         cols = np.broadcast_arrays(self.lower, self.upper, self.rate,
                                    self.gain, self.pole)
-        return BlockKernel("iictrl.kernels:farrell_update",
-                           "iictrl.kernels:states_output",
+        from . import kernels
+        return BlockKernel(kernels.farrell_update,
+                           kernels.states_output,
                            np.stack(cols, axis=-1).astype(float).ravel())
 
 

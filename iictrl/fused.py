@@ -9,8 +9,14 @@ diagram stays the model: the generated code is derived from the
 interconnection's own maps and from each block's declared kernels
 (:func:`~iictrl._ordered.set_kernel`, and
 :class:`~iictrl._ordered.RegressorKernel` for the regressors of a
-:class:`~iictrl.backstepping.StrictFeedbackModel`). `StateSpace` blocks
-need nothing.
+:class:`~iictrl.backstepping.StrictFeedbackModel`; a user's blocks and
+regressors get theirs from :func:`iictrl.fast_nlsys` and
+:func:`iictrl.regressor`). Kernels are function objects, set in the
+generated module's namespace; the source names each with a digest of its
+code (:func:`_fingerprint`), so a changed kernel is a new source. After
+``evaluate`` the module holds the compiled integrator of
+:mod:`iictrl._dopri`, which runs whole single runs (``method='RK45'``).
+`StateSpace` blocks need nothing.
 
 The source depends only on the structure (sizes, offsets, which kernels);
 every number (gains, ΔC, wiring indices) is passed in at run time. It is
@@ -25,22 +31,29 @@ call, and each controller's |ĝ_i| >= g_min. When a check fails, the call
 is replayed on the numpy path of :class:`~iictrl.compiled.CompiledSystem`,
 which raises the usual named error (time, block, signal); if the numpy
 path does not fail, its result is used (the two differ only by rounding).
+In the compiled integrator a failed check is a trip (the step is rejected,
+or the run stops where the solution reaches it) and the evaluation that
+stopped the run is replayed on the numpy path for its named error.
 """
 
 import glob
 import hashlib
+import importlib
 import importlib.util
+import inspect
 import os
 import sys as _sys
 import types
+import warnings
+import weakref
 
 import numpy as np
 
-from . import _cache
+from . import _cache, _dopri
 from ._ordered import block_kernel, regressor_kernel
 from .backstepping import find_law
 from ._compiled_core import CompiledSystem
-from .errors import NonFiniteSignalError
+from .errors import NonFiniteSignalError, SimulationError
 
 __all__ = ["FusedSystem", "fuse", "numba_available", "cache_dir",
            "controller_layout"]
@@ -60,31 +73,121 @@ def cache_dir():
     return _cache.cache_dir()
 
 
-def _ref(ref, what):
-    if not isinstance(ref, str) or ref.count(":") != 1:
-        raise ValueError(f"{what}: a kernel is named 'module:function', got "
-                         f"{ref!r}")
-    return tuple(ref.split(":"))
+def _resolve(ref, what):
+    """The kernel a block declares: a function object (numba-jitted, or a
+    plain Python function, which is jitted here), or, deprecated, a
+    ``'module:function'`` string."""
+    if isinstance(ref, str):
+        if ref.count(":") != 1:
+            raise ValueError(f"{what}: a kernel is a function (or, "
+                             f"deprecated, 'module:function'), got {ref!r}")
+        warnings.warn(f"{what}: naming a kernel by the string {ref!r} is "
+                      f"deprecated; pass the function itself",
+                      DeprecationWarning, stacklevel=4)
+        mod, name = ref.split(":")
+        ref = getattr(importlib.import_module(mod), name)
+    if not callable(ref):
+        raise TypeError(f"{what}: a kernel must be a function, got "
+                        f"{type(ref).__name__}")
+    return _jitted(ref)
+
+
+#: Plain functions given as kernels, and their dispatchers (jitted once).
+_JITTED = weakref.WeakKeyDictionary()
+
+
+def _jitted(fun):
+    """`fun` as a numba dispatcher (jitted here, once, if it is a plain
+    function)."""
+    from numba.core.registry import CPUDispatcher
+    if isinstance(fun, CPUDispatcher):
+        return fun
+    if fun not in _JITTED:
+        from numba import njit
+        _JITTED[fun] = njit(nogil=True, error_model="numpy")(fun)
+    return _JITTED[fun]
+
+
+def _fingerprint(fun, seen=None):
+    """A digest of what a kernel's compiled code depends on: the source
+    file of its module (for a function in a module file; its helpers are
+    there too) or its own source or bytecode, with the kernels and
+    constants it reads as globals. It is written into the generated
+    source, so a changed kernel gives a new file and numba's cache never
+    serves stale code."""
+    seen = set() if seen is None else seen
+    py = getattr(fun, "py_func", fun)
+    if id(py) in seen:
+        return ""
+    seen.add(id(py))
+    h = hashlib.sha256(f"{py.__module__}.{py.__qualname__}".encode())
+    module = _sys.modules.get(py.__module__)
+    path = getattr(module, "__file__", None) or ""
+    if path.endswith(".py") and os.path.isfile(path):
+        with open(path, "rb") as fh:
+            h.update(fh.read())
+        return h.hexdigest()[:16]
+    try:
+        h.update(inspect.getsource(py).encode())
+    except (OSError, TypeError):
+        h.update(py.__code__.co_code)
+        h.update(repr(py.__code__.co_consts).encode())
+    for name in py.__code__.co_names:
+        val = py.__globals__.get(name)
+        if hasattr(val, "py_func") or inspect.isfunction(val):
+            h.update(_fingerprint(val, seen).encode())
+        elif isinstance(val, (int, float, complex, bool, tuple, str)):
+            h.update(repr(val).encode())
+        elif isinstance(val, np.ndarray):
+            h.update(val.tobytes())
+    return h.hexdigest()[:16]
 
 
 class _Source:
     """Accumulates the generated module (internal)."""
 
     def __init__(self):
-        self.imports = {}
+        self.objects = {}       # alias -> kernel (a numba dispatcher)
+        self.aliases = {}       # id(kernel) -> alias
+        self.records = []       # namedtuple types of kernels' parameters
         self.lines = []
         self.P = []             # float parameter pieces
         self.I = []             # int pieces
         self.np = 0
         self.ni = 0
         self.regressors = []    # (RegressorKernel, size, label) to check
+        self.checks = []        # (alias, label, sizes, p source, size)
 
     def fn(self, ref, what):
-        mod, name = _ref(ref, what)
-        key = (mod, name)
-        if key not in self.imports:
-            self.imports[key] = f"_k{len(self.imports)}"
-        return self.imports[key]
+        fun = _resolve(ref, what)
+        alias = self.aliases.get(id(fun))
+        if alias is None:
+            alias = f"_k{len(self.objects)}"
+            self.aliases[id(fun)] = alias
+            self.objects[alias] = fun
+        return alias
+
+    def params(self, values, fields, what):
+        """Source of a kernel's parameter argument: the slice of P, or,
+        for a kernel with named parameters (`fields`: ``((name, shape),
+        ...)``), a namedtuple built from slices of P."""
+        p0, p1 = self.floats(values)
+        if fields is None:
+            return f"P[{p0}:{p1}]"
+        alias = f"_p{len(self.records)}"
+        self.records.append((alias, tuple(f for f, _ in fields)))
+        parts, at = [], p0
+        for _, shape in fields:
+            size = int(np.prod(shape, dtype=int))
+            if shape == ():
+                parts.append(f"P[{at}]")
+            else:
+                parts.append(f"P[{at}:{at + size}].reshape({tuple(shape)})")
+            at += size
+        if at != p1:
+            raise ValueError(f"{what}: the parameter fields describe "
+                             f"{at - p0} values, the kernel has {p1 - p0}")
+        return f"{alias}({', '.join(parts)})"
 
     def floats(self, values):
         a = np.asarray(values, dtype=float).ravel()
@@ -104,13 +207,33 @@ class _Source:
         self.lines.append("    " + line)
 
     def module(self):
-        head = ["import numpy as np", "from numba import njit"]
-        for (mod, name), alias in self.imports.items():
-            head.append(f"from {mod} import {name} as {alias}")
-        head += ["", "",
-                 "@njit(cache=_CACHE, nogil=True, error_model=\"numpy\")",
+        head = ["import collections", "", "import numpy as np",
+                "from numba import njit", "",
+                "# the kernels, set in the module's namespace before it "
+                "runs (digests: _fingerprint)"]
+        for alias, fun in self.objects.items():
+            py = getattr(fun, "py_func", fun)
+            head.append(f"# {alias} = {py.__module__}.{py.__qualname__} "
+                        f"({_fingerprint(fun)})")
+        for alias, fields in self.records:
+            head.append(f"{alias} = collections.namedtuple({alias!r}, "
+                        f"{fields!r})")
+        head += ["", "_jit = njit(cache=_CACHE, nogil=True, "
+                 "error_model=\"numpy\")", "",
+                 "@_jit",
                  "def evaluate(t, x, u, P, I, want_dx):"]
-        return "\n".join(head + self.lines) + "\n"
+        return ("\n".join(head + self.lines) + "\n\n\n"
+                + _integrator_source())
+
+
+_MARKER = "# ---- compiled: every generated module of iictrl.fused includes"
+
+
+def _integrator_source():
+    """The compiled part of :mod:`iictrl._dopri` (after its marker line),
+    which every generated module includes after its ``evaluate``."""
+    text = inspect.getsource(_dopri)
+    return text[text.index(_MARKER):]
 
 
 def controller_layout(law, P_start=0):
@@ -166,8 +289,9 @@ def _kernels_of(blk, params):
         n, m, ny = blk.A.shape[0], blk.B.shape[1], blk.C.shape[0]
         p = np.concatenate([[n, m, ny], blk.A.ravel(), blk.B.ravel(),
                             blk.C.ravel(), blk.D.ravel()])
-        return "linear", ("iictrl.kernels:linear_update",
-                          "iictrl.kernels:linear_output", p)
+        from . import kernels
+        return "linear", (kernels.linear_update, kernels.linear_output, p,
+                          None)
     law = find_law(blk.sys)
     if law is not None:
         return "ii", law
@@ -175,17 +299,19 @@ def _kernels_of(blk, params):
     k = None if factory is None else factory(params)
     if k is None:          # none declared, or none for this configuration
         raise ValueError(
-            f"backend='numba': block '{blk.name}' declares no numba kernel "
-            f"(iictrl._ordered.set_kernel); use backend='numpy', or give "
-            f"the block kernels")
-    return "block", (k.update, k.output, np.asarray(k.params, float))
+            f"backend='numba': block '{blk.name}' declares no numba kernel; "
+            f"make it with iictrl.fast_nlsys (one definition for every "
+            f"backend), or use backend='numpy'")
+    return "block", (k.update, k.output, np.asarray(k.params, float),
+                     k.fields)
 
 
 def _generate(cs):
     """Source and parameter vectors of the fused function of a compiled
     system `cs`."""
     src = _Source()
-    fin = src.fn("iictrl.kernels:all_finite", "guard")
+    from . import kernels
+    fin = src.fn(kernels.all_finite, "guard")
     nz, nout = cs._nz, cs._nout
     src.emit(f"z = np.zeros({nz})")
     src.emit(f"z[{nout}:{nout + cs.ninputs}] = u")
@@ -221,35 +347,41 @@ def _generate(cs):
                                  f"reads outputs of later blocks")
             _emit_controller(src, law, j, uvar, xs, os_, b)
             continue
-        upd, out, p = data
-        p0, p1 = src.floats(p)
+        upd, out, p, fields = data
+        pvar = f"p{j}"
+        parg = src.params(p, fields, f"block '{b.name}'")
+        src.emit(f"{pvar} = {parg}")
+        sizes = (b.nstates, len(b.src))
         if out is None:
             src.emit(f"{os_} = {xs}")
         else:
             f = src.fn(out, f"block '{b.name}' output")
-            src.emit(f"{os_} = {f}(t, {xs}, {uvar}, P[{p0}:{p1}])")
+            src.emit(f"{os_} = {f}(t, {xs}, {uvar}, {pvar})")
+            src.checks.append((f, f"block '{b.name}' output", sizes,
+                               parg, b.noutputs))
         if b.nstates:
             if upd is None:
                 raise ValueError(f"block '{b.name}' has states but its "
                                  f"kernel has no update function")
-            updates.append((j, b, src.fn(upd, f"block '{b.name}' update"),
-                            p0, p1, g0, g1, b.gain1))
+            f = src.fn(upd, f"block '{b.name}' update")
+            updates.append((j, b, f, pvar, g0, g1, b.gain1))
+            src.checks.append((f, f"block '{b.name}' update", sizes,
+                               parg, b.nstates))
     src.emit("if want_dx:")
-    for j, b, f, p0, p1, g0, g1, gain in updates:
+    for j, b, f, pvar, g0, g1, gain in updates:
         uin = f"z[I[{g0}:{g1}]]"
         if gain is not None:
             a0, a1 = src.floats(gain)
             uin = f"({uin} * P[{a0}:{a1}])"
         src.emit(f"    dx[{b.ssl.start}:{b.ssl.stop}] = "
-                 f"{f}(t, x[{b.ssl.start}:{b.ssl.stop}], {uin}, "
-                 f"P[{p0}:{p1}])")
+                 f"{f}(t, x[{b.ssl.start}:{b.ssl.stop}], {uin}, {pvar})")
     src.emit(f"    ok = ok and {fin}(dx)")
     src.emit(f"ok = ok and {fin}(z)")
     src.emit("return z, dx, ok")
     text = src.module()
     P = np.concatenate(src.P) if src.P else np.zeros(0)
     I = np.concatenate(src.I) if src.I else np.zeros(0, np.int64)
-    return text, P, I, src.regressors
+    return text, src.objects, P, I, src
 
 
 def _emit_controller(src, law, j, uvar, xs, os_, b):
@@ -282,7 +414,8 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
     lay, p = controller_layout(law)
     l0, l1 = src.ints(lay)
     p0, p1 = src.floats(p)
-    law_fn = src.fn("iictrl.kernels:ii_law", "controller")
+    from . import kernels
+    law_fn = src.fn(kernels.ii_law, "controller")
     src.emit(f"dxc{j}, yc{j}, okc{j} = {law_fn}(t, {xs}, {uvar}, "
              f"P[{p0}:{p1}], I[{l0}:{l1}], phi1_{j}, phi2_{j}, drift_{j})")
     src.emit(f"ok = ok and okc{j}")
@@ -293,10 +426,14 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
 def _call_kernel(src, fun, law, st, which, uvar):
     """Source of the call of a regressor or drift kernel."""
     rk = _regressor(fun, law, st, which)
+    size = st.p1 if which == "phi1" else st.p2
     s0, s1 = src.ints([law.inputs.index(s) for s in rk.signals])
-    q0, q1 = src.floats(rk.params)
-    f = src.fn(rk.function, f"{st.label} {which}")
-    return f"{f}({uvar}[I[{s0}:{s1}]], P[{q0}:{q1}])"
+    label = f"controller '{law.name}', {st.label}: {which}"
+    parg = src.params(rk.params, rk.fields, label)
+    f = src.fn(rk.function, label)
+    src.checks.append((f, label, (len(rk.signals),), parg,
+                       size if which != "drift" else None))
+    return f"{f}({uvar}[I[{s0}:{s1}]], {parg})"
 
 
 def _regressor(fun, law, st, which):
@@ -305,7 +442,7 @@ def _regressor(fun, law, st, which):
         raise ValueError(
             f"backend='numba': controller '{law.name}', {st.label}: the "
             f"{which} callable {getattr(fun, '__qualname__', fun)!r} "
-            f"declares no numba kernel (iictrl._ordered.RegressorKernel); "
+            f"declares no numba kernel; make it with iictrl.regressor, or "
             f"use backend='numpy'")
     missing = [s for s in rk.signals if s not in law.inputs]
     if missing:
@@ -315,8 +452,9 @@ def _regressor(fun, law, st, which):
     return rk
 
 
-def _load(text):
-    """The module of a generated source `text`.
+def _load(text, objects=None):
+    """The module of a generated source `text`, with the kernels it calls
+    (`objects`, ``{alias: dispatcher}``) in its namespace.
 
     What runs is always `text` itself, compiled from memory: a file in the
     cache is never imported. With a private cache folder the text is also
@@ -349,6 +487,7 @@ def _load(text):
     mod = types.ModuleType(name)
     mod.__file__ = path
     mod._CACHE = cached
+    mod.__dict__.update(objects or {})
     _sys.modules[name] = mod
     try:
         exec(compile(text, path, "exec"), mod.__dict__)
@@ -356,6 +495,11 @@ def _load(text):
         del _sys.modules[name]
         raise
     return mod
+
+
+def _is_numba_error(exc):
+    from numba.core.errors import NumbaError
+    return isinstance(exc, NumbaError)
 
 
 def fuse(cs):
@@ -393,26 +537,36 @@ class FusedSystem(CompiledSystem):
     """
 
     def _build(self):
-        text, P, I, checks = _generate(self)
-        self._module = _load(text)
+        text, objects, P, I, src = _generate(self)
+        self._module = _load(text, objects)
         self.source_path = (self._module.__file__ if self._module._CACHE
                             else None)
         self._P, self._I = P, I
         self._evaluate = self._module.evaluate
-        for rk, size, what in checks:
-            mod, name = _ref(rk.function, what)
-            f = getattr(importlib.import_module(mod), name)
-            val = f(np.ones(len(rk.signals)), np.asarray(rk.params, float))
-            got = np.size(val) if size is not None else None
-            if size is not None and got != size:
-                raise ValueError(f"{what}: the kernel {rk.function} returns "
-                                 f"{got} values, the step has {size} "
-                                 f"parameters")
+        for alias, what, sizes, parg, size in src.checks:
+            if len(sizes) == 1:             # a regressor or drift: f(s, p)
+                val = self._call_kernel(alias, what, parg,
+                                        np.ones(sizes[0]))
+                got = np.size(val)
+                if size is not None and got != size:
+                    raise ValueError(f"{what}: the kernel returns {got} "
+                                     f"values, the step has {size} "
+                                     f"parameters")
         # compile (or load from the cache) now, for the one signature used:
         # contiguous float64 vectors (the wrappers below make sure of it)
-        with np.errstate(all="ignore"):
-            self._evaluate(0.0, np.ones(self.nstates), np.ones(self.ninputs),
-                           P, I, True)
+        try:
+            with np.errstate(all="ignore"):
+                self._evaluate(0.0, np.ones(self.nstates),
+                               np.ones(self.ninputs), P, I, True)
+        except Exception as exc:
+            if not _is_numba_error(exc):
+                raise
+            # name the kernel numba cannot compile
+            for alias, what, sizes, parg, size in src.checks:
+                args = (np.ones(sizes[0]),) if len(sizes) == 1 else (
+                    0.0, np.ones(sizes[0]), np.ones(sizes[1]))
+                self._call_kernel(alias, what, parg, *args)
+            raise
         if self.source_path is not None:
             _cache.seal(os.path.dirname(self.source_path))
         gathers = [np.asarray(b.src) for b in self.blocks]
@@ -421,6 +575,105 @@ class FusedSystem(CompiledSystem):
         gains = [b.gain1 if b.gain1 is not None else np.ones(len(b.src))
                  for b in self.blocks]
         self._ulist_gain = np.concatenate(gains) if gains else np.zeros(0)
+
+    def _call_kernel(self, alias, what, parg, *args):
+        """Call one kernel of the generated module with sample arguments
+        (its parameters as `evaluate` builds them); a kernel numba cannot
+        compile raises ValueError naming it."""
+        ns = self._module.__dict__
+        fun = ns[alias]
+        p = eval(parg, ns, {"P": self._P})           # noqa: S307 (own source)
+        try:
+            with np.errstate(all="ignore"):
+                return fun(*args, p)
+        except Exception as exc:
+            if not _is_numba_error(exc):
+                raise
+            py = getattr(fun, "py_func", fun)
+            first = str(exc).strip().splitlines()
+            raise ValueError(
+                f"backend='numba': {what}: numba cannot compile "
+                f"{py.__module__}.{py.__qualname__}: "
+                f"{first[0] if first else type(exc).__name__} (write it "
+                f"with the numpy subset numba supports, or use "
+                f"backend='numpy')") from exc
+
+    def _run_rk45(self, T, Uarr, X, hold, rtol, atol, max_step, x0=None,
+                  warm_up=False):
+        # (the integrator is compiled, or loaded from the cache, at the
+        # first call: a system only evaluated, never integrated, does not
+        # pay for it)
+        """Integrate in compiled code (:mod:`iictrl._dopri`): what
+        :func:`iictrl.simulate` does for ``method='RK45'``.
+
+        Parameters
+        ----------
+        T : ndarray (nt,)
+            Output times [s].
+        Uarr : ndarray (ninputs, nt)
+            Inputs at T.
+        X : ndarray (nstates, nt)
+            Column 0 is the initial state (or `x0`); filled column by
+            column, NaN left after a failure.
+        hold : {'linear', 'zoh'}
+        rtol, atol, max_step : float
+
+        Returns
+        -------
+        stats : dict
+            ``nfev``, ``accepted``, ``rejected``.
+
+        Raises
+        ------
+        SimulationError
+            The error :func:`iictrl.simulate` raises on scipy's stepping,
+            named by replaying the failing evaluation on the numpy path.
+        """
+        n = self.nstates
+        x0 = np.ascontiguousarray(X[:, 0] if x0 is None else x0, float)
+        Xr = np.full((len(T), n), np.nan)
+        trip = np.full(1 + n + self.ninputs, np.nan)
+        stats = np.zeros(len(_dopri.STATS), np.int64)
+        code, t = self._module.rk45_run(
+            np.ascontiguousarray(T, float), np.ascontiguousarray(Uarr.T),
+            hold == "linear", x0, float(rtol), float(atol),
+            float(max_step), self._P, self._I, Xr, trip, stats)
+        X[:, :] = Xr.T
+        info = dict(zip(_dopri.STATS, stats.tolist()))
+        if warm_up or code == _dopri.FINISHED:
+            return info
+        if code == _dopri.TRIPPED:
+            self._raise_trip(trip)
+        if code == _dopri.NONFINITE_STATE:
+            raise NonFiniteSignalError(
+                f"simulation of '{self.name}': the state is not finite at "
+                f"t = {t:.6g} s", t=float(t), block=self.name)
+        raise SimulationError(
+            f"simulation of '{self.name}': the solver failed at t = "
+            f"{t:.6g} s: the step size fell below the spacing of "
+            f"floating-point numbers", t=float(t), block=self.name)
+
+    def _raise_trip(self, trip):
+        """Raise the named error of a guard trip ``[t, x, u]`` of the
+        compiled run: its evaluation replayed on the numpy path."""
+        n = self.nstates
+        t, x, u = float(trip[0]), trip[1:1 + n], trip[1 + n:]
+        with np.errstate(all="ignore"):
+            dx = CompiledSystem._rhs(self, t, x, u)       # raises, named
+        bad = np.flatnonzero(~np.isfinite(dx))
+        if bad.size:
+            label = self.state_labels[int(bad[0])]
+            raise NonFiniteSignalError(
+                f"simulation of '{self.name}': derivative of state "
+                f"'{label}' is not finite at t = {t:.6g} s", t=t,
+                block=self.name, signal=label)
+        # the numpy path evaluates it (the two differ by rounding only)
+        raise SimulationError(
+            f"simulation of '{self.name}': a guard of the compiled "
+            f"right-hand side tripped at t = {t:.6g} s, which the numpy "
+            f"path, replaying it, does not reproduce (a value at the "
+            f"guard's limit); run backend='numpy' to see it", t=t,
+            block=self.name)
 
     def set_params(self, params=None):
         CompiledSystem.set_params(self, params)

@@ -210,8 +210,15 @@ def simulate(sys, T, U=None, X0=None, params=None, hold="linear",
 
     X = np.full((sys.nstates, len(T)), np.nan)
     X[:, 0] = x0
+    # the numba backend integrates RK45 in compiled code (iictrl._dopri)
+    compiled_run = getattr(sys, "_run_rk45", None) if method == "RK45" \
+        else None
     try:
-        _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol, max_step)
+        if compiled_run is not None:
+            compiled_run(T, Uarr, X, hold, rtol, atol, max_step)
+        else:
+            _run(sys, guarded, T, Uarr, X, hold, method, rtol, atol,
+                 max_step)
     except SimulationError as exc:
         # keep the run up to the last output time reached, with the error
         k = int(np.max(np.flatnonzero(np.isfinite(X).all(axis=0)))) + 1

@@ -209,3 +209,45 @@ def test_the_source_depends_on_structure_only():
     assert not np.array_equal(a._P, b._P)
     assert c.source_path == a.source_path     # the law kind is in the layout
 
+
+
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
+def test_the_compiled_integrator_takes_scipys_steps(hold, monkeypatch):
+    """The whole RK45 run in compiled code (iictrl._dopri) against scipy's
+    RK45 stepping the same fused right-hand side, on the Fig. 2 loop
+    (1 s of the noise-free case, then a rate-limited transient): the same
+    method and step control, so the same states to 1e-6 of each state's
+    range (rounding moves the step choices where the command filters'
+    limits switch) and as many evaluations within 2 %."""
+    sys = mds_closed_loop("sigma")
+    fast = compile_system(sys, backend="numba")
+    T = np.linspace(0, 8, 161)
+    U = {"r": np.where(T < 1, 0.0, 1.0)}
+    calls = []
+    resp = iictrl.simulate(fast, T, U, hold=hold)
+    stats = fast._run_rk45(T, iictrl.simulation.input_array(fast, T, U),
+                           np.full((fast.nstates, len(T)), np.nan), hold,
+                           1e-8, 1e-10, np.inf,
+                           x0=iictrl.initial_state(sys))
+    real = FusedSystem._rhs
+
+    def counted(self, t, x, u):
+        calls.append(t)
+        return real(self, t, x, u)
+    monkeypatch.setattr(FusedSystem, "_run_rk45", None)
+    monkeypatch.setattr(FusedSystem, "_rhs", counted)
+    ref = iictrl.simulate(fast, T, U, hold=hold)
+    rng = np.ptp(ref.states, axis=1)[:, None]
+    err = np.abs(resp.states - ref.states) / np.where(rng > 0, rng, 1.0)
+    assert err.max() < 1e-6
+    assert abs(stats["nfev"] - len(calls)) <= 0.02 * len(calls)
+
+
+def test_kernels_named_by_string_still_work_with_a_deprecation():
+    from iictrl import kernels
+    from iictrl.fused import _resolve
+    with pytest.warns(DeprecationWarning, match="pass the function itself"):
+        fun = _resolve("iictrl.kernels:states_output", "block 'x' output")
+    assert fun is kernels.states_output
+    with pytest.raises(ValueError, match="a kernel is a function"):
+        _resolve("iictrl.kernels.states_output", "block 'x' output")

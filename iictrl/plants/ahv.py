@@ -293,9 +293,10 @@ class _AHVKernel:
     def __call__(self, params):
         if params.get("fault") is not None:
             return None             # no kernel for a scheduled fault
+        from .. import kernels
         kind = "flexible" if self.flexible else "rigid"
-        return BlockKernel(f"iictrl.kernels:ahv_{kind}_update",
-                           f"iictrl.kernels:ahv_{kind}_output",
+        return BlockKernel(getattr(kernels, f"ahv_{kind}_update"),
+                           getattr(kernels, f"ahv_{kind}_output"),
                            kernel_parameters(params["ahv"]))
 
 

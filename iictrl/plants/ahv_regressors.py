@@ -90,9 +90,10 @@ class VelocityRegressors(_Known):
     """φ_v1(s) and φ_v2(s) of eq. (37): ``phi1(s)``, ``phi2(s)``."""
 
     def _iictrl_kernel(self, name):
+        from .. import kernels
         signals = {"phi1": ("alpha", "delta_e", "qbar"),
                    "phi2": ("alpha", "qbar")}[name]
-        return RegressorKernel(f"iictrl.kernels:ahv_velocity_{name}",
+        return RegressorKernel(getattr(kernels, f"ahv_velocity_{name}"),
                                signals, (self.S, self.m))
 
     def phi1(self, s):
@@ -155,15 +156,16 @@ class FlightPathRegressors(_Known):
         return _stack(s["qbar"] * self.S / (self.m * s["V"]))
 
     def _iictrl_kernel(self, name):
+        from .. import kernels
         if name == "phi2":
-            return RegressorKernel("iictrl.kernels:ahv_fpa_phi2",
+            return RegressorKernel(kernels.ahv_fpa_phi2,
                                    ("qbar", "V"), (self.S, self.m))
         signal = self.delta_e_signal
         if signal is not None:
             return RegressorKernel(
-                "iictrl.kernels:ahv_fpa_phi1",
+                kernels.ahv_fpa_phi1,
                 ("alpha", "phi", signal, "qbar", "V"), (self.S, self.m))
-        return RegressorKernel("iictrl.kernels:ahv_fpa_phi1_ref",
+        return RegressorKernel(kernels.ahv_fpa_phi1_ref,
                                ("alpha", "phi", "qbar", "V"),
                                (self.S, self.m, self.delta_e_ref))
 
@@ -183,9 +185,10 @@ class PitchRegressors(_Known):
         return _stack(s["qbar"] * self.cbar * self.S / self.Iyy)
 
     def _iictrl_kernel(self, name):
+        from .. import kernels
         if name == "phi1":
-            return RegressorKernel("iictrl.kernels:ahv_pitch_phi1",
+            return RegressorKernel(kernels.ahv_pitch_phi1,
                                    ("alpha", "phi", "qbar"),
                                    (self.S, self.Iyy, self.zT, self.cbar))
-        return RegressorKernel("iictrl.kernels:ahv_pitch_phi2", ("qbar",),
+        return RegressorKernel(kernels.ahv_pitch_phi2, ("qbar",),
                                (self.S, self.cbar, self.Iyy))

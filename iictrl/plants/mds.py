@@ -37,8 +37,9 @@ def _mds_output(t, x, u, params):
 
 def _mds_kernel(params):
     # numba kernels (iictrl.fused): p = [m, k_p, k_v, d]
-    return BlockKernel("iictrl.kernels:mds_update",
-                       "iictrl.kernels:states_output",
+    from .. import kernels
+    return BlockKernel(kernels.mds_update,
+                       kernels.states_output,
                        [float(params[p]) for p in _PARAMS])
 
 
@@ -115,8 +116,12 @@ def _phi_mds(s):
     return np.array([-x1, -x2, np.ones_like(x1)])     # batch-safe
 
 
-_phi_mds._iictrl_kernel = lambda: RegressorKernel(
-    "iictrl.kernels:mds_phi1", ("x1", "x2"))
+def _phi_mds_kernel():
+    from .. import kernels
+    return RegressorKernel(kernels.mds_phi1, ("x1", "x2"))
+
+
+_phi_mds._iictrl_kernel = _phi_mds_kernel
 
 
 def mds_strict_feedback_model(input="u"):

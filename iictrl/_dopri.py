@@ -1,0 +1,383 @@
+"""Dormand-Prince 5(4) in compiled code: the whole single run of the numba
+backend.
+
+The functions below the marker line are not called from this module: each
+module that :mod:`iictrl.fused` generates includes their source after its
+own ``evaluate`` (the one-pass right-hand side of the interconnection), and
+numba compiles them together, so the integrator calls ``evaluate`` as a
+compiled function and the pair is cached on disk with the generated file.
+Above the marker, ``_jit`` and ``evaluate`` are placeholders that the
+generated module replaces (its ``_jit`` is numba's ``njit``).
+
+The method is the explicit Runge-Kutta pair of Dormand and Prince with
+Shampine's quartic dense output, with the step-size control of Hairer,
+Nørsett and Wanner (Solving ODEs I, Sec. II.4): the error of the embedded
+4th-order solution in the root-mean-square norm scaled by
+``atol + rtol·max(|y|, |y_new|)``, safety factor 0.9, step factors in
+[0.2, 10] (at most 1 right after a rejection), and the same automatic
+first step. These are the choices of `scipy.integrate.RK45`, so a run
+here takes the steps :func:`iictrl.simulate` takes with scipy's solver
+(``tests/test_fused.py`` compares the two), and the guards behave as in
+:func:`iictrl.simulation._integrate`: a guard that trips inside a trial
+stage makes the step fail its error test (the stage's derivative is NaN);
+after a trip the steps are bounded to a quarter of the way to it, and the
+trip is the solution's when that bound reaches the spacing of
+floating-point numbers.
+
+Inputs are interpolated linearly between the output times (``linear``)
+or held over each interval (zero-order hold: one solver run per interval,
+the step size carried over), as in :func:`iictrl.simulate`.
+
+Result codes of :func:`rk45_run` (first value returned):
+
+=====  ================================================================
+``0``  finished
+``1``  a guard (``evaluate``'s ``ok`` flag: a non-finite signal or
+       derivative, a controller's |ĝ| below g_min) stopped the run; the
+       buffer ``trip`` holds ``[t, x, u]`` of the evaluation that tripped
+``2``  the accepted state is not finite
+``3``  the step size fell below the spacing of floating-point numbers
+=====  ================================================================
+"""
+
+import numpy as np
+
+#: Entries of the statistics vector `stats` of :func:`rk45_run`.
+STATS = ("nfev", "accepted", "rejected")
+
+
+def _jit(fun):            # the generated module's is numba.njit(...)
+    return fun
+
+
+def evaluate(t, x, u, P, I, want_dx):   # the generated module's own
+    raise NotImplementedError("compiled inside a generated module only")
+
+
+# ---- compiled: every generated module of iictrl.fused includes what follows
+
+#: Result codes of :func:`rk45_run`.
+FINISHED, TRIPPED, NONFINITE_STATE, STEP_TOO_SMALL = 0, 1, 2, 3
+
+# Dormand-Prince 5(4): nodes, coefficients, 5th-order weights, error
+# weights (5th minus 4th order, with the FSAL stage) and the quartic dense
+# output (Shampine's, for the optimum c_6)
+_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
+_A = np.array([
+    [0.0, 0.0, 0.0, 0.0, 0.0],
+    [1 / 5, 0.0, 0.0, 0.0, 0.0],
+    [3 / 40, 9 / 40, 0.0, 0.0, 0.0],
+    [44 / 45, -56 / 15, 32 / 9, 0.0, 0.0],
+    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0.0],
+    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656]])
+_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784,
+               11 / 84])
+_E = np.array([-71 / 57600, 0.0, 71 / 16695, -71 / 1920, 17253 / 339200,
+               -22 / 525, 1 / 40])
+_D = np.array([
+    [1.0, -8048581381 / 2820520608, 8663915743 / 2820520608,
+     -12715105075 / 11282082432],
+    [0.0, 0.0, 0.0, 0.0],
+    [0.0, 131558114200 / 32700410799, -68118460800 / 10900136933,
+     87487479700 / 32700410799],
+    [0.0, -1754552775 / 470086768, 14199869525 / 1410260304,
+     -10690763975 / 1880347072],
+    [0.0, 127303824393 / 49829197408, -318862633887 / 49829197408,
+     701980252875 / 199316789632],
+    [0.0, -282668133 / 205662961, 2019193451 / 616988883,
+     -1453857185 / 822651844],
+    [0.0, 40617522 / 29380423, -110615467 / 29380423,
+     69997945 / 29380423]])
+_SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
+_EXPONENT = -1.0 / 5.0          # −1 / (order of the error estimate + 1)
+
+
+@_jit
+def _rms(v):
+    acc = 0.0
+    for i in range(v.size):
+        acc += v[i] * v[i]
+    return np.sqrt(acc / v.size)
+
+
+@_jit
+def _finite(v):
+    for i in range(v.size):
+        if not np.isfinite(v[i]):
+            return False
+    return True
+
+
+@_jit
+def _input(t, T, U, linear, kz, last, u):
+    """Inputs at t into u: U[kz] held, or interpolated linearly on T
+    (interval cached in last[0], as iictrl.simulate does)."""
+    if not linear:
+        u[:] = U[kz]
+        return
+    k = last[0]
+    if not (T[k - 1] < t and t <= T[k]):
+        k = min(max(np.searchsorted(T, t), 1), T.size - 1)
+        last[0] = k
+    a = (t - T[k - 1]) / (T[k] - T[k - 1])
+    for i in range(u.size):
+        u[i] = U[k - 1, i] * (1 - a) + U[k, i] * a
+
+
+@_jit
+def _f(t, y, T, U, linear, kz, last, u, P, I, trip, stats, out):
+    """Derivative at (t, y) into out; 1 if a guard tripped there (out is
+    then NaN and trip holds [t, y, u]), else 0. A non-finite y (a stage
+    after a tripped one) gives NaN without being evaluated."""
+    if not _finite(y):
+        out[:] = np.nan
+        return 0
+    _input(t, T, U, linear, kz, last, u)
+    stats[0] += 1
+    z, dx, ok = evaluate(t, y, u, P, I, True)
+    if ok:
+        out[:] = dx
+        return 0
+    n = y.size
+    trip[0] = t
+    trip[1:1 + n] = y
+    trip[1 + n:] = u
+    out[:] = np.nan
+    return 1
+
+
+@_jit
+def _first_step(t0, y0, f0, t_bound, max_step, rtol, atol, T, U, linear,
+                kz, last, u, P, I, trip, stats):
+    """Automatic first step (Hairer, Nørsett, Wanner, Sec. II.4)."""
+    length = abs(t_bound - t0)
+    if y0.size == 0:
+        return np.inf
+    if length == 0.0:
+        return 0.0
+    scale = atol + np.abs(y0) * rtol
+    d0 = _rms(y0 / scale)
+    d1 = _rms(f0 / scale)
+    if d0 < 1e-5 or d1 < 1e-5:
+        h0 = 1e-6
+    else:
+        h0 = 0.01 * d0 / d1
+    h0 = min(h0, length)
+    f1 = np.empty(y0.size)
+    _f(t0 + h0, y0 + h0 * f0, T, U, linear, kz, last, u, P, I, trip, stats,
+       f1)
+    d2 = _rms((f1 - f0) / scale) / h0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        dmax = d2 if d2 > d1 else d1         # a NaN d2 (a trip) is ignored
+        h1 = (0.01 / dmax) ** (1.0 / 5.0)
+    return min(min(100 * h0, h1), min(length, max_step))
+
+
+@_jit
+def _step(t, y, f, h_abs, t_bound, max_step, rtol, atol, K, y_new, f_new,
+          T, U, linear, kz, last, u, P, I, trip, stats):
+    """One accepted step from (t, y) (rejected attempts repeated with a
+    smaller step). Returns (success, t_new, h_abs for the next step,
+    number of guard trips during the attempts)."""
+    n = y.size
+    min_step = 10 * abs(np.nextafter(t, np.inf) - t)
+    if h_abs > max_step:
+        h_abs = max_step
+    elif h_abs < min_step:
+        h_abs = min_step
+    rejected = False
+    trips = 0
+    ytmp = np.empty(n)
+    while True:
+        if h_abs < min_step:
+            return False, t, h_abs, trips
+        t_new = t + h_abs
+        if t_new > t_bound:
+            t_new = t_bound
+        h = t_new - t
+        h_abs = abs(h)
+        K[0] = f
+        for s in range(1, 6):
+            for i in range(n):
+                acc = 0.0
+                for j in range(s):
+                    acc += K[j, i] * _A[s, j]
+                ytmp[i] = y[i] + acc * h
+            trips += _f(t + _C[s] * h, ytmp, T, U, linear, kz, last, u, P,
+                        I, trip, stats, K[s])
+        for i in range(n):
+            acc = 0.0
+            for j in range(6):
+                acc += K[j, i] * _B[j]
+            y_new[i] = y[i] + h * acc
+        trips += _f(t + h, y_new, T, U, linear, kz, last, u, P, I, trip,
+                    stats, f_new)
+        K[6] = f_new
+        err = 0.0
+        for i in range(n):
+            acc = 0.0
+            for j in range(7):
+                acc += K[j, i] * _E[j]
+            scale = atol + max(abs(y[i]), abs(y_new[i])) * rtol
+            e = acc * h / scale
+            err += e * e
+        err = np.sqrt(err / n) if n else 0.0
+        if err < 1:
+            if err == 0:
+                factor = _MAX_FACTOR
+            else:
+                factor = _SAFETY * err ** _EXPONENT
+                if not factor < _MAX_FACTOR:
+                    factor = _MAX_FACTOR
+            if rejected and factor > 1:
+                factor = 1.0
+            stats[1] += 1
+            return True, t_new, h_abs * factor, trips
+        factor = _SAFETY * err ** _EXPONENT
+        if not factor > _MIN_FACTOR:        # NaN error (a trip): shortest
+            factor = _MIN_FACTOR
+        h_abs *= factor
+        rejected = True
+        stats[2] += 1
+
+
+@_jit
+def _dense(X, T, k, j, t_old, t_new, y_old, K):
+    """Rows k..j-1 of X at T[k..j-1] inside the step (t_old, t_new]."""
+    n = y_old.size
+    h = t_new - t_old
+    Q = np.zeros((n, 4))
+    for i in range(n):
+        for m in range(4):
+            acc = 0.0
+            for s in range(7):
+                acc += K[s, i] * _D[s, m]
+            Q[i, m] = acc
+    for r in range(k, j):
+        x = (T[r] - t_old) / h
+        p1 = x
+        p2 = p1 * x
+        p3 = p2 * x
+        p4 = p3 * x
+        for i in range(n):
+            X[r, i] = h * (Q[i, 0] * p1 + Q[i, 1] * p2 + Q[i, 2] * p3
+                           + Q[i, 3] * p4) + y_old[i]
+
+
+@_jit
+def _solve(T, k0, k1, U, linear, x0, first, rtol, atol, max_step, P, I, X,
+           trip, stats):
+    """One solver run from T[k0] (state x0) to T[k1], rows k0+1..k1 of X
+    filled at the output times. Returns (code, time reached, step size
+    for a next run)."""
+    n = x0.size
+    kz = k0
+    last = np.ones(1, np.int64)
+    u = np.empty(U.shape[1])
+    t = T[k0]
+    t_bound = T[k1]
+    span = t_bound - t
+    y = x0.copy()
+    f = np.empty(n)
+    if _f(t, y, T, U, linear, kz, last, u, P, I, trip, stats, f):
+        return TRIPPED, t, 0.0             # at the accepted start state
+    if not _finite(f):
+        return NONFINITE_STATE, t, 0.0
+    if first > 0:
+        h_abs = min(first, t_bound - t)
+    else:
+        h_abs = _first_step(t, y, f, t_bound, max_step, rtol, atol, T, U,
+                            linear, kz, last, u, P, I, trip, stats)
+    K = np.empty((7, n))
+    y_new = np.empty(n)
+    f_new = np.empty(n)
+    bound = max_step
+    lift_at = np.nan
+    k = k0 + 1
+    while k <= k1:
+        t_from = t
+        ok, t_new, h_next, trips = _step(t, y, f, h_abs, t_bound, bound,
+                                         rtol, atol, K, y_new, f_new, T, U,
+                                         linear, kz, last, u, P, I, trip,
+                                         stats)
+        if trips and ok:
+            # steps bounded to a quarter of the way to the (last) trip
+            reach = trip[0] if trip[0] > t_from else t_from + min(bound,
+                                                                 span)
+            new = min(bound, 0.25 * (reach - t_from))
+            if new <= 64 * np.spacing(max(abs(t_from), 1.0)):
+                return TRIPPED, t_from, 0.0
+            bound = new
+            lift_at = t_new + 64 * bound
+        if not ok:
+            return (TRIPPED if trips else STEP_TOO_SMALL), t, 0.0
+        if not _finite(y_new):
+            return NONFINITE_STATE, t_new, 0.0
+        j = k
+        while j <= k1 and T[j] <= t_new:
+            j += 1
+        if j > k:
+            if T[j - 1] == t_new and j - k == 1:
+                X[k] = y_new
+            else:
+                _dense(X, T, k, j, t, t_new, y, K)
+                if T[j - 1] == t_new:
+                    X[j - 1] = y_new
+            k = j
+        t = t_new
+        y[:] = y_new
+        f[:] = f_new
+        h_abs = h_next
+        if not np.isnan(lift_at) and t >= lift_at and k <= k1:
+            bound = max_step           # past the trouble
+            lift_at = np.nan
+    return FINISHED, t, h_abs
+
+
+@_jit
+def rk45_run(T, U, linear, x0, rtol, atol, max_step, P, I, X, trip, stats):
+    """Integrate over the output times T (states into the rows of X).
+
+    Parameters
+    ----------
+    T : float64[nt]
+        Output times [s], increasing.
+    U : float64[nt, ninputs]
+        Inputs at T.
+    linear : bool
+        Interpolate the inputs (True) or hold U[k] over [T[k], T[k+1]).
+    x0 : float64[nstates]
+    rtol, atol, max_step : float
+    P, I : the generated ``evaluate``'s parameter vectors.
+    X : float64[nt, nstates]
+        Filled row by row (row 0 = x0); rows after a failure are left as
+        they were (the caller passes NaN).
+    trip : float64[1 + nstates + ninputs]
+        ``[t, x, u]`` of the last guard trip.
+    stats : int64[3]
+        Incremented: right-hand-side calls, accepted and rejected steps
+        (:data:`STATS`).
+
+    Returns
+    -------
+    code : int
+        :data:`FINISHED`, :data:`TRIPPED`, :data:`NONFINITE_STATE` or
+        :data:`STEP_TOO_SMALL`.
+    t : float
+        Time reached [s].
+    """
+    X[0] = x0
+    if linear:
+        code, t, h = _solve(T, 0, T.size - 1, U, True, x0, -1.0, rtol,
+                            atol, max_step, P, I, X, trip, stats)
+        return code, t
+    h = -1.0
+    for k in range(T.size - 1):
+        code, t, h_abs = _solve(T, k, k + 1, U, False, X[k].copy(), h,
+                                rtol, atol, max_step, P, I, X, trip, stats)
+        if code != FINISHED:
+            return code, t
+        h = h_abs if h_abs > 0 else -1.0
+    return FINISHED, T[T.size - 1]
