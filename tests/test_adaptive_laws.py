@@ -167,6 +167,7 @@ def test_batched_law_equals_the_scalar_law(mod, est, rng):
                                    rtol=1e-13, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_projection_keeps_the_integrators_in_their_box():
     """Fig. 3 noise (x3), 3 s. Without projection θ̂ leaves the box (the
     d/m estimate falls to −0.11, 1/m to 1.83); with it, every θ̂ stays
@@ -193,6 +194,7 @@ def test_projection_keeps_the_integrators_in_their_box():
     assert np.all(proj <= hi[:, None] + 1e-9)
 
 
+@pytest.mark.slow
 def test_compare_mds_runs_every_law_on_the_same_seeds(capsys):
     """Two seeds, 11 s: every law reports its metrics; the paper's law
     equals a run of the study's own loop; the CLI prints the table."""
@@ -235,6 +237,7 @@ def test_theorem1_bound_holds_along_a_bounded_disturbance_run():
     assert out["violation_fraction"] < 0.01
 
 
+@pytest.mark.slow
 def test_reweighted_theorem1_bound_holds_below_k_equal_one():
     """The re-derived constants (StepGains, Notes) written out by hand:
     α = min(k_j/2, min σ_l r_l), M = ½k⁻¹Σσ_l(θ_l − θ0_l)² + 2k⁻¹η²; at
@@ -258,6 +261,7 @@ def test_reweighted_theorem1_bound_holds_below_k_equal_one():
         theorem1_mds(s, bound="tight")
 
 
+@pytest.mark.slow
 def test_bounded_disturbance_pure_law_drifts_and_sigma_law_does_not():
     """Δ = 0.5 + 2 sin(0.5 t) N with the constant reference, 900 s: the
     pure I&I law's k_v/m estimate falls linearly over the second half (a
@@ -321,6 +325,7 @@ def test_ahv_laws_carry_their_modification_to_every_adaptive_step():
                         np.testing.assert_allclose(rho, 0.6 * np.abs(th0))
 
 
+@pytest.mark.slow
 def test_compare_ahv_runs_each_law_on_the_same_draws(tmp_path):
     """One 61 s case per law (the pipe, not the statistics, so a 20 ms
     step): the stores hold the same ΔC draw and step for every law, and

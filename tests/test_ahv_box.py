@@ -86,6 +86,7 @@ def test_truth_trim_start_is_an_equilibrium_of_the_vehicle():
         study.ahv_initial_state(loop, s, start="cruise")
 
 
+@pytest.mark.slow
 def test_a_shortened_corner_run(tmp_path):
     """Three corner cases through the campaign code (the full scenario is
     the README's command): every row says feasible or why not, the store

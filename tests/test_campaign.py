@@ -76,6 +76,7 @@ def test_draws_are_per_case_uniform_and_reproducible():
         draw_uncertainty(0, 0, spread=1.0)
 
 
+@pytest.mark.slow
 def test_an_interrupted_campaign_resumes_without_loss_or_duplicates(
         tmp_path, serial_store):
     full = serial_store
@@ -155,6 +156,7 @@ def test_montecarlo_cli_refuses_to_overwrite(tmp_path, capsys):
     assert "another campaign" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_dask_executor_gives_the_serial_results(tmp_path, serial_store):
     """A dask.distributed LocalCluster (through Client.get_executor), with
     the three cases in one batch instead of one per chunk, stores
@@ -192,6 +194,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
         tmp_path, serial_store):
     """`iictrl montecarlo` in a subprocess (local process pool), SIGKILLed
@@ -228,6 +231,7 @@ def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
     assert json.dumps(_rows(store)) == json.dumps(_rows(serial_store))
 
 
+@pytest.mark.slow
 def test_the_noise_scenario_draws_its_noise_per_case():
     """ahv-fig6: the process noise of a case comes from (seed, case), so
     the case gives the same result alone and beside another case."""
@@ -253,6 +257,7 @@ class HangingExecutor(SerialExecutor):
         return super().submit(fn, *args, **kwargs)
 
 
+@pytest.mark.slow
 def test_a_hanging_worker_times_out_and_the_campaign_goes_on(tmp_path):
     """Chunk 2 of 3 never returns: after the timeout its case is recorded
     as failed with the reason, the other two finish; resume retries it."""

@@ -14,8 +14,9 @@ import time
 
 import pytest
 
-pytestmark = pytest.mark.skipif(not os.path.isdir("/proc/self"),
-                                reason="finds worker processes in /proc")
+pytestmark = [pytest.mark.slow,          # process pools and signals
+              pytest.mark.skipif(not os.path.isdir("/proc/self"),
+                                 reason="finds worker processes in /proc")]
 
 HORIZON = 61.0
 DT = 0.02               # as in test_campaign: the mechanics only

@@ -43,8 +43,9 @@ def test_reproduce_writes_png_csv_and_json(tmp_path, fig, horizon, capsys):
         assert set(m["tv"]) == {"est_kp_m", "est_kv_m", "est_d_m",
                                 "est_inv_m"}
         for sig in ("x2_c", "x2_c_dot", "u_c", "u_c_dot"):
-            # rates: up to the solver's error (test_mds_study explains)
-            tol = 1e-7 if sig.endswith("_dot") else 1e-9
+            # rates: up to the solver's error (test_mds_study explains;
+            # 300·rtol)
+            tol = 3e-6 if sig.endswith("_dot") else 1e-9
             assert m["limits"][sig]["max_abs"] <= m["limits"][sig]["limit"] \
                 * (1 + tol)
     assert "wrote" in capsys.readouterr().out

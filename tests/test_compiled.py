@@ -68,6 +68,7 @@ BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skipif(
     importlib.util.find_spec("numba") is None, reason="needs numba"))]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_compiled_fig2_equals_input_output_response(backend):
     s = MDSSettings()
@@ -84,6 +85,7 @@ def test_compiled_fig2_equals_input_output_response(backend):
     assert _rel_err(fast.states, ref.states) < 1e-6
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_compiled_fig5_equals_input_output_response(ahv_loop, backend):
     """The first 20 s of the Fig. 5 manoeuvre (the climb starts there)."""
@@ -100,6 +102,7 @@ def test_compiled_fig5_equals_input_output_response(ahv_loop, backend):
     assert _rel_err(fast.outputs, ref.outputs) < 1e-6
 
 
+@pytest.mark.slow
 def test_a_batch_equals_its_cases_run_alone():
     """N noise realizations together give the single runs' trajectories."""
     s = MDSSettings()

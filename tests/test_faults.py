@@ -101,6 +101,7 @@ def test_delay_and_sensor_noise_are_neutral_at_rest(loops):
     assert not np.allclose(shifted, base.dynamics(0.0, x0, _u(base, s)))
 
 
+@pytest.mark.slow
 def test_a_fault_campaign_chunk_and_the_cli(tmp_path, capsys):
     """Sensor noise in a campaign (per-case noise, the static sensors
     block in the batch path) and `iictrl faults` for one fault."""

@@ -383,6 +383,7 @@ def test_unfrozen_linearization_is_the_adaptive_loop(ahv_rigid_trim):
     assert np.sum(np.abs(ev) < 1e-9) >= n_theta
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::iictrl.adaptive.TheoremAssumptionWarning")
 def test_margin_sweep_at_trim_depends_on_what_each_freezing_keeps(
         ahv_rigid_trim):

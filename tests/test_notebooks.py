@@ -8,6 +8,7 @@ NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks")
                    .glob("*.ipynb"))
 
 
+@pytest.mark.slow
 @pytest.mark.notebook
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_executes(path, monkeypatch):

@@ -38,6 +38,7 @@ def filter_design(draw):
                 rate=draw(st.floats(1e-2, 100)))
 
 
+@pytest.mark.slow
 @SIMS
 @given(design=filter_design(), cmd=st.lists(st.floats(-1e4, 1e4),
                                             min_size=3, max_size=3))
