@@ -298,3 +298,15 @@ class _Mat:
         for j, col in self.cols:
             acc = acc + col * X[j]
         return acc
+
+
+def _slice_param(value, idx, n):
+    """The cases `idx` of a parameter that may hold per-case arrays: an
+    (N, ...) array, or an object with a ``take_cases(idx)`` method."""
+    if isinstance(value, np.ndarray) and value.ndim >= 1 and \
+            value.shape[0] == n:
+        return value[idx]
+    take = getattr(value, "take_cases", None)
+    if callable(take):           # e.g. a batched AHVParameters
+        return take(idx)
+    return value

@@ -30,9 +30,9 @@ import warnings
 import numpy as np
 import control as ct
 
-from ._compiled_core import _CASE_ERRORS, CompiledSystem
+from ._compiled_core import _CASE_ERRORS, CompiledSystem, _slice_param
 from .errors import NonFiniteSignalError, SlowPathWarning
-from .fused import fuse, numba_available
+from .fused import FusedSystem, fuse, numba_available
 
 __all__ = ["CompiledSystem", "compile_system", "simulate_batch",
            "BatchResult", "BACKENDS", "for_backend"]
@@ -329,9 +329,17 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
                              f"are {cs.output_labels}")
         rows = np.array([cs.output_labels.index(o) for o in outputs], int)
     saved = cs._params
-    cs.set_params(params)
+    # (the fused form keeps its build; the batch's values, per case or
+    # shared, go into each case's parameter vector)
+    CompiledSystem.set_params(cs, params)
     batch_params = cs._params
     try:
+        if isinstance(cs, FusedSystem):
+            Xs, Ys, status, errors, failed_at = cs._simulate_batch(
+                T, Uarr, X, N, dt, record_states, batch_params, rows)
+            return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status,
+                               errors, failed_at, time.perf_counter() - t0,
+                               [cs.output_labels[r] for r in rows])
         return _simulate_batch(cs, T, Uarr, X, N, dt, record_states,
                                batch_params, t0, rows)
     finally:
@@ -498,15 +506,3 @@ def _rk4(f, t, X, U, h, evaluate, idx):
     if bad is not None:
         return None, bad
     return X + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4), None
-
-
-def _slice_param(value, idx, n):
-    """The cases `idx` of a parameter that may hold per-case arrays: an
-    (N, ...) array, or an object with a ``take_cases(idx)`` method."""
-    if isinstance(value, np.ndarray) and value.ndim >= 1 and \
-            value.shape[0] == n:
-        return value[idx]
-    take = getattr(value, "take_cases", None)
-    if callable(take):           # e.g. a batched AHVParameters
-        return take(idx)
-    return value

@@ -321,8 +321,9 @@ def fast_nlsys(updfcn, outfcn=None, *, states, inputs, outputs=None,
 
 
 class KernelRegressor:
-    """A regressor or drift of a :class:`~iictrl.backstepping.StrictFeedbackStep`
-    defined by one kernel function (made by :func:`regressor`).
+    """A regressor or drift of a
+    :class:`~iictrl.backstepping.StrictFeedbackStep` defined by one kernel
+    function (made by :func:`regressor`).
 
     Called as the builder calls its callables, ``phi(s)`` with `s`
     mapping signal names to values (scalars, or arrays over the cases of

@@ -13,9 +13,9 @@ interconnection's own maps and from each block's declared kernels
 regressors get theirs from :func:`iictrl.fast_nlsys` and
 :func:`iictrl.regressor`). Kernels are function objects, set in the
 generated module's namespace; the source names each with a digest of its
-code (:func:`_fingerprint`), so a changed kernel is a new source. After
-``evaluate`` the module holds the compiled integrator of
-:mod:`iictrl._dopri`, which runs whole single runs (``method='RK45'``).
+code (:func:`_fingerprint`), so a changed kernel is a new source. The integrators of
+:mod:`iictrl._integrators` call it, through its C wrapper ``evaluate_c``,
+for whole single runs (``method='RK45'``) and batches.
 `StateSpace` blocks need nothing.
 
 The source depends only on the structure (sizes, offsets, which kernels);
@@ -36,6 +36,8 @@ or the run stops where the solution reaches it) and the evaluation that
 stopped the run is replayed on the numpy path for its named error.
 """
 
+import concurrent.futures as cf
+import functools
 import glob
 import hashlib
 import importlib
@@ -49,7 +51,7 @@ import weakref
 
 import numpy as np
 
-from . import _cache, _dopri
+from . import _cache
 from ._ordered import block_kernel, regressor_kernel
 from .backstepping import find_law
 from ._compiled_core import CompiledSystem
@@ -157,6 +159,8 @@ class _Source:
         self.ni = 0
         self.regressors = []    # (RegressorKernel, size, label) to check
         self.checks = []        # (alias, label, sizes, p source, size)
+        self.sizes = (0, 0, 0)  # states, inputs, signals
+        self.block_params = {}  # block name -> (P start, stop, kernels)
 
     def fn(self, ref, what):
         fun = _resolve(ref, what)
@@ -166,6 +170,32 @@ class _Source:
             self.aliases[id(fun)] = alias
             self.objects[alias] = fun
         return alias
+
+    def c_wrapper(self):
+        """Source of ``evaluate_c``: ``evaluate`` behind the C signature
+        :data:`iictrl._integrators.EVALUATE` (sizes fixed here)."""
+        nx, nu, nz = self.sizes
+        return "\n".join([
+            "", "",
+            "def _evaluate_c(t, xp, up, Pp, Ip, want_dx, zp, dxp):",
+            f"    x = carray(xp, {nx})",
+            f"    u = carray(up, {nu})",
+            f"    P = carray(Pp, {self.np})",
+            f"    I = carray(Ip, {self.ni})",
+            "    z, dx, ok = evaluate(t, x, u, P, I, want_dx != 0)",
+            f"    carray(zp, {nz})[:] = z",
+            "    if want_dx:",
+            f"        carray(dxp, {nx})[:] = dx",
+            "    return 1 if ok else 0", "", "",
+            "def evaluate_c():",
+            "    # compiled at the first integration (not at import: a",
+            "    # system only evaluated does not pay for it)",
+            "    global _C",
+            "    if _C is None:",
+            "        _C = cfunc(EVALUATE, cache=_CACHE, "
+            "error_model=\"numpy\")(_evaluate_c)",
+            "    return _C", "", "",
+            "_C = None", ""])
 
     def params(self, values, fields, what):
         """Source of a kernel's parameter argument: the slice of P, or,
@@ -208,7 +238,8 @@ class _Source:
 
     def module(self):
         head = ["import collections", "", "import numpy as np",
-                "from numba import njit", "",
+                "from numba import carray, cfunc, njit", "",
+                "from iictrl._integrators import EVALUATE", "",
                 "# the kernels, set in the module's namespace before it "
                 "runs (digests: _fingerprint)"]
         for alias, fun in self.objects.items():
@@ -222,18 +253,7 @@ class _Source:
                  "error_model=\"numpy\")", "",
                  "@_jit",
                  "def evaluate(t, x, u, P, I, want_dx):"]
-        return ("\n".join(head + self.lines) + "\n\n\n"
-                + _integrator_source())
-
-
-_MARKER = "# ---- compiled: every generated module of iictrl.fused includes"
-
-
-def _integrator_source():
-    """The compiled part of :mod:`iictrl._dopri` (after its marker line),
-    which every generated module includes after its ``evaluate``."""
-    text = inspect.getsource(_dopri)
-    return text[text.index(_MARKER):]
+        return "\n".join(head + self.lines) + "\n" + self.c_wrapper()
 
 
 def controller_layout(law, P_start=0):
@@ -310,6 +330,7 @@ def _generate(cs):
     """Source and parameter vectors of the fused function of a compiled
     system `cs`."""
     src = _Source()
+    src.sizes = (cs.nstates, cs.ninputs, cs._nz)
     from . import kernels
     fin = src.fn(kernels.all_finite, "guard")
     nz, nout = cs._nz, cs._nout
@@ -349,7 +370,9 @@ def _generate(cs):
             continue
         upd, out, p, fields = data
         pvar = f"p{j}"
+        start = src.np
         parg = src.params(p, fields, f"block '{b.name}'")
+        src.block_params[b.name] = (start, src.np, upd, out)
         src.emit(f"{pvar} = {parg}")
         sizes = (b.nstates, len(b.src))
         if out is None:
@@ -497,6 +520,18 @@ def _load(text, objects=None):
     return mod
 
 
+def _same_kernel(a, b):
+    if a is None or b is None:
+        return a is b
+    return _resolve_quiet(a) is _resolve_quiet(b)
+
+
+def _resolve_quiet(ref):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return _resolve(ref, "kernel")
+
+
 def _is_numba_error(exc):
     from numba.core.errors import NumbaError
     return isinstance(exc, NumbaError)
@@ -539,6 +574,7 @@ class FusedSystem(CompiledSystem):
     def _build(self):
         text, objects, P, I, src = _generate(self)
         self._module = _load(text, objects)
+        self._block_params = src.block_params
         self.source_path = (self._module.__file__ if self._module._CACHE
                             else None)
         self._P, self._I = P, I
@@ -603,7 +639,7 @@ class FusedSystem(CompiledSystem):
         # (the integrator is compiled, or loaded from the cache, at the
         # first call: a system only evaluated, never integrated, does not
         # pay for it)
-        """Integrate in compiled code (:mod:`iictrl._dopri`): what
+        """Integrate in compiled code (:mod:`iictrl._integrators`): what
         :func:`iictrl.simulate` does for ``method='RK45'``.
 
         Parameters
@@ -629,22 +665,24 @@ class FusedSystem(CompiledSystem):
             The error :func:`iictrl.simulate` raises on scipy's stepping,
             named by replaying the failing evaluation on the numpy path.
         """
+        from . import _integrators
         n = self.nstates
         x0 = np.ascontiguousarray(X[:, 0] if x0 is None else x0, float)
         Xr = np.full((len(T), n), np.nan)
         trip = np.full(1 + n + self.ninputs, np.nan)
-        stats = np.zeros(len(_dopri.STATS), np.int64)
-        code, t = self._module.rk45_run(
+        stats = np.zeros(len(_integrators.STATS), np.int64)
+        code, t = _integrators.rk45_run(
+            self._module.evaluate_c(), self._nz,
             np.ascontiguousarray(T, float), np.ascontiguousarray(Uarr.T),
             hold == "linear", x0, float(rtol), float(atol),
             float(max_step), self._P, self._I, Xr, trip, stats)
         X[:, :] = Xr.T
-        info = dict(zip(_dopri.STATS, stats.tolist()))
-        if warm_up or code == _dopri.FINISHED:
+        info = dict(zip(_integrators.STATS, stats.tolist()))
+        if warm_up or code == _integrators.FINISHED:
             return info
-        if code == _dopri.TRIPPED:
+        if code == _integrators.TRIPPED:
             self._raise_trip(trip)
-        if code == _dopri.NONFINITE_STATE:
+        if code == _integrators.NONFINITE_STATE:
             raise NonFiniteSignalError(
                 f"simulation of '{self.name}': the state is not finite at "
                 f"t = {t:.6g} s", t=float(t), block=self.name)
@@ -652,6 +690,146 @@ class FusedSystem(CompiledSystem):
             f"simulation of '{self.name}': the solver failed at t = "
             f"{t:.6g} s: the step size fell below the spacing of "
             f"floating-point numbers", t=float(t), block=self.name)
+
+    def _simulate_batch(self, T, Uarr, X, N, dt, record_states, batch_params,
+                        rows, threads=None):
+        """:func:`~iictrl.compiled.simulate_batch` in compiled code: each
+        case integrated alone by the fixed-step RK4 of
+        :func:`iictrl._integrators.rk4_batch` (slices of the cases on
+        `threads` threads, default one per CPU), with the numpy path's
+        stages, hold and failure rules.
+
+        Returns
+        -------
+        Xs, Ys, status, errors, failed_at
+            As :class:`~iictrl.compiled.BatchResult` holds them.
+        """
+        from . import _integrators
+        from ._compiled_core import _CASE_ERRORS
+        from ._compiled_core import _slice_param
+        nt, n, m = len(T), self.nstates, self.ninputs
+        spans = np.diff(T)
+        msub = np.ones(nt - 1, np.int64) if dt is None else np.maximum(
+            1, np.ceil(spans / dt - 1e-9).astype(np.int64))
+        Pm = self._case_vectors(batch_params, N)
+        og = (np.asarray(self._ogather, np.int64)[rows]
+              if self._ogather is not None else np.zeros(0, np.int64))
+        Om = np.ascontiguousarray(self._omap[rows] if og.size == 0
+                                  else np.zeros((0, 0)))
+        U = np.ascontiguousarray(np.broadcast_to(Uarr, (N, m, nt))
+                                 .transpose(0, 2, 1))
+        X0 = np.ascontiguousarray(X.T)
+        Y = np.full((N, len(rows), nt), np.nan)
+        Xs = np.full((N, n, nt) if record_states else (N, 0, 0), np.nan)
+        code = np.zeros(N, np.int64)
+        t_fail = np.full(N, np.nan)
+        trip = np.full((N, 1 + n + m), np.nan)
+        args = (np.ascontiguousarray(T, float), U, X0, Pm, self._I, msub,
+                self._nout, np.asarray(self._ulist_src, np.int64),
+                np.asarray(self._ulist_gain, float), og, Om, Y, Xs,
+                bool(record_states), code, t_fail, trip)
+        run = functools.partial(_integrators.rk4_batch,
+                                self._module.evaluate_c(), self._nz)
+        nthreads = max(1, min(N, threads if threads is not None
+                              else (os.cpu_count() or 1)))
+        bounds = np.linspace(0, N, nthreads + 1).round().astype(int)
+        with np.errstate(all="ignore"):
+            if nthreads == 1:
+                run(0, N, *args)
+            else:
+                # the compiled function releases the GIL: one slice of
+                # the cases per thread
+                with cf.ThreadPoolExecutor(nthreads) as pool:
+                    jobs = [pool.submit(run, int(a), int(b), *args)
+                            for a, b in zip(bounds[:-1], bounds[1:])]
+                    for job in jobs:
+                        job.result()
+        status = ["ok" if k == _integrators.FINISHED else "failed"
+                  for k in code]
+        errors = [None] * N
+        failed_at = np.where(code == _integrators.FINISHED, np.nan, t_fail)
+        saved = self._params
+        try:
+            for c in np.flatnonzero(code != _integrators.FINISHED):
+                self._params = {b: {k: _slice_param(v, int(c), N)
+                                    for k, v in vals.items()}
+                                for b, vals in batch_params.items()}
+                errors[c] = self._case_error(int(code[c]), trip[c],
+                                             int(c), _CASE_ERRORS)
+        finally:
+            self._params = saved
+        if not record_states:
+            Xs = np.full((N, n, 1), np.nan)
+        return Xs, Y, status, errors, failed_at
+
+    def _case_vectors(self, batch_params, N):
+        """The parameter vector of ``evaluate`` for each case, (N, nP):
+        the kernels' parameters of the blocks with per-case values
+        recomputed case by case."""
+        from ._compiled_core import _slice_param
+        Pm = np.repeat(self._P[None, :], N, axis=0)
+        blocks = {b.name: b for b in self.blocks}
+        for name, vals in batch_params.items():
+            per = [k for k, v in vals.items()
+                   if _slice_param(v, 0, N) is not v]
+            where = self._block_params.get(name)
+            if where is None:
+                if per:
+                    raise ValueError(
+                        f"simulate_batch, backend='numba': block '{name}' "
+                        f"has per-case values of {per}, which its compiled "
+                        f"form does not take per case; use "
+                        f"backend='numpy'")
+                continue
+            p0, p1, upd, out = where
+            factory = block_kernel(blocks[name].sys)
+            for c in (range(N) if per else [slice(None)]):
+                k = factory({key: _slice_param(v, c, N) if per else v
+                             for key, v in vals.items()})
+                vec = None if k is None else np.asarray(k.params,
+                                                        float).ravel()
+                if vec is None or vec.size != p1 - p0 or not all(
+                        _same_kernel(a, b) for a, b in
+                        ((k.update, upd), (k.output, out))):
+                    raise ValueError(
+                        f"simulate_batch, backend='numba': case {c} of "
+                        f"block '{name}' changes the block's kernels (e.g. "
+                        f"a scheduled fault); use backend='numpy'")
+                Pm[c, p0:p1] = vec          # one case, or all (shared)
+        return np.ascontiguousarray(Pm)
+
+    def _case_error(self, code, trip, c, case_errors):
+        """The named error of a failed case of :meth:`_simulate_batch`,
+        from its failing evaluation replayed on the numpy path."""
+        from . import _integrators
+        n = self.nstates
+        t, x, u = float(trip[0]), trip[1:1 + n], trip[1 + n:]
+        if code == _integrators.NONFINITE_STATE:
+            j = int(np.flatnonzero(~np.isfinite(x))[0])
+            blk, st = self.signal_owner(j)
+            return NonFiniteSignalError(
+                f"simulate_batch: state '{st}' of block '{blk}' is not "
+                f"finite at t = {t:.6g} s (case {c})", t=t, block=blk,
+                signal=st)
+        replay = CompiledSystem._out if code == \
+            _integrators.OUTPUT_TRIPPED else CompiledSystem._rhs
+        try:
+            with np.errstate(all="ignore"):
+                val = replay(self, t, x, u)
+        except case_errors as exc:
+            return exc
+        bad = np.flatnonzero(~np.isfinite(val))
+        if bad.size and replay is CompiledSystem._rhs:
+            label = self.state_labels[int(bad[0])]
+            return NonFiniteSignalError(
+                f"simulate_batch: derivative of state '{label}' is not "
+                f"finite at t = {t:.6g} s (case {c})", t=t, block=self.name,
+                signal=label)
+        return SimulationError(
+            f"simulate_batch: a guard of the compiled right-hand side "
+            f"tripped at t = {t:.6g} s (case {c}), which the numpy path, "
+            f"replaying it, does not reproduce (a value at the guard's "
+            f"limit)", t=t, block=self.name)
 
     def _raise_trip(self, trip):
         """Raise the named error of a guard trip ``[t, x, u]`` of the

@@ -210,7 +210,7 @@ def simulate(sys, T, U=None, X0=None, params=None, hold="linear",
 
     X = np.full((sys.nstates, len(T)), np.nan)
     X[:, 0] = x0
-    # the numba backend integrates RK45 in compiled code (iictrl._dopri)
+    # the numba backend integrates RK45 in compiled code (iictrl._integrators)
     compiled_run = getattr(sys, "_run_rk45", None) if method == "RK45" \
         else None
     try:

@@ -213,7 +213,7 @@ def test_the_source_depends_on_structure_only():
 
 @pytest.mark.parametrize("hold", ["linear", "zoh"])
 def test_the_compiled_integrator_takes_scipys_steps(hold, monkeypatch):
-    """The whole RK45 run in compiled code (iictrl._dopri) against scipy's
+    """The whole RK45 run in compiled code (iictrl._integrators) against scipy's
     RK45 stepping the same fused right-hand side, on the Fig. 2 loop
     (1 s of the noise-free case, then a rate-limited transient): the same
     method and step control, so the same states to 1e-6 of each state's
@@ -251,3 +251,74 @@ def test_kernels_named_by_string_still_work_with_a_deprecation():
     assert fun is kernels.states_output
     with pytest.raises(ValueError, match="a kernel is a function"):
         _resolve("iictrl.kernels.states_output", "block 'x' output")
+
+
+def test_numba_batches_equal_the_numpy_path(ahv):
+    """simulate_batch on the fused loop (iictrl._integrators.rk4_batch,
+    the cases on threads) against the numpy batch path: per-case ΔC
+    draws of ±40 %, one of which loses the vehicle at 2.55 s. The same
+    cases fail, at the same time, with the same error (type, block,
+    signal); the others' outputs agree to 1e-9 of each signal's range
+    (the kernels differ from the numpy blocks by rounding)."""
+    from iictrl.campaign import _RECORDED, draw_uncertainty
+    from iictrl.plants.ahv import calibrate_flexible
+    s, loops, x0 = ahv
+    sys = loops[("sigma", "flexible")]
+    base = calibrate_flexible()
+    draws = [draw_uncertainty(0, c, 0.4) for c in range(4)]
+    params = {"ahv": {"ahv": base.with_uncertainty_batch(draws)}}
+    T = np.arange(0, 6.0 + 1e-9, 0.05)
+    U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
+    X0 = np.repeat(x0[("sigma", "flexible")][None], 4, axis=0)
+    runs = {}
+    for backend in ("numpy", "numba"):
+        cs = compile_system(sys, backend=backend)
+        runs[backend] = iictrl.simulate_batch(
+            cs, T, U, X0, dt=0.01, outputs=_RECORDED, params=params)
+    a, b = runs["numba"], runs["numpy"]
+    assert a.status == b.status and "failed" in a.status
+    np.testing.assert_array_equal(a.failed_at, b.failed_at)
+    for ea, eb in zip(a.errors, b.errors):
+        assert type(ea) is type(eb)
+        if ea is not None:
+            assert (ea.block, ea.signal) == (eb.block, eb.signal)
+            assert ea.t == pytest.approx(eb.t, abs=1e-12)
+    ok = [k for k, st in enumerate(a.status) if st == "ok"]
+    rng = np.ptp(b.outputs[ok], axis=2, keepdims=True)
+    err = np.abs(a.outputs[ok] - b.outputs[ok]) / np.where(rng > 0, rng, 1)
+    assert np.nanmax(err) < 1e-9
+    np.testing.assert_array_equal(np.isnan(a.outputs), np.isnan(b.outputs))
+    np.testing.assert_allclose(a.states[ok], b.states[ok], rtol=1e-9,
+                               atol=1e-9)
+
+
+def test_numba_batches_of_one_thread_and_many_agree():
+    """The cases' slices on threads do not change a case (MDS, per-case
+    noise and initial states, zero-order hold)."""
+    from iictrl.studies.mds import mds_noise
+    sys = mds_closed_loop("sigma")
+    fast = compile_system(sys, backend="numba")
+    T, _ = mds_noise(0, horizon=0.5)
+    noise = np.array([mds_noise(k, horizon=0.5)[1] for k in range(5)])
+    X0 = np.repeat(iictrl.initial_state(sys)[None], 5, axis=0)
+    X0[:, 0] += np.linspace(-0.1, 0.1, 5)
+    U = {"r": 1.0, "Delta": noise}
+    outs = []
+    for threads in (1, 3):
+        cs = fast
+        Xs, Y, status, errors, failed = cs._simulate_batch(
+            T, _batch_inputs(cs, T, U, 5), X0.T.copy(), 5, None, True,
+            cs._params, np.arange(cs.noutputs), threads=threads)
+        assert status == ["ok"] * 5
+        outs.append((Xs, Y))
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    ref = iictrl.simulate_batch(compile_system(sys), T, U, X0)
+    np.testing.assert_allclose(outs[0][0], ref.states, rtol=1e-10,
+                               atol=1e-12)
+
+
+def _batch_inputs(cs, T, U, n):
+    out = np.zeros((n, cs.ninputs, len(T)))
+    for key, val in U.items():
+        out[:, cs.input_labels.index(key), :] = val
+    return out

@@ -1,13 +1,13 @@
-"""Dormand-Prince 5(4) in compiled code: the whole single run of the numba
-backend.
+"""Compiled integrators of the numba backend: Dormand-Prince 5(4) for
+whole single runs, fixed-step RK4 for batches (parallel over the cases).
 
-The functions below the marker line are not called from this module: each
-module that :mod:`iictrl.fused` generates includes their source after its
-own ``evaluate`` (the one-pass right-hand side of the interconnection), and
-numba compiles them together, so the integrator calls ``evaluate`` as a
-compiled function and the pair is cached on disk with the generated file.
-Above the marker, ``_jit`` and ``evaluate`` are placeholders that the
-generated module replaces (its ``_jit`` is numba's ``njit``).
+Both take the right-hand side as a C function pointer (:data:`EVALUATE`:
+the ``evaluate_c`` wrapper each module of :mod:`iictrl.fused` generates
+around its one-pass ``evaluate``), so they are compiled once for every
+system and cached by numba like :mod:`iictrl.kernels` (importing this
+module requires numba). Calling through the pointer costs about 0.1 µs a
+call and keeps numba from compiling the integrator again, with the whole
+right-hand side inlined, for every structure (which took 15 to 35 s).
 
 The method is the explicit Runge-Kutta pair of Dormand and Prince with
 Shampine's quartic dense output, with the step-size control of Hairer,
@@ -41,20 +41,26 @@ Result codes of :func:`rk45_run` (first value returned):
 """
 
 import numpy as np
+from numba import njit, types
+
+__all__ = []          # internal: reached through iictrl.fused
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+#: Signature of the right-hand side the integrators call: the C-callable
+#: wrapper (``evaluate_c``) of a generated module's ``evaluate``:
+#: ``ok = f(t, x, u, P, I, want_dx, z, dx)`` with pointers to the state,
+#: inputs, parameter vectors and the signal and derivative buffers it
+#: fills; ok is 1, or 0 when a guard tripped. Called through the pointer,
+#: so these functions are compiled once (and cached) for every system.
+EVALUATE = types.int32(
+    types.float64, types.CPointer(types.float64),
+    types.CPointer(types.float64), types.CPointer(types.float64),
+    types.CPointer(types.int64), types.int64, types.CPointer(types.float64),
+    types.CPointer(types.float64))
 
 #: Entries of the statistics vector `stats` of :func:`rk45_run`.
 STATS = ("nfev", "accepted", "rejected")
-
-
-def _jit(fun):            # the generated module's is numba.njit(...)
-    return fun
-
-
-def evaluate(t, x, u, P, I, want_dx):   # the generated module's own
-    raise NotImplementedError("compiled inside a generated module only")
-
-
-# ---- compiled: every generated module of iictrl.fused includes what follows
 
 #: Result codes of :func:`rk45_run`.
 FINISHED, TRIPPED, NONFINITE_STATE, STEP_TOO_SMALL = 0, 1, 2, 3
@@ -125,7 +131,7 @@ def _input(t, T, U, linear, kz, last, u):
 
 
 @_jit
-def _f(t, y, T, U, linear, kz, last, u, P, I, trip, stats, out):
+def _f(t, y, T, U, linear, kz, last, u, rhs, wz, P, I, trip, stats, out):
     """Derivative at (t, y) into out; 1 if a guard tripped there (out is
     then NaN and trip holds [t, y, u]), else 0. A non-finite y (a stage
     after a tripped one) gives NaN without being evaluated."""
@@ -134,9 +140,8 @@ def _f(t, y, T, U, linear, kz, last, u, P, I, trip, stats, out):
         return 0
     _input(t, T, U, linear, kz, last, u)
     stats[0] += 1
-    z, dx, ok = evaluate(t, y, u, P, I, True)
-    if ok:
-        out[:] = dx
+    if rhs(t, y.ctypes, u.ctypes, P.ctypes, I.ctypes, 1, wz.ctypes,
+           out.ctypes):
         return 0
     n = y.size
     trip[0] = t
@@ -148,7 +153,7 @@ def _f(t, y, T, U, linear, kz, last, u, P, I, trip, stats, out):
 
 @_jit
 def _first_step(t0, y0, f0, t_bound, max_step, rtol, atol, T, U, linear,
-                kz, last, u, P, I, trip, stats):
+                kz, last, u, rhs, wz, P, I, trip, stats):
     """Automatic first step (Hairer, Nørsett, Wanner, Sec. II.4)."""
     length = abs(t_bound - t0)
     if y0.size == 0:
@@ -164,8 +169,8 @@ def _first_step(t0, y0, f0, t_bound, max_step, rtol, atol, T, U, linear,
         h0 = 0.01 * d0 / d1
     h0 = min(h0, length)
     f1 = np.empty(y0.size)
-    _f(t0 + h0, y0 + h0 * f0, T, U, linear, kz, last, u, P, I, trip, stats,
-       f1)
+    _f(t0 + h0, y0 + h0 * f0, T, U, linear, kz, last, u, rhs, wz, P, I, trip,
+       stats, f1)
     d2 = _rms((f1 - f0) / scale) / h0
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
@@ -177,7 +182,7 @@ def _first_step(t0, y0, f0, t_bound, max_step, rtol, atol, T, U, linear,
 
 @_jit
 def _step(t, y, f, h_abs, t_bound, max_step, rtol, atol, K, y_new, f_new,
-          T, U, linear, kz, last, u, P, I, trip, stats):
+          T, U, linear, kz, last, u, rhs, wz, P, I, trip, stats):
     """One accepted step from (t, y) (rejected attempts repeated with a
     smaller step). Returns (success, t_new, h_abs for the next step,
     number of guard trips during the attempts)."""
@@ -205,15 +210,15 @@ def _step(t, y, f, h_abs, t_bound, max_step, rtol, atol, K, y_new, f_new,
                 for j in range(s):
                     acc += K[j, i] * _A[s, j]
                 ytmp[i] = y[i] + acc * h
-            trips += _f(t + _C[s] * h, ytmp, T, U, linear, kz, last, u, P,
-                        I, trip, stats, K[s])
+            trips += _f(t + _C[s] * h, ytmp, T, U, linear, kz, last, u,
+                        rhs, wz, P, I, trip, stats, K[s])
         for i in range(n):
             acc = 0.0
             for j in range(6):
                 acc += K[j, i] * _B[j]
             y_new[i] = y[i] + h * acc
-        trips += _f(t + h, y_new, T, U, linear, kz, last, u, P, I, trip,
-                    stats, f_new)
+        trips += _f(t + h, y_new, T, U, linear, kz, last, u, rhs, wz, P, I,
+                    trip, stats, f_new)
         K[6] = f_new
         err = 0.0
         for i in range(n):
@@ -267,8 +272,8 @@ def _dense(X, T, k, j, t_old, t_new, y_old, K):
 
 
 @_jit
-def _solve(T, k0, k1, U, linear, x0, first, rtol, atol, max_step, P, I, X,
-           trip, stats):
+def _solve(rhs, nz, T, k0, k1, U, linear, x0, first, rtol, atol, max_step,
+           P, I, X, trip, stats):
     """One solver run from T[k0] (state x0) to T[k1], rows k0+1..k1 of X
     filled at the output times. Returns (code, time reached, step size
     for a next run)."""
@@ -281,7 +286,8 @@ def _solve(T, k0, k1, U, linear, x0, first, rtol, atol, max_step, P, I, X,
     span = t_bound - t
     y = x0.copy()
     f = np.empty(n)
-    if _f(t, y, T, U, linear, kz, last, u, P, I, trip, stats, f):
+    wz = np.empty(nz)
+    if _f(t, y, T, U, linear, kz, last, u, rhs, wz, P, I, trip, stats, f):
         return TRIPPED, t, 0.0             # at the accepted start state
     if not _finite(f):
         return NONFINITE_STATE, t, 0.0
@@ -289,7 +295,7 @@ def _solve(T, k0, k1, U, linear, x0, first, rtol, atol, max_step, P, I, X,
         h_abs = min(first, t_bound - t)
     else:
         h_abs = _first_step(t, y, f, t_bound, max_step, rtol, atol, T, U,
-                            linear, kz, last, u, P, I, trip, stats)
+                            linear, kz, last, u, rhs, wz, P, I, trip, stats)
     K = np.empty((7, n))
     y_new = np.empty(n)
     f_new = np.empty(n)
@@ -300,8 +306,8 @@ def _solve(T, k0, k1, U, linear, x0, first, rtol, atol, max_step, P, I, X,
         t_from = t
         ok, t_new, h_next, trips = _step(t, y, f, h_abs, t_bound, bound,
                                          rtol, atol, K, y_new, f_new, T, U,
-                                         linear, kz, last, u, P, I, trip,
-                                         stats)
+                                         linear, kz, last, u, rhs, wz, P, I,
+                                         trip, stats)
         if trips and ok:
             # steps bounded to a quarter of the way to the (last) trip
             reach = trip[0] if trip[0] > t_from else t_from + min(bound,
@@ -337,7 +343,8 @@ def _solve(T, k0, k1, U, linear, x0, first, rtol, atol, max_step, P, I, X,
 
 
 @_jit
-def rk45_run(T, U, linear, x0, rtol, atol, max_step, P, I, X, trip, stats):
+def rk45_run(rhs, nz, T, U, linear, x0, rtol, atol, max_step, P, I, X, trip,
+             stats):
     """Integrate over the output times T (states into the rows of X).
 
     Parameters
@@ -370,14 +377,153 @@ def rk45_run(T, U, linear, x0, rtol, atol, max_step, P, I, X, trip, stats):
     """
     X[0] = x0
     if linear:
-        code, t, h = _solve(T, 0, T.size - 1, U, True, x0, -1.0, rtol,
-                            atol, max_step, P, I, X, trip, stats)
+        code, t, h = _solve(rhs, nz, T, 0, T.size - 1, U, True, x0, -1.0,
+                            rtol, atol, max_step, P, I, X, trip, stats)
         return code, t
     h = -1.0
     for k in range(T.size - 1):
-        code, t, h_abs = _solve(T, k, k + 1, U, False, X[k].copy(), h,
-                                rtol, atol, max_step, P, I, X, trip, stats)
+        code, t, h_abs = _solve(rhs, nz, T, k, k + 1, U, False,
+                                X[k].copy(), h, rtol, atol, max_step, P, I,
+                                X, trip, stats)
         if code != FINISHED:
             return code, t
         h = h_abs if h_abs > 0 else -1.0
     return FINISHED, T[T.size - 1]
+
+
+# -- batches: fixed-step RK4, zero-order hold, parallel over the cases -------
+
+#: Result codes of :func:`rk4_batch` per case (besides FINISHED, TRIPPED
+#: and NONFINITE_STATE): the outputs could not be evaluated at a sample.
+OUTPUT_TRIPPED = 4
+
+
+@_jit
+def _record(rhs, wz, wdx, k, t, x, u, P, I, nout, usrc, ugain, og, Om, Yc,
+            Xc, keep_x):
+    """Outputs (and states) of one case at sample k; False if the outputs
+    trip a guard."""
+    if not rhs(t, x.ctypes, u.ctypes, P.ctypes, I.ctypes, 0, wz.ctypes,
+               wdx.ctypes):
+        return False
+    z = wz
+    nfull = nout + usrc.size
+    full = np.empty(nfull)
+    full[:nout] = z[:nout]
+    for j in range(usrc.size):
+        full[nout + j] = z[usrc[j]] * ugain[j]
+    if og.size:
+        for r in range(og.size):
+            Yc[r, k] = full[og[r]]
+    else:
+        for r in range(Om.shape[0]):
+            acc = 0.0
+            for j in range(nfull):
+                acc += Om[r, j] * full[j]
+            Yc[r, k] = acc
+    if keep_x:
+        Xc[:, k] = x
+    return True
+
+
+@_jit
+def _rk4_case(rhs, nz, T, U, x0, P, I, msub, nout, usrc, ugain, og, Om, Yc,
+              Xc, keep_x, trip):
+    """One case of :func:`rk4_batch`. Returns (code, time of the failure:
+    the start of the step, or the sample)."""
+    x = x0.copy()
+    n = x.size
+    wz = np.empty(nz)
+    wdx = np.empty(n)
+    if not _record(rhs, wz, wdx, 0, T[0], x, U[0], P, I, nout, usrc, ugain,
+                   og, Om, Yc, Xc, keep_x):
+        trip[0] = T[0]
+        trip[1:1 + n] = x
+        trip[1 + n:] = U[0]
+        return OUTPUT_TRIPPED, T[0]
+    xs = np.empty(n)
+    K = np.empty((4, n))
+    for i in range(T.size - 1):
+        m = msub[i]
+        h = (T[i + 1] - T[i]) / m
+        u = U[i]
+        for s in range(m):
+            t = T[i] + s * h
+            for q in range(4):
+                # the stages, as simulate_batch's numpy RK4 forms them
+                if q == 0:
+                    tq = t
+                    xs[:] = x
+                elif q == 3:
+                    tq = t + h
+                    for j in range(n):
+                        xs[j] = x[j] + h * K[2, j]
+                else:
+                    tq = t + h / 2
+                    for j in range(n):
+                        xs[j] = x[j] + (h / 2) * K[q - 1, j]
+                ok = rhs(tq, xs.ctypes, u.ctypes, P.ctypes, I.ctypes, 1,
+                         wz.ctypes, wdx.ctypes)
+                if not ok:
+                    trip[0] = tq            # the stage that tripped
+                    trip[1:1 + n] = xs
+                    trip[1 + n:] = u
+                    return TRIPPED, t
+                K[q] = wdx
+            for j in range(n):
+                xs[j] = x[j] + (h / 6) * (K[0, j] + 2 * K[1, j]
+                                          + 2 * K[2, j] + K[3, j])
+            if not _finite(xs):
+                trip[0] = t + h
+                trip[1:1 + n] = xs
+                trip[1 + n:] = u
+                return NONFINITE_STATE, t
+            x[:] = xs
+        if not _record(rhs, wz, wdx, i + 1, T[i + 1], x, U[i + 1], P, I,
+                       nout, usrc, ugain, og, Om, Yc, Xc, keep_x):
+            trip[0] = T[i + 1]
+            trip[1:1 + n] = x
+            trip[1 + n:] = U[i + 1]
+            return OUTPUT_TRIPPED, T[i + 1]
+    return FINISHED, T[T.size - 1]
+
+
+@_jit
+def rk4_batch(rhs, nz, c0, c1, T, U, X0, Pm, I, msub, nout, usrc, ugain, og,
+              Om, Y, Xs, keep_x, code, t_fail, trip):
+    """Cases c0..c1-1 of a batch, each integrated alone (without the GIL:
+    the caller runs slices of the cases on threads).
+
+    Parameters
+    ----------
+    c0, c1 : int
+        The slice of cases.
+    T : float64[nt]
+        Output times [s]; inputs U[c, k] are held over [T[k], T[k+1]).
+    U : float64[N, nt, ninputs]
+    X0 : float64[N, nstates]
+    Pm : float64[N, nP]
+        Each case's parameter vector of ``evaluate``.
+    I : int64[:]
+    msub : int64[nt - 1]
+        RK4 steps per output interval.
+    nout : int
+        Number of block outputs in ``evaluate``'s signal vector.
+    usrc, ugain : int64[:], float64[:]
+        Gathers of the block inputs (the system outputs may read them).
+    og : int64[nrec]
+        Recorded outputs as a gather from [block outputs; block inputs],
+        or empty to use `Om` (float64[nrec, nfull]).
+    Y : float64[N, nrec, nt]
+        Recorded outputs (filled; the caller passes NaN).
+    Xs : float64[N, nstates, nt] or [N, 0, 0]
+        States, when `keep_x`.
+    code, t_fail : int64[N], float64[N]
+        Per case: result code and time of the failure [s].
+    trip : float64[N, 1 + nstates + ninputs]
+        Per failed case: [t, x, u] of what failed.
+    """
+    for c in range(c0, c1):
+        code[c], t_fail[c] = _rk4_case(rhs, nz, T, U[c], X0[c], Pm[c], I,
+                                       msub, nout, usrc, ugain, og, Om, Y[c],
+                                       Xs[c], keep_x, trip[c])
