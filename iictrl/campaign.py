@@ -150,9 +150,10 @@ def _start_state(sys_, vals):
     return x
 
 
-def _setup(scenario, horizon, law="ii-sigma", design="default"):
+def _setup(scenario, horizon, law="ii-sigma", design="default",
+           backend="numpy"):
     """Loop, time grid and inputs of a scenario (cached per process)."""
-    key = (scenario, horizon, law, design)
+    key = (scenario, horizon, law, design, backend)
     if key not in _CACHE:
         import warnings
         from .adaptive import TheoremAssumptionWarning
@@ -171,8 +172,8 @@ def _setup(scenario, horizon, law="ii-sigma", design="default"):
             sys_, x0 = fault_loop(fault, law, s)
         T = np.arange(int(round(horizon / grid)) + 1) * grid
         _CACHE.clear()
-        _CACHE[key] = (s, sys_, compile_system(sys_), x0, T, (noise, fault),
-                       calibrate_flexible())
+        _CACHE[key] = (s, sys_, compile_system(sys_, backend=backend), x0,
+                       T, (noise, fault), calibrate_flexible())
     return _CACHE[key]
 
 
@@ -202,14 +203,17 @@ def _case_metrics(resp, settings):
 
 
 def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
-              law="ii-sigma", start="truth-trim", design="default"):
+              law="ii-sigma", start="truth-trim", design="default",
+              backend="numpy", threads=None):
     """Run some cases of a campaign together (what a worker executes).
 
     `law` is a name of :data:`iictrl.laws.LAWS` (the adaptive law of
     both controllers; default the paper's σ-modification); `start` one of
     :data:`iictrl.studies.ahv.STARTS` (default 'truth-trim': each case
     starts trimmed for its own ΔC, the estimates at nominal); `design` one
-    of :data:`iictrl.studies.ahv.DESIGNS` (default the default design).
+    of :data:`iictrl.studies.ahv.DESIGNS` (default the default design);
+    `backend` the batch path, 'numpy' (default) or 'numba' (each case in
+    compiled code, on `threads` threads, default one per CPU).
 
     A case whose vehicle cannot fly the manoeuvre within the actuator
     limits (:func:`~iictrl.studies.ahv.ahv_feasibility`, by trim alone) is
@@ -227,7 +231,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
         raise ValueError(f"start must be one of {study.STARTS}, got "
                          f"{start!r}")
     s, sys_, cs, x0, T, (noise, fault), base = _setup(scenario, horizon,
-                                                      law, design)
+                                                      law, design, backend)
     t0 = time.perf_counter()
     rows_infeasible = []
     keep, draws, X0 = [], [], []
@@ -246,7 +250,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
         X0.append(_start_state(sys_, study.ahv_start_values(s, p)[0])
                   if start == "truth-trim" else x0)
     rows = _run_feasible(s, cs, T, noise, fault, base, seed, keep, draws,
-                         np.array(X0), dt) if keep else []
+                         np.array(X0), dt, threads) if keep else []
     rows = sorted(rows + rows_infeasible, key=lambda r: r["case"])
     per = (time.perf_counter() - t0) / max(len(rows), 1)
     for r in rows:
@@ -254,7 +258,8 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
     return rows
 
 
-def _run_feasible(s, cs, T, noise, fault, base, seed, cases, draws, X0, dt):
+def _run_feasible(s, cs, T, noise, fault, base, seed, cases, draws, X0, dt,
+                  threads=None):
     """Simulate the feasible cases of a chunk in one batch; rows without
     ``elapsed``."""
     from .compiled import simulate_batch
@@ -276,7 +281,7 @@ def _run_feasible(s, cs, T, noise, fault, base, seed, cases, draws, X0, dt):
     res = simulate_batch(cs, T, U, X0, n=len(cases), dt=dt,
                          record_states=False, outputs=_RECORDED, params={
                              "ahv": {"ahv": base.with_uncertainty_batch(
-                                 draws)}})
+                                 draws)}}, threads=threads)
     rows = []
     for k, c in enumerate(cases):
         if res.status[k] != "ok":
@@ -456,7 +461,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  executor=None, chunk=None, resume=False, horizon=150.0,
                  spread=0.4, dt=0.01, progress=None, law="ii-sigma",
                  timeout=None, oversubscribe=False, start="truth-trim",
-                 design="default"):
+                 design="default", backend="numpy"):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
 
     The store has one writer at a time (:class:`~iictrl.store.CampaignStore`
@@ -525,6 +530,12 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         of the campaign's identity, always recorded: a store of the
         earlier default design (now 'uniform-kappa'), which recorded no
         design, is refused rather than resumed with the new default.
+    backend : {'numpy', 'numba'}, optional
+        The batch path (:func:`~iictrl.compiled.simulate_batch`): 'numpy'
+        (default, vectorized over a chunk's cases) or 'numba' (each case
+        in compiled code, the CPUs shared among the chunks in flight;
+        extra ``iictrl[fast]``). 'numba' is recorded in the store; the two
+        agree to rounding, not to the bit.
 
     Returns
     -------
@@ -599,6 +610,12 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     # (a store of the earlier default has no 'design' and is not resumed
     # with the new one; that design is now 'uniform-kappa')
     meta["design"] = design
+    if backend not in ("numpy", "numba"):
+        raise ValueError(f"backend must be 'numpy' or 'numba', got "
+                         f"{backend!r}")
+    if backend != "numpy":
+        # a store of the numpy path has no 'backend' (it was the only one)
+        meta["backend"] = backend
     if resume and not os.path.exists(store):
         raise ValueError(f"store {store!r} does not exist: nothing to "
                          f"resume (check the path, or drop --resume to "
@@ -633,7 +650,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     # a step the loop's fastest linear block makes unstable would report
     # every case as diverged: refuse it before the store is touched
     from .compiled import _check_rk4_step
-    _check_rk4_step(_setup(scenario, horizon, law, design)[2], dt)
+    _check_rk4_step(_setup(scenario, horizon, law, design, backend)[2], dt)
     with CampaignStore(store, meta) as st:
         done = st.done()
         # infrastructure failures are retried on resume
@@ -641,7 +658,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         todo = [c for c in range(n) if c not in done]
         chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
         ran = _run_chunks(st, chunks, meta, law, start, design, executor,
-                          workers, window, timeout, progress, n)
+                          workers, window, timeout, progress, n, backend)
         out = summarize(st)
     out["wall_time"] = time.perf_counter() - t0
     out["ran"] = ran
@@ -649,7 +666,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
 
 
 def _run_chunks(st, chunks, meta, law, start, design, executor, workers,
-                window, timeout, progress, n):
+                window, timeout, progress, n, backend="numpy"):
     """Run `chunks` through the executor into the store `st`; returns the
     number of cases run."""
     scenario, seed, spread = meta["scenario"], meta["seed"], meta["spread"]
@@ -658,6 +675,8 @@ def _run_chunks(st, chunks, meta, law, start, design, executor, workers,
     show = sys.stderr.isatty() if progress is None else progress
     t0 = time.perf_counter()
     own = executor is None
+    # numba batches: the CPUs shared among the chunks in flight
+    threads = max(1, (os.cpu_count() or 1) // max(1, window))
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
     ex = None
@@ -678,7 +697,8 @@ def _run_chunks(st, chunks, meta, law, start, design, executor, workers,
                 c = pending.pop(0)
                 with _ForkGuard(main and own):   # submit forks workers
                     fut = ex.submit(run_chunk, scenario, seed, c, horizon,
-                                    spread, dt, law, start, design)
+                                    spread, dt, law, start, design, backend,
+                                    threads)
                 inflight[fut] = (c, time.perf_counter())
             finished, _ = cf.wait(list(inflight), timeout=0.2,
                                   return_when=cf.FIRST_COMPLETED)

@@ -158,6 +158,13 @@ def build_parser():
                          "(the paper's study)")
     mc.add_argument("--design", choices=list(DESIGNS), default="default",
                     help=DESIGN_HELP)
+    mc.add_argument("--backend", choices=["numpy", "numba"],
+                    default="numpy",
+                    help="batch path: numpy (default; vectorized over the "
+                         "cases of a chunk, fastest for large chunks) or "
+                         "numba (each case in compiled code, fastest for "
+                         "small campaigns; needs iictrl[fast]); recorded "
+                         "in the store")
     mc.add_argument("--seed", type=_seed, default=0)
     mc.add_argument("--store", required=True, help="SQLite file")
     mc.add_argument("--workers", type=_count, default=None,
@@ -363,7 +370,7 @@ def _montecarlo(args):
                            horizon=args.horizon, timeout=args.timeout,
                            law=args.law, oversubscribe=args.oversubscribe,
                            start=args.start, dt=args.dt,
-                           design=args.design)
+                           design=args.design, backend=args.backend)
     finally:
         if executor is not None:
             executor.close()

@@ -210,7 +210,7 @@ def _check_rk4_step(cs, dt):
 
 
 def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
-                   record_states=True, outputs=None):
+                   record_states=True, outputs=None, threads=None):
     """Simulate N cases of one system together (fixed-step RK4, ZOH inputs).
 
     Parameters
@@ -242,6 +242,9 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
     outputs : sequence of str, optional
         Record only these outputs (default all): memory is N × len(T) ×
         8 bytes per recorded signal.
+    threads : int, optional
+        For a loop compiled with ``backend='numba'``, whose cases run in
+        compiled code: threads to split them over (default one per CPU).
 
     Returns
     -------
@@ -267,6 +270,10 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
                          "increasing time points")
     if dt is not None and not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be > 0 [s], got {dt!r}")
+    if threads is not None and not (isinstance(threads, (int, np.integer))
+                                    and threads >= 1):
+        raise ValueError(f"threads must be an integer >= 1, got "
+                         f"{threads!r}")
     _check_rk4_step(cs, dt if dt is not None else float(np.max(np.diff(T))))
     nt = len(T)
     # --- number of cases and per-case arrays
@@ -336,7 +343,8 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
     try:
         if isinstance(cs, FusedSystem):
             Xs, Ys, status, errors, failed_at = cs._simulate_batch(
-                T, Uarr, X, N, dt, record_states, batch_params, rows)
+                T, Uarr, X, N, dt, record_states, batch_params, rows,
+                threads)
             return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status,
                                errors, failed_at, time.perf_counter() - t0,
                                [cs.output_labels[r] for r in rows])

@@ -289,3 +289,38 @@ def test_the_pool_of_a_timed_out_chunk_is_replaced(tmp_path):
     assert time.perf_counter() - t0 < 30
     assert out["status"] == {"failed": 2}
     assert all(f["reason"].startswith("timeout:") for f in out["failed"])
+
+
+def test_the_numba_batch_path_gives_the_numpy_paths_campaign(
+        tmp_path, serial_store):
+    """backend='numba' (each case in compiled code): the same cases, the
+    same statuses and reasons, every metric within 1e-9 relative of the
+    numpy path's; the store records the backend, so a numba store is not
+    resumed on the numpy path."""
+    pytest.importorskip("numba")
+    path = tmp_path / "numba.sqlite"
+    run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(), chunk=3,
+                 horizon=HORIZON, dt=DT, progress=False, backend="numba")
+    st = CampaignStore(str(path), dict(META, backend="numba"))
+    try:
+        rows = [{k: r[k] for k in ("case", "draw", "status", "reason",
+                                   "metrics")} for r in st.rows()]
+    finally:
+        st.close()
+    ref = _rows(serial_store)
+    assert [(r["case"], r["status"]) for r in rows] == \
+        [(r["case"], r["status"]) for r in ref]
+    assert sum(r["status"] == "ok" for r in rows) >= 1
+    for a, b in zip(rows, ref):
+        assert a["draw"] == b["draw"] and set(a["metrics"]) == \
+            set(b["metrics"])
+        for key, val in b["metrics"].items():
+            assert a["metrics"][key] == pytest.approx(val, rel=1e-9,
+                                                      abs=1e-12), key
+    with pytest.raises(ValueError, match="backend"):
+        run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
+                     chunk=3, horizon=HORIZON, dt=DT, progress=False,
+                     resume=True)
+    with pytest.raises(ValueError, match="backend must be"):
+        run_campaign(str(tmp_path / "x.sqlite"), n=3, backend="jax",
+                     horizon=HORIZON, dt=DT)
