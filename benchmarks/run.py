@@ -21,8 +21,15 @@ Measured in one run, medians of --repeat:
    scaled to one case. Against it, one batch of --batch cases through
    ``simulate_batch``, RK4 at 0.01 s. Cases whose loop is lost stop early
    in both.
+   The numba backend runs the Fig. 5 run in compiled code (RK45 of
+   :mod:`iictrl._integrators`), shown beside scipy stepping the same
+   compiled right-hand side; the throughput part adds a numba batch of
+   --numba-batch cases.
 4. Optionally (--campaign-n N), the wall time of an N-case campaign with
-   local processes (--workers).
+   local processes (--workers), numpy batches against numba batches.
+5. A user's block (``iictrl.fast_nlsys``) against iictrl's block of the
+   same equations (the MDS plant in the Fig. 2 loop): µs per right-hand
+   side inside the compiled RK45 (--user-horizon seconds).
 
 Usage::
 
@@ -46,6 +53,7 @@ import iictrl
 from iictrl.campaign import _RECORDED, _setup, draw_uncertainty, \
     run_campaign
 from iictrl.compiled import compile_system, simulate_batch
+from iictrl.fused import FusedSystem
 from iictrl.simulation import input_array
 from iictrl.studies import ahv as study
 from iictrl.studies.mds import MDSSettings, mds_closed_loop, mds_noise
@@ -108,18 +116,36 @@ def fig5_single(repeat):
                                                atol=s.atol), repeat)
     t_f, r_f = _median(lambda: iictrl.simulate(fused, T, U, x0, rtol=s.rtol,
                                                atol=s.atol), repeat)
+    # the same fused right-hand side stepped by scipy's RK45 (the numba
+    # backend before the compiled integrator)
+    compiled_run = FusedSystem._run_rk45
+    FusedSystem._run_rk45 = None
+    try:
+        t_fs, r_fs = _median(lambda: iictrl.simulate(
+            fused, T, U, x0, rtol=s.rtol, atol=s.atol), repeat)
+    finally:
+        FusedSystem._run_rk45 = compiled_run
+    stats = fused._run_rk45(T, Uarr, np.full((fused.nstates, len(T)),
+                                             np.nan), "linear", s.rtol,
+                            s.atol, np.inf, x0=x0)
     # accuracy: each run against a reference 1000x tighter (numba path)
     ref = iictrl.simulate(fused, T, U, x0, rtol=s.rtol * 1e-3,
                           atol=s.atol * 1e-3)
     cold = _cold_build_s()
     return {"input_output_response_s": t_io, "compiled_s": t_c,
-            "numba_s": t_f, "numba_build_cached_s": warm_build,
+            "numba_s": t_f, "numba_scipy_stepping_s": t_fs,
+            "numba_rhs_calls": stats["nfev"],
+            "numba_us_per_rhs": 1e6 * t_f / stats["nfev"],
+            "speedup_numba_scipy_stepping": t_io / t_fs,
+            "numba_build_cached_s": warm_build,
             "numba_build_cold_s": cold,
             "speedup": t_io / t_c, "speedup_numba": t_io / t_f,
             "speedup_numba_incl_cached_build": t_io / (t_f + warm_build),
             "speedup_numba_incl_cold_build": t_io / (t_f + cold),
             "max_rel_difference": _rel(r_c.outputs, r_io.outputs),
             "max_rel_difference_numba": _rel(r_f.outputs, r_io.outputs),
+            "max_rel_difference_numba_vs_scipy_stepping": _rel(
+                r_f.outputs, r_fs.outputs),
             "error_vs_reference": {
                 "input_output_response": _rel(r_io.outputs, ref.outputs),
                 "compiled": _rel(r_c.outputs, ref.outputs),
@@ -173,7 +199,7 @@ def fig3_noise(repeat, horizon):
     return out
 
 
-def throughput(sequential, batch):
+def throughput(sequential, batch, numba_batch=16):
     s, sys_, cs, x0, T, _, base = _setup("ahv-fig5", 150.0)
     U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
     Uarr = input_array(sys_, T, U)
@@ -196,6 +222,14 @@ def throughput(sequential, batch):
                              "ahv": {"ahv": base.with_uncertainty_batch(
                                  draws)}})
     t_batch = time.perf_counter() - t0
+    fused = compile_system(sys_, backend="numba")
+    nb = min(batch, numba_batch)
+    t0 = time.perf_counter()
+    res_nb = simulate_batch(fused, T, U, x0, n=nb, dt=0.01,
+                            record_states=False, outputs=_RECORDED, params={
+                                "ahv": {"ahv": base.with_uncertainty_batch(
+                                    draws[:nb])}})
+    t_nb = time.perf_counter() - t0
     per_seq = float(np.mean(times))
     per_batch = t_batch / batch
     return {"sequential_runs": sequential, "sequential_ok": ok,
@@ -204,18 +238,68 @@ def throughput(sequential, batch):
             "batch_cases": batch,
             "batch_ok": res.status.count("ok"),
             "batch_wall_s": t_batch, "batch_per_case_s": per_batch,
-            "throughput_ratio": per_seq / per_batch}
+            "throughput_ratio": per_seq / per_batch,
+            "numba_batch_cases": nb, "numba_batch_wall_s": t_nb,
+            "numba_batch_ok": res_nb.status.count("ok"),
+            "numba_batch_per_case_s": t_nb / nb,
+            "numba_batch_statuses_equal": res_nb.status == res.status[:nb]}
 
 
 def campaign(n, workers):
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        out = run_campaign(os.path.join(tmp, "c.sqlite"), n=n, seed=0,
-                           workers=workers, progress=False)
-        wall = time.perf_counter() - t0
-    return {"cases": n, "workers": workers, "wall_s": wall,
-            "success_rate": out["success_rate"],
-            "tracking_rate": out["tracking_rate"]}
+    """The campaign on both batch paths, side by side."""
+    out = {"cases": n, "workers": workers}
+    for backend in ("numpy", "numba"):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            res = run_campaign(os.path.join(tmp, "c.sqlite"), n=n, seed=0,
+                               workers=workers, progress=False,
+                               backend=backend)
+            wall = time.perf_counter() - t0
+        out[backend] = {"wall_s": wall, "status": res["status"]}
+    out["numpy_over_numba"] = out["numpy"]["wall_s"] / out["numba"]["wall_s"]
+    return out
+
+
+def _user_msd(t, x, u, p):
+    """The MDS plant of eq. (30) as a user would write it for
+    iictrl.fast_nlsys."""
+    return np.array([x[1], (u[0] + p.d - p.k_p * x[0] - p.k_v * x[1]
+                            + u[1]) / p.m])
+
+
+def user_block(horizon):
+    """Per right-hand-side call inside the compiled integrator: the Fig. 2
+    loop with iictrl's MDS plant against the same loop with the plant
+    written by a user (iictrl.fast_nlsys, parameters by name)."""
+    import dataclasses
+    S = dataclasses.replace(MDSSettings(), horizon=horizon)
+    own = mds_closed_loop("sigma", S)
+    plant = next(b for b in own.syslist if b.name == "mds")
+    user = iictrl.fast_nlsys(
+        _user_msd, None, states=list(plant.state_labels),
+        inputs=list(plant.input_labels), name="mds",
+        params={k: plant.params[k] for k in ("m", "k_p", "k_v", "d")})
+    loop_user = iictrl.closed_loop(
+        [user if b.name == "mds" else b for b in own.syslist],
+        aliases={"mds.u": "u_c"}, inputs=["r", "Delta"],
+        defaults={"Delta": 0.0})
+    T = np.linspace(0, horizon, int(horizon * 10) + 1)
+    out = {}
+    for name, loop in (("iictrl_block", own), ("user_block", loop_user)):
+        fused = compile_system(loop, backend="numba")
+        Uarr = input_array(loop, T, {"r": S.reference, "Delta": 0.0})
+        x0 = iictrl.initial_state(loop)
+
+        def run():
+            X = np.full((fused.nstates, len(T)), np.nan)
+            return fused._run_rk45(T, Uarr, X, "linear", S.rtol, S.atol,
+                                   np.inf, x0=x0)
+        t, stats = _median(run, 5)
+        out[name] = {"run_s": t, "rhs_calls": stats["nfev"],
+                     "us_per_rhs": 1e6 * t / stats["nfev"]}
+    out["ratio_user_over_iictrl"] = (out["user_block"]["us_per_rhs"]
+                                     / out["iictrl_block"]["us_per_rhs"])
+    return out
 
 
 def main(argv=None):
@@ -226,8 +310,11 @@ def main(argv=None):
     ap.add_argument("--fig3-horizon", type=float, default=3.0)
     ap.add_argument("--campaign-n", type=int, default=0)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--numba-batch", type=int, default=16,
+                    help="cases of the numba batch in the throughput part")
+    ap.add_argument("--user-horizon", type=float, default=300.0)
     ap.add_argument("--skip", default="", help="comma list of parts to "
-                    "skip: fig5,fig3,throughput")
+                    "skip: fig5,fig3,throughput,user")
     ap.add_argument("--json", default=None, metavar="FILE")
     args = ap.parse_args(argv)
     skip = set(filter(None, args.skip.split(",")))
@@ -241,6 +328,13 @@ def main(argv=None):
               f"(max output difference {f['max_rel_difference']:.1e} of "
               f"range)", flush=True)
         e = f["error_vs_reference"]
+        print(f"  numba backend, scipy stepping: "
+              f"{f['numba_scipy_stepping_s']:.2f} s "
+              f"({f['speedup_numba_scipy_stepping']:.1f}x); compiled RK45: "
+              f"{f['numba_rhs_calls']} right-hand sides at "
+              f"{f['numba_us_per_rhs']:.2f} µs, outputs within "
+              f"{f['max_rel_difference_numba_vs_scipy_stepping']:.1e} of "
+              f"range of scipy stepping", flush=True)
         print(f"  numba backend {f['numba_s']:.2f} s: {f['speedup_numba']:.1f}x"
               f" ({f['speedup_numba_incl_cached_build']:.1f}x with the cached"
               f" build of {f['numba_build_cached_s']:.2f} s, "
@@ -262,17 +356,30 @@ def main(argv=None):
               f"{f['monolithic_zoh_s']:.2f} s (compiled/monolithic "
               f"{f['compiled_vs_monolithic']:.2f})", flush=True)
     if "throughput" not in skip:
-        out["throughput"] = f = throughput(args.sequential, args.batch)
+        out["throughput"] = f = throughput(args.sequential, args.batch,
+                                           args.numba_batch)
         print(f"Throughput, Fig. 5 with ±40 % ΔC: sequential "
               f"input_output_response {f['sequential_per_case_s']:.2f} s per "
               f"case ({f['sequential_runs']} runs, {f['sequential_ok']} "
               f"kept the loop); batch of {f['batch_cases']} in "
               f"{f['batch_wall_s']:.1f} s = {f['batch_per_case_s']:.3f} s "
-              f"per case; ratio {f['throughput_ratio']:.0f}x", flush=True)
+              f"per case; ratio {f['throughput_ratio']:.0f}x; numba batch "
+              f"of {f['numba_batch_cases']} in "
+              f"{f['numba_batch_wall_s']:.1f} s = "
+              f"{f['numba_batch_per_case_s']:.3f} s per case", flush=True)
     if args.campaign_n:
         out["campaign"] = f = campaign(args.campaign_n, args.workers)
         print(f"Campaign of {f['cases']} cases, {f['workers']} workers: "
-              f"{f['wall_s']:.0f} s wall", flush=True)
+              f"numpy batches {f['numpy']['wall_s']:.1f} s wall, numba "
+              f"batches {f['numba']['wall_s']:.1f} s "
+              f"({f['numpy_over_numba']:.1f}x)", flush=True)
+    if "user" not in skip:
+        out["user_block"] = f = user_block(args.user_horizon)
+        print(f"User block (fast_nlsys) against iictrl's block, Fig. 2 "
+              f"loop, compiled RK45: {f['user_block']['us_per_rhs']:.2f} "
+              f"against {f['iictrl_block']['us_per_rhs']:.2f} µs per "
+              f"right-hand side ({f['ratio_user_over_iictrl']:.2f}x)",
+              flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)

@@ -54,15 +54,22 @@ DESIGN_HELP = ("AHV design: default (AHVSettings(): the speed integral, "
 
 
 def build_parser():
-    """The argument parser of ``iictrl``."""
-    from .reproduce import FIGURES
-    from .compiled import BACKENDS
-    from .studies.ahv import DESIGNS
+    """The argument parser of ``iictrl``: one sub-parser per command."""
     parser = argparse.ArgumentParser(
         prog="iictrl",
         description="I&I adaptive control with σ-modification: reproduce "
                     "the paper's studies.")
     sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_reproduce, _add_trim, _add_margins, _add_montecarlo,
+                _add_compare, _add_faults):
+        add(sub)
+    return parser
+
+
+def _add_reproduce(sub):
+    """The ``iictrl reproduce`` sub-parser."""
+    from .reproduce import FIGURES
+    from .compiled import BACKENDS
     rep = sub.add_parser(
         "reproduce", help="run a figure of the paper and write PNG, CSV "
                           "and JSON files")
@@ -82,6 +89,10 @@ def build_parser():
                           "installed, iictrl[fast]; else numpy), numba, "
                           "numpy (compiled), interconnect (python-control's "
                           "system)")
+
+
+def _add_trim(sub):
+    """The ``iictrl trim`` sub-parser."""
     tr = sub.add_parser(
         "trim", help="trim an AHV model in level flight, linearize, and "
                      "print trim values, poles and zeros")
@@ -100,6 +111,11 @@ def build_parser():
                          "defaults")
     tr.add_argument("--json", action="store_true",
                     help="print JSON (angles in rad)")
+
+
+def _add_margins(sub):
+    """The ``iictrl margins`` sub-parser."""
+    from .studies.ahv import DESIGNS
     mg = sub.add_parser(
         "margins", help="frozen-parameter loop margins at the actuator "
                         "inputs (gain, phase, delay, disk; MIMO disk)")
@@ -127,6 +143,13 @@ def build_parser():
     mg.add_argument("--plot", default=None, metavar="DIR",
                     help="save Bode and Nyquist plots with margins marked "
                          "(MIMO: μ and σ̄ of ½(S − T) with the disk margin)")
+
+
+def _add_montecarlo(sub):
+    """The ``iictrl montecarlo`` sub-parser."""
+    from .studies.ahv import DESIGNS
+    from .campaign import SCENARIOS
+    from .laws import LAWS
     mc = sub.add_parser(
         "montecarlo", help="Monte Carlo campaign over ΔC (uniform ±40 %% per "
                            "coefficient) into an SQLite store; resumable",
@@ -137,9 +160,6 @@ def build_parser():
                "error or timeout: run again with --resume); 130/143 "
                "interrupted by SIGINT/SIGTERM (finished chunks are kept: "
                "resume with --resume)")
-    from .campaign import SCENARIOS
-    from .laws import LAWS
-    from .faults import FAULTS
     mc.add_argument("--scenario", choices=sorted(SCENARIOS),
                     default="ahv-fig5",
                     help="the Fig. 5 manoeuvre, with the Fig. 6 noise, or "
@@ -193,6 +213,10 @@ def build_parser():
                          "is recorded as failed and the campaign goes on")
     mc.add_argument("--json", action="store_true", help="print the summary "
                                                          "as JSON")
+
+
+def _add_compare(sub):
+    """The ``iictrl compare`` sub-parser."""
     cp = sub.add_parser(
         "compare", help="compare adaptive laws (σ-modification, switching "
                         "σ, e-modification, dead zone, projection, "
@@ -231,6 +255,12 @@ def build_parser():
     cp.add_argument("--json", action="store_true")
     cp.add_argument("--out", default=None, metavar="DIR",
                     help="write compare_<study>.json and the plots here")
+
+
+def _add_faults(sub):
+    """The ``iictrl faults`` sub-parser."""
+    from .laws import LAWS
+    from .faults import FAULTS
     fl = sub.add_parser(
         "faults", help="fly the Fig. 5 manoeuvre with each fault (elevator "
                        "loss, halved rate limits, input delay, sensor "
@@ -246,7 +276,6 @@ def build_parser():
     fl.add_argument("--json", action="store_true")
     fl.add_argument("--out", default=None, metavar="DIR",
                     help="write faults.json here")
-    return parser
 
 
 def _faults(args):

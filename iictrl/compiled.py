@@ -339,7 +339,12 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
     # (the fused form keeps its build; the batch's values, per case or
     # shared, go into each case's parameter vector)
     CompiledSystem.set_params(cs, params)
-    batch_params = cs._params
+    # a list of per-case values is an array over the cases
+    batch_params = {b: {k: np.asarray(v, float) if isinstance(v, (list,
+                                                                  tuple))
+                        else v for k, v in vals.items()}
+                    for b, vals in cs._params.items()}
+    cs._params = batch_params
     try:
         if isinstance(cs, FusedSystem):
             Xs, Ys, status, errors, failed_at = cs._simulate_batch(

@@ -786,15 +786,22 @@ class FusedSystem(CompiledSystem):
             for c in (range(N) if per else [slice(None)]):
                 k = factory({key: _slice_param(v, c, N) if per else v
                              for key, v in vals.items()})
+                which = f"case {c} of block" if per else "block"
                 vec = None if k is None else np.asarray(k.params,
                                                         float).ravel()
-                if vec is None or vec.size != p1 - p0 or not all(
+                if vec is None or not all(
                         _same_kernel(a, b) for a, b in
                         ((k.update, upd), (k.output, out))):
                     raise ValueError(
-                        f"simulate_batch, backend='numba': case {c} of "
-                        f"block '{name}' changes the block's kernels (e.g. "
-                        f"a scheduled fault); use backend='numpy'")
+                        f"simulate_batch, backend='numba': {which} "
+                        f"'{name}' changes the block's kernels (e.g. a "
+                        f"scheduled fault); use backend='numpy'")
+                if vec.size != p1 - p0:
+                    raise ValueError(
+                        f"simulate_batch, backend='numba': {which} "
+                        f"'{name}' has {vec.size} kernel parameters, its "
+                        f"compiled form {p1 - p0}: give per-case values as "
+                        f"arrays of shape (N,) + the parameter's shape")
                 Pm[c, p0:p1] = vec          # one case, or all (shared)
         return np.ascontiguousarray(Pm)
 

@@ -1,0 +1,37 @@
+"""The tutorials in docs/ run as written (their python blocks, in order,
+in one namespace) and show what they say."""
+
+import pathlib
+import re
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).parent.parent
+
+
+def _blocks(name):
+    text = (ROOT / "docs" / name).read_text()
+    return re.findall(r"```python\n(.*?)```", text, re.S)
+
+
+@pytest.mark.slow
+def test_the_own_plant_tutorial_runs_on_every_backend(capsys):
+    pytest.importorskip("numba")
+    ns = {}
+    for block in _blocks("tutorial-own-plant.md"):
+        exec(compile(block, "tutorial-own-plant.md", "exec"), ns)
+    assert abs(ns["resp"].outputs["v"][-1] - 1.5) < 1e-2
+    for other in ("same", "quick"):
+        np.testing.assert_allclose(ns[other].outputs["v"],
+                                   ns["resp"].outputs["v"], atol=1e-5)
+    assert ns["batch"].status == ["ok"] * 4
+    lin = ns["lin"]
+    assert lin.A[0, 0] == pytest.approx(2 * -0.2 - 1.5 * np.sin(1.0) * 0.5,
+                                        rel=1e-6)
+
+
+def test_the_tutorial_uses_public_names_only():
+    code = "\n".join(_blocks("tutorial-own-plant.md"))
+    assert "iictrl._" not in code and "from iictrl._" not in code
+    assert "fast_nlsys" in code and "regressor" in code
