@@ -13,9 +13,9 @@ interconnection's own maps and from each block's declared kernels
 regressors get theirs from :func:`iictrl.fast_nlsys` and
 :func:`iictrl.regressor`). Kernels are function objects, set in the
 generated module's namespace; the source names each with a digest of its
-code (:func:`_fingerprint`), so a changed kernel is a new source. The integrators of
-:mod:`iictrl._integrators` call it, through its C wrapper ``evaluate_c``,
-for whole single runs (``method='RK45'``) and batches.
+code (:func:`_fingerprint`), so a changed kernel is a new source. The
+integrators of :mod:`iictrl._integrators` call it, through its C wrapper
+``evaluate_c``, for whole single runs (``method='RK45'``) and batches.
 `StateSpace` blocks need nothing.
 
 The source depends only on the structure (sizes, offsets, which kernels);

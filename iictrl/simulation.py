@@ -129,7 +129,10 @@ def simulate(sys, T, U=None, X0=None, params=None, hold="linear",
         holds U[:, k] on [T[k], T[k+1]) and integrates each interval
         separately.
     method : str, optional
-        `scipy.integrate` method name (default 'RK45').
+        `scipy.integrate` method name (default 'RK45'). On a system
+        compiled with ``backend='numba'``, 'RK45' runs in compiled code
+        (:mod:`iictrl._integrators`: scipy's RK45 steps, dense output and
+        the guard rules below); the other methods step with scipy.
     rtol, atol : float, optional
         Solver tolerances (default 1e-8, 1e-10).
     max_step : float, optional
@@ -210,7 +213,7 @@ def simulate(sys, T, U=None, X0=None, params=None, hold="linear",
 
     X = np.full((sys.nstates, len(T)), np.nan)
     X[:, 0] = x0
-    # the numba backend integrates RK45 in compiled code (iictrl._integrators)
+    # the numba backend integrates RK45 in compiled code
     compiled_run = getattr(sys, "_run_rk45", None) if method == "RK45" \
         else None
     try:

@@ -213,12 +213,12 @@ def test_the_source_depends_on_structure_only():
 
 @pytest.mark.parametrize("hold", ["linear", "zoh"])
 def test_the_compiled_integrator_takes_scipys_steps(hold, monkeypatch):
-    """The whole RK45 run in compiled code (iictrl._integrators) against scipy's
-    RK45 stepping the same fused right-hand side, on the Fig. 2 loop
-    (1 s of the noise-free case, then a rate-limited transient): the same
-    method and step control, so the same states to 1e-6 of each state's
-    range (rounding moves the step choices where the command filters'
-    limits switch) and as many evaluations within 2 %."""
+    """The whole RK45 run in compiled code (iictrl._integrators) against
+    scipy's RK45 stepping the same fused right-hand side, on the Fig. 2
+    loop (1 s of the noise-free case, then a rate-limited transient): the
+    same method and step control, so the same states to 1e-6 of each
+    state's range (rounding moves the step choices where the command
+    filters' limits switch) and as many evaluations within 2 %."""
     sys = mds_closed_loop("sigma")
     fast = compile_system(sys, backend="numba")
     T = np.linspace(0, 8, 161)
