@@ -556,6 +556,52 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         finished chunk is kept; its message says how many and how to
         resume.
     """
+    n, horizon, spread, dt, workers = _check_campaign(
+        scenario, n, seed, workers, executor, chunk, horizon, spread, dt,
+        law, timeout, oversubscribe, start, design, backend)
+    meta = _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
+                          design, backend)
+    if resume and not os.path.exists(store):
+        raise ValueError(f"store {store!r} does not exist: nothing to "
+                         f"resume (check the path, or drop --resume to "
+                         f"start the campaign)")
+    t0 = time.perf_counter()
+    n_todo, out = _stored_state(store, meta, n, resume)
+    if out is not None:                 # finished: nothing to run
+        out["wall_time"] = time.perf_counter() - t0
+        out["ran"] = 0
+        return out
+    window = max(1, int(workers))
+    if chunk is None:
+        # large batches amortize numpy's per-operation overhead (a
+        # right-hand side costs 1.2 ms for 256 cases, 1.9 ms for 1000)
+        chunk = int(min(512, max(8, math.ceil(n_todo / workers))))
+    _check_sizes(store, n_todo, min(chunk, n_todo), window, horizon, dt,
+                 executor is None)
+    # a step the loop's fastest linear block makes unstable would report
+    # every case as diverged: refuse it before the store is touched
+    from .compiled import _check_rk4_step
+    _check_rk4_step(_setup(scenario, horizon, law, design, backend)[2], dt)
+    with CampaignStore(store, meta) as st:
+        done = st.done()
+        # infrastructure failures are retried on resume
+        done = done - st.failed() if resume else done
+        todo = [c for c in range(n) if c not in done]
+        chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
+        ran = _run_chunks(st, chunks, meta, law, start, design, executor,
+                          workers, window, timeout, progress, n, backend)
+        out = summarize(st)
+    out["wall_time"] = time.perf_counter() - t0
+    out["ran"] = ran
+    return out
+
+
+def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
+                    spread, dt, law, timeout, oversubscribe, start, design,
+                    backend):
+    """The arguments of :func:`run_campaign`, checked (ValueError naming
+    the argument and its range); returns n, horizon, spread, dt and
+    workers as used."""
     from ._validate import real_scalar
     from .laws import LAWS
     from .studies.ahv import DESIGNS, STARTS
@@ -600,6 +646,15 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     if chunk is not None and not (isinstance(chunk, (int, np.integer))
                                   and chunk >= 1):
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
+    if backend not in ("numpy", "numba"):
+        raise ValueError(f"backend must be 'numpy' or 'numba', got "
+                         f"{backend!r}")
+    return n, horizon, spread, dt, workers
+
+
+def _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
+                   design, backend):
+    """The campaign's identity, as its store records it."""
     meta = dict(scenario=scenario, n=int(n), seed=int(seed),
                 spread=float(spread), horizon=float(horizon), dt=float(dt))
     if law != "ii-sigma":
@@ -610,59 +665,28 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     # (a store of the earlier default has no 'design' and is not resumed
     # with the new one; that design is now 'uniform-kappa')
     meta["design"] = design
-    if backend not in ("numpy", "numba"):
-        raise ValueError(f"backend must be 'numpy' or 'numba', got "
-                         f"{backend!r}")
     if backend != "numpy":
         # a store of the numpy path has no 'backend' (it was the only one)
         meta["backend"] = backend
-    if resume and not os.path.exists(store):
-        raise ValueError(f"store {store!r} does not exist: nothing to "
-                         f"resume (check the path, or drop --resume to "
-                         f"start the campaign)")
-    t0 = time.perf_counter()
-    if os.path.exists(store):
-        # read first: a finished store needs no lock and no write access
-        with CampaignStore(store, meta, mode="r") as st:
-            done = st.done()
-            failed = st.failed()
-            if done and not resume:
-                raise ValueError(f"store {store!r} already holds "
-                                 f"{len(done)} cases of this campaign; pass "
-                                 f"resume=True (--resume) to continue it")
-            finished = not set(range(n)) - (done - failed)
-            if finished:
-                out = summarize(st)
-        if finished:
-            out["wall_time"] = time.perf_counter() - t0
-            out["ran"] = 0
-            return out
-        n_todo = n - len(done - failed)
-    else:
-        n_todo = n
-    window = max(1, int(workers))
-    if chunk is None:
-        # large batches amortize numpy's per-operation overhead (a
-        # right-hand side costs 1.2 ms for 256 cases, 1.9 ms for 1000)
-        chunk = int(min(512, max(8, math.ceil(n_todo / workers))))
-    _check_sizes(store, n_todo, min(chunk, n_todo), window, horizon, dt,
-                 executor is None)
-    # a step the loop's fastest linear block makes unstable would report
-    # every case as diverged: refuse it before the store is touched
-    from .compiled import _check_rk4_step
-    _check_rk4_step(_setup(scenario, horizon, law, design, backend)[2], dt)
-    with CampaignStore(store, meta) as st:
+    return meta
+
+
+def _stored_state(store, meta, n, resume):
+    """Cases still to run in an existing store (all n for a new one), and
+    the summary when it is already finished (else None)."""
+    if not os.path.exists(store):
+        return n, None
+    # read first: a finished store needs no lock and no write access
+    with CampaignStore(store, meta, mode="r") as st:
         done = st.done()
-        # infrastructure failures are retried on resume
-        done = done - st.failed() if resume else done
-        todo = [c for c in range(n) if c not in done]
-        chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
-        ran = _run_chunks(st, chunks, meta, law, start, design, executor,
-                          workers, window, timeout, progress, n, backend)
-        out = summarize(st)
-    out["wall_time"] = time.perf_counter() - t0
-    out["ran"] = ran
-    return out
+        failed = st.failed()
+        if done and not resume:
+            raise ValueError(f"store {store!r} already holds "
+                             f"{len(done)} cases of this campaign; pass "
+                             f"resume=True (--resume) to continue it")
+        if not set(range(n)) - (done - failed):
+            return 0, summarize(st)
+    return n - len(done - failed), None
 
 
 def _run_chunks(st, chunks, meta, law, start, design, executor, workers,

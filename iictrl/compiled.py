@@ -361,26 +361,57 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
 
 def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
                     t0, rows):
-    nt = len(T)
+    """The numpy batch path of :func:`simulate_batch` (a
+    :class:`_BatchRun`)."""
+    run = _BatchRun(cs, T, Uarr, N, record_states, batch_params, rows)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        # overflow and NaN are caught per case by the guards
+        run.march(X, dt)
+    Xs = run.Xs if run.Xs is not None else np.full((N, cs.nstates, 1),
+                                                   np.nan)
+    return BatchResult(cs, T, Xs, run.Ys, np.asarray(Uarr), run.status,
+                       run.errors, run.failed_at, time.perf_counter() - t0,
+                       [cs.output_labels[r] for r in rows])
 
-    # --- storage
-    Xs = np.full((N, cs.nstates, nt), np.nan) if record_states else None
-    Ys = np.full((N, len(rows), nt), np.nan)
-    status = ["ok"] * N
-    errors = [None] * N
-    failed_at = np.full(N, np.nan)
-    alive = np.arange(N)
 
-    def case_params(idx):
-        # the cases idx of array-valued (per-case) parameters
-        out = {}
-        for b, vals in batch_params.items():
-            out[b] = {k: _slice_param(v, idx, N) for k, v in vals.items()}
-        return out
+class _BatchRun:
+    """One numpy batch run (internal): the live cases, their records, and
+    the rule that a case whose evaluation fails stops alone (found by
+    bisection), with its error and time."""
 
-    def evaluate(fun, t, Xa, Ua, idx):
+    def __init__(self, cs, T, Uarr, N, record_states, batch_params, rows):
+        nt = len(T)
+        self.cs, self.T, self.Uarr, self.N = cs, T, Uarr, N
+        self.rows = rows
+        self.batch_params = batch_params
+        self.Xs = np.full((N, cs.nstates, nt), np.nan) if record_states \
+            else None
+        self.Ys = np.full((N, len(rows), nt), np.nan)
+        self.status = ["ok"] * N
+        self.errors = [None] * N
+        self.failed_at = np.full(N, np.nan)
+        self._cache = {}
+
+    # -- parameters of a subset of the cases
+    def case_params(self, idx):
+        """The cases `idx` of array-valued (per-case) parameters."""
+        return {b: {k: _slice_param(v, idx, self.N) for k, v in vals.items()}
+                for b, vals in self.batch_params.items()}
+
+    def params_for(self, idx):
+        key = (len(idx), idx.tobytes())
+        if key not in self._cache:
+            self._cache.clear()
+            self._cache[key] = self.case_params(idx) if len(idx) != self.N \
+                else self.batch_params
+        return self._cache[key]
+
+    # -- evaluation with per-case failures
+    def evaluate(self, fun, t, Xa, Ua, idx):
         """fun over the live cases; cases whose evaluation raises are
-        dropped (recorded) and the rest re-evaluated."""
+        returned as ``[(position, error)]`` (the rest are not evaluated
+        again here)."""
+        cs = self.cs
         try:
             return fun(t, Xa, Ua), None
         except _CASE_ERRORS as exc:
@@ -392,7 +423,7 @@ def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
         bad = []
 
         def search(pos):
-            cs._params = case_params(idx[pos])
+            cs._params = self.case_params(idx[pos])
             try:
                 fun(t, Xa[:, pos], Ua[:, pos])
                 return
@@ -405,104 +436,84 @@ def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
             search(pos[half:])
         search(np.arange(len(idx)))
         bad.sort(key=lambda item: item[0])
-        cs._params = batch_params_for(idx)
+        cs._params = self.params_for(idx)
         if not bad:           # the batch failed but no case alone: rethrow
             raise first_exc
         return None, bad
 
-    param_cache = {}
-
-    def batch_params_for(idx):
-        key = (len(idx), idx.tobytes())
-        if key not in param_cache:
-            param_cache.clear()
-            param_cache[key] = case_params(idx) if len(idx) != N else \
-                batch_params
-        return param_cache[key]
-
-    def kill(bad, t, idx):
+    def kill(self, bad, t, idx):
+        """Record the failed cases; the mask of the cases that go on."""
         for k, exc in bad:
             c = int(idx[k])
-            status[c] = "failed"
-            errors[c] = exc
-            failed_at[c] = t
+            self.status[c] = "failed"
+            self.errors[c] = exc
+            self.failed_at[c] = t
         keep = np.ones(len(idx), bool)
         keep[[k for k, _ in bad]] = False
         return keep
 
-    def finite_check(Xa, t, idx):
+    def finite_check(self, Xa, t, idx):
         ok = np.isfinite(Xa).all(axis=0)
         if ok.all():
             return None
         bad = []
         for k in np.flatnonzero(~ok):
             j = int(np.flatnonzero(~np.isfinite(Xa[:, k]))[0])
-            blk, st = cs.signal_owner(j)
+            blk, st = self.cs.signal_owner(j)
             bad.append((int(k), NonFiniteSignalError(
                 f"simulate_batch: state '{st}' of block '{blk}' is not "
                 f"finite at t = {t:.6g} s (case {int(idx[k])})", t=float(t),
                 block=blk, signal=st)))
         return bad
 
-    # outputs at T[0]
-    def record(i, t, Xa, idx):
-        Ua = Uarr[idx, :, i].T
+    def record(self, i, t, Xa, idx):
+        """Outputs (and states) of the live cases at sample i."""
+        Ua = self.Uarr[idx, :, i].T
         while len(idx):
-            cs._params = batch_params_for(idx)
-            Y, bad = evaluate(cs._out2, t, Xa, Ua, idx)
+            self.cs._params = self.params_for(idx)
+            Y, bad = self.evaluate(self.cs._out2, t, Xa, Ua, idx)
             if bad is None:
-                Ys[idx, :, i] = Y[rows].T
-                if Xs is not None:
-                    Xs[idx, :, i] = Xa.T
+                self.Ys[idx, :, i] = Y[self.rows].T
+                if self.Xs is not None:
+                    self.Xs[idx, :, i] = Xa.T
                 return Xa, idx
-            keep = kill(bad, t, idx)
+            keep = self.kill(bad, t, idx)
             Xa, idx, Ua = Xa[:, keep], idx[keep], Ua[:, keep]
         return Xa, idx
 
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        # overflow and NaN are caught per case by the guards below
-        Xa, alive = _march(T, Uarr, dt, Xa0=X, alive=alive, record=record,
-                           kill=kill, finite_check=finite_check,
-                           evaluate=evaluate, cs=cs,
-                           batch_params_for=batch_params_for)
-    if Xs is None:
-        Xs = np.full((N, cs.nstates, 1), np.nan)
-    return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status, errors,
-                       failed_at, time.perf_counter() - t0,
-                       [cs.output_labels[r] for r in rows])
-
-
-def _march(T, Uarr, dt, Xa0, alive, record, kill, finite_check, evaluate,
-           cs, batch_params_for):
-    """The time loop of :func:`simulate_batch`."""
-    nt = len(T)
-    Xa, alive = record(0, T[0], Xa0, alive)
-    for i in range(nt - 1):
-        if not len(alive):
-            break
-        span = T[i + 1] - T[i]
-        m = 1 if dt is None else max(1, int(np.ceil(span / dt - 1e-9)))
-        h = span / m
-        for s in range(m):
-            t = T[i] + s * h
-            while True:
-                Ua = Uarr[alive, :, i].T
-                cs._params = batch_params_for(alive)
-                step, bad = _rk4(cs._rhs2, t, Xa, Ua, h, evaluate, alive)
-                if bad is None:
-                    bad = finite_check(step, t + h, alive)
-                    if bad is None:
-                        Xa = step
-                        break
-                keep = kill(bad, t, alive)
-                Xa, alive = Xa[:, keep], alive[keep]
-                if not len(alive):
-                    break
+    # -- the time loop
+    def march(self, X, dt):
+        T = self.T
+        Xa, alive = self.record(0, T[0], X, np.arange(self.N))
+        for i in range(len(T) - 1):
             if not len(alive):
                 break
-        if len(alive):
-            Xa, alive = record(i + 1, T[i + 1], Xa, alive)
-    return Xa, alive
+            span = T[i + 1] - T[i]
+            m = 1 if dt is None else max(1, int(np.ceil(span / dt - 1e-9)))
+            h = span / m
+            for s in range(m):
+                Xa, alive = self._step(T[i] + s * h, h, i, Xa, alive)
+                if not len(alive):
+                    break
+            if len(alive):
+                Xa, alive = self.record(i + 1, T[i + 1], Xa, alive)
+        return Xa, alive
+
+    def _step(self, t, h, i, Xa, alive):
+        """One RK4 step of the live cases (those that fail in it stop)."""
+        while True:
+            Ua = self.Uarr[alive, :, i].T
+            self.cs._params = self.params_for(alive)
+            step, bad = _rk4(self.cs._rhs2, t, Xa, Ua, h, self.evaluate,
+                             alive)
+            if bad is None:
+                bad = self.finite_check(step, t + h, alive)
+                if bad is None:
+                    return step, alive
+            keep = self.kill(bad, t, alive)
+            Xa, alive = Xa[:, keep], alive[keep]
+            if not len(alive):
+                return Xa, alive
 
 
 def _rk4(f, t, X, U, h, evaluate, idx):
