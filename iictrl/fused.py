@@ -116,7 +116,8 @@ def _fingerprint(fun, seen=None):
     there too) or its own source or bytecode, with the kernels and
     constants it reads as globals. It is written into the generated
     source, so a changed kernel gives a new file and numba's cache never
-    serves stale code."""
+    serves stale code (a helper reached only through another helper's
+    module attribute, ``mod.f``, is not followed)."""
     seen = set() if seen is None else seen
     py = getattr(fun, "py_func", fun)
     if id(py) in seen:
@@ -128,12 +129,13 @@ def _fingerprint(fun, seen=None):
     if path.endswith(".py") and os.path.isfile(path):
         with open(path, "rb") as fh:
             h.update(fh.read())
-        return h.hexdigest()[:16]
-    try:
-        h.update(inspect.getsource(py).encode())
-    except (OSError, TypeError):
-        h.update(py.__code__.co_code)
-        h.update(repr(py.__code__.co_consts).encode())
+    else:
+        try:
+            h.update(inspect.getsource(py).encode())
+        except (OSError, TypeError):
+            h.update(py.__code__.co_code)
+            h.update(repr(py.__code__.co_consts).encode())
+    # what it reads as globals: helpers (in other modules too), constants
     for name in py.__code__.co_names:
         val = py.__globals__.get(name)
         if hasattr(val, "py_func") or inspect.isfunction(val):
