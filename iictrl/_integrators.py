@@ -1,5 +1,6 @@
 """Compiled integrators of the numba backend: Dormand-Prince 5(4) for
-whole single runs, fixed-step RK4 for batches (parallel over the cases).
+whole single runs, fixed-step RK4 for batches (slices of the cases on
+threads).
 
 Both take the right-hand side as a C function pointer (:data:`EVALUATE`:
 the ``evaluate_c`` wrapper each module of :mod:`iictrl.fused` generates
@@ -17,7 +18,8 @@ Nørsett and Wanner (Solving ODEs I, Sec. II.4): the error of the embedded
 [0.2, 10] (at most 1 right after a rejection), and the same automatic
 first step. These are the choices of `scipy.integrate.RK45`, so a run
 here takes the steps :func:`iictrl.simulate` takes with scipy's solver
-(``tests/test_fused.py`` compares the two), and the guards behave as in
+(``tests/test_integrators.py`` and ``tests/test_fused.py`` compare the
+two), and the guards behave as in
 :func:`iictrl.simulation._integrate`: a guard that trips inside a trial
 stage makes the step fail its error test (the stage's derivative is NaN);
 after a trip the steps are bounded to a quarter of the way to it, and the
