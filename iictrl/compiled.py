@@ -339,10 +339,8 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
     # (the fused form keeps its build; the batch's values, per case or
     # shared, go into each case's parameter vector)
     CompiledSystem.set_params(cs, params)
-    # a list of per-case values is an array over the cases
-    batch_params = {b: {k: np.asarray(v, float) if isinstance(v, (list,
-                                                                  tuple))
-                        else v for k, v in vals.items()}
+    # a list of N numbers is an array over the cases
+    batch_params = {b: {k: _per_case_list(v, N) for k, v in vals.items()}
                     for b, vals in cs._params.items()}
     cs._params = batch_params
     try:
@@ -357,6 +355,17 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
                                batch_params, t0, rows)
     finally:
         cs._params = saved
+
+
+def _per_case_list(value, n):
+    """A list or tuple of n numbers as an array over the cases; any other
+    value unchanged."""
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        return value
+    try:
+        return np.asarray(value, float)
+    except (TypeError, ValueError):
+        return value
 
 
 def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
