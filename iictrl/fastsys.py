@@ -36,13 +36,13 @@ controller built for your plant reaches the numba backend too.
 
 import collections
 import dis
-import importlib.util
 import keyword
 
 import numpy as np
 import control as ct
 
 from ._validate import as_real_array
+from .fused import _jitted, numba_available
 from ._ordered import (BlockKernel, RegressorKernel, set_batch,
                        set_feedthrough, set_kernel, set_param_check)
 
@@ -84,18 +84,6 @@ def _reads_argument(fun, index):
                or name in (ins.argval if isinstance(ins.argval, tuple)
                            else ())
                for ins in dis.get_instructions(code))
-
-
-def _numba():
-    return importlib.util.find_spec("numba") is not None
-
-
-def _jit(fun):
-    from numba import njit
-    from numba.core.registry import CPUDispatcher
-    if isinstance(fun, CPUDispatcher):
-        return fun
-    return njit(nogil=True, error_model="numpy")(fun)
 
 
 class _Record:
@@ -175,7 +163,7 @@ class _Call:
 
     def batch(self, t, X, U, params):
         n = X.shape[1]
-        fun = self.compiled() if _numba() else self.fun
+        fun = self.compiled() if numba_available() else self.fun
         Xt, Ut = np.ascontiguousarray(X.T), np.ascontiguousarray(U.T)
         out = np.empty((self.rows, n))
         for c, p in enumerate(self.record.cases(params, n)):
@@ -187,7 +175,7 @@ class _Call:
         """The numba dispatcher of the kernel (jitted once; needs
         numba)."""
         if self._compiled is None:
-            self._compiled = _jit(self.kernel)
+            self._compiled = _jitted(self.kernel)
         return self._compiled
 
 
@@ -354,7 +342,7 @@ class KernelRegressor:
 
     def _iictrl_kernel(self):
         if self._compiled is None:
-            self._compiled = _jit(self.kernel)
+            self._compiled = _jitted(self.kernel)
         return RegressorKernel(self._compiled, self.signals,
                                self.record.pack(self.params),
                                self.record.fields)

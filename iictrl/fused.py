@@ -683,7 +683,8 @@ class FusedSystem(CompiledSystem):
         if warm_up or code == _integrators.FINISHED:
             return info
         if code == _integrators.TRIPPED:
-            self._raise_trip(trip)
+            raise self._replayed_error(trip, CompiledSystem._rhs,
+                                       f"simulation of '{self.name}'")
         if code == _integrators.NONFINITE_STATE:
             raise NonFiniteSignalError(
                 f"simulation of '{self.name}': the state is not finite at "
@@ -707,7 +708,6 @@ class FusedSystem(CompiledSystem):
             As :class:`~iictrl.compiled.BatchResult` holds them.
         """
         from . import _integrators
-        from ._compiled_core import _CASE_ERRORS
         from ._compiled_core import _slice_param
         nt, n, m = len(T), self.nstates, self.ninputs
         spans = np.diff(T)
@@ -756,8 +756,7 @@ class FusedSystem(CompiledSystem):
                 self._params = {b: {k: _slice_param(v, int(c), N)
                                     for k, v in vals.items()}
                                 for b, vals in batch_params.items()}
-                errors[c] = self._case_error(int(code[c]), trip[c],
-                                             int(c), _CASE_ERRORS)
+                errors[c] = self._case_error(int(code[c]), trip[c], int(c))
         finally:
             self._params = saved
         if not record_states:
@@ -807,13 +806,12 @@ class FusedSystem(CompiledSystem):
                 Pm[c, p0:p1] = vec          # one case, or all (shared)
         return np.ascontiguousarray(Pm)
 
-    def _case_error(self, code, trip, c, case_errors):
-        """The named error of a failed case of :meth:`_simulate_batch`,
-        from its failing evaluation replayed on the numpy path."""
+    def _case_error(self, code, trip, c):
+        """The named error of a failed case of :meth:`_simulate_batch`."""
         from . import _integrators
         n = self.nstates
-        t, x, u = float(trip[0]), trip[1:1 + n], trip[1 + n:]
         if code == _integrators.NONFINITE_STATE:
+            t, x = float(trip[0]), trip[1:1 + n]
             j = int(np.flatnonzero(~np.isfinite(x))[0])
             blk, st = self.signal_owner(j)
             return NonFiniteSignalError(
@@ -822,45 +820,34 @@ class FusedSystem(CompiledSystem):
                 signal=st)
         replay = CompiledSystem._out if code == \
             _integrators.OUTPUT_TRIPPED else CompiledSystem._rhs
+        return self._replayed_error(trip, replay, "simulate_batch",
+                                    f" (case {c})")
+
+    def _replayed_error(self, trip, replay, where, case=""):
+        """The named error of a guard trip ``[t, x, u]`` of a compiled
+        run: its evaluation replayed on the numpy path (`replay`,
+        ``CompiledSystem._rhs`` or ``._out``), which raises the block's
+        own error; `where` and `case` name the run in the messages."""
+        from ._compiled_core import _CASE_ERRORS
+        n = self.nstates
+        t, x, u = float(trip[0]), trip[1:1 + n], trip[1 + n:]
         try:
             with np.errstate(all="ignore"):
                 val = replay(self, t, x, u)
-        except case_errors as exc:
+        except _CASE_ERRORS as exc:
             return exc
         bad = np.flatnonzero(~np.isfinite(val))
         if bad.size and replay is CompiledSystem._rhs:
             label = self.state_labels[int(bad[0])]
             return NonFiniteSignalError(
-                f"simulate_batch: derivative of state '{label}' is not "
-                f"finite at t = {t:.6g} s (case {c})", t=t, block=self.name,
-                signal=label)
-        return SimulationError(
-            f"simulate_batch: a guard of the compiled right-hand side "
-            f"tripped at t = {t:.6g} s (case {c}), which the numpy path, "
-            f"replaying it, does not reproduce (a value at the guard's "
-            f"limit)", t=t, block=self.name)
-
-    def _raise_trip(self, trip):
-        """Raise the named error of a guard trip ``[t, x, u]`` of the
-        compiled run: its evaluation replayed on the numpy path."""
-        n = self.nstates
-        t, x, u = float(trip[0]), trip[1:1 + n], trip[1 + n:]
-        with np.errstate(all="ignore"):
-            dx = CompiledSystem._rhs(self, t, x, u)       # raises, named
-        bad = np.flatnonzero(~np.isfinite(dx))
-        if bad.size:
-            label = self.state_labels[int(bad[0])]
-            raise NonFiniteSignalError(
-                f"simulation of '{self.name}': derivative of state "
-                f"'{label}' is not finite at t = {t:.6g} s", t=t,
-                block=self.name, signal=label)
+                f"{where}: derivative of state '{label}' is not finite at "
+                f"t = {t:.6g} s{case}", t=t, block=self.name, signal=label)
         # the numpy path evaluates it (the two differ by rounding only)
-        raise SimulationError(
-            f"simulation of '{self.name}': a guard of the compiled "
-            f"right-hand side tripped at t = {t:.6g} s, which the numpy "
-            f"path, replaying it, does not reproduce (a value at the "
-            f"guard's limit); run backend='numpy' to see it", t=t,
-            block=self.name)
+        return SimulationError(
+            f"{where}: a guard of the compiled right-hand side tripped at "
+            f"t = {t:.6g} s{case}, which the numpy path, replaying it, does "
+            f"not reproduce (a value at the guard's limit); run "
+            f"backend='numpy' to see it", t=t, block=self.name)
 
     def set_params(self, params=None):
         CompiledSystem.set_params(self, params)
