@@ -54,6 +54,8 @@ class TheoremAssumptionWarning(UserWarning):
 def ii_beta(r, Phi, xbar):
     """Algebraic part of the I&I estimate, β_i = r_i Φ_i x̄_i.
 
+    Elementwise: scalars or arrays (entries, or entries × cases).
+
     Parameters
     ----------
     r : ndarray
@@ -94,7 +96,78 @@ def ii_theta_hat_rate(r, Phi, coupling, sigma, theta_est, theta_c):
     ndarray
         dθ̂_i/dt [unit of θ per second].
     """
-    return r * Phi * coupling - r * sigma * (theta_est - theta_c)
+    return modified_rate(r * Phi * coupling, theta_est - theta_c, 0.0, r,
+                         sigma, LEAK_SIGMA, 1.0, 0.0, 0, 0.0, 1.0, 1.0)
+
+
+# -- the modifications, entry by entry ---------------------------------------
+# These few functions are the one definition of the law's modifications:
+# adaptive_rate below and the controller's law
+# (iictrl.backstepping.ii_law, on every backend) call them. They are
+# elementwise (floats, or arrays over entries and cases) and written in
+# the numpy subset numba compiles.
+
+#: Leakage kinds of :func:`modified_rate`.
+LEAK_SIGMA, LEAK_SWITCHING, LEAK_E = 0, 1, 2
+
+
+def dead_zone_factor(xbar, e0):
+    """min(max(|x̄|/e0 − 1, 0), 1): 0 inside the dead zone |x̄| <= e0, 1
+    from 2 e0 on [dimensionless]."""
+    return np.minimum(np.maximum(np.abs(xbar) / e0 - 1.0, 0.0), 1.0)
+
+
+def leakage(kind, r, sigma, d, M0, xbar):
+    """The leakage term subtracted from the gradient [unit of θ/s]:
+    r σ d (σ-modification), r σ s(d) d with s(d) = min(max(|d|/M0 − 1,
+    0), 1) (switching σ), or r σ |x̄| d (e-modification); d = θ̂ + β − θ0."""
+    if kind == LEAK_SIGMA:
+        return r * sigma * d
+    if kind == LEAK_SWITCHING:
+        return r * sigma * np.minimum(np.maximum(np.abs(d) / M0 - 1.0, 0.0),
+                                      1.0) * d
+    return r * sigma * np.abs(xbar) * d
+
+
+def projected(rate, off, rho, eps):
+    """Smooth projection of a rate [unit of θ/s]: rate (1 − f) where f =
+    ((1 + ε) off² − ρ²)/(ε ρ²) > 0 and the rate points outward (rate·off
+    > 0), the rate unchanged elsewhere; off = θ̂ − c."""
+    f = ((1.0 + eps) * off * off - rho * rho) / (eps * rho * rho)
+    # rate (1 − f) where selected, rate (1 − 0) = rate elsewhere (a
+    # product, not np.where, which numba types as an array for floats)
+    return rate * (1.0 - ((f > 0.0) & (rate * off > 0.0)) * f)
+
+
+def modified_rate(grad, d, xbar, r, sigma, leak, M0, e0, proj, off, rho,
+                  eps):
+    """dθ̂/dt of one entry with the step's modifications [unit of θ/s].
+
+    Parameters
+    ----------
+    grad : float or ndarray
+        The gradient term r Φ·(coupling) (I&I) or r Φ x̄ (certainty
+        equivalence).
+    d : float or ndarray
+        θ̂ + β − θ0, the estimate's distance from the σ-centre.
+    xbar : float or ndarray
+        x̄_i.
+    r, sigma, M0 : float
+        Gain, leakage rate and switching radius of the entry.
+    leak : int
+        LEAK_SIGMA, LEAK_SWITCHING or LEAK_E.
+    e0 : float
+        Dead-zone threshold; <= 0 for none.
+    proj : int
+        1 for the smooth projection with centre offset `off` = θ̂ − c,
+        radius `rho` and boundary layer `eps`, 0 for none.
+    """
+    if e0 > 0.0:
+        grad = grad * dead_zone_factor(xbar, e0)
+    rate = grad - leakage(leak, r, sigma, d, M0, xbar)
+    if proj:
+        rate = projected(rate, off, rho, eps)
+    return rate
 
 
 @dataclass(frozen=True)
@@ -224,6 +297,8 @@ class ResolvedLaw:
                                  f"for every entry, got {lo} and {hi}")
             eps = float(v.positive(pr.eps, f"{label}: Projection.eps"))
             self.proj = ((lo + hi) / 2, (hi - lo) / 2, eps)
+        self.leak_code = {"sigma": LEAK_SIGMA, "switching": LEAK_SWITCHING,
+                          "e": LEAK_E}[self.leak]
         self.default = (self.leak == "sigma" and self.e0 is None
                         and self.proj is None and estimator == "ii")
 
@@ -249,31 +324,15 @@ def adaptive_rate(law, r, sigma, theta_c, Phi, coupling, xbar, theta_est,
     theta_est, theta_hat : ndarray
         θ̂_i + β_i and θ̂_i.
     """
-    if law.default:
-        return ii_theta_hat_rate(r, Phi, coupling, sigma, theta_est, theta_c)
     grad = r * Phi * (coupling if law.estimator == "ii" else xbar)
-    if law.e0 is not None:
-        grad = grad * np.minimum(np.maximum(np.abs(xbar) / law.e0 - 1.0,
-                                            0.0), 1.0)
-    d = theta_est - theta_c
-    if law.leak == "sigma":
-        leak = r * sigma * d
-    elif law.leak == "switching":
-        M0 = law.M0 if np.ndim(d) == 1 else law.M0[:, None]
-        leak = r * sigma * np.minimum(np.maximum(np.abs(d) / M0 - 1.0, 0.0),
-                                      1.0) * d
-    else:
-        leak = r * sigma * np.abs(xbar) * d
-    rate = grad - leak
-    if law.proj is not None:
-        c, rho, eps = law.proj
-        if np.ndim(theta_hat) == 2:
-            c, rho = c[:, None], rho[:, None]
-        off = theta_hat - c
-        f = ((1.0 + eps) * off * off - rho * rho) / (eps * rho * rho)
-        out = (f > 0) & (rate * off > 0)
-        rate = np.where(out, rate * (1.0 - f), rate)
-    return rate
+    batch = np.ndim(theta_hat) == 2        # per-entry constants as columns
+    M0 = 1.0 if law.M0 is None else (law.M0[:, None] if batch else law.M0)
+    c, rho, eps = (0.0, 1.0, 1.0) if law.proj is None else law.proj
+    if law.proj is not None and batch:
+        c, rho = c[:, None], rho[:, None]
+    return modified_rate(grad, theta_est - theta_c, xbar, r, sigma,
+                         law.leak_code, M0, law.e0 or 0.0,
+                         int(law.proj is not None), theta_hat - c, rho, eps)
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
-from .adaptive import ResolvedLaw, StepGains, adaptive_rate, ii_beta
+from .adaptive import ResolvedLaw, StepGains, ii_beta, modified_rate
 from .errors import NonFiniteSignalError, VanishingEffectivenessError
 from ._ordered import set_batch
 from .filters import filter_output_names
@@ -299,8 +299,6 @@ class IIController:
         outputs += [f"xbar_{st.spec.state}" for st in self.steps]
         outputs += [f"ghat_{st.spec.state}" for st in self.steps]
         self.outputs = v.signal_names(outputs, "controller outputs")
-        self._cache_key = None
-        self._cache = None
         self.freeze = None           # None, 'integrators' or 'estimates'
         self.frozen_estimates = None
 
@@ -316,11 +314,11 @@ class IIController:
 
     def update(self, t, x, u, params):
         """State derivative [dθ̂_1, …, dθ̂_n, ξ̇_1, …, ξ̇_n]."""
-        return self._evaluate(t, x, u)["_dx"]
+        return self._evaluate(t, x, u)[0]
 
     def output(self, t, x, u, params):
         """Outputs [x_{2,cd}, …, u_cd, estimates, x̄_i, ĝ_i]."""
-        return self._evaluate(t, x, u)["_y"]
+        return self._evaluate(t, x, u)[1]
 
     # -- the design ---------------------------------------------------------
     def evaluate(self, t, x, u):
@@ -344,10 +342,11 @@ class IIController:
             ``fhat`` (f0 + estimated drift), ``desired``, ``xi_dot``,
             ``theta_hat_dot``, ``coupling``.
         """
-        res = self._evaluate(t, np.asarray(x, float), np.asarray(u, float))
-        return res["_steps"]
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        dx, y, tr = self._evaluate(t, x, u, trace=True)
+        return self._steps_from_trace(x, u, dx, y, tr)
 
-    # -- batch evaluation (compiled path) ----------------------------------
+    # -- the law on arrays ---------------------------------------------------
     def batch_update(self, t, X, U, params=None):
         """State derivatives for a batch: X (nstates, N), U (ninputs, N)."""
         return self._evaluate_batch(t, X, U)[0]
@@ -356,221 +355,343 @@ class IIController:
         """Outputs for a batch: (noutputs, N)."""
         return self._evaluate_batch(t, X, U)[1]
 
-    def _evaluate_batch(self, t, X, U):
-        """The law of :meth:`_evaluate` for N cases at once (same
-        formulas, elementwise over the last axis).
+    def layout(self):
+        """Integer layout and float constants of this law for
+        :func:`ii_law` (see its docstring): ``(lay, p)``, int64 and float
+        vectors, rebuilt when the freezing changes."""
+        frozen = self.frozen_estimates
+        key = (self.freeze, None if frozen is None else
+               tuple(np.asarray(f, float).tobytes() for f in frozen))
+        cached = self.__dict__.get("_layout")
+        if cached is None or cached[0] != key:
+            cached = (key, _layout(self))
+            self.__dict__["_layout"] = cached
+        return cached[1]
 
-        Raises VanishingEffectivenessError / NonFiniteSignalError if any
-        case fails; the compiled path then finds the failing cases by
-        bisecting the batch.
+    def _regressors(self, sig, n, t):
+        """φ_1, φ_2 of every step stacked, and the drifts: (Σp1, n),
+        (Σp2, n), (nsteps, n), or 1-D for one case (n None)."""
+        cols = () if n is None else (n,)
+        phi1 = [_regressor_batch(st.spec.phi1, sig, st.p1, n, st, "phi1", t)
+                for st in self.steps]
+        phi2 = [_regressor_batch(st.spec.phi2, sig, st.p2, n, st, "phi2", t)
+                for st in self.steps]
+        drift = np.zeros((len(self.steps),) + cols)
+        for i, st in enumerate(self.steps):
+            if st.spec.drift is not None:
+                drift[i] = st.spec.drift(sig)
+        empty = np.zeros((0,) + cols)
+        return (np.concatenate(phi1 + [empty]),
+                np.concatenate(phi2 + [empty]), drift)
+
+    def _evaluate_batch(self, t, X, U, trace=False):
+        """The law for N cases at once: X (nstates, N), U (ninputs, N) ->
+        (dX, Y), from :func:`ii_law`, the one definition every backend
+        runs; with 1-D X and U, one case (:meth:`_evaluate`).
+
+        Raises VanishingEffectivenessError or NonFiniteSignalError naming
+        the step, signal and (in a batch) the first failing case.
         """
-        key = (t, X.tobytes(), U.tobytes())
+        key = (t, X.ndim, X.tobytes(), U.tobytes(), trace)
         cache = self.__dict__.get("_batch_cache")
         if cache is not None and cache[0] == key:
             return cache[1]
-        n = X.shape[1]
-        if not np.isfinite(U).all():
-            j = int(np.flatnonzero(~np.isfinite(U).all(axis=1))[0])
+        n = X.shape[1] if X.ndim == 2 else None
+        rows = U.reshape(len(U), -1)
+        if not np.isfinite(rows).all():
+            j = int(np.flatnonzero(~np.isfinite(rows).all(axis=1))[0])
             raise NonFiniteSignalError(
                 f"controller '{self.name}': input '{self.inputs[j]}' is not "
                 f"finite at t = {t:.6g} s", t=t, block=self.name,
                 signal=self.inputs[j])
-        sig = {name: U[j] for j, name in enumerate(self.measured)}
-        per = []
-        for st in self.steps:
-            spec = st.spec
-            xi = X[st.i_xi]
-            xtilde = U[st.i_state] - U[st.i_cmd]
-            xbar = xtilde - xi
-            phi1 = _regressor_batch(spec.phi1, sig, st.p1, n, st, "phi1", t)
-            phi2 = _regressor_batch(spec.phi2, sig, st.p2, n, st, "phi2", t)
-            Phi = np.concatenate([phi1, phi2 * U[st.i_next_state]])
-            Phi_est = Phi[st.mask]
-            beta = ii_beta(st.r[:, None], Phi_est, xbar) if not st.ce else \
-                np.zeros_like(Phi_est)
-            theta_est = X[st.sl_theta] + beta
-            if self.freeze == "estimates":
-                theta_est = np.repeat(np.asarray(self.frozen_estimates[
-                    st.index], float)[:, None], n, axis=1)
-            theta = np.repeat(st.theta_fixed[:, None], n, axis=1)
-            theta[st.mask] = theta_est
-            ghat = _rowdot(theta[st.p1:], phi2)
-            drift = 0.0 if spec.drift is None else spec.drift(sig)
-            fhat = drift + _rowdot(theta[:st.p1], phi1)
-            bad = ~(np.abs(ghat) >= st.g_min)
-            if bad.any():
-                c = int(np.flatnonzero(bad)[0])
-                raise VanishingEffectivenessError(
-                    f"controller '{self.name}', {st.label}: estimated "
-                    f"control effectiveness ĝ = {ghat[c]:.3g} has |ĝ| < "
-                    f"g_min = {st.g_min:.3g} at t = {t:.6g} s (batch case "
-                    f"{c}); the control law divides by ĝ, so the run is "
-                    f"stopped", t=t, block=self.name,
-                    signal=f"ghat_{spec.state}", step=st.index + 1,
-                    value=float(ghat[c]), g_min=st.g_min)
-            per.append((st, xtilde, xbar, xi, Phi_est, theta_est, ghat, fhat,
-                        U[st.i_cmd_dot], U[st.i_next_cmd]))
-        m = len(per)
-        dX = np.empty((len(self.states), n))
-        desired_all, xbars, ghats = [], [], []
-        zero = np.zeros(n)
-        for i, (st, xtilde, xbar, xi, Phi_est, theta_est, ghat, fhat,
-                cdot, ncmd) in enumerate(per):
-            g_prev = per[i - 1][6] if i > 0 else zero
-            xbar_prev = per[i - 1][2] if i > 0 else zero
-            xbar_next = per[i + 1][2] if i < m - 1 else zero
-            xi_next = per[i + 1][3] if i < m - 1 else zero
-            desired = (-st.k * xtilde - fhat + cdot - g_prev * xbar_prev) \
-                / ghat
-            xi_dot = -st.k * xi + ghat * (ncmd - desired + xi_next)
-            coupling = st.k * xbar + g_prev * xbar_prev - ghat * xbar_next
-            th_dot = adaptive_rate(st.law, st.r[:, None], st.sigma[:, None],
-                                   st.theta_c[:, None], Phi_est, coupling,
-                                   xbar, theta_est, X[st.sl_theta])
-            if self.freeze is not None:
-                th_dot = np.zeros_like(th_dot)
-            dX[st.sl_theta] = th_dot
-            dX[st.i_xi] = xi_dot
-            desired_all.append(desired)
-            xbars.append(xbar)
-            ghats.append(ghat)
-        Y = np.concatenate([np.array(desired_all)]
-                           + [q[5] for q in per]
-                           + [np.array(xbars), np.array(ghats)])
+        if n is None:       # one case: the regressors get floats
+            sig = dict(zip(self.measured, U[:self.nmeas].tolist()))
+        else:
+            sig = {name: U[j] for j, name in enumerate(self.measured)}
+        phi1, phi2, drift = self._regressors(sig, n, t)
+        lay, p = self.layout()
+        tr = np.empty((self._trace_rows if trace else 0,) + X.shape[1:])
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            dX, Y, nbad = ii_law(t, X, U, p, lay, phi1, phi2, drift, tr)
+        if np.any(nbad):
+            self._vanishing(t, Y.reshape(len(Y), -1), n)
         if not (np.isfinite(dX).all() and np.isfinite(Y).all()):
             names = list(self.states) + list(self.outputs)
-            rows = np.concatenate([np.isfinite(dX).all(axis=1),
-                                   np.isfinite(Y).all(axis=1)])
-            bad = names[int(np.flatnonzero(~rows)[0])]
+            good = np.concatenate([
+                np.isfinite(dX.reshape(len(dX), -1)).all(axis=1),
+                np.isfinite(Y.reshape(len(Y), -1)).all(axis=1)])
+            bad = names[int(np.flatnonzero(~good)[0])]
             raise NonFiniteSignalError(
                 f"controller '{self.name}': '{bad}' is not finite at "
                 f"t = {t:.6g} s", t=t, block=self.name, signal=bad)
-        res = (dX, Y)
+        res = (dX, Y, tr) if trace else (dX, Y)
         self.__dict__["_batch_cache"] = (key, res)
         return res
 
-    def _evaluate(self, t, x, u):
-        key = (t, x.tobytes(), u.tobytes())
-        if key == self._cache_key:
-            return self._cache
-        if not np.isfinite(u).all():
-            bad = self.inputs[int(np.flatnonzero(~np.isfinite(u))[0])]
-            raise NonFiniteSignalError(
-                f"controller '{self.name}': input '{bad}' is not finite at "
-                f"t = {t:.6g} s", t=t, block=self.name, signal=bad)
-        sig = dict(zip(self.measured, u[:self.nmeas].tolist()))
-        per = []
+    def _vanishing(self, t, Y, n):
+        """Raise the error of the first step and case with |ĝ| < g_min."""
+        ns, nest = len(self.steps), sum(st.nest for st in self.steps)
         for st in self.steps:
-            spec = st.spec
-            xi = x[st.i_xi]
-            xtilde = u[st.i_state] - u[st.i_cmd]
-            xbar = xtilde - xi
-            phi1 = _regressor(spec.phi1, sig, st.p1, st, "phi1", t)
-            phi2 = _regressor(spec.phi2, sig, st.p2, st, "phi2", t)
-            Phi = np.concatenate([phi1, phi2 * u[st.i_next_state]])
-            theta = st.theta_fixed.copy()
-            Phi_est = Phi[st.mask]
-            beta = ii_beta(st.r, Phi_est, xbar) if not st.ce else \
-                np.zeros_like(Phi_est)
-            theta_est = x[st.sl_theta] + beta
-            if self.freeze == "estimates":
-                theta_est = self.frozen_estimates[st.index]
-            theta[st.mask] = theta_est
-            ghat = float(theta[st.p1:] @ phi2)
-            drift = 0.0 if spec.drift is None else float(spec.drift(sig))
-            fhat = drift + float(theta[:st.p1] @ phi1)
-            if not abs(ghat) >= st.g_min:     # also catches NaN
-                raise VanishingEffectivenessError(
-                    f"controller '{self.name}', {st.label}: estimated control "
-                    f"effectiveness ĝ = {ghat:.3g} has |ĝ| < g_min = "
-                    f"{st.g_min:.3g} at t = {t:.6g} s; the control law "
-                    f"divides by ĝ, so the run is stopped (raise g_min's "
-                    f"margin, retune r/σ, or set the σ-centre θ0 near the "
-                    f"nominal value)", t=t, block=self.name,
-                    signal=f"ghat_{spec.state}", step=st.index + 1,
-                    value=ghat, g_min=st.g_min)
-            per.append(dict(xtilde=xtilde, xbar=xbar, xi=xi, Phi=Phi,
-                            beta=beta, theta_est=theta_est, theta=theta,
-                            ghat=ghat, fhat=fhat, drift=drift,
-                            command_dot=u[st.i_cmd_dot],
-                            next_command=u[st.i_next_cmd]))
-        n = len(per)
-        dx = np.empty(len(self.states))
-        for i, (st, q) in enumerate(zip(self.steps, per)):
-            g_prev = per[i - 1]["ghat"] if i > 0 else 0.0
-            xbar_prev = per[i - 1]["xbar"] if i > 0 else 0.0
-            xbar_next = per[i + 1]["xbar"] if i < n - 1 else 0.0
-            xi_next = per[i + 1]["xi"] if i < n - 1 else 0.0
-            desired = (-st.k * q["xtilde"] - q["fhat"] + q["command_dot"]
-                       - g_prev * xbar_prev) / q["ghat"]
-            xi_dot = -st.k * q["xi"] + q["ghat"] * (
-                q["next_command"] - desired + xi_next)
-            coupling = st.k * q["xbar"] + g_prev * xbar_prev \
-                - q["ghat"] * xbar_next
-            th_dot = adaptive_rate(st.law, st.r, st.sigma, st.theta_c,
-                                   q["Phi"][st.mask], coupling, q["xbar"],
-                                   q["theta_est"], x[st.sl_theta])
-            if self.freeze is not None:
-                th_dot = np.zeros_like(th_dot)
-            q.update(desired=desired, xi_dot=xi_dot, coupling=coupling,
-                     theta_hat_dot=th_dot)
-            dx[st.sl_theta] = th_dot
-            dx[st.i_xi] = xi_dot
-        y = np.concatenate(
-            [[q["desired"] for q in per]]
-            + [q["theta_est"] for q in per]
-            + [[q["xbar"] for q in per], [q["ghat"] for q in per]])
-        if not (np.isfinite(dx).all() and np.isfinite(y).all()):
-            names = list(self.states) + list(self.outputs)
-            vals = np.concatenate([dx, y])
-            bad = names[int(np.flatnonzero(~np.isfinite(vals))[0])]
-            raise NonFiniteSignalError(
-                f"controller '{self.name}': '{bad}' is not finite at "
-                f"t = {t:.6g} s", t=t, block=self.name, signal=bad)
-        res = {"_dx": dx, "_y": y, "_steps": per}
-        self._cache_key, self._cache = key, res
-        return res
+            ghat = Y[2 * ns + nest + st.index]
+            bad = ~(np.abs(ghat) >= st.g_min)          # also catches NaN
+            if not bad.any():
+                continue
+            c = int(np.flatnonzero(bad)[0])
+            where = "" if n is None else f" (batch case {c})"
+            raise VanishingEffectivenessError(
+                f"controller '{self.name}', {st.label}: estimated control "
+                f"effectiveness ĝ = {ghat[c]:.3g} has |ĝ| < g_min = "
+                f"{st.g_min:.3g} at t = {t:.6g} s{where}; the control law "
+                f"divides by ĝ, so the run is stopped (raise g_min's "
+                f"margin, retune r/σ, or set the σ-centre θ0 near the "
+                f"nominal value)", t=t, block=self.name,
+                signal=f"ghat_{st.spec.state}", step=st.index + 1,
+                value=float(ghat[c]), g_min=st.g_min)
+
+    def _evaluate(self, t, x, u, trace=False):
+        """One case (1-D x, u): :func:`ii_law` on floats, which gives the
+        same numbers as that case in a batch (the law only adds,
+        multiplies, divides and compares)."""
+        return self._evaluate_batch(t, x, u, trace)
+
+    @property
+    def _trace_rows(self):
+        return sum(3 + 2 * (st.p1 + st.p2) + st.nest for st in self.steps)
+
+    def _steps_from_trace(self, x, u, dx, y, tr):
+        """The per-step dicts of :meth:`evaluate` from the law's trace."""
+        ns, nest = len(self.steps), sum(st.nest for st in self.steps)
+        out, at, est = [], 3 * ns, ns
+        for st in self.steps:
+            i, m = st.index, st.p1 + st.p2
+            Phi, beta = tr[at:at + m], tr[at + m:at + m + st.nest]
+            theta = tr[at + m + st.nest:at + 2 * m + st.nest]
+            at += 2 * m + st.nest
+            theta_est = y[est:est + st.nest]
+            est += st.nest
+            out.append(dict(
+                xtilde=tr[3 * i], xbar=y[ns + nest + i], xi=x[st.i_xi],
+                Phi=Phi, beta=beta, theta_est=theta_est, theta=theta,
+                ghat=y[2 * ns + nest + i], fhat=tr[3 * i + 1],
+                coupling=tr[3 * i + 2], desired=y[i],
+                command_dot=u[st.i_cmd_dot], next_command=u[st.i_next_cmd],
+                xi_dot=dx[st.i_xi], theta_hat_dot=dx[st.sl_theta]))
+        return out
 
 
-def _rowdot(a, b):
-    """Σ_k a[k] b[k] over the rows of (k, N) arrays, accumulated row by
-    row: the same order of additions for every N, so a case gives
-    bit-identical results alone and in a batch (einsum and sum choose
-    their summation order by shape)."""
-    acc = np.zeros(a.shape[1])
-    for k in range(a.shape[0]):
-        acc = acc + a[k] * b[k]
-    return acc
+def _layout(law):
+    """(lay, p) of an :class:`IIController` for :func:`ii_law`."""
+    freeze = {None: 0, "integrators": 1, "estimates": 2}[law.freeze]
+    ns = len(law.steps)
+    head = [ns, freeze, len(law.states), len(law.outputs)]
+    steps, masks, floats = [], [], []
+    mask_off = 4 + STEP_INTS * ns
+    p_off = o1 = o2 = 0
+    for st in law.steps:
+        lw, nest = st.law, st.nest
+        steps.append([st.i_xi, st.i_state, st.i_cmd, st.i_cmd_dot,
+                      st.i_next_cmd, st.i_next_state, st.sl_theta.start,
+                      nest, st.p1, st.p2, o1, o2, mask_off, int(st.ce),
+                      lw.leak_code, int(lw.e0 is not None),
+                      int(lw.proj is not None), p_off])
+        masks.append(np.flatnonzero(st.mask))
+        mask_off += nest
+        o1 += st.p1
+        o2 += st.p2
+        zeros = np.zeros(nest)
+        c, rho, eps = lw.proj if lw.proj is not None else (zeros, zeros, 0.0)
+        frozen = zeros if law.freeze != "estimates" else np.asarray(
+            law.frozen_estimates[st.index], float).reshape(nest)
+        block = np.concatenate([
+            [st.k, st.g_min, lw.e0 or 0.0, eps], st.r, st.sigma, st.theta_c,
+            lw.M0 if lw.M0 is not None else zeros, c, rho, frozen,
+            st.theta_fixed])
+        floats.append(block)
+        p_off += block.size
+    lay = np.concatenate([np.array(head)] + [np.array(s) for s in steps]
+                         + masks).astype(np.int64)
+    return lay, np.concatenate(floats + [np.zeros(0)])
+
+
+# -- the law, written once ----------------------------------------------------
+#: Integers per step in a layout of :func:`ii_law`.
+STEP_INTS = 18
+#: Floats per step before the per-entry vectors: k, g_min, e0, eps.
+STEP_FLOATS = 4
+
+
+def _rows(ref, n):
+    """An empty array of n rows shaped like the rows of `ref`: (n,) for one
+    case (`ref` 1-D, in compiled code), (n, N) for N cases."""
+    return np.empty((n,) + ref.shape[1:])
+
+
+def ii_law(t, x, u, p, lay, phi1, phi2, drift, trace):
+    """The I&I (or certainty-equivalence) backstepping law of every step,
+    with its modifications: the one definition, which every backend runs.
+
+    Written elementwise over cases in the numpy subset numba compiles:
+    the numpy paths call it with arrays whose last axis runs over cases
+    (x (nstates, N), u (ninputs, N), φ (entries, N)); the numba backend
+    compiles it and calls it with one case's 1-D arrays.
+
+    Parameters
+    ----------
+    t : float
+        Time [s] (unused; python-control's signature).
+    x, u : ndarray
+        Controller states [θ̂ of every step, then ξ of every step] and
+        inputs, in the block's order.
+    p : ndarray
+        Float constants, per step at its offset p_off: k, g_min, e0, eps,
+        then r, σ, θ0, M0, projection centre, projection radius, frozen
+        estimate (nest entries each), θ_fixed (p1 + p2 entries).
+    lay : ndarray of int64
+        [nsteps, freeze (0 none, 1 integrators, 2 estimates), nstates,
+        noutputs, then STEP_INTS per step: i_xi, i_state, i_cmd,
+        i_cmd_dot, i_next_cmd, i_next_state, th_off, nest, p1, p2,
+        phi1_off, phi2_off, mask_off (into lay: the indices of the
+        estimated entries of θ_i), ce (1: certainty equivalence, β = 0),
+        leak (LEAK_*), dead zone (0/1), projection (0/1), p_off].
+    phi1, phi2, drift : ndarray
+        φ_i1, φ_i2 of every step (stacked) and f0_i per step.
+    trace : ndarray
+        Rows for the intermediate quantities of :meth:`IIController.
+        evaluate` (per step x̃, f̂, coupling; then per step Φ (all
+        entries), β, θ (all entries)), or zero rows for none.
+
+    Returns
+    -------
+    dx, y : ndarray
+        State derivative and outputs [x_{i+1,cd} per step, θ̂ + β, x̄_i,
+        ĝ_i].
+    nbad : int or ndarray of int
+        How many steps have |ĝ_i| < g_min (or NaN), per case: the caller
+        stops the run with an error when it is not 0 (the law then
+        divided by ĝ_i).
+    """
+    ns, freeze, nx, ny = lay[0], lay[1], lay[2], lay[3]
+    dx = _rows(x, nx)
+    y = _rows(x, ny)
+    nbad = 0
+    xbar = _rows(x, ns)
+    xtilde = _rows(x, ns)
+    ghat = _rows(x, ns)
+    fhat = _rows(x, ns)
+    nest_total = 0
+    for i in range(ns):
+        nest_total += lay[4 + STEP_INTS * i + 7]
+    Phi_est = _rows(x, nest_total)
+    theta_est = _rows(x, nest_total)
+    tracing = trace.shape[0] > 0
+    at = 3 * ns                    # next free row of the trace
+    est = 0
+    for i in range(ns):
+        q = 4 + STEP_INTS * i
+        i_xi, i_state, i_cmd = lay[q], lay[q + 1], lay[q + 2]
+        i_next_state, th_off, nest = lay[q + 5], lay[q + 6], lay[q + 7]
+        p1, p2, o1, o2 = lay[q + 8], lay[q + 9], lay[q + 10], lay[q + 11]
+        mask_off, ce, po = lay[q + 12], lay[q + 13], lay[q + 17]
+        base = po + STEP_FLOATS
+        xtilde[i] = u[i_state] - u[i_cmd]
+        xbar[i] = xtilde[i] - x[i_xi]
+        # Φ_i = [φ_i1; φ_i2 x_{i+1}] and θ_i (known entries at their value)
+        Phi = _rows(x, p1 + p2)
+        theta = _rows(x, p1 + p2)
+        for e in range(p1 + p2):
+            Phi[e] = phi1[o1 + e] if e < p1 else phi2[o2 + e - p1] * \
+                u[i_next_state]
+            theta[e] = p[base + 7 * nest + e]
+        for j in range(nest):
+            e = lay[mask_off + j]
+            beta = 0.0 if ce else ii_beta(p[base + j], Phi[e], xbar[i])
+            th = x[th_off + j] + beta
+            if freeze == 2:
+                th = p[base + 6 * nest + j] + 0.0 * xbar[i]
+            theta[e] = th
+            Phi_est[est + j] = Phi[e]
+            theta_est[est + j] = th
+            if tracing:
+                trace[at + p1 + p2 + j] = beta + 0.0 * xbar[i]
+        g = 0.0 * xbar[i]
+        for j in range(p2):
+            g = g + theta[p1 + j] * phi2[o2 + j]
+        f = drift[i] + 0.0 * xbar[i]
+        for j in range(p1):
+            f = f + theta[j] * phi1[o1 + j]
+        ghat[i] = g
+        fhat[i] = f
+        nbad = nbad + (1 - (np.abs(g) >= p[po + 1]))   # NaN counts too
+        if tracing:
+            for e in range(p1 + p2):
+                trace[at + e] = Phi[e]
+                trace[at + p1 + p2 + nest + e] = theta[e]
+            at += 2 * (p1 + p2) + nest
+        est += nest
+    est = 0
+    for i in range(ns):
+        q = 4 + STEP_INTS * i
+        i_xi, i_cmd_dot, i_next_cmd = lay[q], lay[q + 3], lay[q + 4]
+        th_off, nest, ce = lay[q + 6], lay[q + 7], lay[q + 13]
+        leak, dz, proj, po = lay[q + 14], lay[q + 15], lay[q + 16], \
+            lay[q + 17]
+        k, e0, eps = p[po], p[po + 2], p[po + 3]
+        base = po + STEP_FLOATS
+        g_prev = ghat[i - 1] if i > 0 else 0.0 * xbar[i]
+        xbar_prev = xbar[i - 1] if i > 0 else 0.0 * xbar[i]
+        xbar_next = xbar[i + 1] if i < ns - 1 else 0.0 * xbar[i]
+        xi_next = x[lay[q + STEP_INTS]] if i < ns - 1 else 0.0 * xbar[i]
+        xi = x[i_xi]
+        desired = (-k * xtilde[i] - fhat[i] + u[i_cmd_dot]
+                   - g_prev * xbar_prev) / ghat[i]
+        dx[i_xi] = -k * xi + ghat[i] * (u[i_next_cmd] - desired + xi_next)
+        coupling = k * xbar[i] + g_prev * xbar_prev - ghat[i] * xbar_next
+        for j in range(nest):
+            r = p[base + j]
+            grad = r * Phi_est[est + j] * (xbar[i] if ce else coupling)
+            rate = modified_rate(
+                grad, theta_est[est + j] - p[base + 2 * nest + j], xbar[i],
+                r, p[base + nest + j], leak, p[base + 3 * nest + j],
+                e0 if dz else 0.0, proj,
+                x[th_off + j] - p[base + 4 * nest + j],
+                p[base + 5 * nest + j], eps)
+            dx[th_off + j] = rate if freeze == 0 else 0.0 * rate
+        y[i] = desired
+        if tracing:
+            trace[3 * i] = xtilde[i]
+            trace[3 * i + 1] = fhat[i]
+            trace[3 * i + 2] = coupling
+        est += nest
+    for j in range(nest_total):
+        y[ns + j] = theta_est[j]
+    for i in range(ns):
+        y[ns + nest_total + i] = xbar[i]
+        y[2 * ns + nest_total + i] = ghat[i]
+    return dx, y, nbad
 
 
 def _regressor_batch(fun, sig, size, n, st, which, t):
-    """Evaluate a regressor over a batch: shape (size, n)."""
+    """Evaluate a regressor: shape (size, n) over a batch, (size,) for one
+    case (n None)."""
     if fun is None:
-        return np.ones((size, n))
+        return np.ones((size,) if n is None else (size, n))
     val = np.asarray(fun(sig), dtype=float)
-    if val.ndim == 1:                 # a regressor constant over the cases
-        val = val[:, None]
+    theta = 'theta1' if which == 'phi1' else 'theta2'
+    if n is None:
+        if val.size != size:
+            raise ValueError(
+                f"{st.label}: {which} must return {size} values (one per "
+                f"entry of {theta}), returned {val.size} at t = {t:.6g} s")
+        return val.reshape(size)
+    if val.ndim == 1 and val.size == size:     # constant over the cases
+        return np.broadcast_to(val[:, None], (size, n))
     if val.ndim != 2 or val.shape[0] != size or val.shape[1] not in (1, n):
         raise ValueError(
             f"{st.label}: {which} must return an array of shape ({size}, "
-            f"{n}) for a batch of {n} cases (one row per entry of "
-            f"{'theta1' if which == 'phi1' else 'theta2'}), returned shape "
-            f"{val.shape} at t = {t:.6g} s; is the model really "
-            f"vectorized?")
+            f"{n}) for a batch of {n} cases (one row per entry of {theta}), "
+            f"returned shape {val.shape} at t = {t:.6g} s; is the model "
+            f"really vectorized?")
     return val if val.shape[1] == n else np.broadcast_to(val, (size, n))
-
-
-def _regressor(fun, sig, size, st, which, t):
-    """Evaluate a regressor and check its length."""
-    if fun is None:
-        return np.ones(size)
-    val = np.asarray(fun(sig), dtype=float).reshape(-1)
-    if val.shape[0] != size:
-        raise ValueError(
-            f"{st.label}: {which} must return {size} values (one per entry "
-            f"of {'theta1' if which == 'phi1' else 'theta2'}), returned "
-            f"{val.shape[0]} at t = {t:.6g} s")
-    return val
 
 
 def ii_controller(model, gains, reference=("x_d", "x_d_dot"), name="ctrl"):

@@ -53,12 +53,11 @@ import numpy as np
 
 from . import _cache
 from ._ordered import block_kernel, regressor_kernel
-from .backstepping import find_law
+from .backstepping import find_law, ii_law
 from ._compiled_core import CompiledSystem
 from .errors import NonFiniteSignalError, SimulationError
 
-__all__ = ["FusedSystem", "fuse", "numba_available", "cache_dir",
-           "controller_layout"]
+__all__ = ["FusedSystem", "fuse", "numba_available", "cache_dir"]
 
 
 def numba_available():
@@ -100,14 +99,46 @@ _JITTED = weakref.WeakKeyDictionary()
 
 def _jitted(fun):
     """`fun` as a numba dispatcher (jitted here, once, if it is a plain
-    function)."""
+    function; the plain functions it calls are jitted with it)."""
     from numba.core.registry import CPUDispatcher
     if isinstance(fun, CPUDispatcher):
         return fun
     if fun not in _JITTED:
         from numba import njit
-        _JITTED[fun] = njit(nogil=True, error_model="numpy")(fun)
+        _JITTED[fun] = njit(nogil=True, error_model="numpy")(
+            _with_jitted_helpers(fun))
     return _JITTED[fun]
+
+
+def _code_names(code):
+    """Global names a code object (and the code nested in it) reads."""
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if inspect.iscode(const):
+            names |= _code_names(const)
+    return names
+
+
+def _with_jitted_helpers(fun):
+    """`fun`, or a copy of it whose globals hold the jitted versions of
+    the plain Python functions it calls (helpers written once for numpy
+    and numba: numba compiles a call only to a jitted function)."""
+    glb = getattr(fun, "__globals__", None)
+    if glb is None:
+        return fun
+    subs = {}
+    for name in _code_names(fun.__code__):
+        val = glb.get(name)
+        if inspect.isfunction(val) and val is not fun and not (
+                val.__module__ or "").startswith(("numpy", "numba")):
+            subs[name] = _jitted(val)
+    if not subs:
+        return fun
+    copy = types.FunctionType(fun.__code__, {**glb, **subs}, fun.__name__,
+                              fun.__defaults__, fun.__closure__)
+    copy.__qualname__, copy.__module__ = fun.__qualname__, fun.__module__
+    copy.__doc__ = fun.__doc__
+    return copy
 
 
 def _fingerprint(fun, seen=None):
@@ -258,53 +289,6 @@ class _Source:
         return "\n".join(head + self.lines) + "\n" + self.c_wrapper()
 
 
-def controller_layout(law, P_start=0):
-    """Integer layout and float parameters of an
-    :class:`~iictrl.backstepping.IIController` for
-    :func:`iictrl.kernels.ii_law` (see its docstring).
-
-    Returns
-    -------
-    lay : ndarray of int64
-    p : ndarray of float
-    """
-    from .kernels import STEP_INTS
-    freeze = {None: 0, "integrators": 1, "estimates": 2}[law.freeze]
-    ns = len(law.steps)
-    head = [ns, freeze, len(law.states), len(law.outputs)]
-    steps, masks, floats = [], [], []
-    mask_off = 4 + STEP_INTS * ns
-    p_off = 0
-    o1 = o2 = 0
-    for st in law.steps:
-        lw = st.law
-        nest = st.nest
-        est_idx = np.flatnonzero(st.mask)
-        leak = {"sigma": 0, "switching": 1, "e": 2}[lw.leak]
-        steps.append([st.i_xi, st.i_state, st.i_cmd, st.i_cmd_dot,
-                      st.i_next_cmd, st.i_next_state, st.sl_theta.start,
-                      nest, st.p1, st.p2, o1, o2, mask_off, int(st.ce), leak,
-                      int(lw.e0 is not None), int(lw.proj is not None),
-                      P_start + p_off])
-        masks.append(est_idx)
-        mask_off += nest
-        o1 += st.p1
-        o2 += st.p2
-        zeros = np.zeros(nest)
-        c, rho, eps = lw.proj if lw.proj is not None else (zeros, zeros, 0.0)
-        frozen = zeros if law.freeze != "estimates" else np.asarray(
-            law.frozen_estimates[st.index], float).reshape(nest)
-        block = np.concatenate([
-            [st.k, st.g_min, lw.e0 or 0.0, eps], st.r, st.sigma, st.theta_c,
-            lw.M0 if lw.M0 is not None else zeros, c, rho, frozen,
-            st.theta_fixed])
-        floats.append(block)
-        p_off += block.size
-    lay = np.concatenate([np.array(head)] + [np.array(s) for s in steps]
-                         + masks).astype(np.int64)
-    return lay, np.concatenate(floats)
-
-
 def _kernels_of(blk, params):
     """Kernel description of one compiled block, or raise."""
     if blk.kind == "ss":
@@ -436,14 +420,14 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
             src.emit(f"drift_{j}[{i}] = {call}")
         o1 += st.p1
         o2 += st.p2
-    lay, p = controller_layout(law)
+    lay, p = law.layout()
     l0, l1 = src.ints(lay)
     p0, p1 = src.floats(p)
-    from . import kernels
-    law_fn = src.fn(kernels.ii_law, "controller")
+    law_fn = src.fn(ii_law, "controller")
     src.emit(f"dxc{j}, yc{j}, okc{j} = {law_fn}(t, {xs}, {uvar}, "
-             f"P[{p0}:{p1}], I[{l0}:{l1}], phi1_{j}, phi2_{j}, drift_{j})")
-    src.emit(f"ok = ok and okc{j}")
+             f"P[{p0}:{p1}], I[{l0}:{l1}], phi1_{j}, phi2_{j}, drift_{j}, "
+             f"np.empty(0))")
+    src.emit(f"ok = ok and okc{j} == 0")
     src.emit(f"{os_} = yc{j}")
     src.emit(f"dx[{b.ssl.start}:{b.ssl.stop}] = dxc{j}")
 

@@ -15,10 +15,9 @@ Signatures (all arrays float64, 1-D):
 * regressor kernels ``phi(s, p) -> array`` and drift kernels ``f(s, p)
   -> float``, with `s` the values of the signals the regressor declares,
   in its declared order;
-* :func:`ii_law`, the generic I&I / certainty-equivalence law of
-  :class:`iictrl.backstepping.IIController` with every modification of
-  :mod:`iictrl.adaptive`, driven by an integer layout (see
-  :func:`iictrl.fused.controller_layout`).
+* the law of :class:`iictrl.backstepping.IIController` is not here: it
+  is written once, :func:`iictrl.backstepping.ii_law`, which the numpy
+  paths run as it is and the numba backend compiles.
 
 Importing this module requires numba.
 """
@@ -423,136 +422,6 @@ def drift_flight_path(s, p):
 def drift_angle_of_attack(s, p):
     """−γ̇ of (44); s = [γ̇]."""
     return -s[0]
-
-
-# -- the adaptive backstepping law --------------------------------------------
-#: Integers per step in a controller layout (iictrl.fused.controller_layout).
-STEP_INTS = 18
-#: Floats per step before the per-entry vectors: k, g_min, e0, eps.
-STEP_FLOATS = 4
-
-
-@_jit
-def ii_law(t, x, u, p, lay, phi1, phi2, drift):
-    """:meth:`iictrl.backstepping.IIController._evaluate` for one case.
-
-    Returns ``(dx, y, ok)``; ok is False when some |ĝ_i| < g_min (or is
-    NaN), in which case the caller replays the numpy law for its error.
-
-    `lay` (int64): [nsteps, freeze (0 none, 1 integrators, 2 estimates),
-    nstates, noutputs, then STEP_INTS per step: i_xi, i_state, i_cmd,
-    i_cmd_dot, i_next_cmd, i_next_state, th_off, nest, p1, p2, phi1_off,
-    phi2_off, mask_off (into lay: the nest indices of the estimated
-    entries of θ_i), ce (1: certainty equivalence, no β), leak (0 σ,
-    1 switching σ, 2 e-modification), dead zone (0/1), projection (0/1),
-    p_off (into p)]. `p` per step at p_off: k, g_min, e0, eps, then r, σ,
-    θ0, M0, projection centre, projection radius, frozen estimate (nest
-    each), θ_fixed (p1 + p2). phi1, phi2, drift: the regressors of all
-    steps, concatenated.
-    """
-    ns, freeze, nx, ny = lay[0], lay[1], lay[2], lay[3]
-    dx = np.empty(nx)
-    y = np.empty(ny)
-    ok = True
-    xbar = np.empty(ns)
-    xtilde = np.empty(ns)
-    xi = np.empty(ns)
-    ghat = np.empty(ns)
-    fhat = np.empty(ns)
-    nest_total = 0
-    for i in range(ns):
-        nest_total += lay[4 + STEP_INTS * i + 7]
-    theta_est_all = np.empty(nest_total)
-    Phi_all = np.empty(nest_total)
-    est_off = 0
-    for i in range(ns):
-        q = 4 + STEP_INTS * i
-        i_xi, i_state, i_cmd = lay[q], lay[q + 1], lay[q + 2]
-        i_next_state, th_off, nest = lay[q + 5], lay[q + 6], lay[q + 7]
-        p1, p2, o1, o2 = lay[q + 8], lay[q + 9], lay[q + 10], lay[q + 11]
-        mask_off, ce, po = lay[q + 12], lay[q + 13], lay[q + 17]
-        r = p[po + STEP_FLOATS:]
-        frozen = p[po + STEP_FLOATS + 6 * nest:]
-        theta_fixed = p[po + STEP_FLOATS + 7 * nest:]
-        xi[i] = x[i_xi]
-        xtilde[i] = u[i_state] - u[i_cmd]
-        xbar[i] = xtilde[i] - xi[i]
-        theta = theta_fixed[:p1 + p2].copy()
-        unext = u[i_next_state]
-        for j in range(nest):
-            e = lay[mask_off + j]
-            Phi = phi1[o1 + e] if e < p1 else phi2[o2 + e - p1] * unext
-            beta = 0.0 if ce else r[j] * Phi * xbar[i]
-            th = x[th_off + j] + beta
-            if freeze == 2:
-                th = frozen[j]
-            theta[e] = th
-            Phi_all[est_off + j] = Phi
-            theta_est_all[est_off + j] = th
-        g = 0.0
-        for j in range(p2):
-            g += theta[p1 + j] * phi2[o2 + j]
-        f = 0.0
-        for j in range(p1):
-            f += theta[j] * phi1[o1 + j]
-        ghat[i] = g
-        fhat[i] = drift[i] + f
-        if not abs(g) >= p[po + 1]:
-            ok = False
-        est_off += nest
-    est_off = 0
-    for i in range(ns):
-        q = 4 + STEP_INTS * i
-        i_xi, i_cmd_dot, i_next_cmd = lay[q], lay[q + 3], lay[q + 4]
-        th_off, nest, ce = lay[q + 6], lay[q + 7], lay[q + 13]
-        leak, dz, proj, po = lay[q + 14], lay[q + 15], lay[q + 16], \
-            lay[q + 17]
-        k, e0, eps = p[po], p[po + 2], p[po + 3]
-        base = po + STEP_FLOATS
-        g_prev = ghat[i - 1] if i > 0 else 0.0
-        xbar_prev = xbar[i - 1] if i > 0 else 0.0
-        xbar_next = xbar[i + 1] if i < ns - 1 else 0.0
-        xi_next = xi[i + 1] if i < ns - 1 else 0.0
-        desired = (-k * xtilde[i] - fhat[i] + u[i_cmd_dot]
-                   - g_prev * xbar_prev) / ghat[i]
-        dx[i_xi] = -k * xi[i] + ghat[i] * (u[i_next_cmd] - desired
-                                           + xi_next)
-        coupling = k * xbar[i] + g_prev * xbar_prev - ghat[i] * xbar_next
-        # the gradient term is multiplied by the dead-zone factor
-        dzf = 1.0
-        if dz:
-            dzf = min(max(abs(xbar[i]) / e0 - 1.0, 0.0), 1.0)
-        for j in range(nest):
-            r, sigma = p[base + j], p[base + nest + j]
-            theta_c, M0 = p[base + 2 * nest + j], p[base + 3 * nest + j]
-            Phi = Phi_all[est_off + j]
-            th_est = theta_est_all[est_off + j]
-            grad = r * Phi * (xbar[i] if ce else coupling)
-            if dz:
-                grad = grad * dzf
-            d = th_est - theta_c
-            if leak == 0:
-                lk = r * sigma * d
-            elif leak == 1:
-                lk = r * sigma * min(max(abs(d) / M0 - 1.0, 0.0), 1.0) * d
-            else:
-                lk = r * sigma * abs(xbar[i]) * d
-            rate = grad - lk
-            if proj:
-                c, rho = p[base + 4 * nest + j], p[base + 5 * nest + j]
-                off = x[th_off + j] - c
-                ff = ((1.0 + eps) * off * off - rho * rho) / (eps * rho * rho)
-                if ff > 0 and rate * off > 0:
-                    rate = rate * (1.0 - ff)
-            dx[th_off + j] = 0.0 if freeze != 0 else rate
-        y[i] = desired
-        est_off += nest
-    for j in range(nest_total):
-        y[ns + j] = theta_est_all[j]
-    for i in range(ns):
-        y[ns + nest_total + i] = xbar[i]
-        y[2 * ns + nest_total + i] = ghat[i]
-    return dx, y, ok
 
 
 @_jit

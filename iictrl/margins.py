@@ -66,7 +66,6 @@ def freeze_at(block, mode, x_block, u_block):
         raise ValueError(f"mode must be one of {FREEZINGS}, got {mode!r}")
     law = controller_law(block)
     frozen = copy.copy(law)
-    frozen._cache_key = None
     frozen.__dict__.pop("_batch_cache", None)
     frozen.freeze = mode
     steps = law.evaluate(0.0, np.asarray(x_block, float),

@@ -289,3 +289,31 @@ def test_vanishing_effectiveness_stops_the_run(mds_settings):
     g = resp.outputs["ghat_x2"]
     assert g[0] == pytest.approx(2.0)
     assert s.g_min <= g[-1] < 0.05
+
+
+@pytest.mark.parametrize("estimator", ["ii", "lyapunov"])
+@pytest.mark.parametrize("modification", [
+    None, iictrl.SwitchingSigma(0.5), iictrl.EModification(),
+    (iictrl.DeadZone(0.2), iictrl.Projection([-2, -2, -2, 0.5],
+                                             [2, 2, 2, 4]))],
+    ids=["sigma", "switching", "emod", "deadzone+projection"])
+def test_one_case_is_a_batch_of_one(rng, modification, estimator):
+    """The single-case law and the batch law are one function (ii_law):
+    every case of a batch equals the same case alone, bit for bit."""
+    gains = [StepGains(k=10),
+             StepGains(k=5, r=[0.1, 0.1, 0.1, 0.01], sigma=[2, 2, 2, 0.1],
+                       theta_hat0=[1, 1, 1, 2], modification=modification,
+                       estimator=estimator)]
+    ctrl = iictrl.ii_controller(iictrl.mds_strict_feedback_model(), gains)
+    law = iictrl.controller_law(ctrl)
+    n = 9
+    X = rng.normal(size=(ctrl.nstates, n))
+    X[ctrl.state_labels.index("thetahat_inv_m")] = rng.uniform(1.0, 3.0, n)
+    U = rng.normal(size=(ctrl.ninputs, n))
+    dX, Y = law.batch_update(0.4, X, U), law.batch_output(0.4, X, U)
+    assert np.abs(dX).max() > 0 and np.isfinite(dX).all()
+    for k in range(n):
+        np.testing.assert_array_equal(ctrl.dynamics(0.4, X[:, k], U[:, k]),
+                                      dX[:, k])
+        np.testing.assert_array_equal(ctrl.output(0.4, X[:, k], U[:, k]),
+                                      Y[:, k])

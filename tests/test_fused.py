@@ -19,7 +19,7 @@ pytest.importorskip("numba")
 import iictrl                                               # noqa: E402
 from iictrl.compare import LAWS, mds_law_loop               # noqa: E402
 from iictrl.compiled import compile_system                  # noqa: E402
-from iictrl.fused import FusedSystem, controller_layout     # noqa: E402
+from iictrl.fused import FusedSystem     # noqa: E402
 from iictrl.backstepping import controller_law              # noqa: E402
 from iictrl.studies import ahv as study                     # noqa: E402
 from iictrl.studies.mds import MDSSettings, mds_closed_loop  # noqa: E402
@@ -87,12 +87,12 @@ def test_frozen_controllers_match_the_numpy_path(freeze, rng):
 
 
 def test_controller_layout_is_the_documented_one():
-    """Spot-check of controller_layout against the IIController's own
-    indices (the layout the ii_law kernel reads)."""
-    from iictrl.kernels import STEP_INTS, STEP_FLOATS
+    """Spot-check of the law's layout against the IIController's own
+    indices (the layout ii_law reads)."""
+    from iictrl.backstepping import STEP_INTS, STEP_FLOATS
     sys = mds_closed_loop("sigma")
     law = next(controller_law(b) for b in sys.syslist if b.name == "ctrl")
-    lay, p = controller_layout(law)
+    lay, p = law.layout()
     assert list(lay[:4]) == [2, 0, len(law.states), len(law.outputs)]
     st = law.steps[1]
     q = 4 + STEP_INTS

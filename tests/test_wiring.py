@@ -32,16 +32,16 @@ def test_controller_is_evaluated_once_per_rhs_call():
     calls = []
     original = law._evaluate
 
-    def counting(t, x, u):
+    def counting(t, x, u, trace=False):
         calls.append(t)
-        return original(t, x, u)
+        return original(t, x, u, trace)
 
     law._evaluate = counting
     x0 = iictrl.initial_state(sys)
     sys._rhs(0.0, x0, np.array([1.0, 0.0]))
     # one output evaluation; the update reuses it (same inputs)
     assert len(calls) == 2
-    assert law._cache_key[0] == 0.0
+    assert law._batch_cache[0][0] == 0.0
 
 
 def test_parameter_collision_is_an_error():
