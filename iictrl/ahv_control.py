@@ -23,6 +23,7 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
+from ._elementwise import Record, clip, rows
 from ._ordered import (BlockKernel, RegressorKernel, set_batch,
                        set_feedthrough, set_kernel)
 from .backstepping import StrictFeedbackModel, StrictFeedbackStep
@@ -33,30 +34,54 @@ __all__ = ["velocity_model", "altitude_model", "command_converter",
            "throttle_protection", "gains_from_scales"]
 
 
+def drift_velocity(s, p):
+    """−g sin γ of (37) [ft/s²]; s = [γ [rad]], p: ``g`` [ft/s²]."""
+    return -p.g * np.sin(s[0])
+
+
+def drift_flight_path(s, p):
+    """−g cos γ / V of (44) [rad/s]; s = [γ [rad], V [ft/s]]."""
+    return -p.g * np.cos(s[0]) / s[1]
+
+
+def drift_angle_of_attack(s, p):
+    """−γ̇ of (44) [rad/s]; s = [γ̇ [rad/s]]."""
+    return -s[0]
+
+
 class _Drift:
-    """Known drift terms (picklable)."""
+    """Known drift terms (picklable): the functions above, called with the
+    measured signals (floats, or arrays over the cases of a batch)."""
+
+    _KERNELS = {"velocity": (drift_velocity, ("gamma",)),
+                "flight_path": (drift_flight_path, ("gamma", "V")),
+                "angle_of_attack": (drift_angle_of_attack, ("gamma_dot",))}
 
     def __init__(self, g):
         self.g = g
+        self.record = Record("drift", g=g)
+
+    def _call(self, name, s):
+        fun, signals = self._KERNELS[name]
+        return fun(np.array([s[n] for n in signals], dtype=float),
+                   self.record.value)
 
     def velocity(self, s):
         # V̇ = θ_v1ᵀφ_v1 + θ_v2ᵀφ_v2 φ − g sin γ      (37)
-        return -self.g * np.sin(s["gamma"])
+        return self._call("velocity", s)
 
     def flight_path(self, s):
         # γ̇ = θ_γ1ᵀφ_γ1 + θ_γ2 φ_γ2 α − g cos γ / V   (44)
-        return -self.g * np.cos(s["gamma"]) / s["V"]
+        return self._call("flight_path", s)
 
     def angle_of_attack(self, s):
         # α̇ = Q − γ̇                                  (44)
-        return -s["gamma_dot"]
+        return self._call("angle_of_attack", s)
 
     def _iictrl_kernel(self, name):
-        from . import kernels
-        signals = {"velocity": ("gamma",), "flight_path": ("gamma", "V"),
-                   "angle_of_attack": ("gamma_dot",)}[name]
-        return RegressorKernel(getattr(kernels, f"drift_{name}"), signals,
-                               (self.g,))
+        fun, signals = self._KERNELS[name]
+        return RegressorKernel(fun, signals, self.record.packed,
+                               self.record.fields)
 
 
 def velocity_model(params):
@@ -132,43 +157,56 @@ def altitude_model(params, delta_e_ref=None):
                                applied="delta_e", vectorized=True)
 
 
+def _converter_arg(x, u, p):
+    """(−k_h (h − h_ref) − k_hi z_h + ḣ_ref)/V [-]; u = [h, V, h_ref,
+    ḣ_ref], x = [z_h] or no state."""
+    s = -p.k_h * (u[0] - u[2]) + u[3]
+    if x.shape[0] > 0:
+        s = s - p.k_hi * x[0]
+    return s / u[1]
+
+
+def converter_output(t, x, u, p):
+    """γ_cd = asin(sat(arg)) [rad], |γ_cd| <= γ_max; p: ``k_h`` [1/s],
+    ``k_hi`` [1/s²], ``sin_max`` = sin γ_max (the one definition, every
+    backend; elementwise over cases)."""
+    y = rows(u, 1)
+    y[0] = np.arcsin(clip(_converter_arg(x, u, p), -p.sin_max, p.sin_max))
+    return y
+
+
+def converter_update(t, x, u, p):
+    """ż_h = h − h_ref [ft], held at 0 while γ_cd is at a limit that the
+    error would push further (conditional integration: no wind-up)."""
+    e = u[0] - u[2]
+    s = _converter_arg(x, u, p)
+    held = ((s >= p.sin_max) & (e < 0.0)) | ((s <= -p.sin_max) & (e > 0.0))
+    dx = rows(x, 1)
+    dx[0] = e - e * held                      # 0 (not −0) while held
+    return dx
+
+
 class _Converter:
     def __init__(self, k_h, gamma_max, k_hi=0.0):
         self.k_h = k_h
         self.k_hi = k_hi
         self.sin_max = np.sin(gamma_max)
-
-    def _arg(self, x, u):
-        h, V, h_ref, h_ref_dot = u
-        s = -self.k_h * (h - h_ref) + h_ref_dot
-        if self.k_hi:
-            s = s - self.k_hi * x[0]
-        return s / V
+        self.record = Record("converter", k_h=k_h, k_hi=k_hi,
+                             sin_max=self.sin_max)
 
     def __call__(self, t, x, u, params):
         # documented limit |γ_c| <= γ_max (asin needs |s| <= 1 anyway)
-        return np.array([np.arcsin(np.clip(self._arg(x, u), -self.sin_max,
-                                           self.sin_max))])
+        return converter_output(t, x, u, self.record.value)
 
     def update(self, t, x, u, params):
-        """ż_h = h − h_ref, held while γ_cd is at a limit that the error
-        would push further (conditional integration: no wind-up)."""
-        e = u[0] - u[2]
-        s = self._arg(x, u)
-        push = ((s >= self.sin_max) & (e < 0)) | \
-            ((s <= -self.sin_max) & (e > 0))
-        return np.array([np.where(push, 0.0, e)])
+        """ż_h, :func:`converter_update`."""
+        return converter_update(t, x, u, self.record.value)
 
     def kernel(self, params=None):
-        """Numba kernels (:mod:`iictrl.fused`): p = [k_h, sin γ_max] or,
-        with integral action, [k_h, sin γ_max, k_hi]."""
-        from . import kernels
-        if self.k_hi:
-            return BlockKernel(kernels.converter_i_update,
-                               kernels.converter_i_output,
-                               (self.k_h, self.sin_max, self.k_hi))
-        return BlockKernel(None, kernels.converter_output,
-                           (self.k_h, self.sin_max))
+        """Numba kernels (:mod:`iictrl.fused`): the same functions."""
+        return BlockKernel(converter_update if self.k_hi else None,
+                           converter_output, self.record.packed,
+                           self.record.fields)
 
 
 def command_converter(k_h, gamma_max, k_hi=0.0, name="converter"):
@@ -215,36 +253,43 @@ def command_converter(k_h, gamma_max, k_hi=0.0, name="converter"):
     return set_kernel(set_batch(sys), conv.kernel)
 
 
+def speed_integral_update(t, x, u, p):
+    """V̇_ref,i = V̇_ref − (k_Vi/k_V)(V − V_ref) [ft/s²], the integral term
+    held while the throttle command passed on falls short of φ_cd in the
+    direction the error pushes (conditional integration); x = [V_ref,i],
+    u = [V, V_ref, V̇_ref, φ_cd(, φ_cd,p)], p: ``shift`` = k_Vi/k_V
+    [1/s], ``lower``, ``upper`` [-] (the one definition, every backend;
+    elementwise over cases)."""
+    e = u[0] - u[1]
+    limited = u[4] if u.shape[0] > 4 else u[3]
+    passed = clip(limited, p.lower, p.upper)
+    held = ((passed < u[3]) & (e < 0.0)) | ((passed > u[3]) & (e > 0.0))
+    dx = rows(x, 1)
+    dx[0] = u[2] - p.shift * (e - e * held)
+    return dx
+
+
 class _SpeedIntegral:
-    """V̇_ref,i = V̇_ref − (k_Vi/k_V)(V − V_ref), the integration held at a
-    throttle limit (picklable)."""
+    """V̇_ref,i of :func:`speed_integral_update` (picklable)."""
 
     def __init__(self, k_Vi, k_V, lower, upper):
         self.shift = k_Vi / k_V
         self.lower, self.upper = lower, upper
+        self.record = Record("speed_integral", shift=self.shift,
+                             lower=lower, upper=upper)
 
     def output(self, t, x, u, params):
-        return np.array([x[0]])
+        return x[:1]
 
     def update(self, t, x, u, params):
-        """V̇_ref,i; u = [V, V_ref, V_ref_dot, φ_cd(, φ_cd,p)]. The
-        integral term is held while the throttle command the filter passes
-        on falls short of φ_cd in the direction the error asks for
-        (conditional integration)."""
-        V, V_ref, V_ref_dot, cmd = u[0], u[1], u[2], u[3]
-        limited = u[4] if len(u) > 4 else cmd
-        e = V - V_ref
-        passed = np.minimum(np.maximum(limited, self.lower), self.upper)
-        push = ((passed < cmd) & (e < 0)) | ((passed > cmd) & (e > 0))
-        return np.array([V_ref_dot - self.shift * np.where(push, 0.0, e)])
+        """V̇_ref,i; u = [V, V_ref, V_ref_dot, φ_cd(, φ_cd,p)]."""
+        return speed_integral_update(t, x, u, self.record.value)
 
     def kernel(self, params=None):
-        """Numba kernels (:mod:`iictrl.fused`): x = [V_ref,i], u = [V,
-        V_ref, V̇_ref, φ_cd(, φ_cd,p)], p = [k_Vi/k_V, lower, upper]."""
-        from . import kernels
-        return BlockKernel(kernels.speed_integral_update,
-                           kernels.speed_integral_output,
-                           (self.shift, self.lower, self.upper))
+        """Numba kernels (:mod:`iictrl.fused`): the same function; the
+        output is the state."""
+        return BlockKernel(speed_integral_update, None, self.record.packed,
+                           self.record.fields)
 
 
 def speed_integral(k_Vi, k_V, lower, upper, limited="phi_cdp",
@@ -337,25 +382,34 @@ def elevator_lowpass(omega, name="elevator_lowpass"):
                  states=["delta_e_lp"], name=name)
 
 
+def authority_limit_output(t, x, u, p):
+    """A command limited by the elevator authority left: u = [command,
+    x, δe], output min(max(command, x − (δe − lower)/slope), x + (upper −
+    δe)/slope); p: ``slope`` = ∂δe_trim/∂x, ``upper``, ``lower`` [rad]
+    (the one definition, every backend; elementwise over cases)."""
+    y = rows(u, 1)
+    hi = u[1] + (p.upper - u[2]) / p.slope
+    lo = u[1] - (u[2] - p.lower) / p.slope
+    y[0] = clip(u[0], lo, hi)
+    return y
+
+
 class _AuthorityLimit:
     """cmd limited to x − (δe − lower)/s … x + (upper − δe)/s, where s is
     ∂δe_trim/∂x (shared by the α and the throttle protection)."""
 
     def __init__(self, slope, upper, lower):
         self.slope, self.upper, self.lower = slope, upper, lower
+        self.record = Record("authority", slope=slope, upper=upper,
+                             lower=lower)
 
     def __call__(self, t, x, u, params):
-        a_cd, a, de = u
-        hi = a + (self.upper - de) / self.slope
-        lo = a - (de - self.lower) / self.slope
-        return np.array([np.minimum(np.maximum(a_cd, lo), hi)])
+        return authority_limit_output(t, x, u, self.record.value)
 
     def kernel(self, params=None):
-        """Numba kernel (:mod:`iictrl.fused`): u = [command, x, δe],
-        p = [slope, δe_upper, δe_lower]."""
-        from . import kernels
-        return BlockKernel(None, kernels.alpha_protection_output,
-                           (self.slope, self.upper, self.lower))
+        """Numba kernel (:mod:`iictrl.fused`): the same function."""
+        return BlockKernel(None, authority_limit_output, self.record.packed,
+                           self.record.fields)
 
 
 def _authority_limit(signal, slope, slope_name, delta_e_upper,

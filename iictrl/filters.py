@@ -14,6 +14,7 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
+from ._elementwise import Record, clip, rows
 from ._ordered import BlockKernel, set_batch, set_feedthrough, set_kernel
 from .errors import NonFiniteSignalError
 
@@ -43,10 +44,12 @@ class _FarrellDynamics:
         self.rate = rate
         self.gain = omega_n / (2.0 * zeta)     # rate command per unit error
         self.pole = 2.0 * zeta * omega_n       # rate-loop bandwidth [rad/s]
-        # the same constants as columns, for a batch (channels x cases)
-        self._columns = tuple(np.reshape(c, (-1, 1)) if np.ndim(c) else c
-                              for c in (lower, upper, rate, self.gain,
-                                        self.pole))
+        n = len(inputs)
+        self.record = Record("farrell", **{
+            k: np.broadcast_to(np.asarray(val, float), (n,)).copy()
+            for k, val in (("lower", lower), ("upper", upper),
+                           ("rate", rate), ("gain", self.gain),
+                           ("pole", self.pole))})
 
     def __call__(self, t, x, u, params):
         if not np.isfinite(u).all():
@@ -57,31 +60,34 @@ class _FarrellDynamics:
             raise NonFiniteSignalError(
                 f"command filter '{self.name}': input '{bad}' is not finite "
                 f"at t = {t:.6g} s", t=t, block=self.name, signal=bad)
-        q1 = x[0::2]
-        q2 = x[1::2]
-        if u.ndim == 2:          # a batch: per-channel constants as columns
-            lower, upper, rate, gain, pole = self._columns
-        else:
-            lower, upper, rate, gain, pole = (self.lower, self.upper,
-                                              self.rate, self.gain, self.pole)
-        # np.minimum/maximum: the same as np.clip, with less overhead
-        x_cd = np.minimum(np.maximum(u, lower), upper)               # S_M
-        rate_cmd = np.minimum(np.maximum(gain * (x_cd - q1), -rate), rate)
-        dx = np.empty_like(x, dtype=float)
-        dx[0::2] = q2
-        dx[1::2] = pole * (rate_cmd - q2)                            # S_R
-        return dx
-
+        return farrell_update(t, x, u, self.record.value)
 
     def kernel(self, params=None):
-        """Numba kernels (:mod:`iictrl.fused`): p = [lower, upper, rate,
-        gain, pole] per channel."""
-        cols = np.broadcast_arrays(self.lower, self.upper, self.rate,
-                                   self.gain, self.pole)
-        from . import kernels
-        return BlockKernel(kernels.farrell_update,
-                           kernels.states_output,
-                           np.stack(cols, axis=-1).astype(float).ravel())
+        """Numba kernel (:mod:`iictrl.fused`): :func:`farrell_update`,
+        compiled; the outputs are the states."""
+        return BlockKernel(farrell_update, None, self.record.packed,
+                           self.record.fields)
+
+
+def farrell_update(t, x, u, p):
+    """The constrained command filter, the one definition (every backend).
+
+    Per channel c: q1' = q2, q2' = 2ζω_n [S_R(ω_n/(2ζ) (S_M(x_cd) − q1)) −
+    q2] with S_M, S_R the magnitude and rate saturations; x = [q1, q2 per
+    channel] [unit, unit/s], u = x_cd per channel, p: ``lower``,
+    ``upper`` [unit], ``rate`` [unit/s], ``gain`` = ω_n/(2ζ) [1/s],
+    ``pole`` = 2ζω_n [rad/s], one entry per channel. Elementwise over
+    cases (:mod:`iictrl._elementwise`).
+    """
+    nch = u.shape[0]
+    dx = rows(x, 2 * nch)
+    for c in range(nch):
+        x_cd = clip(u[c], p.lower[c], p.upper[c])                     # S_M
+        rate_cmd = clip(p.gain[c] * (x_cd - x[2 * c]), -p.rate[c],
+                        p.rate[c])                                    # S_R
+        dx[2 * c] = x[2 * c + 1]
+        dx[2 * c + 1] = p.pole[c] * (rate_cmd - x[2 * c + 1])
+    return dx
 
 
 def _states_output(t, x, u, params):

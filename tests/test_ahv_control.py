@@ -151,20 +151,26 @@ def test_command_converter_with_integral_action():
     assert command_converter(k_h, gmax).nstates == 0       # the paper's
 
 
-def test_converter_kernels_equal_the_block(rng):
+def test_converter_compiled_equals_the_block(rng):
+    """The numba backend compiles the block's own functions; compiled,
+    they give the block's numbers (the held branch exactly)."""
     pytest.importorskip("numba")
-    from iictrl import kernels
+    from iictrl.ahv_control import converter_output, converter_update
+    from iictrl.fused import _jitted
     k_h, k_hi, gmax = 0.6, 0.05, np.deg2rad(3.0)
     conv = command_converter(k_h, gmax, k_hi=k_hi)
-    p = np.array([k_h, np.sin(gmax), k_hi])
+    p = conv.outfcn.record.value
+    held = 0
     for _ in range(200):
         u = np.array([85000 + rng.normal(0, 3000), 7800 + rng.normal(0, 200),
                       85000.0, rng.normal(0, 20)])
         x = np.array([rng.normal(0, 2000)])
-        np.testing.assert_allclose(kernels.converter_i_output(0.0, x, u, p),
+        np.testing.assert_allclose(_jitted(converter_output)(0.0, x, u, p),
                                    conv.output(0, x, u), rtol=1e-12)
-        assert kernels.converter_i_update(0.0, x, u, p)[0] == \
-            conv.dynamics(0, x, u)[0]
+        dz = conv.dynamics(0, x, u)[0]
+        assert _jitted(converter_update)(0.0, x, u, p)[0] == dz
+        held += dz == 0.0
+    assert 0 < held < 200
 
 
 def test_speed_integral():
@@ -237,21 +243,21 @@ def test_speed_integral_is_a_pi_law_on_the_speed_error(rng):
                                -k_V * (V - V_ref) - k_Vi * z, atol=1e-5)
 
 
-def test_speed_integral_kernels_equal_the_block(rng):
+def test_speed_integral_compiled_equals_the_block(rng):
     pytest.importorskip("numba")
-    from iictrl import kernels
+    from iictrl.ahv_control import speed_integral_update
+    from iictrl.fused import _jitted
     k_Vi, k_V, lo, hi = 0.1, 2.0, 0.05, 1.2
-    p = np.array([k_Vi / k_V, lo, hi])
     for limited in ("phi_cdp", "phi_cd"):
         blk = speed_integral(k_Vi, k_V, lo, hi, limited=limited)
+        p = blk.updfcn.__self__.record.value
         for _ in range(300):
             u = np.array([7900 + rng.normal(0, 20), 7900.0,
                           rng.normal(0, 1), rng.uniform(-0.3, 1.6),
                           rng.uniform(-0.3, 1.6)])[:blk.ninputs]
             x = np.array([7900 + rng.normal(0, 5)])
-            assert kernels.speed_integral_output(0.0, x, u, p)[0] == \
-                blk.output(0, x, u)[0]
-            assert kernels.speed_integral_update(0.0, x, u, p)[0] == \
+            assert blk.output(0, x, u)[0] == x[0]
+            assert _jitted(speed_integral_update)(0.0, x, u, p)[0] == \
                 blk.dynamics(0, x, u)[0]
 
 

@@ -74,17 +74,18 @@ def test_protection_is_the_authority_limit(rng, build, sig, s, cmd_range,
 def test_protection_batch_and_kernel_equal_the_block(rng, build, sig, s,
                                                      cmd_range, x_range):
     pytest.importorskip("numba")
-    from iictrl import kernels
+    from iictrl.ahv_control import authority_limit_output
+    from iictrl.fused import _jitted
     hi, lo = 0.4, -0.4
     blk = build(s, hi, lo)
     U = np.vstack([rng.uniform(*cmd_range, 50), rng.uniform(*x_range, 50),
                    rng.uniform(-0.5, 0.5, 50)])
     batch = blk.outfcn(0.0, np.zeros((0, 50)), U, {})[0]
-    p = np.array([s, hi, lo])
+    p = blk.outfcn.record.value
     for k in range(50):
         one = blk.output(0.0, [], U[:, k])[0]
         assert batch[k] == one
-        assert kernels.alpha_protection_output(0.0, np.zeros(0), U[:, k],
+        assert _jitted(authority_limit_output)(0.0, np.zeros(0), U[:, k],
                                                p)[0] == one
 
 

@@ -32,6 +32,7 @@ import numpy as np
 import scipy.optimize as so
 import control as ct
 
+from .._elementwise import record_type, rows
 from .._ordered import BlockKernel, set_batch, set_kernel, set_param_check
 from ..errors import TrimError
 from ..filters import command_filter
@@ -54,6 +55,140 @@ ACTUATOR_LIMITS = {
     "delta_e": dict(lower=-np.deg2rad(30.0), upper=np.deg2rad(30.0),
                     rate=np.deg2rad(60.0), omega_n=30.0, zeta=1.0),
 }
+
+
+# -- the equations, written once ----------------------------------------------
+# Elementwise over cases (iictrl._elementwise): floats for one case, arrays
+# over the cases of a batch (a ΔC draw per case); the numba backend
+# compiles these same functions. `c` holds the parameters by name
+# (ahv_record: constants, coefficients with ΔC applied, flexible data).
+
+def aero(V, h, alpha, phi, de, e1, e2, e3, c):
+    """q̄ [psf] and L, D, T [lbf/ft], M [lbf·ft/ft] (module docstring)."""
+    rho = c.rho0 * np.exp(-(h - c.h0) / c.hs)
+    qbar = 0.5 * rho * V * V
+    qS = qbar * c.S
+    a, a2, a3 = alpha, alpha * alpha, alpha ** 3
+    CL = (c.CL_alpha * a + (c.CL_de + c.k_ec * c.CL_dc) * de + c.CL_0
+          + c.CL_eta[0] * e1 + c.CL_eta[1] * e2 + c.CL_eta[2] * e3)
+    CD = (c.CD_alpha2 * a2 + c.CD_alpha * a
+          + (c.CD_de2 + c.k_ec ** 2 * c.CD_dc2) * de * de
+          + (c.CD_de + c.k_ec * c.CD_dc) * de + c.CD_0
+          + c.CD_eta[0] * e1 + c.CD_eta[1] * e2 + c.CD_eta[2] * e3)
+    CT = ((c.CT_phi_a3 * a3 + c.CT_phi_a2 * a2 + c.CT_phi_a1 * a
+           + c.CT_phi) * phi
+          + c.CT_3 * a3 + c.CT_2 * a2 + c.CT_1 * a + c.CT_0
+          + c.CT_eta[0] * e1 + c.CT_eta[1] * e2 + c.CT_eta[2] * e3)
+    CM = (c.CM_alpha2 * a2 + c.CM_alpha * a + c.CM_0
+          + (c.CM_de + c.k_ec * c.CM_dc) * de
+          + c.CM_eta[0] * e1 + c.CM_eta[1] * e2 + c.CM_eta[2] * e3)
+    T = qS * CT
+    return qbar, qS * CL, qS * CD, T, c.zT * T + qS * c.cbar * CM
+
+
+def rates(V, h, gamma, alpha, Q, phi, de, e1, e2, e3, c):
+    """(36a)–(36e): V̇ [ft/s²], ḣ [ft/s], γ̇, α̇ [rad/s], Q̇ [rad/s²], and
+    q̄ [psf]; e1..e3 the modal coordinates acting on the forces."""
+    qbar, L, D, T, M = aero(V, h, alpha, phi, de, e1, e2, e3, c)
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    V_dot = (T * ca - D) / c.m - c.g * np.sin(gamma)              # (36a)
+    h_dot = V * np.sin(gamma)                                     # (36b)
+    gamma_dot = (L + T * sa) / (c.m * V) - c.g * np.cos(gamma) / V  # (36c)
+    alpha_dot = Q - gamma_dot                                     # (36d)
+    Q_dot = M / c.Iyy                                             # (36e)
+    return V_dot, h_dot, gamma_dot, alpha_dot, Q_dot, qbar
+
+
+def ahv_rigid_update(t, x, u, c):
+    """Rigid model (36a–e): x = [V, h, γ, α, Q], u = [φ, δe]."""
+    dx = rows(x, 5)
+    dx[0], dx[1], dx[2], dx[3], dx[4], _ = rates(
+        x[0], x[1], x[2], x[3], x[4], u[0], u[1], 0.0, 0.0, 0.0, c)
+    return dx
+
+
+def ahv_rigid_output(t, x, u, c):
+    """[V, h, γ, α, Q, γ̇, q̄] of the rigid model."""
+    y = rows(x, 7)
+    _, _, gamma_dot, _, _, qbar = rates(x[0], x[1], x[2], x[3], x[4], u[0],
+                                        u[1], 0.0, 0.0, 0.0, c)
+    for j in range(5):
+        y[j] = x[j]
+    y[5] = gamma_dot
+    y[6] = qbar
+    return y
+
+
+def ahv_flexible_update(t, x, u, c):
+    """Truth model (36a–f): x = [V, h, γ, α, Q, η1, η̇1, η2, η̇2, η3, η̇3],
+    u = [φ, δe, w_V, w_h]; the flexible data are ILLUSTRATIVE."""
+    dx = rows(x, 11)
+    V_dot, h_dot, dx[2], dx[3], dx[4], qbar = rates(
+        x[0], x[1], x[2], x[3], x[4], u[0], u[1], x[5], x[7], x[9], c)
+    dx[0] = V_dot + u[2]
+    dx[1] = h_dot + u[3]
+    alpha, de = x[3], u[1]
+    for i in range(3):
+        N = qbar * (c.n_alpha2[i] * alpha ** 2 + c.n_alpha[i] * alpha
+                    + c.n_0[i] + c.n_de[i] * de
+                    + c.n_eta[i, 0] * x[5] + c.n_eta[i, 1] * x[7]
+                    + c.n_eta[i, 2] * x[9])
+        dx[5 + 2 * i] = x[6 + 2 * i]
+        dx[6 + 2 * i] = (-2 * c.zeta[i] * c.omega[i] * x[6 + 2 * i]
+                         - c.omega[i] ** 2 * x[5 + 2 * i] + N)     # (36f)
+    return dx
+
+
+def ahv_flexible_output(t, x, u, c):
+    """[rigid states, η1, η̇1, …, η̇3, γ̇, q̄] of the truth model."""
+    y = rows(x, 13)
+    _, _, gamma_dot, _, _, qbar = rates(x[0], x[1], x[2], x[3], x[4], u[0],
+                                        u[1], x[5], x[7], x[9], c)
+    for j in range(11):
+        y[j] = x[j]
+    y[11] = gamma_dot
+    y[12] = qbar
+    return y
+
+
+#: Parameters the equations read (``c.<name>``), in :func:`kernel_parameters`
+#: order: constants, coefficients (uncertainty applied), flexible data.
+KERNEL_CONSTANTS = ("rho0", "h0", "hs", "S", "cbar", "m", "g", "Iyy", "zT",
+                    "k_ec")
+KERNEL_COEFFICIENTS = (
+    "CL_alpha", "CL_de", "CL_dc", "CL_0",
+    "CD_alpha2", "CD_alpha", "CD_de2", "CD_dc2", "CD_de", "CD_dc", "CD_0",
+    "CT_phi_a3", "CT_phi_a2", "CT_phi_a1", "CT_phi",
+    "CT_3", "CT_2", "CT_1", "CT_0",
+    "CM_alpha2", "CM_alpha", "CM_0", "CM_de", "CM_dc")
+KERNEL_FLEXIBLE = ("CL_eta", "CD_eta", "CT_eta", "CM_eta", "omega", "zeta",
+                   "n_alpha2", "n_alpha", "n_0", "n_de")    # then n_eta (3x3)
+#: (name, shape) of every entry, the fields of the record `c`.
+KERNEL_FIELDS = (tuple((n, ()) for n in KERNEL_CONSTANTS + KERNEL_COEFFICIENTS)
+                 + tuple((n, (3,)) for n in KERNEL_FLEXIBLE)
+                 + (("n_eta", (3, 3)),))
+_AHVRecord = record_type("ahv", [n for n, _ in KERNEL_FIELDS])
+_RECORDS = {}
+
+
+def ahv_record(p):
+    """The parameters of an AHVParameters as the record the equations
+    read: floats (arrays over the cases of a batch) by name; cached per
+    parameter object."""
+    hit = _RECORDS.get(id(p))
+    if hit is not None and hit[0] is p:
+        return hit[1]
+    c = p.coefficients()
+    f = p.flexible
+    vals = [getattr(p, n) for n in KERNEL_CONSTANTS]
+    vals += [c[n] for n in KERNEL_COEFFICIENTS]
+    vals += [np.asarray(getattr(f, n), float) for n in KERNEL_FLEXIBLE]
+    vals.append(np.asarray(f.n_eta, float).reshape(3, 3))
+    rec = _AHVRecord(*vals)
+    if len(_RECORDS) > 16:
+        _RECORDS.clear()
+    _RECORDS[id(p)] = (p, rec)
+    return rec
 
 
 def ahv_forces(V, h, alpha, phi, delta_e, p, eta=(0.0, 0.0, 0.0)):
@@ -81,30 +216,8 @@ def ahv_forces(V, h, alpha, phi, delta_e, p, eta=(0.0, 0.0, 0.0)):
     qbar, L, D, T, M : float
         [lbf/ft²], [lbf/ft] (L, D, T) and [lbf·ft/ft] (M).
     """
-    c = p.coefficients()
-    f = p.flexible
     e1, e2, e3 = eta
-    rho = p.rho0 * np.exp(-(h - p.h0) / p.hs)
-    qbar = 0.5 * rho * V * V
-    qS = qbar * p.S
-    a, a2, a3 = alpha, alpha * alpha, alpha ** 3
-    de = delta_e
-    CL = (c["CL_alpha"] * a + (c["CL_de"] + p.k_ec * c["CL_dc"]) * de
-          + c["CL_0"] + f.CL_eta[0] * e1 + f.CL_eta[1] * e2
-          + f.CL_eta[2] * e3)
-    CD = (c["CD_alpha2"] * a2 + c["CD_alpha"] * a
-          + (c["CD_de2"] + p.k_ec ** 2 * c["CD_dc2"]) * de * de
-          + (c["CD_de"] + p.k_ec * c["CD_dc"]) * de + c["CD_0"]
-          + f.CD_eta[0] * e1 + f.CD_eta[1] * e2 + f.CD_eta[2] * e3)
-    CT = ((c["CT_phi_a3"] * a3 + c["CT_phi_a2"] * a2 + c["CT_phi_a1"] * a
-           + c["CT_phi"]) * phi
-          + c["CT_3"] * a3 + c["CT_2"] * a2 + c["CT_1"] * a + c["CT_0"]
-          + f.CT_eta[0] * e1 + f.CT_eta[1] * e2 + f.CT_eta[2] * e3)
-    CM = (c["CM_alpha2"] * a2 + c["CM_alpha"] * a + c["CM_0"]
-          + (c["CM_de"] + p.k_ec * c["CM_dc"]) * de
-          + f.CM_eta[0] * e1 + f.CM_eta[1] * e2 + f.CM_eta[2] * e3)
-    T = qS * CT
-    return qbar, qS * CL, qS * CD, T, p.zT * T + qS * p.cbar * CM
+    return aero(V, h, alpha, phi, delta_e, e1, e2, e3, ahv_record(p))
 
 
 def rigid_rates(x, phi, delta_e, p, eta):
@@ -128,27 +241,18 @@ def rigid_rates(x, phi, delta_e, p, eta):
         Dynamic pressure [psf].
     """
     V, h, gamma, alpha, Q = x
-    qbar, L, D, T, M = ahv_forces(V, h, alpha, phi, delta_e, p, eta)
-    sa, ca = np.sin(alpha), np.cos(alpha)
-    V_dot = (T * ca - D) / p.m - p.g * np.sin(gamma)              # (36a)
-    h_dot = V * np.sin(gamma)                                     # (36b)
-    gamma_dot = (L + T * sa) / (p.m * V) - p.g * np.cos(gamma) / V  # (36c)
-    alpha_dot = Q - gamma_dot                                     # (36d)
-    Q_dot = M / p.Iyy                                             # (36e)
-    return np.array([V_dot, h_dot, gamma_dot, alpha_dot, Q_dot]), qbar
+    e1, e2, e3 = eta
+    *r, qbar = rates(V, h, gamma, alpha, Q, phi, delta_e, e1, e2, e3,
+                     ahv_record(p))
+    return np.array(r), qbar
 
 
 def _rigid_update(t, x, u, params):
-    phi, delta_e = u
-    rates, _ = rigid_rates(x, phi, delta_e, params["ahv"], (0.0, 0.0, 0.0))
-    return rates
+    return ahv_rigid_update(t, x, u, ahv_record(params["ahv"]))
 
 
 def _rigid_output(t, x, u, params):
-    phi, delta_e = u
-    rates, qbar = rigid_rates(x, phi, delta_e, params["ahv"],
-                               (0.0, 0.0, 0.0))
-    return np.concatenate([x, [rates[2], qbar]])
+    return ahv_rigid_output(t, x, u, ahv_record(params["ahv"]))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,51 +314,15 @@ def _plant_params(params, t):
 
 
 def _flex_update(t, x, u, params):
-    p = _plant_params(params, t)
-    phi, delta_e, w_V, w_h = u
-    rigid, flex = x[:5], x[5:]
-    eta = flex[0::2]
-    eta_dot = flex[1::2]
-    rates, qbar = rigid_rates(rigid, phi, delta_e, p, eta)
-    rates[0] += w_V
-    rates[1] += w_h
-    f = p.flexible
-    alpha = rigid[3]
-    dflex = np.empty((6,) + np.shape(alpha))     # (6,) or (6, N) batch
-    for i in range(3):
-        N = qbar * (f.n_alpha2[i] * alpha ** 2 + f.n_alpha[i] * alpha
-                    + f.n_0[i] + f.n_de[i] * delta_e
-                    + f.n_eta[i][0] * eta[0] + f.n_eta[i][1] * eta[1]
-                    + f.n_eta[i][2] * eta[2])
-        dflex[2 * i] = eta_dot[i]
-        dflex[2 * i + 1] = (-2 * f.zeta[i] * f.omega[i] * eta_dot[i]
-                            - f.omega[i] ** 2 * eta[i] + N)       # (36f)
-    return np.concatenate([rates, dflex])
+    return ahv_flexible_update(t, x, u, ahv_record(_plant_params(params, t)))
 
 
 def _flex_output(t, x, u, params):
-    p = _plant_params(params, t)
-    phi, delta_e, w_V, w_h = u
-    rates, qbar = rigid_rates(x[:5], phi, delta_e, p, x[5::2])
-    return np.concatenate([x, [rates[2], qbar]])
-
-
-#: Packing of :func:`kernel_parameters` (read by iictrl.kernels by
-#: position): constants, coefficients (uncertainty applied), flexible data.
-KERNEL_CONSTANTS = ("rho0", "h0", "hs", "S", "cbar", "m", "g", "Iyy", "zT",
-                    "k_ec")
-KERNEL_COEFFICIENTS = (
-    "CL_alpha", "CL_de", "CL_dc", "CL_0",
-    "CD_alpha2", "CD_alpha", "CD_de2", "CD_dc2", "CD_de", "CD_dc", "CD_0",
-    "CT_phi_a3", "CT_phi_a2", "CT_phi_a1", "CT_phi",
-    "CT_3", "CT_2", "CT_1", "CT_0",
-    "CM_alpha2", "CM_alpha", "CM_0", "CM_de", "CM_dc")
-KERNEL_FLEXIBLE = ("CL_eta", "CD_eta", "CT_eta", "CM_eta", "omega", "zeta",
-                   "n_alpha2", "n_alpha", "n_0", "n_de")    # then n_eta (3x3)
+    return ahv_flexible_output(t, x, u, ahv_record(_plant_params(params, t)))
 
 
 def kernel_parameters(p):
-    """The AHV parameters as the float vector of the numba kernels.
+    """The AHV parameters as the float vector of the numba backend.
 
     Parameters
     ----------
@@ -264,24 +332,19 @@ def kernel_parameters(p):
     Returns
     -------
     ndarray
+        The entries of :data:`KERNEL_FIELDS` in order:
         :data:`KERNEL_CONSTANTS` (slug/ft³, ft, ft, ft², ft, slug, ft/s²,
         slug·ft², ft, -), :data:`KERNEL_COEFFICIENTS` (with ΔC), then the
         flexible data of :data:`KERNEL_FLEXIBLE` (3 each) and n_eta row by
         row: 79 values.
     """
     p = _check_params(p)
-    c = p.coefficients()
-    if any(np.ndim(c[n]) for n in KERNEL_COEFFICIENTS):
+    rec = ahv_record(p)
+    if any(np.ndim(getattr(rec, n)) for n in KERNEL_COEFFICIENTS):
         raise ValueError("params: a batch of AHVParameters (from "
                          "with_uncertainty_batch) has no single kernel "
                          "parameter vector; use one case (take_cases)")
-    f = p.flexible
-    vals = [getattr(p, n) for n in KERNEL_CONSTANTS]
-    vals += [c[n] for n in KERNEL_COEFFICIENTS]
-    for n in KERNEL_FLEXIBLE:
-        vals += list(getattr(f, n))
-    vals += [x for row in f.n_eta for x in row]
-    return np.array(vals, dtype=float)
+    return np.concatenate([np.asarray(v, float).ravel() for v in rec])
 
 
 class _AHVKernel:
@@ -293,11 +356,12 @@ class _AHVKernel:
     def __call__(self, params):
         if params.get("fault") is not None:
             return None             # no kernel for a scheduled fault
-        from .. import kernels
-        kind = "flexible" if self.flexible else "rigid"
-        return BlockKernel(getattr(kernels, f"ahv_{kind}_update"),
-                           getattr(kernels, f"ahv_{kind}_output"),
-                           kernel_parameters(params["ahv"]))
+        if self.flexible:
+            update, output = ahv_flexible_update, ahv_flexible_output
+        else:
+            update, output = ahv_rigid_update, ahv_rigid_output
+        return BlockKernel(update, output, kernel_parameters(params["ahv"]),
+                           KERNEL_FIELDS)
 
 
 def _ahv_check(params):

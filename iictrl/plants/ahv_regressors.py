@@ -19,6 +19,7 @@ C_L^δe + k_ec C_L^δc, C_M^δe + k_ec C_M^δc.
 
 import numpy as np
 
+from .._elementwise import Record, rows
 from .._ordered import RegressorKernel
 
 __all__ = ["THETA_V1", "THETA_V2", "THETA_G1", "THETA_G2", "THETA_Q1",
@@ -65,48 +66,144 @@ def true_theta(params):
     return {n: float(eff[n[2:]]) for n in names}
 
 
-def _stack(*entries):
-    """Regressor entries as one array: (k,) for scalar signals, (k, N)
-    when the signals are arrays over N cases (constants broadcast)."""
-    try:
-        # all scalars, or all arrays over the same cases: the fast path
-        return np.array(entries, dtype=float)
-    except ValueError:            # constants mixed with per-case arrays
-        return np.stack(np.broadcast_arrays(*entries))
+# -- the regressors, written once ---------------------------------------------
+# Elementwise over cases (iictrl._elementwise): `s` holds the signals a
+# regressor declares as rows (floats for one case, arrays over the cases of
+# a batch), `p` the known constants by name; the numba backend compiles the
+# same functions.
+
+def velocity_phi1(s, p):
+    """φ_v1 of (37); s = [α [rad], δe [rad], q̄ [psf]], p: S, m."""
+    a, de = s[0], s[1]
+    ca = np.cos(a)
+    k = s[2] * p.S / p.m
+    out = rows(s, 9)
+    out[0] = k * (a ** 3 * ca)
+    out[1] = k * (a ** 2 * ca)
+    out[2] = k * (a * ca)
+    out[3] = k * ca
+    out[4] = k * (-a ** 2)
+    out[5] = k * (-a)
+    out[6] = k * (-de ** 2)
+    out[7] = k * (-de)
+    out[8] = k * (-1.0)
+    return out
+
+
+def velocity_phi2(s, p):
+    """φ_v2 of (37); s = [α [rad], q̄ [psf]], p: S, m."""
+    a = s[0]
+    k = s[1] * p.S * np.cos(a) / p.m
+    out = rows(s, 4)
+    out[0] = k * a ** 3
+    out[1] = k * a ** 2
+    out[2] = k * a
+    out[3] = k * 1.0
+    return out
+
+
+def _fpa_phi1(a, phi, de, qbar, V, p, out):
+    sa = np.sin(a)
+    k = qbar * p.S / (p.m * V)
+    out[0] = k * de
+    out[1] = k * 1.0
+    out[2] = k * (a ** 3 * phi * sa)
+    out[3] = k * (a ** 2 * phi * sa)
+    out[4] = k * (a * phi * sa)
+    out[5] = k * (phi * sa)
+    out[6] = k * (a ** 3 * sa)
+    out[7] = k * (a ** 2 * sa)
+    out[8] = k * (a * sa)
+    out[9] = k * sa
+    return out
+
+
+def flight_path_phi1(s, p):
+    """φ_γ1 of (44) with a measured δe; s = [α, φ, δe, q̄, V]."""
+    return _fpa_phi1(s[0], s[1], s[2], s[3], s[4], p, rows(s, 10))
+
+
+def flight_path_phi1_ref(s, p):
+    """φ_γ1 of (44) with δe held at p.delta_e_ref [rad]; s = [α, φ, q̄,
+    V]."""
+    return _fpa_phi1(s[0], s[1], p.delta_e_ref, s[2], s[3], p, rows(s, 10))
+
+
+def flight_path_phi2(s, p):
+    """φ_γ2 of (44); s = [q̄ [psf], V [ft/s]]."""
+    out = rows(s, 1)
+    out[0] = s[0] * p.S / (p.m * s[1])
+    return out
+
+
+def pitch_phi1(s, p):
+    """φ_q1 of (44); s = [α [rad], φ [-], q̄ [psf]], p: S, Iyy, zT, cbar."""
+    a, phi = s[0], s[1]
+    zT, c = p.zT, p.cbar
+    k = s[2] * p.S / p.Iyy
+    out = rows(s, 11)
+    out[0] = k * (zT * phi * a ** 3)
+    out[1] = k * (zT * phi * a ** 2)
+    out[2] = k * (zT * phi * a)
+    out[3] = k * (zT * phi)
+    out[4] = k * (zT * a ** 3)
+    out[5] = k * (zT * a ** 2)
+    out[6] = k * (zT * a)
+    out[7] = k * zT
+    out[8] = k * (c * a ** 2)
+    out[9] = k * (c * a)
+    out[10] = k * c
+    return out
+
+
+def pitch_phi2(s, p):
+    """φ_q2 of (44); s = [q̄ [psf]], p: S, cbar, Iyy."""
+    out = rows(s, 1)
+    out[0] = s[0] * p.cbar * p.S / p.Iyy
+    return out
 
 
 class _Known:
-    """Known constants of the regressors (picklable callable base)."""
+    """Known constants of the regressors and the calls of the functions
+    above (picklable callable base): ``phi1(s)``, ``phi2(s)`` take the
+    signal mapping of the builder."""
 
-    def __init__(self, params):
+    def __init__(self, params, **extra):
         self.m = params.m
         self.S = params.S
         self.cbar = params.cbar
         self.zT = params.zT
         self.Iyy = params.Iyy
+        self.record = Record("ahv_known", S=self.S, m=self.m, cbar=self.cbar,
+                             zT=self.zT, Iyy=self.Iyy, **extra)
+
+    def kernel_of(self, name):
+        """``(function, signal names)`` of ``'phi1'`` or ``'phi2'``."""
+        raise NotImplementedError
+
+    def _call(self, name, s):
+        fun, signals = self.kernel_of(name)
+        return fun(np.array([s[n] for n in signals], dtype=float),
+                   self.record.value)
+
+    def phi1(self, s):
+        return self._call("phi1", s)
+
+    def phi2(self, s):
+        return self._call("phi2", s)
+
+    def _iictrl_kernel(self, name):
+        fun, signals = self.kernel_of(name)
+        return RegressorKernel(fun, signals, self.record.packed,
+                               self.record.fields)
 
 
 class VelocityRegressors(_Known):
     """φ_v1(s) and φ_v2(s) of eq. (37): ``phi1(s)``, ``phi2(s)``."""
 
-    def _iictrl_kernel(self, name):
-        from .. import kernels
-        signals = {"phi1": ("alpha", "delta_e", "qbar"),
-                   "phi2": ("alpha", "qbar")}[name]
-        return RegressorKernel(getattr(kernels, f"ahv_velocity_{name}"),
-                               signals, (self.S, self.m))
-
-    def phi1(self, s):
-        a, de = s["alpha"], s["delta_e"]
-        ca = np.cos(a)
-        k = s["qbar"] * self.S / self.m
-        return k * _stack(a ** 3 * ca, a ** 2 * ca, a * ca, ca, -a ** 2,
-                          -a, -de ** 2, -de, -1.0)
-
-    def phi2(self, s):
-        a = s["alpha"]
-        k = s["qbar"] * self.S * np.cos(a) / self.m
-        return k * _stack(a ** 3, a ** 2, a, 1.0)
+    def kernel_of(self, name):
+        return {"phi1": (velocity_phi1, ("alpha", "delta_e", "qbar")),
+                "phi2": (velocity_phi2, ("alpha", "qbar"))}[name]
 
 
 class FlightPathRegressors(_Known):
@@ -127,11 +224,13 @@ class FlightPathRegressors(_Known):
     """
 
     def __init__(self, params, delta_e_ref=None):
-        super().__init__(params)
         if delta_e_ref is None or isinstance(delta_e_ref, str):
             self.delta_e_ref = delta_e_ref
         else:
             self.delta_e_ref = float(delta_e_ref)
+        super().__init__(params, delta_e_ref=(
+            self.delta_e_ref if isinstance(self.delta_e_ref, float)
+            else 0.0))
 
     @property
     def delta_e_signal(self):
@@ -142,53 +241,18 @@ class FlightPathRegressors(_Known):
         return self.delta_e_ref if isinstance(self.delta_e_ref, str) \
             else None
 
-    def phi1(self, s):
-        a, phi = s["alpha"], s["phi"]
-        name = self.delta_e_signal
-        de = self.delta_e_ref if name is None else s[name]
-        sa = np.sin(a)
-        k = s["qbar"] * self.S / (self.m * s["V"])
-        return k * _stack(de, 1.0, a ** 3 * phi * sa, a ** 2 * phi * sa,
-                          a * phi * sa, phi * sa, a ** 3 * sa,
-                          a ** 2 * sa, a * sa, sa)
-
-    def phi2(self, s):
-        return _stack(s["qbar"] * self.S / (self.m * s["V"]))
-
-    def _iictrl_kernel(self, name):
-        from .. import kernels
+    def kernel_of(self, name):
         if name == "phi2":
-            return RegressorKernel(kernels.ahv_fpa_phi2,
-                                   ("qbar", "V"), (self.S, self.m))
+            return flight_path_phi2, ("qbar", "V")
         signal = self.delta_e_signal
         if signal is not None:
-            return RegressorKernel(
-                kernels.ahv_fpa_phi1,
-                ("alpha", "phi", signal, "qbar", "V"), (self.S, self.m))
-        return RegressorKernel(kernels.ahv_fpa_phi1_ref,
-                               ("alpha", "phi", "qbar", "V"),
-                               (self.S, self.m, self.delta_e_ref))
+            return flight_path_phi1, ("alpha", "phi", signal, "qbar", "V")
+        return flight_path_phi1_ref, ("alpha", "phi", "qbar", "V")
 
 
 class PitchRegressors(_Known):
     """φ_q1(s) and φ_q2(s) of eq. (44)."""
 
-    def phi1(self, s):
-        a, phi = s["alpha"], s["phi"]
-        zT, c = self.zT, self.cbar
-        k = s["qbar"] * self.S / self.Iyy
-        return k * _stack(zT * phi * a ** 3, zT * phi * a ** 2,
-                          zT * phi * a, zT * phi, zT * a ** 3,
-                          zT * a ** 2, zT * a, zT, c * a ** 2, c * a, c)
-
-    def phi2(self, s):
-        return _stack(s["qbar"] * self.cbar * self.S / self.Iyy)
-
-    def _iictrl_kernel(self, name):
-        from .. import kernels
-        if name == "phi1":
-            return RegressorKernel(kernels.ahv_pitch_phi1,
-                                   ("alpha", "phi", "qbar"),
-                                   (self.S, self.Iyy, self.zT, self.cbar))
-        return RegressorKernel(kernels.ahv_pitch_phi2, ("qbar",),
-                               (self.S, self.cbar, self.Iyy))
+    def kernel_of(self, name):
+        return {"phi1": (pitch_phi1, ("alpha", "phi", "qbar")),
+                "phi2": (pitch_phi2, ("qbar",))}[name]

@@ -16,6 +16,7 @@ import control as ct
 from .. import _validate as v
 from .._ordered import (BlockKernel, RegressorKernel, set_batch,
                         set_feedthrough, set_kernel, set_param_check)
+from .._elementwise import Record, record_type, rows
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 
 __all__ = ["mds_plant", "mds_strict_feedback_model", "mds_true_parameters"]
@@ -23,12 +24,28 @@ __all__ = ["mds_plant", "mds_strict_feedback_model", "mds_true_parameters"]
 _PARAMS = ("m", "k_p", "k_v", "d")
 
 
+def mds_update(t, x, u, p):
+    """Eq. (30), the one definition of the MDS dynamics (every backend).
+
+    ẋ1 = x2, ẋ2 = (u + d − k_p x1 − k_v x2 + Δ)/m; x = [x1 [m], x2
+    [m/s]], u = [u [N], Δ [N]], p: ``m`` [kg], ``k_p`` [N/m], ``k_v``
+    [N·s/m], ``d`` [N]. Elementwise over cases (:mod:`iictrl._elementwise`).
+    """
+    dx = rows(x, 2)
+    dx[0] = x[1]
+    dx[1] = (u[0] + p.d - p.k_p * x[0] - p.k_v * x[1] + u[1]) / p.m
+    return dx
+
+
 def _mds_update(t, x, u, params):
-    x1, x2 = x
-    force, Delta = u
-    m, k_p, k_v, d = (params[p] for p in _PARAMS)
-    # eq. (30): m ẍ = u + d − k_p x − k_v ẋ + Δ
-    return np.array([x2, (force + d - k_p * x1 - k_v * x2 + Delta) / m])
+    return mds_update(t, x, u, _record(params))
+
+
+_MDSParams = record_type("mds", _PARAMS)
+
+
+def _record(params):
+    return _MDSParams(*(params[n] for n in _PARAMS))
 
 
 def _mds_output(t, x, u, params):
@@ -36,11 +53,9 @@ def _mds_output(t, x, u, params):
 
 
 def _mds_kernel(params):
-    # numba kernels (iictrl.fused): p = [m, k_p, k_v, d]
-    from .. import kernels
-    return BlockKernel(kernels.mds_update,
-                       kernels.states_output,
-                       [float(params[p]) for p in _PARAMS])
+    # numba: the same function, compiled; outputs = states
+    rec = Record("mds", **{n: params[n] for n in _PARAMS})
+    return BlockKernel(mds_update, None, rec.packed, rec.fields)
 
 
 def mds_plant(m=5.0, k_p=1.0, k_v=1.0, d=1.0, inputs=("u", "Delta"),
@@ -110,15 +125,22 @@ def mds_true_parameters(m=5.0, k_p=1.0, k_v=1.0, d=1.0):
     return {"kp_m": k_p / m, "kv_m": k_v / m, "d_m": d / m, "inv_m": 1.0 / m}
 
 
+def mds_phi1(s, p):
+    """φ_1 = [−x1, −x2, 1] of eq. (31); s = [x1 [m], x2 [m/s]] (rows over
+    cases in a batch); no constants."""
+    out = rows(s, 3)
+    out[0] = -s[0]
+    out[1] = -s[1]
+    out[2] = 1.0
+    return out
+
+
 def _phi_mds(s):
-    # φ_1 = [−x1, −x2, 1], eq. (31)
-    x1, x2 = s["x1"], s["x2"]
-    return np.array([-x1, -x2, np.ones_like(x1)])     # batch-safe
+    return mds_phi1(np.array([s["x1"], s["x2"]], dtype=float), ())
 
 
 def _phi_mds_kernel():
-    from .. import kernels
-    return RegressorKernel(kernels.mds_phi1, ("x1", "x2"))
+    return RegressorKernel(mds_phi1, ("x1", "x2"))
 
 
 _phi_mds._iictrl_kernel = _phi_mds_kernel

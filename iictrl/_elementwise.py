@@ -1,0 +1,72 @@
+"""Helpers of the block equations, which are written once for every backend.
+
+Each equation of a block (a plant's rates, a regressor, the adaptive law)
+is one plain Python function in the numpy subset numba compiles, written
+elementwise over cases: the numpy paths call it with floats for one case
+or with arrays whose last axis runs over the cases of a batch, and the
+numba backend (:mod:`iictrl.fused`) compiles it, with the helpers here,
+and calls it with one case's floats. Constants reach it by name, as a
+namedtuple (:class:`Record`).
+"""
+
+import collections
+
+import numpy as np
+
+__all__ = []          # internal
+
+
+def rows(ref, n):
+    """An empty array of n rows shaped like the rows of `ref`: (n,) when
+    `ref` is 1-D (one case), (n, N) when it is (k, N) (N cases)."""
+    return np.empty((n,) + ref.shape[1:])
+
+
+def clip(v, lo, hi):
+    """min(max(v, lo), hi), elementwise, NaN kept (numpy's minimum and
+    maximum propagate it)."""
+    return np.minimum(np.maximum(v, lo), hi)
+
+
+_TYPES = {}
+
+
+def record_type(typename, names):
+    """The namedtuple type of a kernel's constants (one per name set)."""
+    names = tuple(names)
+    key = (typename, names)
+    if key not in _TYPES:
+        _TYPES[key] = collections.namedtuple(typename, names)
+    return _TYPES[key]
+
+
+class Record:
+    """Named constants of one kernel: the namedtuple `value` its numpy
+    callers pass as `p`, and for the numba backend the packed floats
+    `packed` with their `fields` ((name, shape) pairs, in order).
+
+    Parameters
+    ----------
+    typename : str
+        Name of the namedtuple type.
+    **values : float or array_like
+        The constants, by the name the kernel reads (``p.name``).
+    """
+
+    def __init__(self, typename, **values):
+        self.typename = typename
+        names = tuple(values)
+        arrays = [np.asarray(v, dtype=float) for v in values.values()]
+        self.fields = tuple((n, a.shape) for n, a in zip(names, arrays))
+        self.value = record_type(typename, names)(
+            *(float(a) if a.ndim == 0 else a for a in arrays))
+        self.packed = np.concatenate([a.ravel() for a in arrays]
+                                     + [np.zeros(0)])
+
+    def __reduce__(self):
+        # the namedtuple type is made at run time: pickle the values
+        return (_rebuild, (self.typename, self.value._asdict()))
+
+
+def _rebuild(typename, values):
+    return Record(typename, **values)
