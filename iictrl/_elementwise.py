@@ -40,10 +40,21 @@ def record_type(typename, names):
     return _TYPES[key]
 
 
+def as_tuple(value):
+    """An array as nested tuples of floats (a scalar as a float)."""
+    a = np.asarray(value, dtype=float)
+    return float(a) if a.ndim == 0 else tuple(as_tuple(r) for r in a)
+
+
 class Record:
     """Named constants of one kernel: the namedtuple `value` its numpy
     callers pass as `p`, and for the numba backend the packed floats
-    `packed` with their `fields` ((name, shape) pairs, in order).
+    `packed` with their `fields`.
+
+    Array constants are held as nested tuples of floats (``p.lower[c]``,
+    ``p.n_eta[i][j]``) on every backend: compiled code builds a tuple from
+    the packed floats at no cost, where an array view costs a reference
+    count on each call.
 
     Parameters
     ----------
@@ -57,9 +68,11 @@ class Record:
         self.typename = typename
         names = tuple(values)
         arrays = [np.asarray(v, dtype=float) for v in values.values()]
-        self.fields = tuple((n, a.shape) for n, a in zip(names, arrays))
+        self.fields = tuple((n, a.shape) if a.ndim == 0 else
+                            (n, a.shape, "tuple")
+                            for n, a in zip(names, arrays))
         self.value = record_type(typename, names)(
-            *(float(a) if a.ndim == 0 else a for a in arrays))
+            *(as_tuple(a) for a in arrays))
         self.packed = np.concatenate([a.ravel() for a in arrays]
                                      + [np.zeros(0)])
 

@@ -178,6 +178,15 @@ def _fingerprint(fun, seen=None):
     return h.hexdigest()[:16]
 
 
+def _tuple_source(at, shape):
+    """Source of the nested tuple of P[at:] with `shape` (row-major)."""
+    if len(shape) == 1:
+        return "(" + "".join(f"P[{at + i}], " for i in range(shape[0])) + ")"
+    step = int(np.prod(shape[1:], dtype=int))
+    return "(" + "".join(_tuple_source(at + i * step, shape[1:]) + ", "
+                         for i in range(shape[0])) + ")"
+
+
 class _Source:
     """Accumulates the generated module (internal)."""
 
@@ -233,19 +242,24 @@ class _Source:
     def params(self, values, fields, what):
         """Source of a kernel's parameter argument: the slice of P, or,
         for a kernel with named parameters (`fields`: ``((name, shape),
-        ...)``), a namedtuple built from slices of P."""
+        ...)``), a namedtuple built from P: scalars, array views of P, or
+        (fields ``(name, shape, 'tuple')``) nested tuples of floats, which
+        cost nothing to build (an array view costs a reference count)."""
         p0, p1 = self.floats(values)
         if fields is None:
             return f"P[{p0}:{p1}]"
         alias = f"_p{len(self.records)}"
-        self.records.append((alias, tuple(f for f, _ in fields)))
+        self.records.append((alias, tuple(f[0] for f in fields)))
         parts, at = [], p0
-        for _, shape in fields:
+        for field in fields:
+            shape = tuple(field[1])
             size = int(np.prod(shape, dtype=int))
             if shape == ():
                 parts.append(f"P[{at}]")
+            elif field[2:] == ("tuple",):
+                parts.append(_tuple_source(at, shape))
             else:
-                parts.append(f"P[{at}:{at + size}].reshape({tuple(shape)})")
+                parts.append(f"P[{at}:{at + size}].reshape({shape})")
             at += size
         if at != p1:
             raise ValueError(f"{what}: the parameter fields describe "

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.optimize as so
 import control as ct
 
-from .._elementwise import record_type, rows
+from .._elementwise import as_tuple, record_type, rows
 from .._ordered import BlockKernel, set_batch, set_kernel, set_param_check
 from ..errors import TrimError
 from ..filters import command_filter
@@ -131,8 +131,8 @@ def ahv_flexible_update(t, x, u, c):
     for i in range(3):
         N = qbar * (c.n_alpha2[i] * alpha ** 2 + c.n_alpha[i] * alpha
                     + c.n_0[i] + c.n_de[i] * de
-                    + c.n_eta[i, 0] * x[5] + c.n_eta[i, 1] * x[7]
-                    + c.n_eta[i, 2] * x[9])
+                    + c.n_eta[i][0] * x[5] + c.n_eta[i][1] * x[7]
+                    + c.n_eta[i][2] * x[9])
         dx[5 + 2 * i] = x[6 + 2 * i]
         dx[6 + 2 * i] = (-2 * c.zeta[i] * c.omega[i] * x[6 + 2 * i]
                          - c.omega[i] ** 2 * x[5 + 2 * i] + N)     # (36f)
@@ -163,11 +163,12 @@ KERNEL_COEFFICIENTS = (
     "CM_alpha2", "CM_alpha", "CM_0", "CM_de", "CM_dc")
 KERNEL_FLEXIBLE = ("CL_eta", "CD_eta", "CT_eta", "CM_eta", "omega", "zeta",
                    "n_alpha2", "n_alpha", "n_0", "n_de")    # then n_eta (3x3)
-#: (name, shape) of every entry, the fields of the record `c`.
+#: (name, shape[, 'tuple']) of every entry, the fields of the record `c`
+#: (the flexible data as tuples of floats, iictrl._elementwise.Record).
 KERNEL_FIELDS = (tuple((n, ()) for n in KERNEL_CONSTANTS + KERNEL_COEFFICIENTS)
-                 + tuple((n, (3,)) for n in KERNEL_FLEXIBLE)
-                 + (("n_eta", (3, 3)),))
-_AHVRecord = record_type("ahv", [n for n, _ in KERNEL_FIELDS])
+                 + tuple((n, (3,), "tuple") for n in KERNEL_FLEXIBLE)
+                 + (("n_eta", (3, 3), "tuple"),))
+_AHVRecord = record_type("ahv", [f[0] for f in KERNEL_FIELDS])
 _RECORDS = {}
 
 
@@ -182,8 +183,8 @@ def ahv_record(p):
     f = p.flexible
     vals = [getattr(p, n) for n in KERNEL_CONSTANTS]
     vals += [c[n] for n in KERNEL_COEFFICIENTS]
-    vals += [np.asarray(getattr(f, n), float) for n in KERNEL_FLEXIBLE]
-    vals.append(np.asarray(f.n_eta, float).reshape(3, 3))
+    vals += [as_tuple(getattr(f, n)) for n in KERNEL_FLEXIBLE]
+    vals.append(as_tuple(np.reshape(f.n_eta, (3, 3))))
     rec = _AHVRecord(*vals)
     if len(_RECORDS) > 16:
         _RECORDS.clear()
@@ -344,7 +345,7 @@ def kernel_parameters(p):
         raise ValueError("params: a batch of AHVParameters (from "
                          "with_uncertainty_batch) has no single kernel "
                          "parameter vector; use one case (take_cases)")
-    return np.concatenate([np.asarray(v, float).ravel() for v in rec])
+    return np.concatenate([np.ravel(np.asarray(v, float)) for v in rec])
 
 
 class _AHVKernel:
