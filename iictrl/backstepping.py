@@ -364,7 +364,10 @@ class IIController:
                tuple(np.asarray(f, float).tobytes() for f in frozen))
         cached = self.__dict__.get("_layout")
         if cached is None or cached[0] != key:
-            cached = (key, _layout(self))
+            lay, p = _layout(self)
+            # the numpy paths index lists (Python ints and floats are
+            # cheaper to index and combine than numpy scalars)
+            cached = (key, (lay, p), (lay.tolist(), p.tolist()))
             self.__dict__["_layout"] = cached
         return cached[1]
 
@@ -409,7 +412,8 @@ class IIController:
         else:
             sig = {name: U[j] for j, name in enumerate(self.measured)}
         phi1, phi2, drift = self._regressors(sig, n, t)
-        lay, p = self.layout()
+        self.layout()
+        lay, p = self.__dict__["_layout"][2]
         tr = np.empty((self._trace_rows if trace else 0,) + X.shape[1:])
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             dX, Y, nbad = ii_law(t, X, U, p, lay, phi1, phi2, drift, tr)
