@@ -5,7 +5,7 @@ Measured in one run, medians of --repeat:
 1. Fig. 5 single run (AHV, 150 s, RK45 rtol 1e-7, atol 1e-9):
    ``control.input_output_response`` on iictrl's loop against
    ``iictrl.simulate`` on the compiled loop (numpy backend, and the numba
-   backend of :mod:`iictrl.fused`), with the same solver and tolerances.
+   backend of :mod:`iictrl.backends.fused`), with the same solver and tolerances.
    The numpy backend takes the same steps; the table gives the largest
    output difference relative to each signal's range, and each path's
    error against a reference run at 1000x tighter tolerances (equal
@@ -22,7 +22,7 @@ Measured in one run, medians of --repeat:
    ``simulate_batch``, RK4 at 0.01 s. Cases whose loop is lost stop early
    in both.
    The numba backend runs the Fig. 5 run in compiled code (RK45 of
-   :mod:`iictrl._integrators`), shown beside scipy stepping the same
+   :mod:`iictrl.backends.integrators`), shown beside scipy stepping the same
    compiled right-hand side; the throughput part adds a numba batch of
    --numba-batch cases.
 4. Optionally (--campaign-n N), the wall time of an N-case campaign with
@@ -50,10 +50,10 @@ import numpy as np
 import control as ct
 
 import iictrl
-from iictrl.campaign import _RECORDED, _setup, draw_uncertainty, \
+from iictrl.studies.campaign import _RECORDED, _setup, draw_uncertainty, \
     run_campaign
-from iictrl.compiled import compile_system, simulate_batch
-from iictrl.fused import FusedSystem
+from iictrl.backends.compiled import compile_system, simulate_batch
+from iictrl.backends.fused import FusedSystem
 from iictrl.simulation import input_array
 from iictrl.studies import ahv as study
 from iictrl.studies.mds import MDSSettings, mds_closed_loop, mds_noise
@@ -78,7 +78,7 @@ def _rel(a, b):
 _COLD_BUILD = """
 import time, warnings
 warnings.simplefilter("ignore")
-from iictrl.compiled import compile_system
+from iictrl.backends.compiled import compile_system
 from iictrl.studies import ahv as study
 sys_ = study.ahv_closed_loop("sigma", study.AHVSettings())
 t0 = time.perf_counter()

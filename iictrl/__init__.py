@@ -30,15 +30,26 @@ from .plants import mds_plant, mds_strict_feedback_model, mds_true_parameters
 from .plants.ahv import (ahv_actuators, ahv_flexible, ahv_forces, ahv_rigid,
                          calibrate_flexible)
 from .plants.ahv_params import AHVParameters, FlexibleParameters
-from .trim import TrimError, TrimResult, trim
+from .plants.ahv_trim import TrimError, TrimResult, trim
 from .simulation import simulate
-from .compiled import compile_system, simulate_batch
-from ._ordered import set_batch, set_feedthrough
+from .backends.compiled import compile_system, simulate_batch
+from .backends.ordered import set_batch, set_feedthrough
 from .fastsys import fast_nlsys, regressor
 from . import margins  # noqa: F401  (iictrl.margins)
 from .wiring import check_param_collisions, closed_loop, initial_state
 
-__version__ = "0.1.0"
+from . import _moved
+
+__version__ = "0.2.0.dev0"
+
+_moved.install()
+
+
+def __getattr__(name):
+    # iictrl.compiled, iictrl.campaign, ... (the 0.1 paths), for a release
+    if f"iictrl.{name}" in _moved.MOVED:
+        return _moved.moved_module(f"iictrl.{name}")
+    raise AttributeError(f"module 'iictrl' has no attribute {name!r}")
 
 __all__ = [
     "StepGains", "TheoremAssumptionWarning", "ii_beta", "ii_theta_hat_rate",

@@ -33,7 +33,7 @@ import control as ct
 from . import _validate as v
 from .adaptive import ResolvedLaw, StepGains, ii_beta, modified_rate
 from .errors import NonFiniteSignalError, VanishingEffectivenessError
-from ._ordered import set_batch
+from .backends.ordered import set_batch
 from .filters import filter_output_names
 
 __all__ = ["StrictFeedbackStep", "StrictFeedbackModel", "ii_controller",
@@ -144,7 +144,7 @@ class StrictFeedbackModel:
         plain numpy expressions do, constants must be broadcast (e.g.
         ``np.ones_like(x)`` instead of ``1.0`` in a list). The controller
         then declares batch support to the compiled simulation path
-        (:mod:`iictrl.compiled`); otherwise that path evaluates it case by
+        (:mod:`iictrl.backends.compiled`); otherwise that path evaluates it case by
         case. Default: True when every callable is made by
         :func:`iictrl.regressor` (which handles batches itself), else
         False.

@@ -68,8 +68,8 @@ def build_parser():
 
 def _add_reproduce(sub):
     """The ``iictrl reproduce`` sub-parser."""
-    from .reproduce import FIGURES
-    from .compiled import BACKENDS
+    from .studies.reproduce import FIGURES
+    from .backends.compiled import BACKENDS
     rep = sub.add_parser(
         "reproduce", help="run a figure of the paper and write PNG, CSV "
                           "and JSON files")
@@ -148,8 +148,8 @@ def _add_margins(sub):
 def _add_montecarlo(sub):
     """The ``iictrl montecarlo`` sub-parser."""
     from .studies.ahv import DESIGNS
-    from .campaign import SCENARIOS
-    from .laws import LAWS
+    from .studies.campaign import SCENARIOS
+    from .studies.laws import LAWS
     mc = sub.add_parser(
         "montecarlo", help="Monte Carlo campaign over ΔC (uniform ±40 %% per "
                            "coefficient) into an SQLite store; resumable",
@@ -259,8 +259,8 @@ def _add_compare(sub):
 
 def _add_faults(sub):
     """The ``iictrl faults`` sub-parser."""
-    from .laws import LAWS
-    from .faults import FAULTS
+    from .studies.laws import LAWS
+    from .studies.faults import FAULTS
     fl = sub.add_parser(
         "faults", help="fly the Fig. 5 manoeuvre with each fault (elevator "
                        "loss, halved rate limits, input delay, sensor "
@@ -280,7 +280,7 @@ def _add_faults(sub):
 
 def _faults(args):
     import json
-    from .faults import FAULTS, fault_table
+    from .studies.faults import FAULTS, fault_table
     from .margins import jsonable
     output_folder(args.out, "--out")
     if args.horizon is not None and not args.horizon > 60:
@@ -314,7 +314,7 @@ def _faults(args):
 
 def _compare(args):
     import json
-    from . import compare as C
+    from .studies import compare as C
     from .margins import jsonable
     if args.seeds < 2:
         raise ValueError(f"--seeds must be >= 2, got {args.seeds}")
@@ -372,7 +372,7 @@ def _compare_plots(out, folder):
 
 def _montecarlo(args):
     import json
-    from .campaign import run_campaign
+    from .studies.campaign import run_campaign
     from .margins import jsonable
     if args.scheduler and args.executor != "dask":
         raise ValueError("--scheduler needs --executor dask")
@@ -507,10 +507,10 @@ def _margins_report(args):
 
 def _trim_report(args):
     import math
-    from .openloop import linearize_trim, open_loop_analysis
+    from .plants.ahv_openloop import linearize_trim, open_loop_analysis
     from .plants.ahv import ahv_flexible, ahv_rigid, calibrate_flexible
     from .plants.ahv_params import AHVParameters
-    from .trim import trim
+    from .plants.ahv_trim import trim
     base = AHVParameters.load(args.params) if args.params is not None \
         else AHVParameters()
     if args.model == "flexible":
@@ -568,7 +568,7 @@ def _trim_report(args):
 
 
 def _reproduce(args):
-    from .reproduce import FIGURES, reproduce_ahv, reproduce_mds
+    from .studies.reproduce import FIGURES, reproduce_ahv, reproduce_mds
     output_folder(args.out, "--out")
     figs = FIGURES if args.figure == "all" else (args.figure,)
     for fig in figs:
@@ -586,8 +586,8 @@ def main(argv=None):
     gives one line on stderr, ``iictrl <command>: error: ...``, and exit
     code 2, with nothing written; argparse's own errors also exit with 2.
     """
-    from .campaign import CampaignInterrupted
-    from .trim import TrimError
+    from .studies.campaign import CampaignInterrupted
+    from .plants.ahv_trim import TrimError
     parser = build_parser()
     args = parser.parse_args(argv)
     run = {"reproduce": _reproduce, "margins": _margins_report,

@@ -27,7 +27,7 @@ class SimulationError(IictrlError):
     response : control.TimeResponseData or None
         The run up to the last output time before the failure (set by
         :func:`iictrl.simulate`; the batch path keeps it per case in
-        :class:`~iictrl.compiled.BatchResult`), so that the failure can be
+        :class:`~iictrl.backends.compiled.BatchResult`), so that the failure can be
         looked at; None when not known.
     """
 
@@ -74,7 +74,7 @@ class TrimError(IictrlError):
     ----------
     residual : float
         Scaled residual of the best point (see
-        :class:`~iictrl.trim.TrimResult`).
+        :class:`~iictrl.plants.ahv_trim.TrimResult`).
     best : dict
         States and inputs of the best point, by name.
     """

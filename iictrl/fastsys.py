@@ -21,7 +21,7 @@ serve the fast paths:
 * ``compile_system(loop, backend='numba')`` compiles them with numba
   (extra ``iictrl[fast]``) into the loop's one generated right-hand side
   and integrates the whole run in compiled code;
-* :func:`~iictrl.compiled.simulate_batch` evaluates the block for every
+* :func:`~iictrl.backends.compiled.simulate_batch` evaluates the block for every
   case of a batch, through the compiled functions when numba is there.
 
 Write the functions with the numpy subset numba supports (scalar
@@ -42,8 +42,8 @@ import numpy as np
 import control as ct
 
 from ._validate import as_real_array
-from .fused import _jitted, numba_available
-from ._ordered import (BlockKernel, RegressorKernel, set_batch,
+from .backends.fused import _jitted, numba_available
+from .backends.ordered import (BlockKernel, RegressorKernel, set_batch,
                        set_feedthrough, set_kernel, set_param_check)
 
 __all__ = ["fast_nlsys", "regressor", "FastNonlinearIOSystem",

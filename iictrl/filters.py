@@ -14,8 +14,8 @@ import numpy as np
 import control as ct
 
 from . import _validate as v
-from ._elementwise import Record, clip, rows
-from ._ordered import BlockKernel, set_batch, set_feedthrough, set_kernel
+from .backends.elementwise import Record, clip, rows
+from .backends.ordered import BlockKernel, set_batch, set_feedthrough, set_kernel
 from .errors import NonFiniteSignalError
 
 __all__ = ["command_filter", "reference_prefilter", "filter_output_names"]
@@ -63,7 +63,7 @@ class _FarrellDynamics:
         return farrell_update(t, x, u, self.record.value)
 
     def kernel(self, params=None):
-        """Numba kernel (:mod:`iictrl.fused`): :func:`farrell_update`,
+        """Numba kernel (:mod:`iictrl.backends.fused`): :func:`farrell_update`,
         compiled; the outputs are the states."""
         return BlockKernel(farrell_update, None, self.record.packed,
                            self.record.fields)
@@ -77,7 +77,7 @@ def farrell_update(t, x, u, p):
     channel] [unit, unit/s], u = x_cd per channel, p: ``lower``,
     ``upper`` [unit], ``rate`` [unit/s], ``gain`` = ω_n/(2ζ) [1/s],
     ``pole`` = 2ζω_n [rad/s], one entry per channel. Elementwise over
-    cases (:mod:`iictrl._elementwise`).
+    cases (:mod:`iictrl.backends.elementwise`).
     """
     nch = u.shape[0]
     dx = rows(x, 2 * nch)

@@ -366,7 +366,7 @@ def plot_disturbance_estimates(result):
     Parameters
     ----------
     result : dict
-        From :func:`~iictrl.compare.compare_mds_disturbance`.
+        From :func:`~iictrl.studies.compare.compare_mds_disturbance`.
 
     Returns
     -------
@@ -409,7 +409,7 @@ def plot_law_montecarlo(result):
     Parameters
     ----------
     result : dict
-        From :func:`~iictrl.compare.compare_ahv`.
+        From :func:`~iictrl.studies.compare.compare_ahv`.
 
     Returns
     -------

@@ -11,7 +11,7 @@ import numpy as np
 import scipy.integrate as si
 import control as ct
 
-from ._ordered import check_params
+from .backends.ordered import check_params
 from .errors import NonFiniteSignalError, SimulationError
 from .wiring import initial_state
 
@@ -131,7 +131,7 @@ def simulate(sys, T, U=None, X0=None, params=None, hold="linear",
     method : str, optional
         `scipy.integrate` method name (default 'RK45'). On a system
         compiled with ``backend='numba'``, 'RK45' runs in compiled code
-        (:mod:`iictrl._integrators`: scipy's RK45 steps, dense output and
+        (:mod:`iictrl.backends.integrators`: scipy's RK45 steps, dense output and
         the guard rules below); the other methods step with scipy.
     rtol, atol : float, optional
         Solver tolerances (default 1e-8, 1e-10).
@@ -187,7 +187,7 @@ def simulate(sys, T, U=None, X0=None, params=None, hold="linear",
                          f"{method!r}")
     Uarr = input_array(sys, T, U)
     _check_finite("input", sys.input_labels, Uarr, T, sys.name)
-    # a CompiledSystem (iictrl.compiled) keeps its source in .system
+    # a CompiledSystem (iictrl.backends.compiled) keeps its source in .system
     x0 = initial_state(getattr(sys, "system", sys)) if X0 is None else \
         np.asarray(X0, float)
     if x0.shape != (sys.nstates,):

@@ -10,7 +10,7 @@ rather than a silent zero.
 import numpy as np
 import control as ct
 
-from ._ordered import order_system
+from .backends.ordered import order_system
 from ._validate import as_real_array, signal_names
 from .backstepping import find_law
 
@@ -78,7 +78,7 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
     OrderedInterconnectedSystem
         An `InterconnectedSystem` with inputs and outputs named by their
         signal names, whose signals are resolved in one pass in dependency
-        order (see :mod:`iictrl._ordered`); a loop of blocks with direct
+        order (see :mod:`iictrl.backends.ordered`); a loop of blocks with direct
         feedthrough raises ValueError.
 
     Examples

@@ -9,7 +9,7 @@ from iictrl.adaptive import (DeadZone, EModification, Projection,
                              ResolvedLaw, SwitchingSigma, adaptive_rate,
                              ii_theta_hat_rate)
 from iictrl.backstepping import controller_law
-from iictrl.compiled import compile_system
+from iictrl.backends.compiled import compile_system
 from iictrl.studies.mds import ESTIMATES, MDSSettings, mds_closed_loop
 
 NAMES = ("a", "b", "c")
@@ -199,7 +199,7 @@ def test_compare_mds_runs_every_law_on_the_same_seeds(capsys):
     """Two seeds, 11 s: every law reports its metrics; the paper's law
     equals a run of the study's own loop; the CLI prints the table."""
     from iictrl.cli import main
-    from iictrl.compare import LAWS, compare_mds, mds_law_loop
+    from iictrl.studies.compare import LAWS, compare_mds, mds_law_loop
     out = compare_mds(laws=("ii-sigma", "lyap-sigma"), seeds=2, horizon=11.0)
     assert set(out["laws"]) == {"ii-sigma", "lyap-sigma"}
     for m in out["laws"].values():
@@ -222,7 +222,7 @@ def test_theorem1_bound_holds_along_a_bounded_disturbance_run():
     ultimate bound W0 = M/α of (29), with M and α written out here; the
     inequality Ẇ <= −αW + M itself fails only briefly (the proof drops
     rΦ̇x̄), at under 1 % of the samples."""
-    from iictrl.compare import theorem1_mds
+    from iictrl.studies.compare import theorem1_mds
     s = MDSSettings()
     out = theorem1_mds(s)
     theta = np.array([0.2, 0.2, 0.2, 0.2])          # k_p/m, k_v/m, d/m, 1/m
@@ -244,7 +244,7 @@ def test_reweighted_theorem1_bound_holds_below_k_equal_one():
     k = (0.8, 0.6) /s, below the paper's k_j > 1, W stays below M/α and
     Ẇ <= −αW + M fails only briefly at the start (the dropped rΦ̇x̄)."""
     import dataclasses
-    from iictrl.compare import theorem1_mds
+    from iictrl.studies.compare import theorem1_mds
     s = dataclasses.replace(MDSSettings(), k1=0.8, k2=0.6)
     out = theorem1_mds(s, bound="weighted")
     theta = np.array([0.2, 0.2, 0.2, 0.2])
@@ -268,7 +268,7 @@ def test_bounded_disturbance_pure_law_drifts_and_sigma_law_does_not():
     drift of -4e-4 /s measured), while every σ-law estimate has settled
     (|slope| ~1e-6 /s). Same loop, same disturbance, σ the only
     difference."""
-    from iictrl.compare import disturbance_mds
+    from iictrl.studies.compare import disturbance_mds
     sig = disturbance_mds("ii-sigma", horizon=900.0)
     pure = disturbance_mds("ii-pure", horizon=900.0)
     assert sig["status"] == pure["status"] == "ok"
@@ -287,7 +287,7 @@ def test_ahv_laws_carry_their_modification_to_every_adaptive_step():
     0.1 e_ref, projection θ0 ± 0.6|θ0|, Lyapunov estimator)."""
     import warnings
     from iictrl.backstepping import find_law
-    from iictrl.compare import LAWS, ahv_law_loop
+    from iictrl.studies.compare import LAWS, ahv_law_loop
     from iictrl.studies import ahv as study
     s = study.AHVSettings()
     with warnings.catch_warnings():
@@ -332,7 +332,7 @@ def test_compare_ahv_runs_each_law_on_the_same_draws(tmp_path):
     the summary has the table's fields."""
     import json
     import sqlite3
-    from iictrl.compare import compare_ahv, format_comparison
+    from iictrl.studies.compare import compare_ahv, format_comparison
     out = compare_ahv(laws=("ii-sigma", "ii-projection"), n=1, seed=3,
                       scenario="ahv-fig5", horizon=61.0, dt=0.02,
                       store_dir=str(tmp_path), workers=1)

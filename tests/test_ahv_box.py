@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from iictrl.campaign import corner_draws, run_campaign, run_chunk, summarize
+from iictrl.studies.campaign import corner_draws, run_campaign, run_chunk, summarize
 from iictrl.plants.ahv import ACTUATOR_LIMITS, calibrate_flexible
 from iictrl.plants.ahv_params import COEFFICIENT_FAMILIES
 from iictrl.studies import ahv as study
@@ -49,7 +49,7 @@ def test_feasibility_is_decided_by_trim_within_the_actuator_limits():
     # the end of the manoeuvre is faster and higher: more throttle
     assert nominal["end"]["phi"] > nominal["start"]["phi"]
     # case 0 of seed 0 trims at δe = 26.3 deg, inside ±30, but needs φ = 1.85
-    from iictrl.campaign import draw_uncertainty
+    from iictrl.studies.campaign import draw_uncertainty
     weak = study.ahv_feasibility(base.with_uncertainty(draw_uncertainty(0, 0)),
                                  s)
     assert abs(weak["start"]["delta_e"]) < np.deg2rad(30.0)
@@ -103,8 +103,8 @@ def test_a_shortened_corner_run(tmp_path):
 
 
 def test_summary_rates_are_over_feasible_cases(tmp_path):
-    from iictrl.campaign import METRICS
-    from iictrl.store import CampaignStore
+    from iictrl.studies.campaign import METRICS
+    from iictrl.studies.store import CampaignStore
     meta = {"scenario": "ahv-fig5", "n": 4, "seed": 0, "spread": 0.4,
             "horizon": HORIZON, "dt": 0.01, "start": "truth-trim"}
     path = tmp_path / "s.sqlite"
@@ -131,8 +131,8 @@ def test_summary_rates_are_over_feasible_cases(tmp_path):
 def test_truth_start_of_a_fault_loop_puts_the_delay_at_rest():
     """The input-delay loop (a Padé block on δe_c): from the vehicle's own
     trim the delay states satisfy A x + B δe_c = 0 for the new δe_c."""
-    from iictrl.campaign import _start_state
-    from iictrl.faults import fault_loop
+    from iictrl.studies.campaign import _start_state
+    from iictrl.studies.faults import fault_loop
     s = study.AHVSettings()
     sys_, x0 = fault_loop("input-delay")
     p = calibrate_flexible().with_uncertainty("paper")
@@ -149,8 +149,8 @@ def test_truth_start_of_a_fault_loop_puts_the_delay_at_rest():
 
 
 def test_rk4_step_too_long_for_a_fast_linear_block_is_refused(tmp_path):
-    from iictrl.compiled import simulate_batch
-    from iictrl.faults import fault_loop
+    from iictrl.backends.compiled import simulate_batch
+    from iictrl.studies.faults import fault_loop
     sys_, x0 = fault_loop("input-delay")
     T = np.linspace(0.0, 0.1, 3)
     with pytest.raises(ValueError, match=r"block 'delay' has a pole of "
@@ -170,7 +170,7 @@ def test_pitch_recovery_bound_full_throttle_takes_away_the_authority():
     with the throttle held at trim, but not with the throttle at its
     upper limit (the thrust's nose-up moment): no controller could then
     keep it, which is what the throttle protection prevents."""
-    from iictrl.campaign import case_draw
+    from iictrl.studies.campaign import case_draw
     p = calibrate_flexible().with_uncertainty(case_draw("ahv-fig5", 0, 322))
     held = study.ahv_pitch_recovery(p, horizon=2.0)
     assert held["arrested"] and 0.0 < held["t_arrest"] < 2.0

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import iictrl
-from iictrl.ahv_control import (altitude_model, command_converter,
+from iictrl.studies.ahv_control import (altitude_model, command_converter,
                                 gains_from_scales, speed_integral,
                                 velocity_model)
-from iictrl._ordered import has_feedthrough
+from iictrl.backends.ordered import has_feedthrough
 from iictrl.plants import ahv_regressors as R
 
 P = iictrl.AHVParameters()
@@ -155,8 +155,8 @@ def test_converter_compiled_equals_the_block(rng):
     """The numba backend compiles the block's own functions; compiled,
     they give the block's numbers (the held branch exactly)."""
     pytest.importorskip("numba")
-    from iictrl.ahv_control import converter_output, converter_update
-    from iictrl.fused import _jitted
+    from iictrl.studies.ahv_control import converter_output, converter_update
+    from iictrl.backends.fused import _jitted
     k_h, k_hi, gmax = 0.6, 0.05, np.deg2rad(3.0)
     conv = command_converter(k_h, gmax, k_hi=k_hi)
     p = conv.outfcn.record.value
@@ -245,8 +245,8 @@ def test_speed_integral_is_a_pi_law_on_the_speed_error(rng):
 
 def test_speed_integral_compiled_equals_the_block(rng):
     pytest.importorskip("numba")
-    from iictrl.ahv_control import speed_integral_update
-    from iictrl.fused import _jitted
+    from iictrl.studies.ahv_control import speed_integral_update
+    from iictrl.backends.fused import _jitted
     k_Vi, k_V, lo, hi = 0.1, 2.0, 0.05, 1.2
     for limited in ("phi_cdp", "phi_cd"):
         blk = speed_integral(k_Vi, k_V, lo, hi, limited=limited)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import iictrl
-from iictrl.ahv_control import (alpha_protection, elevator_lowpass,
+from iictrl.studies.ahv_control import (alpha_protection, elevator_lowpass,
                                  throttle_protection)
-from iictrl.campaign import corner_draws, run_chunk
+from iictrl.studies.campaign import corner_draws, run_chunk
 from iictrl.plants import ahv_regressors as R
 from iictrl.studies import ahv as study
 
@@ -74,8 +74,8 @@ def test_protection_is_the_authority_limit(rng, build, sig, s, cmd_range,
 def test_protection_batch_and_kernel_equal_the_block(rng, build, sig, s,
                                                      cmd_range, x_range):
     pytest.importorskip("numba")
-    from iictrl.ahv_control import authority_limit_output
-    from iictrl.fused import _jitted
+    from iictrl.studies.ahv_control import authority_limit_output
+    from iictrl.backends.fused import _jitted
     hi, lo = 0.4, -0.4
     blk = build(s, hi, lo)
     U = np.vstack([rng.uniform(*cmd_range, 50), rng.uniform(*x_range, 50),
@@ -289,7 +289,7 @@ def test_named_designs():
     assert (m.k_Vi, m.kappa_entries) == (0.0, {})
     with pytest.raises(ValueError, match="design must be one of"):
         study.design_settings("robust")
-    from iictrl.campaign import run_campaign
+    from iictrl.studies.campaign import run_campaign
     with pytest.raises(ValueError, match="design must be one of"):
         run_campaign("unused.sqlite", n=2, design="robust")
 
@@ -301,8 +301,8 @@ def test_throttle_protection_keeps_a_vehicle_the_loop_lost_from_nominal():
     elevator is at +30° and the loop is lost in the first 3 s; with it
     the loop is kept and α stays below the 10° command limit."""
     from dataclasses import replace
-    from iictrl.campaign import case_draw
-    from iictrl.compiled import compile_system, simulate_batch
+    from iictrl.studies.campaign import case_draw
+    from iictrl.backends.compiled import compile_system, simulate_batch
     T = np.arange(0.0, 4.0 + 1e-9, 0.02)
     out = {}
     for key, prot in (("with", study.AHVSettings().throttle_protection),

@@ -8,7 +8,7 @@ import scipy.optimize as so
 
 import iictrl
 from iictrl.cli import main
-from iictrl.openloop import linearize_trim, open_loop_analysis
+from iictrl.plants.ahv_openloop import linearize_trim, open_loop_analysis
 from iictrl.plants.ahv_params import AHVParameters, ETA0
 
 V0, H0 = 7846.4, 85000.0

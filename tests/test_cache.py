@@ -1,4 +1,4 @@
-"""The numba cache runs no code it did not generate (iictrl._cache, fused).
+"""The numba cache runs no code it did not generate (iictrl.backends.cache, fused).
 
 Each test plants code where the cache keeps files (the generated source,
 numba's pickled index) and checks that the next load does not run it.
@@ -15,7 +15,8 @@ import pytest
 
 pytest.importorskip("numba")
 
-from iictrl import _cache, fused  # noqa: E402
+from iictrl.backends import cache as _cache  # noqa: E402
+from iictrl.backends import fused  # noqa: E402
 
 IS_ROOT = hasattr(os, "getuid") and os.getuid() == 0
 
@@ -180,7 +181,7 @@ def test_unwritable_home_uses_a_private_temporary_folder(tmp_path,
 def test_real_fused_loop_ignores_planted_code(cache, tmp_path, monkeypatch):
     """The probe of the issue: a real generated module, code appended."""
     import iictrl
-    from iictrl.compiled import compile_system
+    from iictrl.backends.compiled import compile_system
     from iictrl.studies.mds import mds_closed_loop
     for name in [m for m in sys.modules if m.startswith("iictrl_fused_")]:
         monkeypatch.delitem(sys.modules, name)   # loaded by earlier tests

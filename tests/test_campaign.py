@@ -7,7 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from iictrl.campaign import (CampaignStore, draw_uncertainty, run_campaign,
+from iictrl.studies.campaign import (CampaignStore, draw_uncertainty, run_campaign,
                              summarize)
 from iictrl.plants.ahv_params import AHVParameters
 
@@ -183,7 +183,7 @@ def test_dask_executor_gives_the_serial_results(tmp_path, serial_store):
 #: case stored, the others running or queued.
 _KILL_AFTER_FIRST_CHUNK = """
 import os, signal, sys
-from iictrl import store
+from iictrl.studies import store
 _write = store.CampaignStore.write
 def write(self, rows):
     _write(self, rows)
@@ -235,7 +235,7 @@ def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
 def test_the_noise_scenario_draws_its_noise_per_case():
     """ahv-fig6: the process noise of a case comes from (seed, case), so
     the case gives the same result alone and beside another case."""
-    from iictrl.campaign import run_chunk
+    from iictrl.studies.campaign import run_chunk
     alone = run_chunk("ahv-fig6", 0, [2], horizon=HORIZON, dt=DT)
     pair = run_chunk("ahv-fig6", 0, [2, 5], horizon=HORIZON, dt=DT)
     assert json.dumps(alone[0]["metrics"]) == json.dumps(pair[0]["metrics"])

@@ -8,7 +8,7 @@ import pytest
 import control as ct
 
 import iictrl
-from iictrl.compiled import compile_system, simulate_batch
+from iictrl.backends.compiled import compile_system, simulate_batch
 from iictrl.studies import ahv as study
 from iictrl.studies.mds import MDSSettings, mds_closed_loop, mds_noise
 

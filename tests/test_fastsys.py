@@ -164,7 +164,7 @@ def test_feedthrough_is_read_from_the_output_function():
 
     def ignores_u(t, x, u, p):
         return np.array([2 * x[0]])
-    from iictrl._ordered import has_feedthrough
+    from iictrl.backends.ordered import has_feedthrough
     kw = dict(states=["v"], inputs=["u"], outputs=["y"])
     assert has_feedthrough(iictrl.fast_nlsys(actuator_update, reads_u,
                                              params={"tau": 1.0}, **kw))
@@ -219,7 +219,7 @@ def test_a_changed_kernel_is_a_new_generated_source(tmp_path):
     generated sources (numba's cache is keyed by the source file, so it
     can never serve the old code for the new kernel)."""
     pytest.importorskip("numba")
-    from iictrl.fused import _fingerprint
+    from iictrl.backends.fused import _fingerprint
     ns1, ns2 = {"np": np}, {"np": np}
     exec("def f(t, x, u, p):\n    return np.array([-x[0]])\n", ns1)
     exec("def f(t, x, u, p):\n    return np.array([-2 * x[0]])\n", ns2)

@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from iictrl.faults import FAULTS, SENSOR_NOISE, fault_loop
+from iictrl.studies.faults import FAULTS, SENSOR_NOISE, fault_loop
 from iictrl.studies import ahv as study
 
 pytestmark = pytest.mark.filterwarnings(
@@ -105,7 +105,7 @@ def test_delay_and_sensor_noise_are_neutral_at_rest(loops):
 def test_a_fault_campaign_chunk_and_the_cli(tmp_path, capsys):
     """Sensor noise in a campaign (per-case noise, the static sensors
     block in the batch path) and `iictrl faults` for one fault."""
-    from iictrl.campaign import run_chunk
+    from iictrl.studies.campaign import run_chunk
     from iictrl.cli import main
     rows = run_chunk("ahv-sensor-noise", 0, [5], horizon=61.0)
     assert len(rows) == 1 and rows[0]["status"] in ("ok", "diverged",

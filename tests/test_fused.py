@@ -1,4 +1,4 @@
-"""The numba backend of compile_system (iictrl.fused, iictrl.kernels).
+"""The numba backend of compile_system (iictrl.backends.fused, iictrl.backends.kernels).
 
 Each kernel is the equation of its numpy block, so the fused right-hand
 side must equal the numpy compiled path at random points to rounding
@@ -17,9 +17,9 @@ import control as ct
 pytest.importorskip("numba")
 
 import iictrl                                               # noqa: E402
-from iictrl.compare import LAWS, mds_law_loop               # noqa: E402
-from iictrl.compiled import compile_system                  # noqa: E402
-from iictrl.fused import FusedSystem     # noqa: E402
+from iictrl.studies.compare import LAWS, mds_law_loop               # noqa: E402
+from iictrl.backends.compiled import compile_system                  # noqa: E402
+from iictrl.backends.fused import FusedSystem     # noqa: E402
 from iictrl.backstepping import controller_law              # noqa: E402
 from iictrl.studies import ahv as study                     # noqa: E402
 from iictrl.studies.mds import MDSSettings, mds_closed_loop  # noqa: E402
@@ -213,7 +213,7 @@ def test_the_source_depends_on_structure_only():
 
 @pytest.mark.parametrize("hold", ["linear", "zoh"])
 def test_the_compiled_integrator_takes_scipys_steps(hold, monkeypatch):
-    """The whole RK45 run in compiled code (iictrl._integrators) against
+    """The whole RK45 run in compiled code (iictrl.backends.integrators) against
     scipy's RK45 stepping the same fused right-hand side, on the Fig. 2
     loop (1 s of the noise-free case, then a rate-limited transient): the
     same method and step control, so the same states to 1e-6 of each
@@ -244,23 +244,23 @@ def test_the_compiled_integrator_takes_scipys_steps(hold, monkeypatch):
 
 
 def test_kernels_named_by_string_still_work_with_a_deprecation():
-    from iictrl import kernels
-    from iictrl.fused import _resolve
+    from iictrl.backends import kernels
+    from iictrl.backends.fused import _resolve
     with pytest.warns(DeprecationWarning, match="pass the function itself"):
-        fun = _resolve("iictrl.kernels:states_output", "block 'x' output")
+        fun = _resolve("iictrl.backends.kernels:states_output", "block 'x' output")
     assert fun is kernels.states_output
     with pytest.raises(ValueError, match="a kernel is a function"):
-        _resolve("iictrl.kernels.states_output", "block 'x' output")
+        _resolve("iictrl.backends.kernels.states_output", "block 'x' output")
 
 
 def test_numba_batches_equal_the_numpy_path(ahv):
-    """simulate_batch on the fused loop (iictrl._integrators.rk4_batch,
+    """simulate_batch on the fused loop (iictrl.backends.integrators.rk4_batch,
     the cases on threads) against the numpy batch path: per-case ΔC
     draws of ±40 %, one of which loses the vehicle at 2.55 s. The same
     cases fail, at the same time, with the same error (type, block,
     signal); the others' outputs agree to 1e-9 of each signal's range
     (the kernels differ from the numpy blocks by rounding)."""
-    from iictrl.campaign import _RECORDED, draw_uncertainty
+    from iictrl.studies.campaign import _RECORDED, draw_uncertainty
     from iictrl.plants.ahv import calibrate_flexible
     s, loops, x0 = ahv
     sys = loops[("sigma", "flexible")]

@@ -14,7 +14,7 @@ import control as ct
 
 import iictrl
 from iictrl import StepGains, StrictFeedbackModel, StrictFeedbackStep
-from iictrl._ordered import set_feedthrough
+from iictrl.backends.ordered import set_feedthrough
 
 TRUE = {"p1": -0.5, "q1": 2.0, "g2": 1.0, "p3": 1.0, "q3": 3.0}
 

@@ -98,7 +98,7 @@ def test_run_time_overrides_get_the_factory_checks():
 
 def test_ahv_overrides_must_be_parameters():
     from iictrl.plants.ahv import ahv_rigid
-    from iictrl._ordered import check_params
+    from iictrl.backends.ordered import check_params
     with pytest.raises(TypeError, match="ahv must be an AHVParameters"):
         check_params([ahv_rigid()], {"ahv": {"m": 300}})
 
@@ -160,7 +160,7 @@ def test_simulate_fills_only_declared_defaults():
                                          r"\['theta_r'\]"):
         iictrl.simulate(loop, T)
     with pytest.raises(ValueError, match="no value for input"):
-        iictrl.compiled.simulate_batch(loop, T, {}, n=2)
+        iictrl.backends.compiled.simulate_batch(loop, T, {}, n=2)
     mds = mds_closed_loop("sigma")
     with pytest.raises(ValueError, match=r"\['r'\]"):
         iictrl.simulate(mds, T)

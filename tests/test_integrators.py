@@ -1,4 +1,4 @@
-"""The compiled integrators of the numba backend (iictrl._integrators).
+"""The compiled integrators of the numba backend (iictrl.backends.integrators).
 
 The integrators take the right-hand side as a C function pointer, so they
 are checked here directly with small right-hand sides written as numba
@@ -18,7 +18,7 @@ pytest.importorskip("numba")
 from numba import carray, cfunc                             # noqa: E402
 
 import iictrl                                               # noqa: E402
-from iictrl import _integrators                             # noqa: E402
+from iictrl.backends import integrators as _integrators                             # noqa: E402
 
 
 def _pendulum_dx(x, u):

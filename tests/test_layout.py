@@ -82,10 +82,41 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_no_import_cycles_in_the_package():
     modules = _modules()
-    assert "iictrl.compiled" in modules and "iictrl.plants.ahv" in modules
+    assert "iictrl.backends.compiled" in modules and "iictrl.plants.ahv" in modules
     graph = {name: _imports(name, path, modules)
              for name, path in modules.items()}
     # the edges the check relies on are seen (module-level and deferred)
-    assert "iictrl.fused" in graph["iictrl.compiled"]
-    assert "iictrl.laws" in graph["iictrl.campaign"]
+    assert "iictrl.backends.fused" in graph["iictrl.backends.compiled"]
+    assert "iictrl.studies.laws" in graph["iictrl.studies.campaign"]
     assert _cycles(graph) == []
+
+
+def test_the_top_level_holds_the_toolbox():
+    """The generic toolbox at the top; backends, plants and the paper's
+    studies in packages named for them."""
+    top = sorted(p.stem for p in PACKAGE.glob("*.py")
+                 if not p.stem.startswith("_"))
+    assert top == ["adaptive", "backstepping", "cli", "errors", "fastsys",
+                   "filters", "margins", "plotting", "simulation", "wiring"]
+    assert sorted(p.name for p in PACKAGE.iterdir() if p.is_dir()
+                  and (p / "__init__.py").exists()) == [
+        "backends", "plants", "studies"]
+
+
+def test_old_module_paths_still_work_with_a_deprecation():
+    import importlib
+    import sys
+
+    import pytest
+    from iictrl._moved import MOVED
+    for old, new in MOVED.items():
+        sys.modules.pop(old, None)
+        with pytest.warns(DeprecationWarning, match=new.replace(".", r"\.")):
+            mod = importlib.import_module(old)
+        assert mod is importlib.import_module(new)
+
+
+def test_trim_is_the_function_and_its_module_has_a_name_of_its_own():
+    import iictrl
+    import iictrl.plants.ahv_trim as module
+    assert iictrl.trim is module.trim and callable(iictrl.trim)

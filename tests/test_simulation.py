@@ -82,7 +82,7 @@ def test_a_guard_keeps_the_run_up_to_the_failure(hold, backend):
     the error carries the trajectory up to the failure, equal to the
     unguarded run's on the shared samples."""
     import dataclasses
-    from iictrl.compiled import for_backend
+    from iictrl.backends.compiled import for_backend
     from iictrl.studies.mds import MDSSettings, mds_closed_loop
     if backend == "numba":
         pytest.importorskip("numba")

@@ -14,9 +14,9 @@ import time
 
 import pytest
 
-from iictrl.campaign import METRICS, summarize
+from iictrl.studies.campaign import METRICS, summarize
 from iictrl.cli import main
-from iictrl.store import CampaignStore, StoreError, StoreLockedError
+from iictrl.studies.store import CampaignStore, StoreError, StoreLockedError
 
 HORIZON = 61.0
 META = {"scenario": "ahv-fig5", "n": 2, "seed": 0, "spread": 0.4,
@@ -39,7 +39,7 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
     holder = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(f"""
             import sys, time
-            from iictrl.store import CampaignStore
+            from iictrl.studies.store import CampaignStore
             st = CampaignStore({str(path)!r}, {META!r})
             print("ready", flush=True)
             sys.stdin.read()
@@ -65,7 +65,7 @@ def test_concurrent_creation_is_race_free(tmp_path):
     either gets the store or is told who holds it; nothing else."""
     script = textwrap.dedent(f"""
         import json, sys
-        from iictrl.store import CampaignStore, StoreLockedError
+        from iictrl.studies.store import CampaignStore, StoreLockedError
         out = []
         for i in range(30):
             try:
@@ -203,7 +203,7 @@ class _RowsExecutor:
 
 def test_a_disk_full_mid_campaign_stops_and_says_what_is_kept(
         tmp_path, monkeypatch):
-    from iictrl import campaign
+    from iictrl.studies import campaign
     real = CampaignStore.write
     calls = []
 
@@ -228,7 +228,7 @@ def test_a_disk_full_mid_campaign_stops_and_says_what_is_kept(
 
 def test_a_full_disk_at_creation_is_named_and_leaves_no_file(
         tmp_path, monkeypatch):
-    import iictrl.store as store
+    import iictrl.studies.store as store
     real = sqlite3.connect
 
     def full(*args, **kwargs):

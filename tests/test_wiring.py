@@ -5,7 +5,7 @@ import pytest
 import control as ct
 
 import iictrl
-from iictrl._ordered import set_feedthrough
+from iictrl.backends.ordered import set_feedthrough
 from iictrl.studies.mds import MDSSettings, mds_closed_loop
 
 

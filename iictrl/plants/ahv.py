@@ -32,8 +32,8 @@ import numpy as np
 import scipy.optimize as so
 import control as ct
 
-from .._elementwise import as_tuple, record_type, rows
-from .._ordered import BlockKernel, set_batch, set_kernel, set_param_check
+from ..backends.elementwise import as_tuple, record_type, rows
+from ..backends.ordered import BlockKernel, set_batch, set_kernel, set_param_check
 from ..errors import TrimError
 from ..filters import command_filter
 from .ahv_params import ETA0, AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
@@ -58,7 +58,7 @@ ACTUATOR_LIMITS = {
 
 
 # -- the equations, written once ----------------------------------------------
-# Elementwise over cases (iictrl._elementwise): floats for one case, arrays
+# Elementwise over cases (iictrl.backends.elementwise): floats for one case, arrays
 # over the cases of a batch (a ΔC draw per case); the numba backend
 # compiles these same functions. `c` holds the parameters by name
 # (ahv_record: constants, coefficients with ΔC applied, flexible data).
@@ -164,7 +164,7 @@ KERNEL_COEFFICIENTS = (
 KERNEL_FLEXIBLE = ("CL_eta", "CD_eta", "CT_eta", "CM_eta", "omega", "zeta",
                    "n_alpha2", "n_alpha", "n_0", "n_de")    # then n_eta (3x3)
 #: (name, shape[, 'tuple']) of every entry, the fields of the record `c`
-#: (the flexible data as tuples of floats, iictrl._elementwise.Record).
+#: (the flexible data as tuples of floats, iictrl.backends.elementwise.Record).
 KERNEL_FIELDS = (tuple((n, ()) for n in KERNEL_CONSTANTS + KERNEL_COEFFICIENTS)
                  + tuple((n, (3,), "tuple") for n in KERNEL_FLEXIBLE)
                  + (("n_eta", (3, 3), "tuple"),))

@@ -329,7 +329,7 @@ class AHVParameters:
     def with_uncertainty_batch(self, deltas):
         """Parameters for a batch of N cases, one ΔC draw per case.
 
-        For the batched simulation path (:mod:`iictrl.compiled`) only: the
+        For the batched simulation path (:mod:`iictrl.backends.compiled`) only: the
         uncertainty factors become arrays of shape (N,), which the force
         model broadcasts over; every other use needs scalar parameters
         (:meth:`with_uncertainty`).

@@ -19,8 +19,8 @@ C_L^δe + k_ec C_L^δc, C_M^δe + k_ec C_M^δc.
 
 import numpy as np
 
-from .._elementwise import Record, rows
-from .._ordered import RegressorKernel
+from ..backends.elementwise import Record, rows
+from ..backends.ordered import RegressorKernel
 
 __all__ = ["THETA_V1", "THETA_V2", "THETA_G1", "THETA_G2", "THETA_Q1",
            "THETA_Q2", "true_theta", "VelocityRegressors",
@@ -67,7 +67,7 @@ def true_theta(params):
 
 
 # -- the regressors, written once ---------------------------------------------
-# Elementwise over cases (iictrl._elementwise): `s` holds the signals a
+# Elementwise over cases (iictrl.backends.elementwise): `s` holds the signals a
 # regressor declares as rows (floats for one case, arrays over the cases of
 # a batch), `p` the known constants by name; the numba backend compiles the
 # same functions.
@@ -215,11 +215,11 @@ class FlightPathRegressors(_Known):
         Known constants.
     delta_e_ref : None, float or str, optional
         Where the elevator-lift entry of φ_γ1 takes its deflection (see
-        :func:`iictrl.ahv_control.altitude_model`): None, the measured
+        :func:`iictrl.studies.ahv_control.altitude_model`): None, the measured
         ``delta_e`` (the paper's (44)); a float, that constant [rad]; a
         str, the measured signal of that name [rad] (for example the
         low-passed elevator ``delta_e_lp`` of
-        :func:`iictrl.ahv_control.elevator_lowpass`). The difference
+        :func:`iictrl.studies.ahv_control.elevator_lowpass`). The difference
         C_L^δe q̄S/(mV)·(δe − δe_ref) is then non-parametric uncertainty.
     """
 

@@ -14,9 +14,9 @@ import numpy as np
 import control as ct
 
 from .. import _validate as v
-from .._ordered import (BlockKernel, RegressorKernel, set_batch,
+from ..backends.ordered import (BlockKernel, RegressorKernel, set_batch,
                         set_feedthrough, set_kernel, set_param_check)
-from .._elementwise import Record, record_type, rows
+from ..backends.elementwise import Record, record_type, rows
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 
 __all__ = ["mds_plant", "mds_strict_feedback_model", "mds_true_parameters"]
@@ -29,7 +29,7 @@ def mds_update(t, x, u, p):
 
     ẋ1 = x2, ẋ2 = (u + d − k_p x1 − k_v x2 + Δ)/m; x = [x1 [m], x2
     [m/s]], u = [u [N], Δ [N]], p: ``m`` [kg], ``k_p`` [N/m], ``k_v``
-    [N·s/m], ``d`` [N]. Elementwise over cases (:mod:`iictrl._elementwise`).
+    [N·s/m], ``d`` [N]. Elementwise over cases (:mod:`iictrl.backends.elementwise`).
     """
     dx = rows(x, 2)
     dx[0] = x[1]

@@ -12,17 +12,17 @@ Findings that shaped the design (README, "Deviations from the paper"):
   gain set tried, measured with `control.linearize` at the nominal trim,
   exact parameters, adaptation off); the elevator-lift entry is therefore
   evaluated at the measured δe through a 0.5 rad/s low-pass
-  (:func:`~iictrl.ahv_control.elevator_lowpass`; the previous design froze
+  (:func:`~iictrl.studies.ahv_control.elevator_lowpass`; the previous design froze
   it at the nominal trim deflection);
 * flown from each vehicle's own trim, a vehicle is lost when the α command
   asks for more trim elevator than the actuator has (the airframe is
-  statically unstable): :func:`~iictrl.ahv_control.alpha_protection`
+  statically unstable): :func:`~iictrl.studies.ahv_control.alpha_protection`
   limits the α command by the elevator authority left;
 * started at the nominal trim, a vehicle with a weak elevator and a
   nose-up moment error saturates the elevator within 0.4 s, and the speed
   loop's throttle then adds thrust below the centre of gravity (a nose-up
   moment) that no elevator history can balance:
-  :func:`~iictrl.ahv_control.throttle_protection` lets the throttle move
+  :func:`~iictrl.studies.ahv_control.throttle_protection` lets the throttle move
   only as far as the elevator authority left can trim it (pitch priority);
 * gains and command filters come from a search over truth-trim starts of
   the hard cases, checked on the 1000-case campaign: k_γ = 0.11,
@@ -47,19 +47,19 @@ import numpy as np
 from .._limits import run_signals, time_grid
 from .._validate import nonnegative, positive
 from ..adaptive import StepGains, TheoremAssumptionWarning
-from ..ahv_control import (alpha_protection, altitude_model,
+from .ahv_control import (alpha_protection, altitude_model,
                            command_converter, elevator_lowpass,
                            gains_from_scales, speed_integral,
                            throttle_protection, velocity_model)
 from ..backstepping import ii_controller
-from ..compiled import for_backend
+from ..backends.compiled import for_backend
 from ..filters import command_filter, reference_prefilter
 from ..plants import ahv_regressors as R
 from ..plants.ahv import ACTUATOR_LIMITS, ahv_actuators, ahv_flexible, \
     ahv_rigid, calibrate_flexible
 from ..plants.ahv_params import NOMINAL_TRIM_H, NOMINAL_TRIM_V
 from ..simulation import simulate
-from ..trim import trim
+from ..plants.ahv_trim import trim
 from ..wiring import closed_loop, initial_state, rebuild, rest_state
 
 __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
@@ -213,22 +213,22 @@ class AHVSettings:
         (0: the static converter).
     k_Vi : float
         Integral gain on V − V_ref [1/s²] of
-        :func:`~iictrl.ahv_control.speed_integral` before the speed step
+        :func:`~iictrl.studies.ahv_control.speed_integral` before the speed step
         (0: no integrator, the paper's speed step).
     delta_e_lowpass : float or None
-        Bandwidth [rad/s] of :func:`~iictrl.ahv_control.elevator_lowpass`,
+        Bandwidth [rad/s] of :func:`~iictrl.studies.ahv_control.elevator_lowpass`,
         the measured elevator at which the γ step evaluates the elevator
         lift of φ_γ1; None freezes that entry at the nominal trim δe.
     alpha_protection : tuple or None
         ``(slope [rad/rad], δe_upper [rad], δe_lower [rad])`` of
-        :func:`~iictrl.ahv_control.alpha_protection` between the γ step and
+        :func:`~iictrl.studies.ahv_control.alpha_protection` between the γ step and
         the α command filter, reading the measured δe; None: no limit
         beyond the α filter's.
     gamma_max : float
         Limit of the flight-path-angle command [rad].
     kappa, e_ref, tau : dict
         Per loop ('V', 'gamma', 'Q'): adaptation scales for
-        :func:`~iictrl.ahv_control.gains_from_scales` (fraction per second
+        :func:`~iictrl.studies.ahv_control.gains_from_scales` (fraction per second
         [1/s], reference error [ft/s, rad, rad/s], leakage time constant
         [s]).
     kappa_entries : dict
@@ -413,7 +413,7 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
     when ``settings.alpha_protection``, ``settings.throttle_protection``
     and ``settings.delta_e_lowpass`` are set (the default design); without
     a protection α_cd (φ_cd) feeds its filter directly. The speed
-    integral (:func:`~iictrl.ahv_control.speed_integral`, reading V,
+    integral (:func:`~iictrl.studies.ahv_control.speed_integral`, reading V,
     φ_cd and φ_cdp) is there when ``settings.k_Vi > 0`` (the default);
     without it the V controller tracks V_ref.
 
@@ -638,7 +638,7 @@ def ahv_feasibility(params, settings=AHVSettings()):
         ``start``/``end``: ``{'alpha', 'delta_e' [rad], 'phi' [-]}``
         (None where the trim failed).
     """
-    from ..trim import TrimError
+    from ..plants.ahv_trim import TrimError
     s = settings
     body = ahv_flexible(params)
     out = {"feasible": True, "reason": ""}
@@ -689,7 +689,7 @@ def run_ahv(case="fig5", law="sigma", seed=0, settings=AHVSettings(),
     dt : float
         Output grid [s] (fig6: the noise sample time).
     backend : str, optional
-        Simulation backend, see :func:`iictrl.compiled.for_backend`
+        Simulation backend, see :func:`iictrl.backends.compiled.for_backend`
         (default: the interconnected system itself).
     start : {'nominal-trim', 'truth-trim'}, optional
         The paper's start at the nominal trim (default), or the vehicle's
@@ -951,7 +951,7 @@ def scaled_adaptation(settings, sigma_scale=1.0, r_scale=1.0):
     """Settings with every adaptation gain r and every σ scaled.
 
     In :class:`AHVSettings` r_j ∝ κ and σ_j = 1/(τ r_j) (see
-    :func:`~iictrl.ahv_control.gains_from_scales`), so r → r_scale·r and
+    :func:`~iictrl.studies.ahv_control.gains_from_scales`), so r → r_scale·r and
     σ → sigma_scale·σ is κ → r_scale·κ and τ → τ/(sigma_scale·r_scale).
 
     Parameters

@@ -15,7 +15,7 @@ import numpy as np
 from .._limits import run_signals, time_grid
 from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..backstepping import ii_controller
-from ..compiled import for_backend
+from ..backends.compiled import for_backend
 from ..filters import command_filter, reference_prefilter
 from ..plants.mds import mds_plant, mds_strict_feedback_model, \
     mds_true_parameters
@@ -221,7 +221,7 @@ def run_mds(case="fig2", law="sigma", seed=0, settings=MDSSettings(),
     horizon : float, optional
         Override of ``settings.horizon`` [s].
     backend : str, optional
-        Simulation backend, see :func:`iictrl.compiled.for_backend`
+        Simulation backend, see :func:`iictrl.backends.compiled.for_backend`
         (default: the interconnected system itself).
 
     Returns

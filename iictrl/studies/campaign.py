@@ -10,7 +10,7 @@ worker runs them; ``ahv-corners`` flies fixed cases instead
 (:func:`corner_draws`). Each case starts at its own vehicle's trim
 (``start='truth-trim'``, the default: the estimates at nominal) or at the
 nominal trim (``'nominal-trim'``, the paper's study). Cases run in chunks
-through :func:`~iictrl.compiled.simulate_batch` (fixed-step RK4, 0.01 s) on any
+through :func:`~iictrl.backends.compiled.simulate_batch` (fixed-step RK4, 0.01 s) on any
 `concurrent.futures.Executor` (default: local processes; a
 dask.distributed ``Client`` works through its ``get_executor()``), and
 each finished chunk is written to an SQLite store in one transaction: an
@@ -47,7 +47,7 @@ __all__ = ["SCENARIOS", "draw_uncertainty", "run_chunk", "CampaignStore",
 
 #: Scenarios: name -> (process noise on, output grid [s], fault or None):
 #: the Fig. 5 manoeuvre, with the Fig. 6 noise, and each fault of
-#: :data:`iictrl.faults.FAULTS` as ``ahv-<fault>``; ``ahv-corners`` flies
+#: :data:`iictrl.studies.faults.FAULTS` as ``ahv-<fault>``; ``ahv-corners`` flies
 #: the Fig. 5 manoeuvre over the deterministic cases of
 #: :func:`corner_draws` instead of random draws.
 SCENARIOS = {"ahv-fig5": (False, 0.05, None), "ahv-fig6": (True, 0.01, None),
@@ -99,7 +99,7 @@ def corner_draws(spread=0.4):
         ``{coefficient: ΔC}`` per case, in case order.
     """
     import itertools
-    from .plants.ahv_params import COEFFICIENT_FAMILIES
+    from ..plants.ahv_params import COEFFICIENT_FAMILIES
     names = _coefficients()
     out = []
     for signs in itertools.product((-1.0, 1.0), repeat=4):
@@ -118,7 +118,7 @@ def corner_draws(spread=0.4):
 def _coefficients():
     """The coefficients a campaign draws: all but the canard's (0
     nominally)."""
-    from .plants.ahv_params import AHVParameters
+    from ..plants.ahv_params import AHVParameters
     return [n for n in AHVParameters.coefficient_names()
             if not n.endswith("_dc") and not n.endswith("_dc2")]
 
@@ -140,7 +140,7 @@ def _start_state(sys_, vals):
     ({'block.state': value}), every linear block fed by δe_c (a delay) at
     rest on its δe_c."""
     import control as ct
-    from .wiring import initial_state, rest_state
+    from ..wiring import initial_state, rest_state
     x = initial_state(sys_, vals)
     for blk, so in zip(sys_.syslist, sys_.state_offset):
         if isinstance(blk, ct.StateSpace) and blk.nstates and \
@@ -156,11 +156,11 @@ def _setup(scenario, horizon, law="ii-sigma", design="default",
     key = (scenario, horizon, law, design, backend)
     if key not in _CACHE:
         import warnings
-        from .adaptive import TheoremAssumptionWarning
+        from ..adaptive import TheoremAssumptionWarning
         from .laws import ahv_law_loop
-        from .compiled import compile_system
-        from .plants.ahv import calibrate_flexible
-        from .studies import ahv as study
+        from ..backends.compiled import compile_system
+        from ..plants.ahv import calibrate_flexible
+        from . import ahv as study
         warnings.simplefilter("ignore", TheoremAssumptionWarning)
         s = study.design_settings(design)
         noise, grid, fault = SCENARIOS[scenario]
@@ -181,7 +181,7 @@ def _case_metrics(resp, settings):
     """Flat metrics of one run: errors [ft/s, ft], α [deg], rates [deg/s,
     1/s], saturation time [s], late δe peak-to-peak [deg], η1 peak [-],
     tracks (1/0)."""
-    from .studies.ahv import ahv_metrics
+    from .ahv import ahv_metrics
     m = ahv_metrics(resp, settings)
     act = m["actuators"]
     return {
@@ -207,7 +207,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
               backend="numpy", threads=None):
     """Run some cases of a campaign together (what a worker executes).
 
-    `law` is a name of :data:`iictrl.laws.LAWS` (the adaptive law of
+    `law` is a name of :data:`iictrl.studies.laws.LAWS` (the adaptive law of
     both controllers; default the paper's σ-modification); `start` one of
     :data:`iictrl.studies.ahv.STARTS` (default 'truth-trim': each case
     starts trimmed for its own ΔC, the estimates at nominal); `design` one
@@ -226,7 +226,7 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
         (with ``feasible`` 1/0), ``elapsed`` [s] (the chunk's wall time
         divided by its size).
     """
-    from .studies import ahv as study
+    from . import ahv as study
     if start not in study.STARTS:
         raise ValueError(f"start must be one of {study.STARTS}, got "
                          f"{start!r}")
@@ -262,7 +262,7 @@ def _run_feasible(s, cs, T, noise, fault, base, seed, cases, draws, X0, dt,
                   threads=None):
     """Simulate the feasible cases of a chunk in one batch; rows without
     ``elapsed``."""
-    from .compiled import simulate_batch
+    from ..backends.compiled import simulate_batch
     U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
     if noise:
         std = math.sqrt(s.noise_variance)
@@ -434,7 +434,7 @@ RUN_BYTES_PER_CASE = 1 << 20
 def _check_sizes(store, n_todo, chunk, window, horizon, dt, own):
     """Refuse a campaign that cannot fit before anything is allocated."""
     import shutil
-    from ._limits import available_memory, format_bytes
+    from .._limits import available_memory, format_bytes
     folder = os.path.dirname(os.path.abspath(store))
     need = n_todo * STORE_BYTES_PER_CASE
     try:
@@ -464,7 +464,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  design="default", backend="numpy"):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
 
-    The store has one writer at a time (:class:`~iictrl.store.CampaignStore`
+    The store has one writer at a time (:class:`~iictrl.studies.store.CampaignStore`
     holds its lock for the whole run); every argument is checked, and the
     store opened for writing, before anything is computed or written.
 
@@ -512,7 +512,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         cannot be cancelled otherwise). Default None: no limit.
     law : str, optional
         Adaptive law of both controllers, a name of
-        :data:`iictrl.laws.LAWS` (default 'ii-sigma', the paper's). It
+        :data:`iictrl.studies.laws.LAWS` (default 'ii-sigma', the paper's). It
         is part of the campaign's identity in the store (recorded when
         not the default, so stores of the default law made before the
         option existed stay valid).
@@ -531,7 +531,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         earlier default design (now 'uniform-kappa'), which recorded no
         design, is refused rather than resumed with the new default.
     backend : {'numpy', 'numba'}, optional
-        The batch path (:func:`~iictrl.compiled.simulate_batch`): 'numpy'
+        The batch path (:func:`~iictrl.backends.compiled.simulate_batch`): 'numpy'
         (default, vectorized over a chunk's cases) or 'numba' (each case
         in compiled code, the CPUs shared among the chunks in flight;
         extra ``iictrl[fast]``). 'numba' is recorded in the store; the two
@@ -548,9 +548,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     ValueError
         A bad argument, or a campaign that would not fit in memory or on
         disk (nothing is written).
-    iictrl.store.StoreError
+    iictrl.studies.store.StoreError
         The store is another campaign's, not a store, read-only, full, or
-        (:class:`~iictrl.store.StoreLockedError`) in use by another run.
+        (:class:`~iictrl.studies.store.StoreLockedError`) in use by another run.
     CampaignInterrupted
         SIGINT or SIGTERM (in the main thread): the pool is stopped, every
         finished chunk is kept; its message says how many and how to
@@ -580,7 +580,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  executor is None)
     # a step the loop's fastest linear block makes unstable would report
     # every case as diverged: refuse it before the store is touched
-    from .compiled import _check_rk4_step
+    from ..backends.compiled import _check_rk4_step
     _check_rk4_step(_setup(scenario, horizon, law, design, backend)[2], dt)
     with CampaignStore(store, meta) as st:
         done = st.done()
@@ -602,9 +602,9 @@ def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
     """The arguments of :func:`run_campaign`, checked (ValueError naming
     the argument and its range); returns n, horizon, spread, dt and
     workers as used."""
-    from ._validate import real_scalar
+    from .._validate import real_scalar
     from .laws import LAWS
-    from .studies.ahv import DESIGNS, STARTS
+    from .ahv import DESIGNS, STARTS
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")
     if design not in DESIGNS:

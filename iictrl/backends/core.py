@@ -1,10 +1,10 @@
 """The compiled interconnection: wiring resolved once, blocks called directly.
 
-:class:`CompiledSystem` is what :func:`iictrl.compiled.compile_system`
-returns (see :mod:`iictrl.compiled` for the paths it serves). It lives
+:class:`CompiledSystem` is what :func:`iictrl.backends.compiled.compile_system`
+returns (see :mod:`iictrl.backends.compiled` for the paths it serves). It lives
 here, apart from the front door, so that the numba backend
-(:mod:`iictrl.fused`, whose :class:`~iictrl.fused.FusedSystem` extends it)
-and :mod:`iictrl.compiled` (which dispatches to that backend) import it
+(:mod:`iictrl.backends.fused`, whose :class:`~iictrl.backends.fused.FusedSystem` extends it)
+and :mod:`iictrl.backends.compiled` (which dispatches to that backend) import it
 without importing each other.
 """
 
@@ -13,9 +13,9 @@ import copy
 import numpy as np
 import control as ct
 
-from ._ordered import (OrderedInterconnectedSystem, batch_functions,
+from .ordered import (OrderedInterconnectedSystem, batch_functions,
                        check_params, order_system)
-from .errors import IictrlError
+from ..errors import IictrlError
 
 __all__ = ["CompiledSystem"]
 

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import control as ct
 
-from .errors import TrimError
-from .plants.ahv import FLEX_STATES, trim_rigid_fixed_eta
-from .plants.ahv_params import AHVParameters
+from ..errors import TrimError
+from .ahv import FLEX_STATES, trim_rigid_fixed_eta
+from .ahv_params import AHVParameters
 
 __all__ = ["trim", "TrimResult", "TrimError", "trim_rigid_fixed_eta"]
 
@@ -62,7 +62,7 @@ class TrimResult:
 
 def _scales(p, x, u, labels):
     """Size of the terms that cancel in each trimmed derivative."""
-    from .plants.ahv import ahv_forces
+    from .ahv import ahv_forces
     s = dict(zip(labels, x))
     eta = [s.get(n, 0.0) for n in FLEX_STATES[0::2]]
     phi, delta_e = u[0], u[1]

@@ -1,6 +1,6 @@
 """A private, verified cache directory for the generated numba modules.
 
-The numba backend (:mod:`iictrl.fused`) writes one generated source per
+The numba backend (:mod:`iictrl.backends.fused`) writes one generated source per
 loop structure and lets numba keep its compiled code beside it, so later
 processes skip the compilation. Both are code: a file that another user
 could have written must never be imported or unpickled. The rules:
@@ -30,7 +30,7 @@ import stat
 import tempfile
 import warnings
 
-from ._files import replacing
+from .._files import replacing
 
 __all__ = ["CacheWarning", "cache_dir", "check_private", "write_private"]
 

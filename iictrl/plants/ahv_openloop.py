@@ -29,7 +29,7 @@ def linearize_trim(sys, trim_result, eps=1e-6):
     sys : NonlinearIOSystem
         The trimmed model.
     trim_result : TrimResult
-        From :func:`~iictrl.trim.trim`.
+        From :func:`~iictrl.plants.ahv_trim.trim`.
     eps : float, optional
         Finite-difference step of `control.linearize`.
 

@@ -3,9 +3,9 @@ whole single runs, fixed-step RK4 for batches (slices of the cases on
 threads).
 
 Both take the right-hand side as a C function pointer (:data:`EVALUATE`:
-the ``evaluate_c`` wrapper each module of :mod:`iictrl.fused` generates
+the ``evaluate_c`` wrapper each module of :mod:`iictrl.backends.fused` generates
 around its one-pass ``evaluate``), so they are compiled once for every
-system and cached by numba like :mod:`iictrl.kernels` (importing this
+system and cached by numba like :mod:`iictrl.backends.kernels` (importing this
 module requires numba). Calling through the pointer costs about 0.1 µs a
 call and keeps numba from compiling the integrator again, with the whole
 right-hand side inlined, for every structure (which took 15 to 35 s).
@@ -45,7 +45,7 @@ Result codes of :func:`rk45_run` (first value returned):
 import numpy as np
 from numba import njit, types
 
-__all__ = []          # internal: reached through iictrl.fused
+__all__ = []          # internal: reached through iictrl.backends.fused
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 

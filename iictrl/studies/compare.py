@@ -24,11 +24,11 @@ time; 2.9e-5 of range from the adaptive solver on a 5 s Fig. 3 run).
 
 import numpy as np
 
-from ._limits import run_signals, time_grid
-from .compiled import simulate_batch
-# the law registry (re-exported: iictrl.compare.LAWS and the loops stay)
+from .._limits import run_signals, time_grid
+from ..backends.compiled import simulate_batch
+# the law registry (re-exported: iictrl.studies.compare.LAWS and the loops stay)
 from .laws import LAWS, ahv_law_loop, mds_law_loop
-from .studies.mds import ESTIMATES, MDSSettings, mds_closed_loop, mds_noise
+from .mds import ESTIMATES, MDSSettings, mds_closed_loop, mds_noise
 
 __all__ = ["LAWS", "mds_law_loop", "ahv_law_loop", "compare_mds",
            "disturbance_mds", "compare_mds_disturbance", "compare_ahv",
@@ -142,7 +142,7 @@ def disturbance_mds(law, settings=MDSSettings(), amplitude=2.0, offset=0.5,
         Solver tolerances (default 1e-6, 1e-8: the drift rate of the pure
         law changes by < 1e-3 relative against the study's 1e-8/1e-10).
     backend : str, optional
-        :func:`~iictrl.compiled.for_backend` (default 'auto').
+        :func:`~iictrl.backends.compiled.for_backend` (default 'auto').
     keep_every : int, optional
         Thinning of the returned trajectories (default every 20th sample).
 
@@ -158,9 +158,9 @@ def disturbance_mds(law, settings=MDSSettings(), amplitude=2.0, offset=0.5,
         ``rms_error`` of x1 − x_d over the second half [m]; and the thinned
         ``time``, ``estimates``.
     """
-    from .compiled import for_backend
-    from .simulation import simulate
-    from .errors import IictrlError
+    from ..backends.compiled import for_backend
+    from ..simulation import simulate
+    from ..errors import IictrlError
     s = settings
     loop = mds_law_loop(law, s)
     T = time_grid(horizon, dt, run_signals(loop), what="disturbance horizon")
@@ -246,7 +246,7 @@ AHV_COLUMNS = ("V_err_max_last", "h_err_max_last", "V_err_rms", "h_err_rms",
 def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
                 horizon=150.0, store_dir=None, workers=None, executor=None,
                 resume=False, progress=False, dt=0.01):
-    """Monte Carlo over ΔC (±40 %, :func:`~iictrl.campaign.draw_uncertainty`)
+    """Monte Carlo over ΔC (±40 %, :func:`~iictrl.studies.campaign.draw_uncertainty`)
     for every law: one campaign per law on the same draws and noise.
 
     Parameters
@@ -264,7 +264,7 @@ def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
         Folder of the stores ``<law>.sqlite`` (kept, resumable with
         `resume`); default a temporary folder, removed afterwards.
     workers, executor, resume, progress, dt
-        As in :func:`~iictrl.campaign.run_campaign` (`dt`: the RK4 step
+        As in :func:`~iictrl.studies.campaign.run_campaign` (`dt`: the RK4 step
         [s], default the campaigns' 10 ms).
 
     Returns
@@ -428,7 +428,7 @@ def theorem1_mds(settings=MDSSettings(), amplitude=1.0, offset=0.5,
         samples where Ẇ > −αW + M, ``violation_max`` (largest excess) and
         ``violation_last_time`` [s].
     """
-    from .simulation import simulate
+    from ..simulation import simulate
     s = settings
     loop = mds_closed_loop("sigma", s)
     T = np.arange(int(round(horizon / dt_out)) + 1) * dt_out

@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 
-from ._files import make_folder, output_folder, replacing, save_figure
-from .studies import mds as mds_study
+from .._files import make_folder, output_folder, replacing, save_figure
+from . import mds as mds_study
 
 __all__ = ["reproduce_mds", "reproduce_ahv", "FIGURES", "write_csv"]
 
@@ -51,7 +51,7 @@ def write_csv(path, resp, every=1, extra_states=()):
 def _backend_name(backend):
     """The backend 'auto' resolves to (for the reports)."""
     if backend == "auto":
-        from .fused import numba_available
+        from ..backends.fused import numba_available
         return "numba" if numba_available() else "numpy"
     return backend or "interconnect"
 
@@ -78,7 +78,7 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None,
     horizon : float, optional
         Shorter horizon [s] (not the paper's; for quick looks).
     backend : str, optional
-        Simulation backend (:func:`iictrl.compiled.for_backend`); default
+        Simulation backend (:func:`iictrl.backends.compiled.for_backend`); default
         'auto': numba when installed (``iictrl[fast]``), else numpy. The
         backend used is recorded in the JSON file.
 
@@ -112,7 +112,7 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None,
              f"{metrics['rms_error']:.4g}"
              f" m, max = {metrics['max_error']:.4g} m, TV(u_c) = "
              f"{metrics['tv_u_c']:.4g} N  [{elapsed:.1f} s]")
-    from .plotting import plot_mds_figure
+    from ..plotting import plot_mds_figure
     import matplotlib.pyplot as plt
     what = ("parametric uncertainty" if fig == "fig2" else
             f"parametric uncertainty and Gaussian Δ (variance "
@@ -157,8 +157,8 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
     """
     import dataclasses
     import warnings
-    from .adaptive import TheoremAssumptionWarning
-    from .studies import ahv as study
+    from ..adaptive import TheoremAssumptionWarning
+    from . import ahv as study
     settings = settings or study.AHVSettings()
     output_folder(out)
     report = {"figure": fig, "seed": seed,
@@ -198,7 +198,7 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
                  f"{min(m['last_s'], float(resp.time[-1])):g} s max "
                  f"{m['V_error']['max_last']:.3g} ft/s / "
                  f"{m['h_error']['max_last']:.3g} ft  [{elapsed:.1f} s]")
-    from .plotting import plot_ahv_figure
+    from ..plotting import plot_ahv_figure
     import matplotlib.pyplot as plt
     what = ("ΔC_L = ΔC_T = −40 %, ΔC_D = ΔC_M = +40 %" if fig == "fig5" else
             f"same ΔC + process noise on V̇, ḣ (variance "

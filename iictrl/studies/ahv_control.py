@@ -22,12 +22,12 @@ Parameter names carry a loop prefix (``v_``, ``g_``, ``q_``), see
 import numpy as np
 import control as ct
 
-from . import _validate as v
-from ._elementwise import Record, clip, rows
-from ._ordered import (BlockKernel, RegressorKernel, set_batch,
+from .. import _validate as v
+from ..backends.elementwise import Record, clip, rows
+from ..backends.ordered import (BlockKernel, RegressorKernel, set_batch,
                        set_feedthrough, set_kernel)
-from .backstepping import StrictFeedbackModel, StrictFeedbackStep
-from .plants import ahv_regressors as R
+from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
+from ..plants import ahv_regressors as R
 
 __all__ = ["velocity_model", "altitude_model", "command_converter",
            "speed_integral", "elevator_lowpass", "alpha_protection",
@@ -203,7 +203,7 @@ class _Converter:
         return converter_update(t, x, u, self.record.value)
 
     def kernel(self, params=None):
-        """Numba kernels (:mod:`iictrl.fused`): the same functions."""
+        """Numba kernels (:mod:`iictrl.backends.fused`): the same functions."""
         return BlockKernel(converter_update if self.k_hi else None,
                            converter_output, self.record.packed,
                            self.record.fields)
@@ -286,7 +286,7 @@ class _SpeedIntegral:
         return speed_integral_update(t, x, u, self.record.value)
 
     def kernel(self, params=None):
-        """Numba kernels (:mod:`iictrl.fused`): the same function; the
+        """Numba kernels (:mod:`iictrl.backends.fused`): the same function; the
         output is the state."""
         return BlockKernel(speed_integral_update, None, self.record.packed,
                            self.record.fields)
@@ -407,7 +407,7 @@ class _AuthorityLimit:
         return authority_limit_output(t, x, u, self.record.value)
 
     def kernel(self, params=None):
-        """Numba kernel (:mod:`iictrl.fused`): the same function."""
+        """Numba kernel (:mod:`iictrl.backends.fused`): the same function."""
         return BlockKernel(None, authority_limit_output, self.record.packed,
                            self.record.fields)
 

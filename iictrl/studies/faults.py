@@ -1,11 +1,11 @@
 """Fault scenarios of the AHV flight-control loop (issue 8).
 
 Each fault is a named modification of the Fig. 5 loop
-(:func:`~iictrl.laws.ahv_law_loop`: hard-case ΔC, flexible truth model
+(:func:`~iictrl.studies.laws.ahv_law_loop`: hard-case ΔC, flexible truth model
 with ILLUSTRATIVE flexible data, the +100 ft/s, +1000 ft manoeuvre), built
-by :func:`fault_loop` for any law of :data:`iictrl.laws.LAWS`, run by
+by :func:`fault_loop` for any law of :data:`iictrl.studies.laws.LAWS`, run by
 :func:`run_fault` and tabulated by :func:`fault_table`; the campaigns
-accept them as scenarios ``ahv-<fault>`` (:data:`iictrl.campaign.SCENARIOS`).
+accept them as scenarios ``ahv-<fault>`` (:data:`iictrl.studies.campaign.SCENARIOS`).
 
 ====================== ===================================================
 ``elevator-loss``      C_M^δe and C_L^δe × 0.5 from t = 50 s (plant
@@ -81,7 +81,7 @@ def _rebuild(base, replace=None, extra=(), aliases=None, inputs=None,
              name=None):
     """The loop `base` with blocks replaced by name and `extra` blocks
     inserted before the plant (the last block)."""
-    from .wiring import rebuild
+    from ..wiring import rebuild
     blocks = [(replace or {}).get(b.name, b) for b in base.syslist]
     blocks[-1:-1] = list(extra)
     return rebuild(base, blocks, aliases=aliases, inputs=inputs or (),
@@ -91,7 +91,7 @@ def _rebuild(base, replace=None, extra=(), aliases=None, inputs=None,
 def _carry_state(base, sys, x0_base, extra=None):
     """Initial state of `sys` from that of `base` (same block.state names),
     plus `extra` values."""
-    from .wiring import initial_state
+    from ..wiring import initial_state
     vals = {}
     for blk, so in zip(base.syslist, base.state_offset):
         for k, st in enumerate(blk.state_labels):
@@ -108,7 +108,7 @@ def fault_loop(fault, law="ii-sigma", settings=None):
     fault : str
         A name of :data:`FAULTS`.
     law : str, optional
-        A name of :data:`iictrl.laws.LAWS` (default the paper's σ law).
+        A name of :data:`iictrl.studies.laws.LAWS` (default the paper's σ law).
     settings : AHVSettings, optional
 
     Returns
@@ -120,9 +120,9 @@ def fault_loop(fault, law="ii-sigma", settings=None):
         The usual initial state (a delay at rest on the trim δe).
     """
     from .laws import ahv_law_loop
-    from .plants.ahv import ACTUATOR_LIMITS, CoefficientStep, ahv_actuators, \
+    from ..plants.ahv import ACTUATOR_LIMITS, CoefficientStep, ahv_actuators, \
         ahv_flexible
-    from .studies import ahv as study
+    from . import ahv as study
     if fault not in FAULTS:
         raise ValueError(f"fault must be one of {sorted(FAULTS)}, got "
                          f"{fault!r}")
@@ -132,7 +132,7 @@ def fault_loop(fault, law="ii-sigma", settings=None):
     blocks = {b.name: b for b in base.syslist}
     name = f"{base.name}_{fault}"
     if fault in ("elevator-loss", "thrust-loss"):
-        from .plants.ahv_params import COEFFICIENT_FAMILIES
+        from ..plants.ahv_params import COEFFICIENT_FAMILIES
         factors = ({"CM_de": 0.5, "CL_de": 0.5} if fault == "elevator-loss"
                    else {n: 0.7 for n in COEFFICIENT_FAMILIES["T"]})
         plant = blocks["ahv"]
@@ -147,7 +147,7 @@ def fault_loop(fault, law="ii-sigma", settings=None):
                 v["rate"] = 0.5 * v["rate"]
         act = ahv_actuators(lim)
         if fault == "elevator-stuck":
-            from ._ordered import set_kernel
+            from ..backends.ordered import set_kernel
             act.updfcn = _StuckActuator(act.updfcn, 1, _STUCK)
             set_kernel(act, _no_kernel)
         sys = _rebuild(base, {"actuators": act}, name=name)
@@ -161,7 +161,7 @@ def fault_loop(fault, law="ii-sigma", settings=None):
                       name="delay")
         sys = _rebuild(base, extra=[delay], name=name,
                        aliases={"actuators.delta_e_c": "delta_e_c_delayed"})
-        from .wiring import rest_state
+        from ..wiring import rest_state
         xd = rest_state(delay, _state_value(base, x0_base, "delta_e_filter",
                                             "delta_e_c"))
         return sys, _carry_state(base, sys, x0_base, {
@@ -218,10 +218,10 @@ def run_fault(fault, law="ii-sigma", settings=None, seed=0, horizon=None,
         The error that stopped the run (its ``response`` holds the run up
         to there).
     """
-    from .compiled import for_backend
-    from .errors import IictrlError
-    from .simulation import simulate
-    from .studies import ahv as study
+    from ..backends.compiled import for_backend
+    from ..errors import IictrlError
+    from ..simulation import simulate
+    from . import ahv as study
     settings = settings or study.AHVSettings()
     sys, x0 = fault_loop(fault, law, settings)
     horizon = settings.horizon if horizon is None else horizon
@@ -254,7 +254,7 @@ def fault_table(faults=tuple(FAULTS), laws=("ii-sigma", "ii-pure"),
         [deg], δe late peak-to-peak [deg], time φ spent at a limit [s].
     """
     import math
-    from .studies import ahv as study
+    from . import ahv as study
     settings = settings or study.AHVSettings()
     rows = []
     for fault in faults:

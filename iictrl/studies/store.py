@@ -25,7 +25,7 @@ import os
 import sqlite3
 import tempfile
 
-from ._files import new_file_mode
+from .._files import new_file_mode
 
 __all__ = ["CampaignStore", "StoreError", "StoreLockedError",
            "CASE_COLUMNS", "STORE_VERSION"]

@@ -6,7 +6,7 @@ conversions, parameter merging, a connection matrix product per block).
 :func:`compile_system` resolves the wiring once, from the system's own
 connection maps, into index gathers, and evaluates each block once per call
 in dependency order (the order of
-:class:`~iictrl._ordered.OrderedInterconnectedSystem`), calling the block's
+:class:`~iictrl.backends.ordered.OrderedInterconnectedSystem`), calling the block's
 own update and output functions directly.
 
 The result, a :class:`CompiledSystem`, serves two paths:
@@ -18,7 +18,7 @@ The result, a :class:`CompiledSystem`, serves two paths:
   realizations) integrated together by :func:`simulate_batch`, a
   fixed-step RK4 with zero-order-hold inputs, vectorized over the cases.
 
-Blocks declare batch support with :func:`~iictrl._ordered.set_batch` (every
+Blocks declare batch support with :func:`~iictrl.backends.ordered.set_batch` (every
 iictrl block does; `StateSpace` blocks need nothing). A block without the
 declaration is evaluated case by case in the batch path: slower, still
 correct.
@@ -30,8 +30,8 @@ import warnings
 import numpy as np
 import control as ct
 
-from ._compiled_core import _CASE_ERRORS, CompiledSystem, _slice_param
-from .errors import NonFiniteSignalError, SlowPathWarning
+from .core import _CASE_ERRORS, CompiledSystem, _slice_param
+from ..errors import NonFiniteSignalError, SlowPathWarning
 from .fused import FusedSystem, fuse, numba_available
 
 __all__ = ["CompiledSystem", "compile_system", "simulate_batch",
@@ -52,14 +52,14 @@ def compile_system(sys, backend="numpy"):
     backend : {'numpy', 'numba'}, optional
         'numpy' (default): the blocks' own Python functions, called
         directly. 'numba': single runs go through one generated,
-        numba-compiled function (:mod:`iictrl.fused`; needs the extra
+        numba-compiled function (:mod:`iictrl.backends.fused`; needs the extra
         ``iictrl[fast]`` and a kernel for every block, which every iictrl
         block has); batches are unchanged.
 
     Returns
     -------
     CompiledSystem
-        A :class:`~iictrl.fused.FusedSystem` for backend 'numba'.
+        A :class:`~iictrl.backends.fused.FusedSystem` for backend 'numba'.
 
     Examples
     --------
@@ -253,8 +253,8 @@ def simulate_batch(sys, T, U=None, X0=None, n=None, params=None, dt=None,
         ĝ, ...) stops alone: its error and time are recorded, its
         trajectory is kept up to the failure, and the others go on.
     """
-    from .simulation import complete_inputs, input_array
-    from .wiring import initial_state
+    from ..simulation import complete_inputs, input_array
+    from ..wiring import initial_state
     t0 = time.perf_counter()
     cs = sys if isinstance(sys, CompiledSystem) else compile_system(sys)
     T = np.asarray(T, float)

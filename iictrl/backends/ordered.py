@@ -37,7 +37,7 @@ _PCHECK = "_iictrl_param_check"
 @dataclass(frozen=True)
 class BlockKernel:
     """Numba kernels of one block, for ``compile_system(sys,
-    backend='numba')`` (:mod:`iictrl.fused`).
+    backend='numba')`` (:mod:`iictrl.backends.fused`).
 
     Parameters
     ----------
@@ -90,7 +90,7 @@ class RegressorKernel:
 
 
 def set_kernel(sys, factory):
-    """Declare the numba kernels of a block (:mod:`iictrl.fused`).
+    """Declare the numba kernels of a block (:mod:`iictrl.backends.fused`).
 
     Parameters
     ----------
@@ -242,7 +242,7 @@ def has_feedthrough(sys):
 def set_batch(sys, functions=True):
     """Declare that a block can be evaluated for a batch of cases at once.
 
-    The compiled simulation path (:mod:`iictrl.compiled`) then calls the
+    The compiled simulation path (:mod:`iictrl.backends.compiled`) then calls the
     block once per right-hand side for all N cases, with states of shape
     (nstates, N) and inputs of shape (ninputs, N), and expects (nstates, N)
     and (noutputs, N) back; parameter values may be arrays of shape (N,)

@@ -1,18 +1,18 @@
 """The registry of adaptive laws: one name per law, for every study.
 
-The compared laws of :mod:`iictrl.compare`, the campaigns
-(:mod:`iictrl.campaign`, ``--law``) and the fault scenarios
-(:mod:`iictrl.faults`) take their loops from here, so none of them needs
+The compared laws of :mod:`iictrl.studies.compare`, the campaigns
+(:mod:`iictrl.studies.campaign`, ``--law``) and the fault scenarios
+(:mod:`iictrl.studies.faults`) take their loops from here, so none of them needs
 another's module. Every law is the same controller with another option of
 the one adaptive law (:class:`~iictrl.adaptive.StepGains`
 ``modification``/``estimator``); :data:`LAWS` lists the names (the table
-in :mod:`iictrl.compare`).
+in :mod:`iictrl.studies.compare`).
 """
 
 import numpy as np
 
-from .adaptive import DeadZone, EModification, Projection, SwitchingSigma
-from .studies.mds import MDSSettings, mds_closed_loop
+from ..adaptive import DeadZone, EModification, Projection, SwitchingSigma
+from .mds import MDSSettings, mds_closed_loop
 
 __all__ = ["LAWS", "mds_law_loop", "ahv_law_loop"]
 
@@ -31,7 +31,7 @@ def _laws():
     }
 
 
-#: Names of the laws (the table in :mod:`iictrl.compare`).
+#: Names of the laws (the table in :mod:`iictrl.studies.compare`).
 LAWS = tuple(_laws())
 
 
@@ -67,7 +67,7 @@ def ahv_law_loop(name, settings=None, plant="flexible"):
     nominal sign, so does ĝ_γ = θ̂(C_L^α) φ and ĝ_Q = θ̂(C_M^δe) φ up to
     β); the Lyapunov baseline with σ and without.
     """
-    from .studies import ahv as study
+    from . import ahv as study
     if name not in LAWS:
         raise ValueError(f"law must be one of {LAWS}, got {name!r}")
     settings = settings or study.AHVSettings()

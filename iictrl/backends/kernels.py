@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = []          # internal: reached through iictrl.fused
+__all__ = []          # internal: reached through iictrl.backends.fused
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 

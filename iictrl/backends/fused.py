@@ -1,20 +1,20 @@
 """One generated, numba-compiled right-hand side per interconnection.
 
 ``compile_system(sys, backend='numba')`` (optional extra ``iictrl[fast]``)
-goes one step beyond :mod:`iictrl.compiled`: the wiring resolved there is
+goes one step beyond :mod:`iictrl.backends.compiled`: the wiring resolved there is
 written out as the source of one function that evaluates every block's
-numba kernel (:mod:`iictrl.kernels`) in dependency order, with the
+numba kernel (:mod:`iictrl.backends.kernels`) in dependency order, with the
 gathers between them; numba compiles it to machine code. The block
 diagram stays the model: the generated code is derived from the
 interconnection's own maps and from each block's declared kernels
-(:func:`~iictrl._ordered.set_kernel`, and
-:class:`~iictrl._ordered.RegressorKernel` for the regressors of a
+(:func:`~iictrl.backends.ordered.set_kernel`, and
+:class:`~iictrl.backends.ordered.RegressorKernel` for the regressors of a
 :class:`~iictrl.backstepping.StrictFeedbackModel`; a user's blocks and
 regressors get theirs from :func:`iictrl.fast_nlsys` and
 :func:`iictrl.regressor`). Kernels are function objects, set in the
 generated module's namespace; the source names each with a digest of its
 code (:func:`_fingerprint`), so a changed kernel is a new source. The
-integrators of :mod:`iictrl._integrators` call it, through its C wrapper
+integrators of :mod:`iictrl.backends.integrators` call it, through its C wrapper
 ``evaluate_c``, for whole single runs (``method='RK45'``) and batches.
 `StateSpace` blocks need nothing.
 
@@ -28,7 +28,7 @@ load in well under a second.
 
 Guards are kept: every signal and derivative is checked finite on each
 call, and each controller's |ĝ_i| >= g_min. When a check fails, the call
-is replayed on the numpy path of :class:`~iictrl.compiled.CompiledSystem`,
+is replayed on the numpy path of :class:`~iictrl.backends.compiled.CompiledSystem`,
 which raises the usual named error (time, block, signal); if the numpy
 path does not fail, its result is used (the two differ only by rounding).
 In the compiled integrator a failed check is a trip (the step is rejected,
@@ -51,11 +51,11 @@ import weakref
 
 import numpy as np
 
-from . import _cache
-from ._ordered import block_kernel, regressor_kernel
-from .backstepping import find_law, ii_law
-from ._compiled_core import CompiledSystem
-from .errors import NonFiniteSignalError, SimulationError
+from . import cache as _cache
+from .ordered import block_kernel, regressor_kernel
+from ..backstepping import find_law, ii_law
+from .core import CompiledSystem
+from ..errors import NonFiniteSignalError, SimulationError
 
 __all__ = ["FusedSystem", "fuse", "numba_available", "cache_dir"]
 
@@ -67,7 +67,7 @@ def numba_available():
 
 def cache_dir():
     """Directory of the generated sources and numba's cache, or None when
-    the run is uncached (see :mod:`iictrl._cache`: ``IICTRL_CACHE_DIR``,
+    the run is uncached (see :mod:`iictrl.backends.cache`: ``IICTRL_CACHE_DIR``,
     else ``~/.cache/iictrl``, created 0700 and used only when private to
     the current user; a private temporary folder if the home is not
     writable)."""
@@ -215,7 +215,7 @@ class _Source:
 
     def c_wrapper(self):
         """Source of ``evaluate_c``: ``evaluate`` behind the C signature
-        :data:`iictrl._integrators.EVALUATE` (sizes fixed here)."""
+        :data:`iictrl.backends.integrators.EVALUATE` (sizes fixed here)."""
         nx, nu, nz = self.sizes
         return "\n".join([
             "", "",
@@ -286,7 +286,7 @@ class _Source:
     def module(self):
         head = ["import collections", "", "import numpy as np",
                 "from numba import carray, cfunc, njit", "",
-                "from iictrl._integrators import EVALUATE", "",
+                "from iictrl.backends.integrators import EVALUATE", "",
                 "# the kernels, set in the module's namespace before it "
                 "runs (digests: _fingerprint)"]
         for alias, fun in self.objects.items():
@@ -538,7 +538,7 @@ def _is_numba_error(exc):
 
 
 def fuse(cs):
-    """Turn a :class:`~iictrl.compiled.CompiledSystem` into a
+    """Turn a :class:`~iictrl.backends.compiled.CompiledSystem` into a
     :class:`FusedSystem` (in place: its class changes).
 
     Raises
@@ -558,10 +558,10 @@ def fuse(cs):
 
 
 class FusedSystem(CompiledSystem):
-    """A :class:`~iictrl.compiled.CompiledSystem` whose single-case
+    """A :class:`~iictrl.backends.compiled.CompiledSystem` whose single-case
     right-hand side and outputs run in one numba function (module doc).
 
-    The batch path (:func:`~iictrl.compiled.simulate_batch`) and every
+    The batch path (:func:`~iictrl.backends.compiled.simulate_batch`) and every
     attribute of the compiled system are unchanged.
 
     Attributes
@@ -639,7 +639,7 @@ class FusedSystem(CompiledSystem):
         # (the integrator is compiled, or loaded from the cache, at the
         # first call: a system only evaluated, never integrated, does not
         # pay for it)
-        """Integrate in compiled code (:mod:`iictrl._integrators`): what
+        """Integrate in compiled code (:mod:`iictrl.backends.integrators`): what
         :func:`iictrl.simulate` does for ``method='RK45'``.
 
         Parameters
@@ -665,7 +665,7 @@ class FusedSystem(CompiledSystem):
             The error :func:`iictrl.simulate` raises on scipy's stepping,
             named by replaying the failing evaluation on the numpy path.
         """
-        from . import _integrators
+        from . import integrators as _integrators
         n = self.nstates
         x0 = np.ascontiguousarray(X[:, 0] if x0 is None else x0, float)
         Xr = np.full((len(T), n), np.nan)
@@ -694,19 +694,19 @@ class FusedSystem(CompiledSystem):
 
     def _simulate_batch(self, T, Uarr, X, N, dt, record_states, batch_params,
                         rows, threads=None):
-        """:func:`~iictrl.compiled.simulate_batch` in compiled code: each
+        """:func:`~iictrl.backends.compiled.simulate_batch` in compiled code: each
         case integrated alone by the fixed-step RK4 of
-        :func:`iictrl._integrators.rk4_batch` (slices of the cases on
+        :func:`iictrl.backends.integrators.rk4_batch` (slices of the cases on
         `threads` threads, default one per CPU), with the numpy path's
         stages, hold and failure rules.
 
         Returns
         -------
         Xs, Ys, status, errors, failed_at
-            As :class:`~iictrl.compiled.BatchResult` holds them.
+            As :class:`~iictrl.backends.compiled.BatchResult` holds them.
         """
-        from . import _integrators
-        from ._compiled_core import _slice_param
+        from . import integrators as _integrators
+        from .core import _slice_param
         nt, n, m = len(T), self.nstates, self.ninputs
         spans = np.diff(T)
         msub = np.ones(nt - 1, np.int64) if dt is None else np.maximum(
@@ -765,7 +765,7 @@ class FusedSystem(CompiledSystem):
         """The parameter vector of ``evaluate`` for each case, (N, nP):
         the kernels' parameters of the blocks with per-case values
         recomputed case by case."""
-        from ._compiled_core import _slice_param
+        from .core import _slice_param
         Pm = np.repeat(self._P[None, :], N, axis=0)
         blocks = {b.name: b for b in self.blocks}
         for name, vals in batch_params.items():
@@ -806,7 +806,7 @@ class FusedSystem(CompiledSystem):
 
     def _case_error(self, code, trip, c):
         """The named error of a failed case of :meth:`_simulate_batch`."""
-        from . import _integrators
+        from . import integrators as _integrators
         n = self.nstates
         if code == _integrators.NONFINITE_STATE:
             t, x = float(trip[0]), trip[1:1 + n]
@@ -826,7 +826,7 @@ class FusedSystem(CompiledSystem):
         run: its evaluation replayed on the numpy path (`replay`,
         ``CompiledSystem._rhs`` or ``._out``), which raises the block's
         own error; `where` and `case` name the run in the messages."""
-        from ._compiled_core import _CASE_ERRORS
+        from .core import _CASE_ERRORS
         n = self.nstates
         t, x, u = float(trip[0]), trip[1:1 + n], trip[1 + n:]
         try:
