@@ -44,7 +44,7 @@ import control as ct
 from ._validate import as_real_array
 from .backends.fused import _jitted, numba_available
 from .backends.ordered import (BlockKernel, RegressorKernel, set_batch,
-                       set_feedthrough, set_kernel, set_param_check)
+                               set_feedthrough, set_kernel, set_param_check)
 
 __all__ = ["fast_nlsys", "regressor", "FastNonlinearIOSystem",
            "KernelRegressor"]

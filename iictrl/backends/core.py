@@ -14,7 +14,7 @@ import numpy as np
 import control as ct
 
 from .ordered import (OrderedInterconnectedSystem, batch_functions,
-                       check_params, order_system)
+                      check_params, order_system)
 from ..errors import IictrlError
 
 __all__ = ["CompiledSystem"]

@@ -13,6 +13,8 @@ import collections
 
 import numpy as np
 
+from .ordered import RegressorKernel
+
 __all__ = []          # internal
 
 
@@ -83,3 +85,31 @@ class Record:
 
 def _rebuild(typename, values):
     return Record(typename, **values)
+
+
+class SignalFunctions:
+    """Base of an object whose methods are regressors or drifts of a
+    :class:`~iictrl.backstepping.StrictFeedbackStep`, each written once
+    as ``f(s, p)``: a subclass gives :meth:`kernel_of` and a
+    :class:`Record` ``record`` of its constants. The builder calls the
+    methods with its mapping of measured signals; the numba backend asks
+    :meth:`_iictrl_kernel` for the function to compile."""
+
+    record = None
+
+    def kernel_of(self, name):
+        """``(function, names of the signals it reads, in order)`` of the
+        method `name`."""
+        raise NotImplementedError
+
+    def call(self, name, s):
+        """The method `name` at the signals `s` ({name: float or array
+        over cases})."""
+        fun, signals = self.kernel_of(name)
+        return fun(np.array([s[n] for n in signals], dtype=float),
+                   self.record.value)
+
+    def _iictrl_kernel(self, name):
+        fun, signals = self.kernel_of(name)
+        return RegressorKernel(fun, signals, self.record.packed,
+                               self.record.fields)

@@ -19,8 +19,7 @@ C_L^δe + k_ec C_L^δc, C_M^δe + k_ec C_M^δc.
 
 import numpy as np
 
-from ..backends.elementwise import Record, rows
-from ..backends.ordered import RegressorKernel
+from ..backends.elementwise import Record, SignalFunctions, rows
 
 __all__ = ["THETA_V1", "THETA_V2", "THETA_G1", "THETA_G2", "THETA_Q1",
            "THETA_Q2", "true_theta", "VelocityRegressors",
@@ -163,7 +162,7 @@ def pitch_phi2(s, p):
     return out
 
 
-class _Known:
+class _Known(SignalFunctions):
     """Known constants of the regressors and the calls of the functions
     above (picklable callable base): ``phi1(s)``, ``phi2(s)`` take the
     signal mapping of the builder."""
@@ -177,25 +176,11 @@ class _Known:
         self.record = Record("ahv_known", S=self.S, m=self.m, cbar=self.cbar,
                              zT=self.zT, Iyy=self.Iyy, **extra)
 
-    def kernel_of(self, name):
-        """``(function, signal names)`` of ``'phi1'`` or ``'phi2'``."""
-        raise NotImplementedError
-
-    def _call(self, name, s):
-        fun, signals = self.kernel_of(name)
-        return fun(np.array([s[n] for n in signals], dtype=float),
-                   self.record.value)
-
     def phi1(self, s):
-        return self._call("phi1", s)
+        return self.call("phi1", s)
 
     def phi2(self, s):
-        return self._call("phi2", s)
-
-    def _iictrl_kernel(self, name):
-        fun, signals = self.kernel_of(name)
-        return RegressorKernel(fun, signals, self.record.packed,
-                               self.record.fields)
+        return self.call("phi2", s)
 
 
 class VelocityRegressors(_Known):

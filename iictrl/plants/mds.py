@@ -15,7 +15,7 @@ import control as ct
 
 from .. import _validate as v
 from ..backends.ordered import (BlockKernel, RegressorKernel, set_batch,
-                        set_feedthrough, set_kernel, set_param_check)
+                                set_feedthrough, set_kernel, set_param_check)
 from ..backends.elementwise import Record, record_type, rows
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 

@@ -48,9 +48,9 @@ from .._limits import run_signals, time_grid
 from .._validate import nonnegative, positive
 from ..adaptive import StepGains, TheoremAssumptionWarning
 from .ahv_control import (alpha_protection, altitude_model,
-                           command_converter, elevator_lowpass,
-                           gains_from_scales, speed_integral,
-                           throttle_protection, velocity_model)
+                          command_converter, elevator_lowpass,
+                          gains_from_scales, speed_integral,
+                          throttle_protection, velocity_model)
 from ..backstepping import ii_controller
 from ..backends.compiled import for_backend
 from ..filters import command_filter, reference_prefilter

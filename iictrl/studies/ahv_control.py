@@ -23,9 +23,9 @@ import numpy as np
 import control as ct
 
 from .. import _validate as v
-from ..backends.elementwise import Record, clip, rows
-from ..backends.ordered import (BlockKernel, RegressorKernel, set_batch,
-                       set_feedthrough, set_kernel)
+from ..backends.elementwise import Record, SignalFunctions, clip, rows
+from ..backends.ordered import (BlockKernel, set_batch, set_feedthrough,
+                                set_kernel)
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 from ..plants import ahv_regressors as R
 
@@ -49,7 +49,7 @@ def drift_angle_of_attack(s, p):
     return -s[0]
 
 
-class _Drift:
+class _Drift(SignalFunctions):
     """Known drift terms (picklable): the functions above, called with the
     measured signals (floats, or arrays over the cases of a batch)."""
 
@@ -61,27 +61,20 @@ class _Drift:
         self.g = g
         self.record = Record("drift", g=g)
 
-    def _call(self, name, s):
-        fun, signals = self._KERNELS[name]
-        return fun(np.array([s[n] for n in signals], dtype=float),
-                   self.record.value)
+    def kernel_of(self, name):
+        return self._KERNELS[name]
 
     def velocity(self, s):
         # V̇ = θ_v1ᵀφ_v1 + θ_v2ᵀφ_v2 φ − g sin γ      (37)
-        return self._call("velocity", s)
+        return self.call("velocity", s)
 
     def flight_path(self, s):
         # γ̇ = θ_γ1ᵀφ_γ1 + θ_γ2 φ_γ2 α − g cos γ / V   (44)
-        return self._call("flight_path", s)
+        return self.call("flight_path", s)
 
     def angle_of_attack(self, s):
         # α̇ = Q − γ̇                                  (44)
-        return self._call("angle_of_attack", s)
-
-    def _iictrl_kernel(self, name):
-        fun, signals = self._KERNELS[name]
-        return RegressorKernel(fun, signals, self.record.packed,
-                               self.record.fields)
+        return self.call("angle_of_attack", s)
 
 
 def velocity_model(params):
