@@ -12,8 +12,9 @@ that compose with `control.interconnect`:
 - :func:`simulate` (zero-order-hold inputs, guarded)
 - :func:`compile_system`, :func:`simulate_batch` (fast single runs,
   batches of cases); :func:`fast_nlsys` and :func:`regressor` bring a
-  block of your own to every backend (blocks may also declare
-  :func:`set_feedthrough` and :func:`set_batch`)
+  block of your own to every backend; :class:`Block`, python-control's
+  `NonlinearIOSystem` with the declarations the backends read
+  (feedthrough, batch evaluation)
 - :mod:`iictrl.margins` (frozen-parameter loops and their margins)
 """
 
@@ -33,7 +34,7 @@ from .plants.ahv_params import AHVParameters, FlexibleParameters
 from .plants.ahv_trim import TrimError, TrimResult, trim
 from .simulation import simulate
 from .backends.compiled import compile_system, simulate_batch
-from .backends.ordered import set_batch, set_feedthrough
+from .backends.ordered import Block, set_batch, set_feedthrough
 from .fastsys import fast_nlsys, regressor
 from . import margins  # noqa: F401  (iictrl.margins)
 from .wiring import check_param_collisions, closed_loop, initial_state
@@ -60,7 +61,7 @@ __all__ = [
     "SlowPathWarning", "VanishingEffectivenessError",
     "command_filter", "filter_output_names", "reference_prefilter",
     "mds_plant", "mds_strict_feedback_model", "mds_true_parameters",
-    "simulate", "compile_system", "simulate_batch", "set_batch",
+    "simulate", "compile_system", "simulate_batch", "Block", "set_batch",
     "set_feedthrough", "fast_nlsys", "regressor",
     "ahv_actuators", "ahv_flexible", "ahv_forces", "ahv_rigid",
     "calibrate_flexible", "AHVParameters", "FlexibleParameters",

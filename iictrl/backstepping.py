@@ -33,7 +33,7 @@ import control as ct
 from . import _validate as v
 from .adaptive import ResolvedLaw, StepGains, ii_beta, modified_rate
 from .errors import NonFiniteSignalError, VanishingEffectivenessError
-from .backends.ordered import set_batch
+from .backends.ordered import Block
 from .filters import filter_output_names
 
 __all__ = ["StrictFeedbackStep", "StrictFeedbackModel", "ii_controller",
@@ -758,12 +758,10 @@ def ii_controller(model, gains, reference=("x_d", "x_d_dot"), name="ctrl"):
     if isinstance(gains, StepGains):
         gains = [gains]
     law = IIController(model, list(gains), reference, name)
-    sys = ct.nlsys(law.update, law.output, inputs=list(law.inputs),
-                   outputs=list(law.outputs), states=list(law.states),
-                   name=name)
-    if model.vectorized:
-        set_batch(sys, (law.batch_update, law.batch_output))
-    return sys
+    return Block(law.update, law.output, inputs=list(law.inputs),
+                 outputs=list(law.outputs), states=list(law.states),
+                 name=name, batch=(law.batch_update, law.batch_output)
+                 if model.vectorized else None)
 
 
 def find_law(sys):

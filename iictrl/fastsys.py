@@ -39,12 +39,10 @@ import dis
 import keyword
 
 import numpy as np
-import control as ct
 
 from ._validate import as_real_array
 from .backends.fused import _jitted, numba_available
-from .backends.ordered import (BlockKernel, RegressorKernel, set_batch,
-                               set_feedthrough, set_kernel, set_param_check)
+from .backends.ordered import Block, BlockKernel, RegressorKernel
 
 __all__ = ["fast_nlsys", "regressor", "FastNonlinearIOSystem",
            "KernelRegressor"]
@@ -187,7 +185,7 @@ def _shaped(out, rows, what):
     return out
 
 
-class FastNonlinearIOSystem(ct.NonlinearIOSystem):
+class FastNonlinearIOSystem(Block):
     """A python-control `NonlinearIOSystem` defined by kernel functions
     (made by :func:`fast_nlsys`; see the module doc).
 
@@ -215,13 +213,12 @@ class FastNonlinearIOSystem(ct.NonlinearIOSystem):
             raise ValueError(f"{label}: without outfcn the outputs are the "
                              f"states; got {count['outputs']} outputs for "
                              f"{count['states']} states")
-        super().__init__(self._upd, self._outcall, **kwargs)
-        set_feedthrough(self, feedthrough)
-        set_kernel(self, self._kernel)
-        set_param_check(self, record.check)
-        set_batch(self, (None if self._upd is None else self._upd.batch,
-                         None if self._outcall is None else
-                         self._outcall.batch))
+        super().__init__(
+            self._upd, self._outcall, feedthrough=feedthrough,
+            kernel=self._kernel, param_check=record.check,
+            batch=(None if self._upd is None else self._upd.batch,
+                   None if self._outcall is None else self._outcall.batch),
+            **kwargs)
 
     def _kernel(self, params):
         return BlockKernel(

@@ -15,7 +15,7 @@ import control as ct
 
 from . import _validate as v
 from .backends.elementwise import Record, clip, rows
-from .backends.ordered import BlockKernel, set_batch, set_feedthrough, set_kernel
+from .backends.ordered import Block, BlockKernel
 from .errors import NonFiniteSignalError
 
 __all__ = ["command_filter", "reference_prefilter", "filter_output_names"]
@@ -168,10 +168,9 @@ def command_filter(inputs, omega_n, zeta=1.0, lower=-np.inf, upper=np.inf,
         name = (first[:-3] if first.endswith("_cd") else first) + "_filter"
     dynamics = _FarrellDynamics(name, inputs, omega_n, zeta, lower, upper,
                                 rate)
-    sys = ct.nlsys(dynamics, _states_output, inputs=list(inputs),
-                   outputs=list(outputs), states=list(outputs), name=name)
-    return set_kernel(set_batch(set_feedthrough(sys, False)),
-                      dynamics.kernel)
+    return Block(dynamics, _states_output, inputs=list(inputs),
+                 outputs=list(outputs), states=list(outputs), name=name,
+                 feedthrough=False, batch=True, kernel=dynamics.kernel)
 
 
 def reference_prefilter(omega_n, zeta=1.0, input="r", outputs=None,

@@ -470,7 +470,7 @@ def frozen_loop(sys, x_op, u_op, mode, cut=None, t=0.0):
         Its operating point (the injected inputs at the value of the
         signal they replace).
     """
-    wiring = getattr(sys, "_iictrl_wiring", None)
+    wiring = getattr(sys, "wiring", None)
     if wiring is None:
         raise TypeError("sys must be made by iictrl.closed_loop")
     from .wiring import rebuild

@@ -185,7 +185,7 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         name=name, **kwargs)
     sys = order_system(sys)
     # kept so that analysis can rebuild the same loop (frozen, broken)
-    sys._iictrl_wiring = {"aliases": aliases, "inputs": list(listed),
+    sys.wiring = {"aliases": aliases, "inputs": list(listed),
                           "cut": cut, "defaults": defaults}
     return sys
 
@@ -212,7 +212,7 @@ def rebuild(base, blocks, aliases=None, inputs=(), cut=None, name=None,
     -------
     OrderedInterconnectedSystem
     """
-    wiring = getattr(base, "_iictrl_wiring", None)
+    wiring = getattr(base, "wiring", None)
     if wiring is None:
         raise ValueError(f"base: '{base.name}' was not made by closed_loop")
     al = {**wiring["aliases"], **(aliases or {})}
@@ -255,7 +255,7 @@ def input_defaults(sys):
     :func:`iictrl.simulate` (``closed_loop(..., defaults=...)``); empty for
     systems not built by :func:`closed_loop`."""
     src = getattr(sys, "system", sys)        # a CompiledSystem's source
-    wiring = getattr(src, "_iictrl_wiring", None) or {}
+    wiring = getattr(src, "wiring", None) or {}
     return dict(wiring.get("defaults", {}))
 
 

@@ -10,11 +10,9 @@ error obeys paper-notes' equation exactly:
 
 import numpy as np
 import pytest
-import control as ct
 
 import iictrl
 from iictrl import StepGains, StrictFeedbackModel, StrictFeedbackStep
-from iictrl.backends.ordered import set_feedthrough
 
 TRUE = {"p1": -0.5, "q1": 2.0, "g2": 1.0, "p3": 1.0, "q3": 3.0}
 
@@ -61,12 +59,11 @@ def _chain_model():
 
 
 def _chain_loop(k=(3.0, 4.0, 6.0), sigma=0.05):
-    plant = ct.nlsys(_chain_update, _chain_output, inputs=["u"],
-                     outputs=["x1", "x2", "x3", "x1_dot"],
-                     states=["x1", "x2", "x3"],
-                     params={p: v for p, v in TRUE.items() if p != "g2"},
-                     name="chain")
-    set_feedthrough(plant, False)
+    plant = iictrl.Block(_chain_update, _chain_output, inputs=["u"],
+                         outputs=["x1", "x2", "x3", "x1_dot"],
+                         states=["x1", "x2", "x3"],
+                         params={p: v for p, v in TRUE.items() if p != "g2"},
+                         name="chain", feedthrough=False)
     gains = [StepGains(k=k[0], r=[0.5, 0.2], sigma=sigma,
                        theta_c=[-0.5, 2.0], theta_hat0=[-0.3, 1.5]),
              StepGains(k=k[1]),
@@ -135,10 +132,10 @@ def _first_order_update(t, x, u, params):
 
 def test_one_step_loop_tracks_with_known_drift():
     """A velocity-like loop: v̇ = −0.3 + a v|v| + b (2 + cos v) u."""
-    plant = ct.nlsys(_first_order_update, None, inputs=["u"], states=["v"],
-                     outputs=["v"], params={"a": -0.2, "b": 1.5},
-                     name="vel")
-    set_feedthrough(plant, False)
+    plant = iictrl.Block(_first_order_update, None, inputs=["u"],
+                         states=["v"], outputs=["v"],
+                         params={"a": -0.2, "b": 1.5}, name="vel",
+                         feedthrough=False)
     model = StrictFeedbackModel(steps=[StrictFeedbackStep(
         "v", theta1=("a",), phi1=lambda s: [s["v"] * abs(s["v"])],
         theta2=("b",), phi2=lambda s: [2 + np.cos(s["v"])],

@@ -106,13 +106,11 @@ def test_ahv_overrides_must_be_parameters():
 # -- no silent open loop ------------------------------------------------------
 def _two_state_plant():
     """A user's own plant: θ̇ = ω, ω̇ = u (a double integrator)."""
-    import control as ct
-
     def upd(t, x, u, params):
         return np.array([x[1], u[0]])
-    return iictrl.set_feedthrough(ct.nlsys(
+    return iictrl.Block(
         upd, lambda t, x, u, p: x, inputs=["u"], outputs=["theta", "omega"],
-        states=["theta", "omega"], name="wingrock"), False)
+        states=["theta", "omega"], name="wingrock", feedthrough=False)
 
 
 def _pd():

@@ -79,9 +79,25 @@ def test_algebraic_loop_is_detected():
                  name="b")
     with pytest.raises(ValueError, match="algebraic loop"):
         iictrl.closed_loop([a, b])
-    # declaring one block free of feedthrough breaks the loop
-    set_feedthrough(b, False)
+    # a block free of feedthrough breaks the loop
+    b = iictrl.Block(None, lambda t, x, u, p: u, inputs="z", outputs="y",
+                     name="b", feedthrough=False)
     iictrl.closed_loop([a, b])
+
+
+def test_declaring_on_a_plain_python_control_block_is_deprecated():
+    """set_feedthrough still works on a plain block for this release, with
+    a DeprecationWarning (iictrl no longer sets attributes on
+    python-control's objects; iictrl.Block holds the declaration)."""
+    a = ct.nlsys(None, lambda t, x, u, p: u, inputs="y", outputs="z",
+                 name="a")
+    b = ct.nlsys(None, lambda t, x, u, p: u, inputs="z", outputs="y",
+                 name="b")
+    with pytest.warns(DeprecationWarning, match="iictrl.Block"):
+        set_feedthrough(b, False)
+    iictrl.closed_loop([a, b])
+    blk = iictrl.Block(None, lambda t, x, u, p: u, inputs="z", outputs="y")
+    assert set_feedthrough(blk, False).feedthrough is False
 
 
 def test_initial_state_by_name():

@@ -32,7 +32,7 @@ import control as ct
 
 from .core import _CASE_ERRORS, CompiledSystem, _slice_param
 from ..errors import NonFiniteSignalError, SlowPathWarning
-from .fused import FusedSystem, fuse, numba_available
+from .fused import FusedSystem, numba_available
 
 __all__ = ["CompiledSystem", "compile_system", "simulate_batch",
            "BatchResult", "BACKENDS", "for_backend"]
@@ -77,10 +77,7 @@ def compile_system(sys, backend="numpy"):
     if backend not in ("numpy", "numba"):
         raise ValueError(f"backend must be 'numpy' or 'numba', got "
                          f"{backend!r}")
-    cs = CompiledSystem(sys)
-    if backend == "numba":
-        fuse(cs)
-    return cs
+    return FusedSystem(sys) if backend == "numba" else CompiledSystem(sys)
 
 
 def for_backend(sys, backend="interconnect"):

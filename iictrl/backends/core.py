@@ -8,13 +8,11 @@ and :mod:`iictrl.backends.compiled` (which dispatches to that backend) import it
 without importing each other.
 """
 
-import copy
 
 import numpy as np
 import control as ct
 
-from .ordered import (OrderedInterconnectedSystem, batch_functions,
-                      check_params, order_system)
+from .ordered import batch_functions, check_params, order_system
 from ..errors import IictrlError
 
 __all__ = ["CompiledSystem"]
@@ -149,8 +147,7 @@ class CompiledSystem:
             raise TypeError(f"sys must be a nonlinear InterconnectedSystem "
                             f"(e.g. from iictrl.closed_loop), got "
                             f"{type(sys).__name__}")
-        ordered = sys if isinstance(sys, OrderedInterconnectedSystem) else \
-            order_system(copy.copy(sys))
+        ordered = order_system(sys)
         self.system = sys
         self.name = sys.name
         self.nstates, self.ninputs = sys.nstates, sys.ninputs

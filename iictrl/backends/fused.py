@@ -57,7 +57,7 @@ from ..backstepping import find_law, ii_law
 from .core import CompiledSystem
 from ..errors import NonFiniteSignalError, SimulationError
 
-__all__ = ["FusedSystem", "fuse", "numba_available", "cache_dir"]
+__all__ = ["FusedSystem", "numba_available", "cache_dir"]
 
 
 def numba_available():
@@ -537,24 +537,10 @@ def _is_numba_error(exc):
     return isinstance(exc, NumbaError)
 
 
-def fuse(cs):
-    """Turn a :class:`~iictrl.backends.compiled.CompiledSystem` into a
-    :class:`FusedSystem` (in place: its class changes).
-
-    Raises
-    ------
-    ImportError
-        Without numba (install ``iictrl[fast]``).
-    ValueError
-        If a block or regressor declares no kernel (naming it), or the
-        wiring sums signals.
-    """
+def _need_numba():
     if not numba_available():
         raise ImportError("backend='numba' needs numba: pip install "
                           "'iictrl[fast]' (or use backend='numpy')")
-    cs.__class__ = FusedSystem
-    cs._build()
-    return cs
 
 
 class FusedSystem(CompiledSystem):
@@ -569,7 +555,20 @@ class FusedSystem(CompiledSystem):
     source_path : str or None
         The generated module's file in :func:`cache_dir` (None when the
         run is uncached; the module always runs from memory).
+
+    Raises
+    ------
+    ImportError
+        Without numba (install ``iictrl[fast]``).
+    ValueError
+        If a block or regressor declares no kernel (naming it), or the
+        wiring sums signals.
     """
+
+    def __init__(self, sys):
+        _need_numba()
+        super().__init__(sys)
+        self._build()
 
     def _build(self):
         text, objects, P, I, src = _generate(self)

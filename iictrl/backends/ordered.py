@@ -10,12 +10,22 @@ right-hand-side call.
 
 :class:`OrderedInterconnectedSystem` replaces that iteration: blocks
 without direct feedthrough are evaluated first, then the feedthrough blocks
-in topological order of their connections, each exactly once. A block
-declares that it has no feedthrough with :func:`set_feedthrough`; a
-`StateSpace` block has none when D = 0; any other block is assumed to have
-one. A cycle of feedthrough blocks is an algebraic loop and raises
-ValueError when the system is built.
+in topological order of their connections, each exactly once. A
+:class:`Block` declares whether it has feedthrough; a `StateSpace` block
+has none when D = 0; any other block is assumed to have one. A cycle of
+feedthrough blocks is an algebraic loop and raises ValueError when the
+system is built.
+
+What iictrl's backends need to know about a block beyond python-control's
+fields (feedthrough, batch evaluation, numba kernel, parameter checks) are
+attributes of :class:`Block`, a `NonlinearIOSystem` subclass, which every
+iictrl block is. The setters :func:`set_feedthrough`, :func:`set_batch`,
+:func:`set_kernel` and :func:`set_param_check` set them on a Block; on a
+plain python-control block they still work, for this release, by storing
+the declaration on the object, with a DeprecationWarning.
 """
+
+import warnings
 
 from dataclasses import dataclass
 from typing import Optional
@@ -23,15 +33,93 @@ from typing import Optional
 import numpy as np
 import control as ct
 
-__all__ = ["set_feedthrough", "has_feedthrough", "set_batch", "batch_functions",
+__all__ = ["Block", "set_feedthrough", "has_feedthrough", "set_batch",
+           "batch_functions",
            "set_kernel", "block_kernel", "BlockKernel", "RegressorKernel",
            "regressor_kernel", "set_param_check", "check_params",
            "OrderedInterconnectedSystem", "order_system"]
 
+# declarations on plain python-control blocks (deprecated) and the
+# kernel declaration of regressor callables
 _ATTR = "_iictrl_feedthrough"
 _BATCH = "_iictrl_batch"
 _KERNEL = "_iictrl_kernel"
 _PCHECK = "_iictrl_param_check"
+
+
+class Block(ct.NonlinearIOSystem):
+    """A python-control `NonlinearIOSystem` with the declarations iictrl's
+    backends read.
+
+    Parameters
+    ----------
+    updfcn, outfcn : callable or None
+        As for `control.NonlinearIOSystem`, ``f(t, x, u, params)``.
+    feedthrough : bool, optional
+        Whether the outputs depend directly on the inputs (default True;
+        a block without feedthrough closes a loop without an algebraic
+        loop and is evaluated first).
+    batch : None, True or (update, output), optional
+        Batch evaluation (see :func:`set_batch`): None, case by case;
+        True, `updfcn`/`outfcn` themselves accept a trailing case axis; a
+        pair, batch versions ``(t, X, U, params)``.
+    kernel : callable, optional
+        ``kernel(params) -> BlockKernel or None``, for the numba backend
+        (see :func:`set_kernel`).
+    param_check : callable, optional
+        ``param_check(params)``, raising ValueError/TypeError for values a
+        run must not use (see :func:`set_param_check`).
+    **kwargs
+        `inputs`, `outputs`, `states`, `params`, `name`, `dt`, as for
+        `control.NonlinearIOSystem`.
+
+    Attributes
+    ----------
+    feedthrough, batch, kernel, param_check
+        The declarations (python-control's ``copy`` keeps them).
+    """
+
+    def __init__(self, updfcn, outfcn=None, *, feedthrough=True, batch=None,
+                 kernel=None, param_check=None, **kwargs):
+        super().__init__(updfcn, outfcn, **kwargs)
+        self.feedthrough = bool(feedthrough)
+        self.batch = _batch_value(batch)
+        self.kernel = _callable(kernel, "kernel")
+        self.param_check = _callable(param_check, "param_check")
+
+
+def _callable(fun, what):
+    if fun is not None and not callable(fun):
+        raise TypeError(f"{what} must be callable, got {fun!r}")
+    return fun
+
+
+def _batch_value(functions):
+    if functions is None or functions is True:
+        return functions
+    upd, out = functions
+    return (upd, out)
+
+
+def _declare(sys, attr, legacy, value, setter):
+    """Set a declaration: an attribute of a Block; on another block, for
+    this release, stored on the object with a DeprecationWarning."""
+    if isinstance(sys, Block):
+        setattr(sys, attr, value)
+    else:
+        warnings.warn(f"{setter} on a plain python-control block stores the "
+                      f"declaration on the object, which is deprecated; "
+                      f"make the block with iictrl.Block (or "
+                      f"iictrl.fast_nlsys) and pass {attr}=",
+                      DeprecationWarning, stacklevel=3)
+        setattr(sys, legacy, value)
+    return sys
+
+
+def _declared(sys, attr, legacy):
+    if isinstance(sys, Block):
+        return getattr(sys, attr)
+    return getattr(sys, legacy, None)
 
 
 @dataclass(frozen=True)
@@ -105,15 +193,13 @@ def set_kernel(sys, factory):
     -------
     sys
     """
-    if not callable(factory):
-        raise TypeError(f"factory must be callable, got {factory!r}")
-    setattr(sys, _KERNEL, factory)
-    return sys
+    return _declare(sys, "kernel", _KERNEL, _callable(factory, "factory"),
+                    "set_kernel")
 
 
 def block_kernel(sys):
     """The kernel factory of a block (see :func:`set_kernel`), or None."""
-    return getattr(sys, _KERNEL, None)
+    return _declared(sys, "kernel", _KERNEL)
 
 
 def regressor_kernel(fun):
@@ -151,10 +237,8 @@ def set_param_check(sys, check):
     -------
     sys
     """
-    if not callable(check):
-        raise TypeError(f"check must be callable, got {check!r}")
-    setattr(sys, _PCHECK, check)
-    return sys
+    return _declare(sys, "param_check", _PCHECK, _callable(check, "check"),
+                    "set_param_check")
 
 
 def check_params(blocks, params, where="params", per_block=False):
@@ -213,7 +297,7 @@ def check_params(blocks, params, where="params", per_block=False):
         merged = {n: {**own, **{k: params[k] for k in own if k in params}}
                   for n, own in owned.items()}
     for b in blocks:
-        check = getattr(b, _PCHECK, None)
+        check = _declared(b, "param_check", _PCHECK)
         if check is None:
             continue
         try:
@@ -225,13 +309,13 @@ def check_params(blocks, params, where="params", per_block=False):
 
 def set_feedthrough(sys, feedthrough):
     """Declare whether the outputs of `sys` depend directly on its inputs."""
-    setattr(sys, _ATTR, bool(feedthrough))
-    return sys
+    return _declare(sys, "feedthrough", _ATTR, bool(feedthrough),
+                    "set_feedthrough")
 
 
 def has_feedthrough(sys):
     """True unless `sys` is known to have outputs independent of inputs."""
-    flag = getattr(sys, _ATTR, None)
+    flag = _declared(sys, "feedthrough", _ATTR)
     if flag is not None:
         return flag
     if isinstance(sys, ct.StateSpace):
@@ -262,17 +346,14 @@ def set_batch(sys, functions=True):
     -------
     sys
     """
-    if functions is not True:
-        upd, out = functions
-        functions = (upd, out)
-    setattr(sys, _BATCH, functions)
-    return sys
+    return _declare(sys, "batch", _BATCH, _batch_value(functions),
+                    "set_batch")
 
 
 def batch_functions(sys):
     """The batch (update, output) pair of a block, or None (see
     :func:`set_batch`)."""
-    flag = getattr(sys, _BATCH, None)
+    flag = _declared(sys, "batch", _BATCH)
     if flag is None:
         return None
     if flag is True:
@@ -283,13 +364,45 @@ def batch_functions(sys):
 class OrderedInterconnectedSystem(ct.InterconnectedSystem):
     """InterconnectedSystem evaluated block by block in dependency order.
 
-    Created by :func:`order_system` (and so by
-    :func:`~iictrl.wiring.closed_loop`); it behaves like its parent class
-    everywhere else.
+    Parameters
+    ----------
+    sys : InterconnectedSystem
+        An interconnection (for example from `control.interconnect`): the
+        new system has its blocks, signal names, parameters and connection
+        maps (through python-control's constructor and its public
+        ``set_connect_map``, ``set_input_map``, ``set_output_map``); `sys`
+        is not changed. It behaves like its parent class everywhere except
+        in the evaluation order.
+
+    Raises
+    ------
+    ValueError
+        An algebraic loop among blocks with direct feedthrough.
     """
 
+    def __init__(self, sys):
+        if not isinstance(sys, ct.InterconnectedSystem) or isinstance(
+                sys, ct.StateSpace):
+            raise TypeError(f"sys must be a nonlinear InterconnectedSystem, "
+                            f"got {type(sys).__name__}")
+        super().__init__(
+            sys.syslist, params=dict(sys.params), warn_duplicate=False,
+            connection_type=getattr(sys, "connection_type", None),
+            inputs=list(sys.input_labels), outputs=list(sys.output_labels),
+            states=list(sys.state_labels), name=sys.name, dt=sys.dt)
+        self.set_connect_map(sys.connect_map)
+        self.set_input_map(sys.input_map)
+        self.set_output_map(sys.output_map)
+        self.syslist_index = dict(sys.syslist_index)
+        #: How :func:`~iictrl.wiring.closed_loop` wired the loop (aliases,
+        #: external inputs, cut, input defaults), for analysis that
+        #: rebuilds it (frozen or broken loops); None for other systems.
+        self.wiring = getattr(sys, "wiring", None)
+        self._order = None
+        self._plan()
+
     def _plan(self):
-        plan = getattr(self, "_iictrl_plan", None)
+        plan = self._order
         if plan is not None:
             return plan
         nsys = len(self.syslist)
@@ -325,7 +438,7 @@ class OrderedInterconnectedSystem(ct.InterconnectedSystem):
         plan = [(self.syslist[j], in_sl[j], out_sl[j], st_sl[j],
                  self.connect_map[in_sl[j]], self.input_map[in_sl[j]])
                 for j in order]
-        self._iictrl_plan = plan
+        self._order = plan
         return plan
 
     def _compute_static_io(self, t, x, u):
@@ -343,21 +456,17 @@ class OrderedInterconnectedSystem(ct.InterconnectedSystem):
 
 
 def order_system(sys):
-    """Turn an InterconnectedSystem into an :class:`OrderedInterconnectedSystem`.
+    """The :class:`OrderedInterconnectedSystem` of an InterconnectedSystem.
 
-    The object is converted in place (its class changes; no data is
-    copied) and returned (a linear interconnection, a `LinearICSystem`, is
-    returned unchanged); the evaluation plan is checked at once, so an
-    algebraic loop raises ValueError here.
+    Returns a new system (`sys` is not changed), or `sys` itself when it
+    is ordered already or linear (a `LinearICSystem`: python-control holds
+    the exact (A, B, C, D) of the interconnection; nothing to reorder).
+    The evaluation plan is checked at once, so an algebraic loop raises
+    ValueError here.
     """
     if not isinstance(sys, ct.InterconnectedSystem):
         raise TypeError(f"sys must be an InterconnectedSystem, got "
                         f"{type(sys).__name__}")
-    if isinstance(sys, ct.StateSpace):
-        # all blocks linear: python-control already holds the exact
-        # (A, B, C, D) of the interconnection; nothing to reorder
+    if isinstance(sys, (ct.StateSpace, OrderedInterconnectedSystem)):
         return sys
-    sys.__class__ = OrderedInterconnectedSystem
-    sys._iictrl_plan = None
-    sys._plan()
-    return sys
+    return OrderedInterconnectedSystem(sys)

@@ -33,7 +33,7 @@ import scipy.optimize as so
 import control as ct
 
 from ..backends.elementwise import as_tuple, record_type, rows
-from ..backends.ordered import BlockKernel, set_batch, set_kernel, set_param_check
+from ..backends.ordered import Block, BlockKernel
 from ..errors import TrimError
 from ..filters import command_filter
 from .ahv_params import ETA0, AHVParameters, NOMINAL_TRIM_H, NOMINAL_TRIM_V
@@ -419,11 +419,11 @@ def ahv_rigid(params=None, name="ahv"):
     ['V', 'h', 'gamma', 'alpha', 'Q', 'gamma_dot', 'qbar']
     """
     params = _check_params(params)
-    return set_param_check(set_kernel(set_batch(ct.nlsys(
-        _rigid_update, _rigid_output, inputs=["phi", "delta_e"],
-        outputs=list(RIGID_STATES) + ["gamma_dot", "qbar"],
-        states=list(RIGID_STATES), params={"ahv": params}, name=name)),
-        _AHVKernel(False)), _ahv_check)
+    return Block(_rigid_update, _rigid_output, inputs=["phi", "delta_e"],
+                 outputs=list(RIGID_STATES) + ["gamma_dot", "qbar"],
+                 states=list(RIGID_STATES), params={"ahv": params},
+                 name=name, batch=True, kernel=_AHVKernel(False),
+                 param_check=_ahv_check)
 
 
 def ahv_flexible(params=None, name="ahv", fault=None):
@@ -470,11 +470,12 @@ def ahv_flexible(params=None, name="ahv", fault=None):
                         f"{type(fault).__name__}")
     states = list(RIGID_STATES) + list(FLEX_STATES)
     outputs = list(RIGID_STATES) + list(FLEX_STATES) + ["gamma_dot", "qbar"]
-    return set_param_check(set_kernel(set_batch(ct.nlsys(
+    return Block(
         _flex_update, _flex_output, inputs=["phi", "delta_e", "w_V", "w_h"],
         outputs=outputs, states=states,
         params={"ahv": params, **({} if fault is None else {"fault": fault})},
-        name=name)), _AHVKernel(True)), _ahv_check)
+        name=name, batch=True, kernel=_AHVKernel(True),
+        param_check=_ahv_check)
 
 
 def calibrate_flexible(params=None, V=NOMINAL_TRIM_V, h=NOMINAL_TRIM_H,

@@ -11,11 +11,9 @@ paper gives no units.
 """
 
 import numpy as np
-import control as ct
 
 from .. import _validate as v
-from ..backends.ordered import (BlockKernel, RegressorKernel, set_batch,
-                                set_feedthrough, set_kernel, set_param_check)
+from ..backends.ordered import Block, BlockKernel, RegressorKernel
 from ..backends.elementwise import Record, record_type, rows
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 
@@ -101,11 +99,10 @@ def mds_plant(m=5.0, k_p=1.0, k_v=1.0, d=1.0, inputs=("u", "Delta"),
     _mds_check(dict(m=m, k_p=k_p, k_v=k_v, d=d))
     inputs = v.signal_names(inputs, "inputs", count=2)
     params = dict(m=float(m), k_p=float(k_p), k_v=float(k_v), d=float(d))
-    sys = ct.nlsys(_mds_update, _mds_output, inputs=list(inputs),
-                   outputs=["x1", "x2"], states=["x1", "x2"],
-                   params=params, name=name)
-    set_param_check(sys, _mds_check)
-    return set_kernel(set_batch(set_feedthrough(sys, False)), _mds_kernel)
+    return Block(_mds_update, _mds_output, inputs=list(inputs),
+                 outputs=["x1", "x2"], states=["x1", "x2"], params=params,
+                 name=name, feedthrough=False, batch=True,
+                 kernel=_mds_kernel, param_check=_mds_check)
 
 
 def _mds_check(params):

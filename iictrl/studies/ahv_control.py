@@ -24,8 +24,7 @@ import control as ct
 
 from .. import _validate as v
 from ..backends.elementwise import Record, SignalFunctions, clip, rows
-from ..backends.ordered import (BlockKernel, set_batch, set_feedthrough,
-                                set_kernel)
+from ..backends.ordered import Block, BlockKernel
 from ..backstepping import StrictFeedbackModel, StrictFeedbackStep
 from ..plants import ahv_regressors as R
 
@@ -237,13 +236,10 @@ def command_converter(k_h, gamma_max, k_hi=0.0, name="converter"):
     k_hi = v.real_scalar(k_hi, "k_hi [1/s²]", low=0)
     conv = _Converter(k_h, gamma_max, k_hi)
     inputs = ["h", "V", "h_ref", "h_ref_dot"]
-    if k_hi:
-        sys = ct.nlsys(conv.update, conv, inputs=inputs,
-                       outputs=["gamma_cd"], states=["z_h"], name=name)
-    else:
-        sys = ct.nlsys(None, conv, inputs=inputs, outputs=["gamma_cd"],
-                       name=name)
-    return set_kernel(set_batch(sys), conv.kernel)
+    states = {"states": ["z_h"]} if k_hi else {}      # no state when k_hi = 0
+    return Block(conv.update if k_hi else None, conv, inputs=inputs,
+                 outputs=["gamma_cd"], name=name, batch=True,
+                 kernel=conv.kernel, **states)
 
 
 def speed_integral_update(t, x, u, p):
@@ -341,9 +337,9 @@ def speed_integral(k_Vi, k_V, lower, upper, limited="phi_cdp",
     inputs = ["V", "V_ref", "V_ref_dot", "phi_cd"] + (
         [] if limited == "phi_cd"
         else [v.signal_names(limited, "limited", 1)[0]])
-    sys = ct.nlsys(blk.update, blk.output, inputs=inputs,
-                   outputs=["V_refi"], states=["V_refi"], name=name)
-    return set_kernel(set_batch(set_feedthrough(sys, False)), blk.kernel)
+    return Block(blk.update, blk.output, inputs=inputs, outputs=["V_refi"],
+                 states=["V_refi"], name=name, feedthrough=False, batch=True,
+                 kernel=blk.kernel)
 
 
 def elevator_lowpass(omega, name="elevator_lowpass"):
@@ -414,9 +410,9 @@ def _authority_limit(signal, slope, slope_name, delta_e_upper,
     lower = v.real_scalar(delta_e_lower, "delta_e_lower [rad]",
                           high=upper, high_open=True)
     blk = _AuthorityLimit(slope, upper, lower)
-    sys = ct.nlsys(None, blk, inputs=[f"{signal}_cd", signal, deflection],
-                   outputs=[f"{signal}_cdp"], name=name)
-    return set_kernel(set_batch(sys), blk.kernel)
+    return Block(None, blk, inputs=[f"{signal}_cd", signal, deflection],
+                 outputs=[f"{signal}_cdp"], name=name, batch=True,
+                 kernel=blk.kernel)
 
 
 def alpha_protection(slope, delta_e_upper, delta_e_lower,
