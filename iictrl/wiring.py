@@ -113,7 +113,33 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
     if len(set(names)) != len(names):
         raise ValueError(f"block names must be unique, got {names}")
     check_param_collisions(blocks)
-    aliases = dict(aliases or {})
+    source = _output_sources(blocks)
+    aliases, cut = _checked_aliases(blocks, source, aliases, cut)
+    connections, external = _connections(blocks, source, aliases, cut)
+    listed = [] if inputs is None else list(signal_names(inputs, "inputs"))
+    inputs = listed + [c for c in dict.fromkeys(cut.values())
+                       if c not in listed]
+    _check_external(external, inputs)
+    defaults = _checked_defaults(defaults, inputs)
+    if outputs is None:
+        outputs = [sig for blk in blocks for sig in blk.output_labels]
+    unknown = [s for s in outputs if s not in source]
+    if unknown:
+        raise ValueError(f"outputs {unknown} are not outputs of any block")
+    sys = order_system(ct.interconnect(
+        blocks, connections=connections,
+        inplist=[external[s] for s in inputs], inputs=inputs,
+        outlist=[f"{source[s]}.{s}" for s in outputs], outputs=list(outputs),
+        name=name, **kwargs))
+    # kept so that analysis can rebuild the same loop (frozen, broken)
+    sys.wiring = {"aliases": aliases, "inputs": list(listed), "cut": cut,
+                  "defaults": defaults}
+    return sys
+
+
+def _output_sources(blocks):
+    """``{signal: name of the block that outputs it}``; a signal output by
+    two blocks is an error."""
     source = {}
     for blk in blocks:
         for sig in blk.output_labels:
@@ -121,6 +147,12 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
                 raise ValueError(f"signal '{sig}' is an output of both "
                                  f"'{source[sig]}' and '{blk.name}'")
             source[sig] = blk.name
+    return source
+
+
+def _checked_aliases(blocks, source, aliases, cut):
+    """`aliases` and `cut` as dicts, every name in them checked."""
+    aliases, cut = dict(aliases or {}), dict(cut or {})
     known_inputs = [f"{b.name}.{i}" for b in blocks for i in b.input_labels]
     bare_inputs = sorted({i for b in blocks for i in b.input_labels})
     for key, sig in aliases.items():
@@ -131,7 +163,6 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         if sig not in source:
             raise ValueError(f"aliases[{key!r}] = {sig!r} is not an output "
                              f"of any block{_near(sig, list(source))}")
-    cut = dict(cut or {})
     for key in cut:
         if key not in known_inputs:
             raise ValueError(f"cut: {key!r} is not a block input"
@@ -140,6 +171,12 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
         if ext in source:
             raise ValueError(f"cut: external name {ext!r} is already a "
                              f"block output")
+    return aliases, cut
+
+
+def _connections(blocks, source, aliases, cut):
+    """python-control's connection list, and ``{external signal: block
+    inputs it drives}`` for the inputs no block output drives."""
     connections, external = [], {}
     for blk in blocks:
         for inp in blk.input_labels:
@@ -149,13 +186,15 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
                 continue
             sig = aliases.get(key, aliases.get(inp, inp))
             if sig in source:
-                connections.append([f"{blk.name}.{inp}",
-                                    f"{source[sig]}.{sig}"])
+                connections.append([key, f"{source[sig]}.{sig}"])
             else:
-                external.setdefault(sig, []).append(f"{blk.name}.{inp}")
-    listed = [] if inputs is None else list(signal_names(inputs, "inputs"))
-    inputs = listed + [c for c in dict.fromkeys(cut.values())
-                       if c not in listed]
+                external.setdefault(sig, []).append(key)
+    return connections, external
+
+
+def _check_external(external, inputs):
+    """Every undriven block input is an external input, and every external
+    input drives one: no silently open loop."""
     missing = [s for s in external if s not in inputs]
     if missing:
         where = [k for s in missing for k in external[s]]
@@ -167,27 +206,16 @@ def closed_loop(blocks, aliases=None, inputs=None, outputs=None,
     unused = [s for s in inputs if s not in external]
     if unused:
         raise ValueError(f"inputs {unused} drive no block input")
+
+
+def _checked_defaults(defaults, inputs):
     defaults = dict(defaults or {})
     for key, val in defaults.items():
         if key not in inputs:
             raise ValueError(f"defaults: {key!r} is not an external input "
                              f"(inputs are {inputs})")
         defaults[key] = float(as_real_array(val, f"defaults[{key!r}]"))
-    if outputs is None:
-        outputs = [sig for blk in blocks for sig in blk.output_labels]
-    unknown = [s for s in outputs if s not in source]
-    if unknown:
-        raise ValueError(f"outputs {unknown} are not outputs of any block")
-    sys = ct.interconnect(
-        blocks, connections=connections,
-        inplist=[external[s] for s in inputs], inputs=inputs,
-        outlist=[f"{source[s]}.{s}" for s in outputs], outputs=list(outputs),
-        name=name, **kwargs)
-    sys = order_system(sys)
-    # kept so that analysis can rebuild the same loop (frozen, broken)
-    sys.wiring = {"aliases": aliases, "inputs": list(listed),
-                          "cut": cut, "defaults": defaults}
-    return sys
+    return defaults
 
 
 def rebuild(base, blocks, aliases=None, inputs=(), cut=None, name=None,
