@@ -1,13 +1,16 @@
 """One generated, numba-compiled right-hand side per interconnection.
 
 ``compile_system(sys, backend='numba')`` (optional extra ``iictrl[fast]``)
-goes one step beyond :mod:`iictrl.backends.compiled`: the wiring resolved there is
-written out as the source of one function that evaluates every block's
-numba kernel (:mod:`iictrl.backends.kernels`) in dependency order, with the
-gathers between them; numba compiles it to machine code. The block
-diagram stays the model: the generated code is derived from the
-interconnection's own maps and from each block's declared kernels
-(:func:`~iictrl.backends.ordered.set_kernel`, and
+goes one step beyond :mod:`iictrl.backends.compiled`: the wiring resolved
+there is written out as the source of one function that evaluates every
+block's equations in dependency order, with the gathers between them;
+numba compiles it to machine code. The equations are the blocks' own
+functions, the same the numpy paths run (written once, elementwise:
+:mod:`iictrl.backends.elementwise`), compiled here with the plain helpers
+they call; python-control's linear blocks use
+:mod:`iictrl.backends.kernels`. The block diagram stays the model: the
+generated code is derived from the interconnection's own maps and from
+each block's declared functions (``Block(kernel=...)``, and
 :class:`~iictrl.backends.ordered.RegressorKernel` for the regressors of a
 :class:`~iictrl.backstepping.StrictFeedbackModel`; a user's blocks and
 regressors get theirs from :func:`iictrl.fast_nlsys` and
@@ -192,6 +195,7 @@ class _Source:
 
     def __init__(self):
         self.objects = {}       # alias -> kernel (a numba dispatcher)
+        self.originals = {}     # alias -> the function as written
         self.aliases = {}       # id(kernel) -> alias
         self.records = []       # namedtuple types of kernels' parameters
         self.lines = []
@@ -211,6 +215,9 @@ class _Source:
             alias = f"_k{len(self.objects)}"
             self.aliases[id(fun)] = alias
             self.objects[alias] = fun
+            # the function as written, for checks that need no compilation
+            self.originals[alias] = next(
+                (k for k, v in _JITTED.items() if v is fun), fun)
         return alias
 
     def c_wrapper(self):
@@ -580,8 +587,12 @@ class FusedSystem(CompiledSystem):
         self._evaluate = self._module.evaluate
         for alias, what, sizes, parg, size in src.checks:
             if len(sizes) == 1:             # a regressor or drift: f(s, p)
+                # its length, from the function as written (compiling each
+                # kernel alone would cost seconds per build; the generated
+                # function below is loaded from numba's cache)
                 val = self._call_kernel(alias, what, parg,
-                                        np.ones(sizes[0]))
+                                        np.ones(sizes[0]),
+                                        fun=src.originals[alias])
                 got = np.size(val)
                 if size is not None and got != size:
                     raise ValueError(f"{what}: the kernel returns {got} "
@@ -611,12 +622,13 @@ class FusedSystem(CompiledSystem):
                  for b in self.blocks]
         self._ulist_gain = np.concatenate(gains) if gains else np.zeros(0)
 
-    def _call_kernel(self, alias, what, parg, *args):
-        """Call one kernel of the generated module with sample arguments
-        (its parameters as `evaluate` builds them); a kernel numba cannot
-        compile raises ValueError naming it."""
+    def _call_kernel(self, alias, what, parg, *args, fun=None):
+        """Call one kernel of the generated module (or `fun`, the same
+        function as written) with sample arguments (its parameters as
+        `evaluate` builds them); a kernel numba cannot compile raises
+        ValueError naming it."""
         ns = self._module.__dict__
-        fun = ns[alias]
+        fun = ns[alias] if fun is None else fun
         p = eval(parg, ns, {"P": self._P})           # noqa: S307 (own source)
         try:
             with np.errstate(all="ignore"):
