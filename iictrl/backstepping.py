@@ -395,7 +395,8 @@ class IIController:
         Raises VanishingEffectivenessError or NonFiniteSignalError naming
         the step, signal and (in a batch) the first failing case.
         """
-        key = (t, X.ndim, X.tobytes(), U.tobytes(), trace)
+        key = (t, X.ndim, X.tobytes(), U.tobytes(), trace, self.freeze,
+               id(self.frozen_estimates))
         cache = self.__dict__.get("_batch_cache")
         if cache is not None and cache[0] == key:
             return cache[1]
