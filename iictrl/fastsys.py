@@ -213,6 +213,8 @@ class FastNonlinearIOSystem(Block):
             raise ValueError(f"{label}: without outfcn the outputs are the "
                              f"states; got {count['outputs']} outputs for "
                              f"{count['states']} states")
+        if updfcn is None:
+            kwargs.pop("states", None)     # python-control: no states then
         super().__init__(
             self._upd, self._outcall, feedthrough=feedthrough,
             kernel=self._kernel, param_check=record.check,
@@ -227,7 +229,7 @@ class FastNonlinearIOSystem(Block):
             self._record.pack(params), self.param_fields)
 
 
-def fast_nlsys(updfcn, outfcn=None, *, states, inputs, outputs=None,
+def fast_nlsys(updfcn, outfcn=None, *, states=None, inputs, outputs=None,
                params=None, name=None, feedthrough=None):
     """A python-control block from kernel functions, for every backend.
 
@@ -242,7 +244,8 @@ def fast_nlsys(updfcn, outfcn=None, *, states, inputs, outputs=None,
         ``outfcn(t, x, u, p) -> y``, one entry per output; None: the
         outputs are the states.
     states : int or list of str
-        State names (or count), as in `control.nlsys`.
+        State names (or count), as in `control.nlsys`; required with an
+        `updfcn`, ignored (no states) without one.
     inputs : int or list of str
         Input names (or count).
     outputs : int or list of str, optional
@@ -293,6 +296,9 @@ def fast_nlsys(updfcn, outfcn=None, *, states, inputs, outputs=None,
     record = _Record(fields, owner=label)
     if updfcn is None:
         states = 0
+    elif states is None:
+        raise ValueError(f"{label}: give states (names or count) for an "
+                         f"updfcn")
     if outputs is None:
         outputs = states if outfcn is None else None
         if outputs is None:

@@ -254,3 +254,40 @@ def test_a_batch_with_a_plain_block_says_it_runs_case_by_case():
         out = iictrl.simulate_batch(loop, [0.0, 0.1], {"u": 0.0}, X0=[1.0],
                                     dt=0.001)
     assert out.states[0, 0, -1] == pytest.approx(np.exp(-0.1), rel=1e-10)
+
+
+def _drive(t, x, u, p):
+    return np.array([0.4 + 0.0 * u[0]])
+
+
+def _drag(v, a):
+    """A helper the user's kernel calls: a·v|v| (plain Python)."""
+    return a * v * abs(v)
+
+
+def velocity_update_with_helper(t, x, u, p):
+    v = x[0]
+    return np.array([-0.3 + _drag(v, p.a) + p.b * (2 + np.cos(v)) * u[0]])
+
+
+def test_plain_helpers_of_a_kernel_are_compiled_with_it():
+    """A kernel may call plain Python functions of its own: the numba
+    backend compiles them with it (numba alone would refuse a call to a
+    plain function), and the result equals the numpy path."""
+    pytest.importorskip("numba")
+    plant = iictrl.fast_nlsys(velocity_update_with_helper, None,
+                              states=["v"], inputs=["u"], name="vel",
+                              params=TRUE)
+    drive = iictrl.fast_nlsys(None, _drive, inputs=["r"],
+                              outputs=["u"],
+                              name="drive")
+    loop = iictrl.closed_loop([drive, plant], inputs=["r"])
+    fused = iictrl.compile_system(loop, backend="numba")
+    slow = iictrl.compile_system(loop)
+    for v in (-1.3, 0.2, 2.5):
+        np.testing.assert_allclose(fused.dynamics(0.0, [v], [0.0]),
+                                   slow.dynamics(0.0, [v], [0.0]),
+                                   rtol=1e-13)
+    expect = -0.3 + TRUE["a"] * 2.5 * 2.5 + TRUE["b"] * (2 + np.cos(2.5)) * 0.4
+    assert fused.dynamics(0.0, [2.5], [0.0])[0] == pytest.approx(expect,
+                                                                 1e-13)
