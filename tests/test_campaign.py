@@ -1,6 +1,7 @@
 """Monte Carlo campaigns: draws, the SQLite store, resume (issue 6)."""
 
 import concurrent.futures as cf
+import importlib.util
 import json
 import sqlite3
 
@@ -234,13 +235,16 @@ def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
 @pytest.mark.slow
 def test_the_noise_scenario_draws_its_noise_per_case():
     """ahv-fig6: the process noise of a case comes from (seed, case), so
-    the case gives the same result alone and beside another case."""
+    the case gives the same result alone and beside another case (on the
+    numba batches when numba is there: the draw is the campaign's, not the
+    backend's, and the numpy batches run it 10 times slower)."""
     from iictrl.studies.campaign import run_chunk
-    alone = run_chunk("ahv-fig6", 0, [2], horizon=HORIZON, dt=DT)
-    pair = run_chunk("ahv-fig6", 0, [2, 5], horizon=HORIZON, dt=DT)
+    kw = {"backend": "numba"} if importlib.util.find_spec("numba") else {}
+    alone = run_chunk("ahv-fig6", 0, [2], horizon=HORIZON, dt=DT, **kw)
+    pair = run_chunk("ahv-fig6", 0, [2, 5], horizon=HORIZON, dt=DT, **kw)
     assert json.dumps(alone[0]["metrics"]) == json.dumps(pair[0]["metrics"])
     assert alone[0]["draw"] == draw_uncertainty(0, 2)
-    quiet = run_chunk("ahv-fig5", 0, [2], horizon=HORIZON, dt=DT)
+    quiet = run_chunk("ahv-fig5", 0, [2], horizon=HORIZON, dt=DT, **kw)
     # the same ΔC without noise: the noise changed the outcome
     assert quiet[0]["draw"] == alone[0]["draw"]
     assert (alone[0]["status"], alone[0]["metrics"]) != \
