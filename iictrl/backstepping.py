@@ -33,6 +33,7 @@ import control as ct
 from . import _validate as v
 from .adaptive import ResolvedLaw, StepGains, ii_beta, modified_rate
 from .errors import NonFiniteSignalError, VanishingEffectivenessError
+from .backends.elementwise import rows
 from .backends.ordered import Block
 from .filters import filter_output_names
 
@@ -401,9 +402,9 @@ class IIController:
         if cache is not None and cache[0] == key:
             return cache[1]
         n = X.shape[1] if X.ndim == 2 else None
-        rows = U.reshape(len(U), -1)
-        if not np.isfinite(rows).all():
-            j = int(np.flatnonzero(~np.isfinite(rows).all(axis=1))[0])
+        by_input = U.reshape(len(U), -1)
+        if not np.isfinite(by_input).all():
+            j = int(np.flatnonzero(~np.isfinite(by_input).all(axis=1))[0])
             raise NonFiniteSignalError(
                 f"controller '{self.name}': input '{self.inputs[j]}' is not "
                 f"finite at t = {t:.6g} s", t=t, block=self.name,
@@ -525,12 +526,6 @@ STEP_INTS = 18
 STEP_FLOATS = 4
 
 
-def _rows(ref, n):
-    """An empty array of n rows shaped like the rows of `ref`: (n,) for one
-    case (`ref` 1-D, in compiled code), (n, N) for N cases."""
-    return np.empty((n,) + ref.shape[1:])
-
-
 def ii_law(t, x, u, p, lay, phi1, phi2, drift, trace):
     """The I&I (or certainty-equivalence) backstepping law of every step,
     with its modifications: the one definition, which every backend runs.
@@ -576,18 +571,18 @@ def ii_law(t, x, u, p, lay, phi1, phi2, drift, trace):
         divided by ĝ_i).
     """
     ns, freeze, nx, ny = lay[0], lay[1], lay[2], lay[3]
-    dx = _rows(x, nx)
-    y = _rows(x, ny)
+    dx = rows(x, nx)
+    y = rows(x, ny)
     nbad = 0
-    xbar = _rows(x, ns)
-    xtilde = _rows(x, ns)
-    ghat = _rows(x, ns)
-    fhat = _rows(x, ns)
+    xbar = rows(x, ns)
+    xtilde = rows(x, ns)
+    ghat = rows(x, ns)
+    fhat = rows(x, ns)
     nest_total = 0
     for i in range(ns):
         nest_total += lay[4 + STEP_INTS * i + 7]
-    Phi_est = _rows(x, nest_total)
-    theta_est = _rows(x, nest_total)
+    Phi_est = rows(x, nest_total)
+    theta_est = rows(x, nest_total)
     tracing = trace.shape[0] > 0
     at = 3 * ns                    # next free row of the trace
     est = 0
@@ -601,8 +596,8 @@ def ii_law(t, x, u, p, lay, phi1, phi2, drift, trace):
         xtilde[i] = u[i_state] - u[i_cmd]
         xbar[i] = xtilde[i] - x[i_xi]
         # Φ_i = [φ_i1; φ_i2 x_{i+1}] and θ_i (known entries at their value)
-        Phi = _rows(x, p1 + p2)
-        theta = _rows(x, p1 + p2)
+        Phi = rows(x, p1 + p2)
+        theta = rows(x, p1 + p2)
         for e in range(p1 + p2):
             Phi[e] = phi1[o1 + e] if e < p1 else phi2[o2 + e - p1] * \
                 u[i_next_state]
