@@ -360,15 +360,19 @@ class IIController:
         """Integer layout and float constants of this law for
         :func:`ii_law` (see its docstring): ``(lay, p)``, int64 and float
         vectors, rebuilt when the freezing changes."""
+        return self._layouts()[0]
+
+    def _layouts(self):
+        """``((lay, p), (lay, p) as lists)``, cached per freezing: the
+        numpy paths index the lists (Python ints and floats are cheaper to
+        index and combine than numpy scalars), numba the arrays."""
         frozen = self.frozen_estimates
         key = (self.freeze, None if frozen is None else
                tuple(np.asarray(f, float).tobytes() for f in frozen))
         cached = self.__dict__.get("_layout")
         if cached is None or cached[0] != key:
             lay, p = _layout(self)
-            # the numpy paths index lists (Python ints and floats are
-            # cheaper to index and combine than numpy scalars)
-            cached = (key, (lay, p), (lay.tolist(), p.tolist()))
+            cached = (key, ((lay, p), (lay.tolist(), p.tolist())))
             self.__dict__["_layout"] = cached
         return cached[1]
 
@@ -414,8 +418,7 @@ class IIController:
         else:
             sig = {name: U[j] for j, name in enumerate(self.measured)}
         phi1, phi2, drift = self._regressors(sig, n, t)
-        self.layout()
-        lay, p = self.__dict__["_layout"][2]
+        lay, p = self._layouts()[1]
         tr = np.empty((self._trace_rows if trace else 0,) + X.shape[1:])
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             dX, Y, nbad = ii_law(t, X, U, p, lay, phi1, phi2, drift, tr)

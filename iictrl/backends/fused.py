@@ -113,6 +113,14 @@ def _jitted(fun):
     return _JITTED[fun]
 
 
+def _as_written(fun):
+    """The plain Python function behind a dispatcher (for one made by
+    :func:`_jitted`, the function as written, whose helpers are plain
+    too), for checks that need no compilation."""
+    py = getattr(fun, "py_func", fun)
+    return getattr(py, "__wrapped__", py)
+
+
 def _code_names(code):
     """Global names a code object (and the code nested in it) reads."""
     names = set(code.co_names)
@@ -141,6 +149,7 @@ def _with_jitted_helpers(fun):
                               fun.__defaults__, fun.__closure__)
     copy.__qualname__, copy.__module__ = fun.__qualname__, fun.__module__
     copy.__doc__ = fun.__doc__
+    copy.__wrapped__ = fun           # the function as written
     return copy
 
 
@@ -195,7 +204,6 @@ class _Source:
 
     def __init__(self):
         self.objects = {}       # alias -> kernel (a numba dispatcher)
-        self.originals = {}     # alias -> the function as written
         self.aliases = {}       # id(kernel) -> alias
         self.records = []       # namedtuple types of kernels' parameters
         self.lines = []
@@ -215,9 +223,6 @@ class _Source:
             alias = f"_k{len(self.objects)}"
             self.aliases[id(fun)] = alias
             self.objects[alias] = fun
-            # the function as written, for checks that need no compilation
-            self.originals[alias] = next(
-                (k for k, v in _JITTED.items() if v is fun), fun)
         return alias
 
     def c_wrapper(self):
@@ -592,7 +597,7 @@ class FusedSystem(CompiledSystem):
                 # function below is loaded from numba's cache)
                 val = self._call_kernel(alias, what, parg,
                                         np.ones(sizes[0]),
-                                        fun=src.originals[alias])
+                                        fun=_as_written(src.objects[alias]))
                 got = np.size(val)
                 if size is not None and got != size:
                     raise ValueError(f"{what}: the kernel returns {got} "
