@@ -7,7 +7,9 @@ user of JAX would write it; the ensemble runs over seeds with ``vmap``, on
 one core (``XLA_FLAGS`` below), RK4 with the study's 0.25 ms step over the
 horizon. iictrl runs the same ensemble with ``simulate_batch`` on the loop
 of :func:`iictrl.studies.mds.mds_closed_loop`, on the numba backend (its
-compiled RK4, threads over cases) and on the numpy backend. Every path
+compiled RK4: the default, which integrates each thread's cases in
+lockstep from 16 cases a thread, and ``lockstep=False``, one case after
+another; threads over cases) and on the numpy backend. Every path
 reports the median over seeds of the RMS tracking error x1 − x_d for
 t >= 5 s, so that the accuracy is compared beside the time.
 
@@ -162,10 +164,11 @@ def jax_diffrax(D, x0, T):
     return wall, rms
 
 
-def iictrl_batch(D, x0, T, backend, threads):
+def iictrl_batch(D, x0, T, backend, threads, lockstep=None):
     sys_ = mds_closed_loop("sigma", S)
     cs = iictrl.compile_system(sys_, backend=backend)
-    kw = {"threads": threads} if backend == "numba" else {}
+    kw = ({"threads": threads, "lockstep": lockstep} if backend == "numba"
+          else {})
     iictrl.simulate_batch(cs, T[:41], {"r": S.reference,
                                        "Delta": D[:, :41]},
                           x0, dt=DT, record_states=False,
@@ -200,6 +203,8 @@ def main(argv=None):
                  ("diffrax_rk4", lambda: jax_diffrax(D, x0, T)),
                  ("iictrl_numba_1_thread",
                   lambda: iictrl_batch(D, x0, T, "numba", 1)),
+                 ("iictrl_numba_1_thread_case_by_case",
+                  lambda: iictrl_batch(D, x0, T, "numba", 1, False)),
                  ("iictrl_numba_2_threads",
                   lambda: iictrl_batch(D, x0, T, "numba", 2))]
         if n <= args.numpy_max:
@@ -217,7 +222,7 @@ def main(argv=None):
             print(f"{n} seeds, {args.horizon:g} s, RK4 at {DT * 1e3:g} ms:")
             for name, _ in paths:
                 r = row[name]
-                print(f"  {name:24s} {r['per_case_s']:8.4f} s/case  "
+                print(f"  {name:35s} {r['per_case_s']:8.4f} s/case  "
                       f"{r['vs_diffrax']:6.2f}x diffrax  median RMS "
                       f"{r['median_rms_error_m']:.7g} m")
     if args.json:

@@ -25,9 +25,11 @@ Measured in one run, medians of --repeat:
    The numba backend runs the Fig. 5 run in compiled code (RK45 of
    :mod:`iictrl.backends.integrators`), shown beside scipy stepping the same
    compiled right-hand side; the throughput part adds a numba batch of
-   --numba-batch cases.
-4. Optionally (--campaign-n N), the wall time of an N-case campaign with
-   local processes (--workers), numpy batches against numba batches.
+   --numba-batch cases on one thread, in lockstep and case by case.
+4. Optionally (--campaign-n N [N ...]), the wall time of N-case campaigns
+   with local processes (--workers), numpy batches against numba batches:
+   ``run_campaign`` in this process, and the whole command in a new one
+   (start-up included), with its peak memory.
 5. A user's block (``iictrl.fast_nlsys``) against iictrl's block of the
    same equations (the MDS plant in the Fig. 2 loop): µs per right-hand
    side inside the compiled RK45 (--user-horizon seconds).
@@ -35,7 +37,7 @@ Measured in one run, medians of --repeat:
 Usage::
 
     python benchmarks/run.py [--repeat 3] [--sequential 5] [--batch 1000]
-                             [--campaign-n 1000] [--json FILE]
+                             [--campaign-n 8 1000] [--json FILE]
 """
 
 import argparse
@@ -225,12 +227,18 @@ def throughput(sequential, batch, numba_batch=16):
     t_batch = time.perf_counter() - t0
     fused = compile_system(sys_, backend="numba")
     nb = min(batch, numba_batch)
-    t0 = time.perf_counter()
-    res_nb = simulate_batch(fused, T, U, x0, n=nb, dt=0.01,
-                            record_states=False, outputs=_RECORDED, params={
-                                "ahv": {"ahv": base.with_uncertainty_batch(
-                                    draws[:nb])}})
-    t_nb = time.perf_counter() - t0
+    kw = dict(n=nb, dt=0.01, record_states=False, outputs=_RECORDED,
+              threads=1, params={"ahv": {"ahv": base.with_uncertainty_batch(
+                  draws[:nb])}})
+    simulate_batch(fused, T[:3], U, x0, lockstep=True, **kw)  # build
+    numba = {}
+    for name, lockstep in (("lockstep", True), ("case_by_case", False)):
+        t0 = time.perf_counter()
+        numba[name] = simulate_batch(fused, T, U, x0, lockstep=lockstep,
+                                     **kw)
+        numba[name + "_wall_s"] = time.perf_counter() - t0
+    res_nb = numba["lockstep"]
+    t_nb = numba["lockstep_wall_s"]
     per_seq = float(np.mean(times))
     per_batch = t_batch / batch
     return {"sequential_runs": sequential, "sequential_ok": ok,
@@ -243,11 +251,21 @@ def throughput(sequential, batch, numba_batch=16):
             "numba_batch_cases": nb, "numba_batch_wall_s": t_nb,
             "numba_batch_ok": res_nb.status.count("ok"),
             "numba_batch_per_case_s": t_nb / nb,
+            "numba_case_by_case_per_case_s": numba["case_by_case_wall_s"] / nb,
+            "numba_lockstep_speedup": numba["case_by_case_wall_s"] / t_nb,
+            "numba_lockstep_identical": bool(np.array_equal(
+                res_nb.outputs, numba["case_by_case"].outputs,
+                equal_nan=True)),
             "numba_batch_statuses_equal": res_nb.status == res.status[:nb]}
 
 
 def campaign(n, workers):
-    """The campaign on both batch paths, side by side."""
+    """The campaign on both batch paths, side by side: the wall time of
+    run_campaign, and of the whole command ``iictrl -q montecarlo`` in a
+    new process (start-up and imports included), with the peak resident
+    memory of that process tree."""
+    import resource
+    import subprocess
     out = {"cases": n, "workers": workers}
     for backend in ("numpy", "numba"):
         with tempfile.TemporaryDirectory() as tmp:
@@ -256,7 +274,19 @@ def campaign(n, workers):
                                workers=workers, progress=False,
                                backend=backend)
             wall = time.perf_counter() - t0
-        out[backend] = {"wall_s": wall, "status": res["status"]}
+            before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "iictrl", "-q",
+                            "montecarlo", "--backend", backend, "--n",
+                            str(n), "--workers", str(workers), "--store",
+                            os.path.join(tmp, "cli.sqlite")], check=True,
+                           stdout=subprocess.DEVNULL)
+            cli = time.perf_counter() - t0
+            peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        out[backend] = {"wall_s": wall, "status": res["status"],
+                        "command_wall_s": cli,
+                        # the largest child so far (KiB on Linux)
+                        "command_peak_rss_mb": max(peak, before) / 1024}
     out["numpy_over_numba"] = out["numpy"]["wall_s"] / out["numba"]["wall_s"]
     return out
 
@@ -323,9 +353,10 @@ def main(argv=None):
     ap.add_argument("--sequential", type=int, default=5)
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--fig3-horizon", type=float, default=3.0)
-    ap.add_argument("--campaign-n", type=int, default=0)
+    ap.add_argument("--campaign-n", type=int, nargs="*", default=[],
+                    help="campaign sizes to time (e.g. 8 1000)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--numba-batch", type=int, default=16,
+    ap.add_argument("--numba-batch", type=int, default=64,
                     help="cases of the numba batch in the throughput part")
     ap.add_argument("--user-horizon", type=float, default=300.0)
     ap.add_argument("--skip", default="", help="comma list of parts to "
@@ -380,15 +411,23 @@ def main(argv=None):
               f"kept the loop); batch of {f['batch_cases']} in "
               f"{f['batch_wall_s']:.1f} s = {f['batch_per_case_s']:.3f} s "
               f"per case; ratio {f['throughput_ratio']:.0f}x; numba batch "
-              f"of {f['numba_batch_cases']} in "
+              f"of {f['numba_batch_cases']} on one thread in lockstep "
               f"{f['numba_batch_wall_s']:.1f} s = "
-              f"{f['numba_batch_per_case_s']:.3f} s per case", flush=True)
-    if args.campaign_n:
-        out["campaign"] = f = campaign(args.campaign_n, args.workers)
+              f"{f['numba_batch_per_case_s']:.3f} s per case, case by case "
+              f"{f['numba_case_by_case_per_case_s']:.3f} s per case "
+              f"({f['numba_lockstep_speedup']:.2f}x; identical: "
+              f"{f['numba_lockstep_identical']})", flush=True)
+    for n in args.campaign_n:
+        out.setdefault("campaign", []).append(campaign(n, args.workers))
+        f = out["campaign"][-1]
         print(f"Campaign of {f['cases']} cases, {f['workers']} workers: "
               f"numpy batches {f['numpy']['wall_s']:.1f} s wall, numba "
               f"batches {f['numba']['wall_s']:.1f} s "
-              f"({f['numpy_over_numba']:.1f}x)", flush=True)
+              f"({f['numpy_over_numba']:.1f}x); the whole command "
+              f"(start-up included): numpy "
+              f"{f['numpy']['command_wall_s']:.1f} s, numba "
+              f"{f['numba']['command_wall_s']:.1f} s, peak memory "
+              f"{f['numba']['command_peak_rss_mb']:.0f} MB", flush=True)
     if "user" not in skip:
         out["user_block"] = f = user_block(args.user_horizon)
         print(f"User block (fast_nlsys) against iictrl's block, Fig. 2 "

@@ -607,7 +607,9 @@ def ii_law(t, x, u, p, lay, phi1, phi2, drift, trace, out_dx=None,
     ns, freeze, nx, ny = lay[0], lay[1], lay[2], lay[3]
     dx = rows(x, nx, out_dx)
     y = rows(x, ny, out_y)
-    nbad = 0
+    # a count per case: an int, or ints shaped like a row of u (the
+    # comparison is False for NaN too)
+    nbad = 0 * (np.abs(u[0]) < -1.0)
     nest_total, width = _work_sizes(lay)
     w = rows(x, 4 * ns + 2 * nest_total + 2 * width, work)
     xbar = w[0:ns]
@@ -639,7 +641,8 @@ def ii_law(t, x, u, p, lay, phi1, phi2, drift, trace, out_dx=None,
             theta[e] = p[base + 7 * nest + e]
         for j in range(nest):
             e = lay[mask_off + j]
-            beta = 0.0 if ce else ii_beta(p[base + j], Phi[e], xbar[i])
+            beta = 0.0 * xbar[i] if ce else ii_beta(p[base + j], Phi[e],
+                                                        xbar[i])
             th = x[th_off + j] + beta
             if freeze == 2:
                 th = p[base + 6 * nest + j] + 0.0 * xbar[i]

@@ -30,6 +30,24 @@ its result into (returning it): the numba backend then passes slices of
 its own buffers, so a call allocates nothing (an allocation costs about
 30 ns); the other paths call it without ``out``.
 
+Written elementwise, so that it also takes `x` and `u` with a last axis
+over cases,
+
+.. code-block:: python
+
+    def update(t, x, u, p, out=None):
+        if out is None:
+            out = np.empty((2,) + x.shape[1:])
+        out[0] = x[1]
+        out[1] = -p.k * x[0] - p.c * np.abs(x[1]) * x[1] + u[0] / p.m
+        return out
+
+a function also serves the numba backend's lockstep batches
+(``simulate_batch(..., lockstep=...)``: the cases of a thread integrated
+together, each stage of all of them in one call). A function written for
+one case (``np.array([...])`` of scalars, the built-in ``abs``, ``if`` on
+a state) runs there case by case, with the same numbers.
+
 Write the functions with the numpy subset numba supports (scalar
 arithmetic, ``np.sin``, ``np.array([...])`` of scalars, loops); a function
 numba cannot compile is named in a ValueError when the loop is compiled

@@ -255,6 +255,21 @@ def test_kernels_named_by_string_still_work_with_a_deprecation():
         _resolve("iictrl.backends.kernels.states_output", "block 'x' output")
 
 
+def _ahv_draws(ahv):
+    """The flexible σ loop and 4 cases of ±40 % ΔC over 6 s, one of which
+    loses the vehicle at 2.55 s: (loop, T, U, X0, params)."""
+    from iictrl.studies.campaign import draw_uncertainty
+    from iictrl.plants.ahv import calibrate_flexible
+    s, loops, x0 = ahv
+    draws = [draw_uncertainty(0, c, 0.4) for c in range(4)]
+    params = {"ahv": {"ahv": calibrate_flexible().with_uncertainty_batch(
+        draws)}}
+    T = np.arange(0, 6.0 + 1e-9, 0.05)
+    U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
+    X0 = np.repeat(x0[("sigma", "flexible")][None], 4, axis=0)
+    return loops[("sigma", "flexible")], T, U, X0, params
+
+
 def test_numba_batches_equal_the_numpy_path(ahv):
     """simulate_batch on the fused loop (iictrl.backends.integrators.rk4_batch,
     the cases on threads) against the numpy batch path: per-case ΔC
@@ -262,16 +277,8 @@ def test_numba_batches_equal_the_numpy_path(ahv):
     cases fail, at the same time, with the same error (type, block,
     signal); the others' outputs agree to 1e-9 of each signal's range
     (the kernels differ from the numpy blocks by rounding)."""
-    from iictrl.studies.campaign import _RECORDED, draw_uncertainty
-    from iictrl.plants.ahv import calibrate_flexible
-    s, loops, x0 = ahv
-    sys = loops[("sigma", "flexible")]
-    base = calibrate_flexible()
-    draws = [draw_uncertainty(0, c, 0.4) for c in range(4)]
-    params = {"ahv": {"ahv": base.with_uncertainty_batch(draws)}}
-    T = np.arange(0, 6.0 + 1e-9, 0.05)
-    U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
-    X0 = np.repeat(x0[("sigma", "flexible")][None], 4, axis=0)
+    from iictrl.studies.campaign import _RECORDED
+    sys, T, U, X0, params = _ahv_draws(ahv)
     runs = {}
     for backend in ("numpy", "numba"):
         cs = compile_system(sys, backend=backend)
@@ -376,3 +383,104 @@ def test_the_compiled_right_hand_side_allocates_nothing(ahv):
         ref = compile_system(sys_)._rhs(0.3, np.asarray(x, float),
                                         np.asarray(u, float))
         np.testing.assert_allclose(dx, ref, rtol=1e-12, atol=1e-12)
+
+
+def _lockstep_pair(cs, T, U, X0, **kw):
+    """The same batch case by case and in lockstep."""
+    return [iictrl.simulate_batch(cs, T, U, X0, lockstep=ls, **kw)
+            for ls in (False, True)]
+
+
+def _assert_same_batches(a, b):
+    assert a.status == b.status
+    np.testing.assert_array_equal(a.failed_at, b.failed_at)
+    np.testing.assert_array_equal(a.outputs, b.outputs)
+    np.testing.assert_array_equal(a.states, b.states)
+    for ea, eb in zip(a.errors, b.errors):
+        assert type(ea) is type(eb)
+        if ea is not None:
+            assert (ea.t, ea.block, ea.signal, str(ea)) == \
+                (eb.t, eb.block, eb.signal, str(eb))
+
+
+def test_a_lockstep_batch_is_its_cases_run_one_by_one():
+    """simulate_batch(lockstep=True) (iictrl.backends.integrators.
+    rk4_lockstep: every stage of a slice's cases in one call, the cases on
+    the last axis of every array) gives each case the numbers of the case
+    by case path, bit for bit: per-case noise and initial states, slices
+    on two threads, and a case whose disturbance overflows the plant at
+    0.25 s stops alone, at the same time, with the same error."""
+    from iictrl.studies.mds import mds_noise
+    sys = mds_closed_loop("sigma")
+    cs = compile_system(sys, backend="numba")
+    T, _ = mds_noise(0, horizon=0.6)
+    n = 6
+    noise = np.array([mds_noise(k, horizon=0.6)[1] for k in range(n)])
+    noise[2, T >= 0.25] = 1e308           # case 2: Δ/m overflows
+    X0 = np.repeat(iictrl.initial_state(sys)[None], n, axis=0)
+    X0[:, 0] += np.linspace(-0.1, 0.1, n)
+    U = {"r": 1.0, "Delta": noise}
+    for threads in (1, 2):
+        a, b = _lockstep_pair(cs, T, U, X0, dt=2.5e-4, threads=threads)
+        _assert_same_batches(a, b)
+        assert a.status.count("failed") == 1 and a.status[2] == "failed"
+        assert 0.25 <= b.failed_at[2] < 0.251
+        assert np.isnan(b.outputs[2][:, T > 0.251]).all()
+        assert not np.isnan(b.outputs[[0, 1, 3, 4, 5]]).any()
+    # the default takes the lockstep path from LOCKSTEP_MIN_CASES cases a
+    # thread, and gives the same numbers
+    from iictrl.backends.fused import LOCKSTEP_MIN_CASES
+    m = LOCKSTEP_MIN_CASES
+    big = {"r": 1.0, "Delta": np.resize(noise[[0, 1, 3]], (m, len(T)))}
+    X0m = np.resize(X0, (m, X0.shape[1]))
+    a, b = _lockstep_pair(cs, T, big, X0m, threads=1)
+    _assert_same_batches(iictrl.simulate_batch(cs, T, big, X0m, threads=1),
+                         b)
+    _assert_same_batches(a, b)
+
+
+def test_lockstep_is_refused_for_kernels_written_per_case(caplog):
+    """A user's kernel that builds its result with np.array([...]) of
+    scalars compiles for one case only: lockstep=True says so, the
+    default runs the cases one by one (and logs why), and the numbers
+    are those of lockstep=False."""
+    import logging
+
+    def update(t, x, u, p):
+        return np.array([x[1], -p.k * x[0] - 0.4 * x[1] + u[0]])
+
+    plant = iictrl.fast_nlsys(update, None, states=["q", "w"],
+                              inputs=["f"], name="user_plant",
+                              params={"k": 2.0})
+    cs = compile_system(ct.interconnect([plant], inputs=["f"],
+                                        outputs=["q", "w"]),
+                        backend="numba")
+    n = 32
+    T = np.linspace(0, 1, 11)
+    X0 = np.column_stack([np.linspace(-1, 1, n), np.zeros(n)])
+    with pytest.raises(ValueError, match="lockstep=True.*do not compile "
+                                         "for rows over cases"):
+        iictrl.simulate_batch(cs, T, 0.5, X0, lockstep=True, threads=1)
+    with caplog.at_level(logging.INFO, logger="iictrl"):
+        a = iictrl.simulate_batch(cs, T, 0.5, X0, threads=1)
+    assert "runs case by case" in caplog.text
+    b = iictrl.simulate_batch(cs, T, 0.5, X0, lockstep=False, threads=1)
+    _assert_same_batches(a, b)
+    with pytest.raises(ValueError, match="lockstep must be None, True or "
+                                         "False"):
+        iictrl.simulate_batch(cs, T, 0.5, X0, lockstep="yes")
+
+
+@pytest.mark.slow
+def test_an_ahv_lockstep_batch_is_its_cases_run_one_by_one(ahv):
+    """The AHV campaign's batch (per-case ΔC draws of ±40 %, read per case
+    from the lockstep call's parameter rows; one case loses the vehicle
+    at 2.55 s) in lockstep and case by case: the same numbers, bit for
+    bit, and the same failure."""
+    from iictrl.studies.campaign import _RECORDED
+    sys, T, U, X0, params = _ahv_draws(ahv)
+    cs = compile_system(sys, backend="numba")
+    a, b = _lockstep_pair(cs, T, U, X0, dt=0.01, outputs=_RECORDED,
+                          params=params, threads=1)
+    assert "failed" in a.status
+    _assert_same_batches(a, b)

@@ -219,7 +219,8 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
                    n: int | None = None, params: Mapping | None = None,
                    dt: float | None = None, record_states: bool = True,
                    outputs: Sequence[str] | None = None,
-                   threads: int | None = None) -> BatchResult:
+                   threads: int | None = None,
+                   lockstep: bool | None = None) -> BatchResult:
     """Simulate N cases of one system together (fixed-step RK4, ZOH inputs).
 
     Parameters
@@ -254,6 +255,25 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
     threads : int, optional
         For a loop compiled with ``backend='numba'``, whose cases run in
         compiled code: threads to split them over (default one per CPU).
+    lockstep : bool, optional
+        For a loop compiled with ``backend='numba'``: integrate the cases
+        of each thread's slice together, each stage of all of them in one
+        call whose arrays hold the cases on their last axis (the blocks'
+        elementwise equations then run as vector loops over the cases),
+        rather than one case after another. Each case's numbers are the
+        same either way. ``None`` (default): in lockstep when each thread
+        has at least :data:`~iictrl.backends.fused.LOCKSTEP_MIN_CASES`
+        cases (fewer do not pay for a lockstep call's fixed cost) and the
+        loop allows it, that is when its kernels compile for rows over
+        cases and the only parameters that differ between cases are the
+        named parameters of blocks' kernels (a plant's coefficients, as a
+        campaign's draws); otherwise case by case, with a log message on
+        the ``iictrl`` logger saying why when the loop does not allow it.
+        ``True``: in lockstep or raise ValueError saying why not;
+        ``False``: case by case. The lockstep form is compiled at its
+        first use (about 30 s for the MDS loop and 100 s for the AHV loop
+        on a 2-core machine) and cached like the single-case one. Ignored
+        on the numpy backend, which always evaluates the cases together.
 
     Returns
     -------
@@ -283,6 +303,9 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
                                     and threads >= 1):
         raise ValueError(f"threads must be an integer >= 1, got "
                          f"{threads!r}")
+    if lockstep not in (None, True, False):
+        raise ValueError(f"lockstep must be None, True or False, got "
+                         f"{lockstep!r}")
     _check_rk4_step(cs, dt if dt is not None else float(np.max(np.diff(T))))
     nt = len(T)
     # --- number of cases and per-case arrays
@@ -356,7 +379,7 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         if isinstance(cs, FusedSystem):
             Xs, Ys, status, errors, failed_at = cs._simulate_batch(
                 T, Uarr, X, N, dt, record_states, batch_params, rows,
-                threads)
+                threads, lockstep)
             return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status,
                                errors, failed_at, time.perf_counter() - t0,
                                [cs.output_labels[r] for r in rows])

@@ -19,7 +19,11 @@ generated module's namespace; the source names each with a digest of its
 code (:func:`_fingerprint`), so a changed kernel is a new source. The
 integrators of :mod:`iictrl.backends.integrators` call it, through its C
 wrapper ``evaluate_c``, for whole single runs (``method='RK45'``) and
-batches.
+batches case by case; the module's second function, ``evaluate_batch``
+(wrapper ``evaluate_batch_c``), takes every array with a last axis over
+the cases of a slice and serves the lockstep batches (the blocks'
+elementwise functions run over the rows as they are; the linear blocks
+and the guard have twins in :mod:`iictrl.backends.kernels`).
 `StateSpace` blocks need nothing.
 
 The source depends only on the structure (sizes, offsets, which kernels);
@@ -48,6 +52,7 @@ import hashlib
 import importlib
 import importlib.util
 import inspect
+import logging
 import os
 import sys as _sys
 import types
@@ -63,6 +68,16 @@ from .core import CompiledSystem
 from ..errors import NonFiniteSignalError, SimulationError
 
 __all__ = ["FusedSystem", "numba_available", "cache_dir"]
+
+_log = logging.getLogger("iictrl")
+
+#: Fewest cases per thread for which ``simulate_batch(lockstep=None)``
+#: integrates a slice in lockstep: one lockstep call has a fixed cost (an
+#: allocation per row statement of the kernels) that fewer cases do not
+#: pay back. Measured on the MDS loop (2026-12-18): 7.4 µs a call for 10
+#: cases (0.74 µs a case, as one case alone), 8.6 µs for 20 (0.43), 31 µs
+#: for 200 (0.16).
+LOCKSTEP_MIN_CASES = 16
 
 
 def numba_available():
@@ -192,19 +207,35 @@ def _fingerprint(fun, seen=None):
     return h.hexdigest()[:16]
 
 
-def _tuple_source(at, shape):
+def _tuple_source(at, shape, P="P"):
     """Source of the nested tuple of P[at:] with `shape` (row-major)."""
     if len(shape) == 1:
-        return "(" + "".join(f"P[{at + i}], " for i in range(shape[0])) + ")"
+        return "(" + "".join(f"{P}[{at + i}], "
+                             for i in range(shape[0])) + ")"
     step = int(np.prod(shape[1:], dtype=int))
-    return "(" + "".join(_tuple_source(at + i * step, shape[1:]) + ", "
+    return "(" + "".join(_tuple_source(at + i * step, shape[1:], P) + ", "
                          for i in range(shape[0])) + ")"
+
+
+def _batch_twins():
+    """Kernels whose lockstep-batch form is another function (the linear
+    blocks' and the guard's; every other kernel is written elementwise
+    and takes rows over cases as it is)."""
+    from . import kernels
+    return {kernels.linear_update: kernels.linear_update_batch,
+            kernels.linear_output: kernels.linear_output_batch,
+            kernels.all_finite: kernels.finite_columns}
 
 
 class _Source:
     """Accumulates the generated module (internal)."""
 
-    def __init__(self):
+    def __init__(self, batch=False):
+        # batch: the source of ``evaluate_batch`` (the cases of a slice in
+        # lockstep, on the last axis of every array) instead of ``evaluate``
+        self.batch = batch
+        self.prefix = "_b" if batch else "_"
+        self.case_params = []   # (start, stop) in P read per case (batch)
         self.objects = {}       # alias -> kernel (a numba dispatcher)
         self.aliases = {}       # id(kernel) -> alias
         self.records = []       # namedtuple types of kernels' parameters
@@ -221,9 +252,11 @@ class _Source:
 
     def fn(self, ref, what):
         fun = _resolve(ref, what)
+        if self.batch:
+            fun = _batch_twins().get(fun, fun)
         alias = self.aliases.get(id(fun))
         if alias is None:
-            alias = f"_k{len(self.objects)}"
+            alias = f"{self.prefix}k{len(self.objects)}"
             self.aliases[id(fun)] = alias
             self.objects[alias] = fun
         return alias
@@ -265,7 +298,26 @@ class _Source:
             "        _C = cfunc(EVALUATE, cache=_CACHE, "
             "error_model=\"numpy\")(_evaluate_c)",
             "    return _C", "", "",
-            "_C = None", ""])
+            "_C = None", "", "",
+            "def _evaluate_batch_c(t, B, xp, up, Pp, Pcp, Ip, want_dx, zp,",
+            "                      dxp, okp):",
+            f"    evaluate_batch(t, carray(xp, ({nx}, B)), "
+            f"carray(up, ({nu}, B)),",
+            f"                   carray(Pp, {self.np}), carray(Pcp, "
+            f"({self.np}, B)),",
+            f"                   carray(Ip, {self.ni}), want_dx != 0,",
+            f"                   carray(zp, ({nz + self.nwork}, B)), "
+            f"carray(dxp, ({nx}, B)),",
+            "                   carray(okp, B))",
+            "    return 1", "", "",
+            "def evaluate_batch_c():",
+            "    # compiled at the first lockstep batch",
+            "    global _CB",
+            "    if _CB is None:",
+            "        _CB = cfunc(EVALUATE_BATCH, cache=_CACHE, "
+            "error_model=\"numpy\")(_evaluate_batch_c)",
+            "    return _CB", "", "",
+            "_CB = None", ""])
 
     def params(self, values, fields, what):
         """Source of a kernel's parameter argument: the slice of P, or,
@@ -276,16 +328,23 @@ class _Source:
         p0, p1 = self.floats(values)
         if fields is None:
             return f"P[{p0}:{p1}]"
-        alias = f"_p{len(self.records)}"
+        alias = f"{self.prefix}p{len(self.records)}"
         self.records.append((alias, tuple(f[0] for f in fields)))
+        # the batch reads named parameters per case: rows of Pc (nP, B)
+        P = "Pc" if self.batch else "P"
+        if self.batch:
+            self.case_params.append((p0, p1))
         parts, at = [], p0
         for field in fields:
             shape = tuple(field[1])
             size = int(np.prod(shape, dtype=int))
             if shape == ():
-                parts.append(f"P[{at}]")
+                parts.append(f"{P}[{at}]")
             elif field[2:] == ("tuple",):
-                parts.append(_tuple_source(at, shape))
+                parts.append(_tuple_source(at, shape, P))
+            elif self.batch:
+                parts.append(f"Pc[{at}:{at + size}].reshape("
+                             f"{shape + (-1,)})")
             else:
                 parts.append(f"P[{at}:{at + size}].reshape({shape})")
             at += size
@@ -311,24 +370,33 @@ class _Source:
     def emit(self, line):
         self.lines.append("    " + line)
 
-    def module(self):
+    def module(self, batch):
+        """The module's source: ``evaluate`` (this source), and
+        ``evaluate_batch`` (`batch`, the source of the same system with
+        ``batch=True``), with their C wrappers."""
         head = ["import collections", "", "import numpy as np",
                 "from numba import carray, cfunc, njit", "",
-                "from iictrl.backends.integrators import EVALUATE", "",
+                "from iictrl.backends.integrators import EVALUATE, "
+                "EVALUATE_BATCH", "",
                 "# the kernels, set in the module's namespace before it "
                 "runs (digests: _fingerprint)"]
-        for alias, fun in self.objects.items():
-            py = getattr(fun, "py_func", fun)
-            head.append(f"# {alias} = {py.__module__}.{py.__qualname__} "
-                        f"({_fingerprint(fun)})")
-        for alias, fields in self.records:
-            head.append(f"{alias} = collections.namedtuple({alias!r}, "
-                        f"{fields!r})")
+        for src in (self, batch):
+            for alias, fun in src.objects.items():
+                py = getattr(fun, "py_func", fun)
+                head.append(f"# {alias} = {py.__module__}."
+                            f"{py.__qualname__} ({_fingerprint(fun)})")
+        for src in (self, batch):
+            for alias, fields in src.records:
+                head.append(f"{alias} = collections.namedtuple({alias!r}, "
+                            f"{fields!r})")
         head += ["", "_jit = njit(cache=_CACHE, nogil=True, "
                  "error_model=\"numpy\")", "",
                  "@_jit",
                  "def evaluate(t, x, u, P, I, want_dx, z, dx):"]
-        return "\n".join(head + self.lines) + "\n" + self.c_wrapper()
+        body = ["", "", "@_jit",
+                "def evaluate_batch(t, x, u, P, Pc, I, want_dx, z, dx, ok):"]
+        return ("\n".join(head + self.lines + body + batch.lines) + "\n"
+                + self.c_wrapper())
 
 
 def _kernels_of(blk, params):
@@ -365,8 +433,35 @@ def _takes_out(fun):
 
 
 def _generate(cs):
-    """Source and parameter vectors of the fused function of a compiled
-    system `cs`.
+    """Source and parameter vectors of the fused functions of a compiled
+    system `cs`: ``evaluate`` (one case) and ``evaluate_batch`` (the
+    cases of a slice in lockstep), from one walk over the blocks each.
+
+    Returns
+    -------
+    text, objects, P, I, src
+        The module's source, its kernels by alias, the parameter vectors
+        and the single-case :class:`_Source` (its attribute
+        ``case_params`` lists the ranges of P the batch reads per case).
+    """
+    src = _generate_source(cs)
+    batch = _generate_source(cs, batch=True)
+    if (src.np, src.ni, src.nwork) != (batch.np, batch.ni, batch.nwork):
+        raise AssertionError("the batch source lays out P, I or the "
+                             "scratch differently")    # a bug of this module
+    src.case_params = batch.case_params
+    text = src.module(batch)
+    P = np.concatenate(src.P) if src.P else np.zeros(0)
+    I = np.concatenate(src.I) if src.I else np.zeros(0, np.int64)
+    return text, {**src.objects, **batch.objects}, P, I, src
+
+
+def _generate_source(cs, batch=False):
+    """The :class:`_Source` of ``evaluate`` of a compiled system `cs`, or
+    (`batch`) of ``evaluate_batch``, which takes the arrays of
+    ``evaluate`` with the cases on a last axis, the parameters read per
+    case as rows of ``Pc`` (nP, B), and clears ``ok[c]`` where case c
+    trips a guard.
 
     ``evaluate(t, x, u, P, I, want_dx, z, dx)`` writes the signals into
     z[:nz] ([block outputs; external inputs; 0]) and the derivative into
@@ -374,7 +469,7 @@ def _generate(cs):
     gathered block inputs, the regressors and the laws' intermediate
     values: a call allocates nothing when the kernels take ``out``.
     """
-    src = _Source()
+    src = _Source(batch)
     src.sizes = (cs.nstates, cs.ninputs, cs._nz)
     from . import kernels
     fin = src.fn(kernels.all_finite, "guard")
@@ -383,7 +478,7 @@ def _generate(cs):
     # without feedthrough is evaluated before the blocks it reads)
     src.emit(f"z[:{nz}] = 0.0")
     src.emit(f"z[{nout}:{nout + cs.ninputs}] = u")
-    src.emit("ok = True")
+    src.emit("ok[:] = 1" if batch else "ok = True")
     position = {}
     for j, b in enumerate(cs.blocks):
         for o in range(b.osl.start, b.osl.stop):
@@ -446,13 +541,14 @@ def _generate(cs):
         src.emit("    " + _kernel_call(
             f, upd, f"t, x[{b.ssl.start}:{b.ssl.stop}], u{j}, {pvar}",
             f"dx[{b.ssl.start}:{b.ssl.stop}]"))
+    if batch:
+        src.emit(f"    {fin}(dx, ok)")
+        src.emit(f"{fin}(z[:{nz}], ok)")
+        return src
     src.emit(f"    ok = ok and {fin}(dx)")
     src.emit(f"ok = ok and {fin}(z[:{nz}])")
     src.emit("return ok")
-    text = src.module()
-    P = np.concatenate(src.P) if src.P else np.zeros(0)
-    I = np.concatenate(src.I) if src.I else np.zeros(0, np.int64)
-    return text, src.objects, P, I, src
+    return src
 
 
 def _kernel_call(alias, fun, args, dest):
@@ -503,7 +599,11 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
     src.emit(f"nbad{j} = {law_fn}(t, {xs}, {uvar}, P[{p0}:{p1}], "
              f"I[{l0}:{l1}], phi1_{j}, phi2_{j}, drift_{j}, z[0:0], "
              f"dx[{b.ssl.start}:{b.ssl.stop}], {os_}, {work})[2]")
-    src.emit(f"ok = ok and nbad{j} == 0")
+    if src.batch:
+        from . import kernels
+        src.emit(f"{src.fn(kernels.clear_where, 'guard')}(ok, nbad{j})")
+    else:
+        src.emit(f"ok = ok and nbad{j} == 0")
 
 
 def _call_kernel(src, fun, law, st, which, uvar, dest):
@@ -599,6 +699,20 @@ def _resolve_quiet(ref):
         return _resolve(ref, "kernel")
 
 
+def _numba_reason(exc):
+    """The informative part of a numba typing error: the function that
+    failed (the innermost one named) and the first line that says why."""
+    import re
+    text = str(exc)
+    why = next((ln.strip() for ln in text.splitlines() if ln.strip()
+                and not ln.strip().startswith(("Failed in", "During:",
+                                               "File ", "<source", "^"))),
+               type(exc).__name__)
+    names = re.findall(r"CPUDispatcher\(<function (\S+) at", text)
+    inner = [n for n in names if n not in ("evaluate_batch", "evaluate")]
+    return f"in {inner[0]}: {why}" if inner else why
+
+
 def _is_numba_error(exc):
     from numba.core.errors import NumbaError
     return isinstance(exc, NumbaError)
@@ -614,8 +728,11 @@ class FusedSystem(CompiledSystem):
     """A :class:`~iictrl.backends.compiled.CompiledSystem` whose single-case
     right-hand side and outputs run in one numba function (module doc).
 
-    The batch path (:func:`~iictrl.backends.compiled.simulate_batch`) and every
-    attribute of the compiled system are unchanged.
+    Every attribute of the compiled system is unchanged. Its batches
+    (:func:`~iictrl.backends.compiled.simulate_batch`) run in compiled
+    code too: each case alone, or the cases of a thread in lockstep
+    through the module's second function, ``evaluate_batch`` (the same
+    walk over the blocks with a last axis over cases on every array).
 
     Attributes
     ----------
@@ -641,6 +758,8 @@ class FusedSystem(CompiledSystem):
         text, objects, P, I, src = _generate(self)
         self._module = _load(text, objects)
         self._block_params = src.block_params
+        self._case_params = src.case_params
+        self._lockstep_c = self._lockstep_error = None
         self.source_path = (self._module.__file__ if self._module._CACHE
                             else None)
         self._P, self._I = P, I
@@ -765,12 +884,14 @@ class FusedSystem(CompiledSystem):
             f"floating-point numbers", t=float(t), block=self.name)
 
     def _simulate_batch(self, T, Uarr, X, N, dt, record_states, batch_params,
-                        rows, threads=None):
+                        rows, threads=None, lockstep=None):
         """:func:`~iictrl.backends.compiled.simulate_batch` in compiled code:
-        each case integrated alone by the fixed-step RK4 of
-        :func:`iictrl.backends.integrators.rk4_batch` (slices of the cases on
-        `threads` threads, default one per CPU), with the numpy path's
-        stages, hold and failure rules.
+        the fixed-step RK4 of :func:`iictrl.backends.integrators.rk4_batch`
+        (each case alone) or :func:`~iictrl.backends.integrators.
+        rk4_lockstep` (the cases of a slice together; `lockstep` as
+        simulate_batch documents it), slices of the cases on `threads`
+        threads (default one per CPU), with the numpy path's stages, hold
+        and failure rules.
 
         Returns
         -------
@@ -800,10 +921,23 @@ class FusedSystem(CompiledSystem):
                 self._nout, np.asarray(self._ulist_src, np.int64),
                 np.asarray(self._ulist_gain, float), og, Om, Y, Xs,
                 bool(record_states), code, t_fail, trip)
-        run = functools.partial(_integrators.rk4_batch,
-                                self._module.evaluate_c(), self._nbuf)
         nthreads = max(1, min(N, threads if threads is not None
                               else (os.cpu_count() or 1)))
+        if lockstep is None and N / nthreads < LOCKSTEP_MIN_CASES:
+            lockstep = False        # too few cases a thread to pay off
+        why = None if lockstep is False else self._lockstep_refusal(Pm)
+        if lockstep and why:
+            raise ValueError(f"simulate_batch(lockstep=True): {why}")
+        if lockstep is None and why:
+            _log.info("simulate_batch: '%s' runs case by case: %s",
+                      self.name, why)
+        if lockstep is False or why:
+            run = functools.partial(_integrators.rk4_batch,
+                                    self._module.evaluate_c(), self._nbuf)
+        else:
+            run = functools.partial(_integrators.rk4_lockstep,
+                                    self._lockstep_c, self._nbuf)
+            args = args[:4] + (np.ascontiguousarray(Pm[0]),) + args[4:]
         bounds = np.linspace(0, N, nthreads + 1).round().astype(int)
         with np.errstate(all="ignore"):
             if nthreads == 1:
@@ -832,6 +966,37 @@ class FusedSystem(CompiledSystem):
         if not record_states:
             Xs = np.full((N, n, 1), np.nan)
         return Xs, Y, status, errors, failed_at
+
+    def _lockstep_refusal(self, Pm):
+        """Why the cases of a batch with parameter vectors `Pm` cannot run
+        in lockstep, or None (the lockstep function compiled now, or
+        loaded from the cache, at its first use)."""
+        varying = np.flatnonzero(np.any(Pm != Pm[:1], axis=0))
+        per_case = np.zeros(Pm.shape[1], bool)
+        for p0, p1 in self._case_params:
+            per_case[p0:p1] = True
+        shared = varying[~per_case[varying]]
+        if shared.size:
+            names = [name for name, (p0, p1, *_) in
+                     self._block_params.items()
+                     if ((shared >= p0) & (shared < p1)).any()]
+            return (f"parameters of block(s) {names or ['(wiring)']} "
+                    f"differ between cases, and the lockstep form reads "
+                    f"them as shared (only the named parameters of a "
+                    f"block's kernel may differ per case)")
+        if self._lockstep_c is None and self._lockstep_error is None:
+            try:
+                with np.errstate(all="ignore"):
+                    self._lockstep_c = self._module.evaluate_batch_c()
+            except Exception as exc:
+                if not _is_numba_error(exc):
+                    raise
+                self._lockstep_error = (
+                    f"its kernels do not compile for rows over cases "
+                    f"({_numba_reason(exc)}); write them elementwise, "
+                    f"with the result made by 'if out is None:' (module "
+                    f"iictrl.fastsys)")
+        return self._lockstep_error
 
     def _case_vectors(self, batch_params, N):
         """The parameter vector of ``evaluate`` for each case, (N, nP):

@@ -63,6 +63,20 @@ EVALUATE = types.int32(
     types.CPointer(types.int64), types.int64, types.CPointer(types.float64),
     types.CPointer(types.float64))
 
+#: Signature of the lockstep-batch right-hand side (``evaluate_batch_c``
+#: of a generated module): ``f(t, B, x, u, P, Pc, I, want_dx, z, dx,
+#: ok)``, the arrays of :data:`EVALUATE` with the B cases of a slice on a
+#: last axis (x (nstates, B), z (nz, B), ...), ``Pc`` (nP, B) the
+#: parameter vectors per case (the generated code reads from it the
+#: parameters that may differ per case, the rest from the shared ``P``)
+#: and ``ok`` (int64[B]) set to 1, or 0 for a case that tripped a guard.
+EVALUATE_BATCH = types.int32(
+    types.float64, types.int64, types.CPointer(types.float64),
+    types.CPointer(types.float64), types.CPointer(types.float64),
+    types.CPointer(types.float64), types.CPointer(types.int64), types.int64,
+    types.CPointer(types.float64), types.CPointer(types.float64),
+    types.CPointer(types.int64))
+
 #: Entries of the statistics vector `stats` of :func:`rk45_run`.
 STATS = ("nfev", "accepted", "rejected")
 
@@ -431,6 +445,22 @@ def _record(rhs, wz, wdx, k, t, x, u, P, I, nout, usrc, ugain, og, Om, Yc,
 
 
 @_jit
+def _stage(q, t, h, x, K, xs):
+    """Time of RK4 stage q of the step [t, t + h], its state into `xs`,
+    as simulate_batch's numpy RK4 forms them: for one case (x (n,), K
+    (4, n)) or a lockstep slice (x (n, B), K (4, n, B); C-contiguous)."""
+    if q == 0:
+        xs[:] = x
+        return t
+    a = h if q == 3 else h / 2
+    xf, sf = x.reshape(x.size), xs.reshape(xs.size)
+    kf = K[2 if q == 3 else q - 1].reshape(x.size)
+    for j in range(xf.size):
+        sf[j] = xf[j] + a * kf[j]
+    return t + h if q == 3 else t + h / 2
+
+
+@_jit
 def _rk4_case(rhs, nz, T, U, x0, P, I, msub, nout, usrc, ugain, og, Om, Yc,
               Xc, keep_x, trip):
     """One case of :func:`rk4_batch`. Returns (code, time of the failure:
@@ -454,18 +484,7 @@ def _rk4_case(rhs, nz, T, U, x0, P, I, msub, nout, usrc, ugain, og, Om, Yc,
         for s in range(m):
             t = T[i] + s * h
             for q in range(4):
-                # the stages, as simulate_batch's numpy RK4 forms them
-                if q == 0:
-                    tq = t
-                    xs[:] = x
-                elif q == 3:
-                    tq = t + h
-                    for j in range(n):
-                        xs[j] = x[j] + h * K[2, j]
-                else:
-                    tq = t + h / 2
-                    for j in range(n):
-                        xs[j] = x[j] + (h / 2) * K[q - 1, j]
+                tq = _stage(q, t, h, x, K, xs)
                 ok = rhs(tq, xs.ctypes, u.ctypes, P.ctypes, I.ctypes, 1,
                          wz.ctypes, wdx.ctypes)
                 if not ok:
@@ -531,3 +550,128 @@ def rk4_batch(rhs, nz, c0, c1, T, U, X0, Pm, I, msub, nout, usrc, ugain, og,
         code[c], t_fail[c] = _rk4_case(rhs, nz, T, U[c], X0[c], Pm[c], I,
                                        msub, nout, usrc, ugain, og, Om, Y[c],
                                        Xs[c], keep_x, trip[c])
+
+
+# -- batches in lockstep: every case of a slice in one call ------------------
+@_jit
+def _record_lockstep(rhs, B, z, dx, ok, alive, k, t, x, u, P, Pc, I, nout,
+                     usrc, ugain, og, Om, full, Y, Xs, keep_x, c0, code,
+                     t_fail, trip):
+    """:func:`_record` for the live cases of a lockstep slice; a case
+    whose outputs trip a guard stops there (OUTPUT_TRIPPED)."""
+    n, m = x.shape[0], u.shape[0]
+    rhs(t, B, x.ctypes, u.ctypes, P.ctypes, Pc.ctypes, I.ctypes, 0,
+        z.ctypes, dx.ctypes, ok.ctypes)
+    for j in range(nout):
+        full[j] = z[j]
+    for j in range(usrc.size):
+        for c in range(B):
+            full[nout + j, c] = z[usrc[j], c] * ugain[j]
+    for c in range(B):
+        if not alive[c]:
+            continue
+        if not ok[c]:
+            alive[c] = 0
+            code[c0 + c] = OUTPUT_TRIPPED
+            t_fail[c0 + c] = t
+            trip[c0 + c, 0] = t
+            trip[c0 + c, 1:1 + n] = x[:, c]
+            trip[c0 + c, 1 + n:1 + n + m] = u[:, c]
+            continue
+        if og.size:
+            for r in range(og.size):
+                Y[c0 + c, r, k] = full[og[r], c]
+        else:
+            for r in range(Om.shape[0]):
+                acc = 0.0
+                for j in range(full.shape[0]):
+                    acc += Om[r, j] * full[j, c]
+                Y[c0 + c, r, k] = acc
+        if keep_x:
+            Xs[c0 + c, :, k] = x[:, c]
+
+
+@_jit
+def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
+                 ugain, og, Om, Y, Xs, keep_x, code, t_fail, trip):
+    """Cases c0..c1-1 of a batch integrated together: each stage of every
+    case in one call of the lockstep right-hand side `rhs`
+    (:data:`EVALUATE_BATCH`), whose arrays hold the cases on their last
+    axis, so the blocks' elementwise equations run over the cases in
+    vector loops. The arithmetic of each case is the one of
+    :func:`rk4_batch` (the same stages, hold, records and failure rules,
+    the same numbers); a case that fails stops being recorded, and the
+    slice ends when none is left. Arguments as :func:`rk4_batch`, with
+    `P` the parameters shared by the cases (``Pm[c0]``: the generated
+    code reads the ones that may differ per case from ``Pm``).
+    """
+    B = c1 - c0
+    n, m, nP = X0.shape[1], U.shape[2], Pm.shape[1]
+    x = np.empty((n, B))
+    Pc = np.empty((nP, B))
+    u = np.empty((m, B))
+    for c in range(B):
+        x[:, c] = X0[c0 + c]
+        Pc[:, c] = Pm[c0 + c]
+        u[:, c] = U[c0 + c, 0]
+    z = np.empty((nz, B))
+    dx = np.empty((n, B))
+    xs = np.empty((n, B))
+    K = np.empty((4, n, B))
+    full = np.empty((nout + usrc.size, B))
+    ok = np.ones(B, np.int64)
+    alive = np.ones(B, np.int64)
+    _record_lockstep(rhs, B, z, dx, ok, alive, 0, T[0], x, u, P, Pc, I,
+                     nout, usrc, ugain, og, Om, full, Y, Xs, keep_x, c0,
+                     code, t_fail, trip)
+    live = 0
+    for c in range(B):
+        live += alive[c]
+    for i in range(T.size - 1):
+        if live == 0:
+            return
+        msteps = msub[i]
+        h = (T[i + 1] - T[i]) / msteps
+        for s in range(msteps):
+            t = T[i] + s * h
+            for q in range(4):
+                tq = _stage(q, t, h, x, K, xs)
+                rhs(tq, B, xs.ctypes, u.ctypes, P.ctypes, Pc.ctypes,
+                    I.ctypes, 1, z.ctypes, dx.ctypes, ok.ctypes)
+                for c in range(B):
+                    if alive[c] and not ok[c]:
+                        alive[c] = 0
+                        live -= 1
+                        code[c0 + c] = TRIPPED
+                        t_fail[c0 + c] = t
+                        trip[c0 + c, 0] = tq    # the stage that tripped
+                        trip[c0 + c, 1:1 + n] = xs[:, c]
+                        trip[c0 + c, 1 + n:1 + n + m] = u[:, c]
+                K[q] = dx
+            for j in range(n):
+                for c in range(B):
+                    xs[j, c] = x[j, c] + (h / 6) * (
+                        K[0, j, c] + 2 * K[1, j, c] + 2 * K[2, j, c]
+                        + K[3, j, c])
+            for c in range(B):
+                if alive[c] and not _finite(xs[:, c]):
+                    alive[c] = 0
+                    live -= 1
+                    code[c0 + c] = NONFINITE_STATE
+                    t_fail[c0 + c] = t
+                    trip[c0 + c, 0] = t + h
+                    trip[c0 + c, 1:1 + n] = xs[:, c]
+                    trip[c0 + c, 1 + n:1 + n + m] = u[:, c]
+            x[:] = xs
+        for c in range(B):
+            u[:, c] = U[c0 + c, i + 1]
+        _record_lockstep(rhs, B, z, dx, ok, alive, i + 1, T[i + 1], x, u,
+                         P, Pc, I, nout, usrc, ugain, og, Om, full, Y, Xs,
+                         keep_x, c0, code, t_fail, trip)
+        live = 0
+        for c in range(B):
+            live += alive[c]
+    for c in range(B):
+        if alive[c]:
+            code[c0 + c] = FINISHED
+            t_fail[c0 + c] = T[T.size - 1]

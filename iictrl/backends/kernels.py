@@ -78,3 +78,63 @@ def all_finite(a):
         if not math.isfinite(a[i]):
             return False
     return True
+
+
+# -- the lockstep batch: one call evaluates every case of a slice ------------
+# (arrays of the generated ``evaluate_batch`` have the cases on their last
+# axis: x (nstates, B), z (signals, B); the blocks' own kernels are written
+# elementwise and take these rows as they are; the linear blocks and the
+# guards below are the ones that need a twin)
+@_jit
+def _affine_batch(p, a, b, rows, x, u, out):
+    """M x + N u for every column (case) of x (n, B) and u (m, B), summed
+    in :func:`_affine`'s order (the same numbers, case by case)."""
+    n, m, B = x.shape[0], u.shape[0], x.shape[1]
+    if out is None:
+        out = np.empty((rows, B))
+    for i in range(rows):
+        for c in range(B):
+            out[i, c] = 0.0
+        for j in range(n):
+            g = p[a + i * n + j]
+            for c in range(B):
+                out[i, c] += g * x[j, c]
+        for j in range(m):
+            g = p[b + i * m + j]
+            for c in range(B):
+                out[i, c] += g * u[j, c]
+    return out
+
+
+@_jit
+def linear_update_batch(t, x, u, p, out=None):
+    """:func:`linear_update` for every case (columns of x and u)."""
+    n = int(p[0])
+    return _affine_batch(p, 3, 3 + n * n, n, x, u, out)
+
+
+@_jit
+def linear_output_batch(t, x, u, p, out=None):
+    """:func:`linear_output` for every case (columns of x and u)."""
+    n, m, ny = int(p[0]), int(p[1]), int(p[2])
+    c = 3 + n * n + n * m
+    return _affine_batch(p, c, c + ny * n, ny, x, u, out)
+
+
+@_jit
+def finite_columns(a, ok):
+    """Clear ok[c] for every column c of `a` (rows, B) with an entry that
+    is not finite."""
+    for i in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            if not math.isfinite(a[i, c]):
+                ok[c] = 0
+
+
+@_jit
+def clear_where(ok, nbad):
+    """Clear ok[c] where nbad[c] != 0 (a controller's count of vanishing
+    ĝ per case)."""
+    for c in range(ok.shape[0]):
+        if nbad[c] != 0:
+            ok[c] = 0
