@@ -18,6 +18,8 @@ that compose with `control.interconnect`:
 - :func:`loop_margins`, :func:`loop_transfer`, :func:`frozen_loop`,
   :func:`disk_margin`, :func:`margins_table` (frozen-parameter loops and
   their margins; more in :mod:`iictrl.margins`)
+- :func:`transient_metrics` (overshoot, settling time, peak error of a
+  step response)
 """
 
 from .adaptive import (DeadZone, EModification, Projection, SwitchingSigma,
@@ -43,6 +45,7 @@ from .margins import (disk_margin, frozen_loop, loop_margins, loop_transfer,
                       margins_table)
 from .wiring import check_param_collisions, closed_loop, initial_state
 from .frames import to_dataframe
+from .metrics import transient_metrics
 
 from . import _moved
 
@@ -73,5 +76,5 @@ __all__ = [
     "TrimError", "TrimResult", "trim",
     "check_param_collisions", "closed_loop", "initial_state",
     "loop_margins", "loop_transfer", "frozen_loop", "disk_margin",
-    "margins_table", "to_dataframe",
+    "margins_table", "to_dataframe", "transient_metrics",
 ]

@@ -3,16 +3,19 @@ one's runtime in its first cell.
 
 The kernel runs with the inline backend of a reader's Jupyter, so every
 figure is stored as an image in the notebook (visible on a repository
-page). Full mode by default; ``--fast`` sets ``IICTRL_FAST=1`` (the
-shortened studies CI runs). The first markdown cell of each notebook gets
-(or has updated) one line with the measured wall time of the mode that
-ran, keeping the other mode's last measurement::
+page). By default each notebook runs twice: in fast mode
+(``IICTRL_FAST=1``, the shortened studies CI runs), only to time it, then
+in full mode, whose outputs are stored: what the repository holds.
+``--fast`` or ``--full`` runs one mode only and stores its outputs. The
+first markdown cell of each notebook gets (or has updated) one line with
+the measured wall times, keeping the last measurement of a mode that did
+not run::
 
     *Runtime on a 2-core machine: full 41 s, fast 12 s (measured 2026-12-18).*
 
 Usage::
 
-    python notebooks/execute.py [--fast] [--timeout 900] [NAME ...]
+    python notebooks/execute.py [--fast | --full] [--timeout 900] [NAME ...]
 
 NAME is a notebook's file name or stem (default: every notebook here).
 Needs the test extra (nbclient, nbformat, ipykernel).
@@ -47,8 +50,10 @@ def runtime_line(text, mode, seconds, today):
     return text.rstrip("\n") + "\n\n" + line
 
 
-def execute(path, fast, timeout):
-    """Run one notebook in place; returns its wall time [s]."""
+def execute(path, fast, timeout, store=True):
+    """Run one notebook in place (its outputs written to the file unless
+    `store` is False; the runtime line always); returns its wall time
+    [s]."""
     import nbclient
     import nbformat
     nb = nbformat.read(path, as_version=4)
@@ -68,6 +73,8 @@ def execute(path, fast, timeout):
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+    if not store:
+        nb = nbformat.read(path, as_version=4)
     first = next(c for c in nb.cells if c.cell_type == "markdown")
     first.source = runtime_line(first.source, "fast" if fast else "full",
                                 wall, datetime.date.today().isoformat())
@@ -78,8 +85,12 @@ def execute(path, fast, timeout):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*")
-    ap.add_argument("--fast", action="store_true",
-                    help="IICTRL_FAST=1: the shortened studies")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--fast", action="store_true",
+                      help="only IICTRL_FAST=1 (the shortened studies), "
+                      "stored")
+    mode.add_argument("--full", action="store_true",
+                      help="only the full studies, stored")
     ap.add_argument("--timeout", type=float, default=900.0,
                     help="per cell [s] (default 900)")
     args = ap.parse_args(argv)
@@ -91,9 +102,12 @@ def main(argv=None):
         if missing:
             ap.error(f"no notebook {sorted(missing)} in {HERE}")
     for p in paths:
-        wall = execute(p, args.fast, args.timeout)
-        print(f"{p.name}: {wall:.0f} s ({'fast' if args.fast else 'full'})",
-              flush=True)
+        runs = ([(True, True)] if args.fast else [(False, True)] if
+                args.full else [(True, False), (False, True)])
+        for fast, store in runs:
+            wall = execute(p, fast, args.timeout, store)
+            print(f"{p.name}: {wall:.0f} s ({'fast' if fast else 'full'}"
+                  f"{'' if store else ', timed only'})", flush=True)
     return 0
 
 

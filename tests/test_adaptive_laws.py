@@ -1,6 +1,8 @@
 """Robust modifications of the adaptive law and the Lyapunov baseline
 (issue 7, first part): each formula against the equation written out."""
 
+import importlib.util
+
 import numpy as np
 import pytest
 
@@ -205,6 +207,13 @@ def test_compare_mds_runs_every_law_on_the_same_seeds(capsys):
     for m in out["laws"].values():
         assert m["lost"] == [] and m["rms_error"]["median"] > 0
         assert m["rms_error"]["p90"] >= m["rms_error"]["median"]
+    if importlib.util.find_spec("numba"):
+        # the numba batch: the same runs, to rounding
+        nb = compare_mds(laws=("ii-sigma",), seeds=2, horizon=11.0,
+                         backend="numba")["laws"]["ii-sigma"]
+        for key in ("rms_error", "max_error", "tv_u_c", "drift"):
+            assert nb[key]["median"] == pytest.approx(
+                out["laws"]["ii-sigma"][key]["median"], rel=1e-9)
     a = mds_law_loop("ii-sigma")
     b = mds_closed_loop("sigma")
     x0 = iictrl.initial_state(b)

@@ -100,8 +100,8 @@ def test_the_top_level_holds_the_toolbox():
     top = sorted(p.stem for p in PACKAGE.glob("*.py")
                  if not p.stem.startswith("_"))
     assert top == ["adaptive", "backstepping", "cli", "errors", "fastsys",
-                   "filters", "frames", "margins", "plotting", "simulation",
-                   "wiring"]
+                   "filters", "frames", "margins", "metrics", "plotting",
+                   "simulation", "wiring"]
     assert sorted(p.name for p in PACKAGE.iterdir() if p.is_dir()
                   and (p / "__init__.py").exists()) == [
         "backends", "plants", "studies"]

@@ -547,3 +547,23 @@ def test_margins_are_at_the_top_level_with_the_documented_types():
     assert m["closed_loop_stable"] is True
     assert m["gain_margin"] == pytest.approx(gm, rel=1e-6)
     f"{m['gain_crossover']:.3g} rad/s"           # the format that crashed
+
+
+def test_the_settled_ahv_point_on_the_numba_backend_is_the_same_point():
+    """ahv_operating_point(backend='numba') settles with the compiled RK45,
+    which takes scipy's steps: the same point to 1e-6 of each state's
+    scale, and the same residual to 1e-6 of the residual's scale."""
+    pytest.importorskip("numba")
+    from iictrl.studies import ahv
+    kw = dict(settle=4.0, plant="rigid")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a = ahv.ahv_operating_point("sigma", ahv.AHVSettings(), **kw)
+        b = ahv.ahv_operating_point("sigma", ahv.AHVSettings(), **kw,
+                                    backend="numba")
+    assert type(b[0]) is type(a[0])          # the loop itself, to linearize
+    scale = np.abs(a[1]) + 1e-3
+    assert np.max(np.abs(b[1] - a[1]) / scale) < 1e-6
+    np.testing.assert_array_equal(a[2], b[2])
+    assert b[3] == pytest.approx(a[3], rel=1e-6, abs=1e-9)
+    assert a[3] > 1e-6            # 4 s is not settled: the test could fail

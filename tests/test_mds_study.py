@@ -137,7 +137,9 @@ def test_transient_metrics_of_a_second_order_step():
     """Overshoot 100 exp(−ζπ/√(1−ζ²)) % at t_p = π/ω_d, from a step that
     starts at 3 and goes to 5 (the start is taken off, as for the AHV's
     V and h), and the largest tracking error where it is."""
-    from iictrl.studies.mds import transient_metrics
+    from iictrl import transient_metrics
+    from iictrl.studies import mds
+    assert mds.transient_metrics is transient_metrics   # the 0.2 name
     zeta, wn = 0.3, 2.0
     wd = wn * np.sqrt(1 - zeta ** 2)
     t = np.linspace(0, 20, 200001)
@@ -188,10 +190,28 @@ def test_the_figure_helpers_draw_into_a_given_figure_and_keep_the_backend():
 
 
 def test_transient_metrics_of_a_run_too_short_to_settle_are_nan():
-    from iictrl.studies.mds import transient_metrics
+    from iictrl import transient_metrics
+    from iictrl.studies import mds
+    assert mds.transient_metrics is transient_metrics   # the 0.2 name
     t = np.linspace(0, 1, 11)
     m = transient_metrics(t, 0.5 * t, t, final=1.0)
     assert np.isnan(m["settling_time"]) and np.isnan(m["rise_time"])
     assert m["overshoot_percent"] == 0.0 and m["peak"] == 0.5
     with pytest.raises(ValueError, match="final must differ"):
         transient_metrics(t, t, t, final=0.0)
+
+
+def test_the_seed_study_on_the_numba_backend_gives_the_same_metrics():
+    """mds_seed_study(backend='numba'): the compiled RK45 with held noise
+    takes scipy's steps, so each seed's metrics match the default path's
+    to far below their spread over seeds (1e-6 relative)."""
+    pytest.importorskip("numba")
+    from iictrl.studies.mds import mds_seed_study
+    kw = dict(seeds=[0, 1], laws=("sigma",), horizon=0.5, workers=1)
+    a = mds_seed_study(**kw)["sigma"]
+    b = mds_seed_study(**kw, backend="numba")["sigma"]
+    for ma, mb in zip(a, b):
+        assert ma["seed"] == mb["seed"]
+        for key in ("rms_error", "max_error", "tv_u_c"):
+            assert mb[key] == pytest.approx(ma[key], rel=1e-6)
+    assert a[0]["rms_error"] != pytest.approx(a[1]["rms_error"], rel=1e-3)

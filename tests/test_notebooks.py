@@ -104,3 +104,35 @@ def test_the_executor_stores_figures_and_the_runtime(tmp_path):
     assert all(c.get("execution_count") for c in code)
     drawing = [c for c in code if _draws(c.source)]
     assert all(_images(c) for c in drawing)
+
+
+#: The longest a notebook may run in full mode on a 2-core machine [s].
+FULL_LIMIT_S = 300
+
+#: A runtime line of execute.py, both modes measured.
+_RUNTIME = re.compile(r"\*Runtime on a 2-core machine: full (\d+) s, "
+                      r"fast (\d+) s \(measured [0-9-]+\)\.\*")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_a_committed_notebook_holds_its_full_run(path):
+    """What a reader sees on the repository page: every code cell ran
+    (no error), every cell that draws holds its figure (full mode: the
+    cells under ``if not FAST`` too), and the first cell states both
+    runtimes, the full one within FULL_LIMIT_S."""
+    import nbformat
+    nb = nbformat.read(path, as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(c.get("execution_count") for c in code), \
+        "run python notebooks/execute.py to store the outputs"
+    assert not [out for c in code for out in c.get("outputs", [])
+                if out.output_type == "error"]
+    missing = [i for i, c in enumerate(code)
+               if DRAWS.search(c.source) and _images(c) == 0]
+    assert not missing, f"code cells {missing} draw but hold no figure"
+    first = next(c for c in nb.cells if c.cell_type == "markdown")
+    m = _RUNTIME.search(first.source)
+    assert m, "the first cell states no runtime of both modes"
+    assert int(m.group(1)) <= FULL_LIMIT_S
+    assert 'FAST = os.environ.get("IICTRL_FAST") == "1"' in "".join(
+        c.source for c in code)

@@ -751,11 +751,11 @@ def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
         last 60 s (a sustained oscillation shows here); ``tv`` (total
         variation) and ``final_deviation`` ((θ̂ + β − θ0)/|θ0| at the end)
         per estimate; ``transient`` per V and h
-        (:func:`~iictrl.studies.mds.transient_metrics` of the step from
+        (:func:`~iictrl.metrics.transient_metrics` of the step from
         the initial value to the commanded one: overshoot, settling time,
         peak error).
     """
-    from .mds import transient_metrics
+    from ..metrics import transient_metrics
     t = resp.time
     y = {n: resp.outputs[n] for n in resp.output_labels}
     tail = t >= t[-1] - last
@@ -850,7 +850,7 @@ AHV_BREAKS = {
 
 
 def ahv_operating_point(law="sigma", settings=AHVSettings(), settle=300.0,
-                        plant="flexible", at="settled"):
+                        plant="flexible", at="settled", backend=None):
     """Closed-loop operating point at which to freeze and linearize.
 
     With adaptation the loop has no unique equilibrium, so the estimates
@@ -874,6 +874,11 @@ def ahv_operating_point(law="sigma", settings=AHVSettings(), settle=300.0,
         Level-flight time [s] for ``at='settled'``.
     plant : {'flexible', 'rigid'}
     at : {'settled', 'trim'}
+    backend : str, optional
+        Simulation backend of the settling run
+        (:func:`~iictrl.backends.compiled.for_backend`; default
+        python-control's machinery; ``'auto'``: numba when installed, the
+        same equations integrated in compiled code).
 
     Returns
     -------
@@ -902,8 +907,9 @@ def ahv_operating_point(law="sigma", settings=AHVSettings(), settle=300.0,
         x_op = x0
     else:
         T = np.linspace(0.0, settle, int(settle / 0.5) + 1)
-        resp = simulate(sys, T, {"V_r": settings.V0, "h_r": settings.h0},
-                        x0, rtol=settings.rtol, atol=settings.atol)
+        resp = simulate(for_backend(sys, backend), T,
+                        {"V_r": settings.V0, "h_r": settings.h0}, x0,
+                        rtol=settings.rtol, atol=settings.atol)
         x_op = resp.states[:, -1]
     dx = sys.dynamics(0.0, x_op, u_op)
     keep = [j for j, n in enumerate(sys.state_labels) if "thetahat" not in n]
@@ -998,7 +1004,7 @@ def ahv_margin_sweep(sigma_scales=(0.25, 0.5, 1.0, 2.0, 4.0),
                      r_scales=(0.5, 1.0, 2.0), settings=AHVSettings(),
                      plant="flexible", at="settled", settle=150.0,
                      freezes=("integrators", "estimates", "none"),
-                     grid=False, settled_tol=1e-3):
+                     grid=False, settled_tol=1e-3, backend=None):
     """Frozen-loop margins as σ and the adaptation gains r change.
 
     Every configuration (σ·sigma_scale, r·r_scale; see
@@ -1025,6 +1031,9 @@ def ahv_margin_sweep(sigma_scales=(0.25, 0.5, 1.0, 2.0, 4.0),
         An operating point whose residual max |ẋ| exceeds this is
         reported with status ``'not settled'`` (the loop is still moving:
         a slow transient or a limit cycle) [state units / s].
+    backend : str, optional
+        Simulation backend of the settling runs, as
+        :func:`ahv_operating_point` takes it.
 
     Returns
     -------
@@ -1042,7 +1051,8 @@ def ahv_margin_sweep(sigma_scales=(0.25, 0.5, 1.0, 2.0, 4.0),
         configs, freezes,
         lambda ss, rs: ahv_operating_point(
             "sigma" if ss > 0 else "pure",
-            scaled_adaptation(settings, ss, rs), settle, plant, at),
+            scaled_adaptation(settings, ss, rs), settle, plant, at,
+            backend),
         lambda fz, pt: ahv_margins(freeze=fz, point=pt),
         settled_tol=settled_tol, lost=(SimulationError,))
 

@@ -25,7 +25,7 @@ time; 2.9e-5 of range from the adaptive solver on a 5 s Fig. 3 run).
 import numpy as np
 
 from .._limits import run_signals, time_grid
-from ..backends.compiled import simulate_batch
+from ..backends.compiled import for_backend, simulate_batch
 # the law registry (re-exported: iictrl.studies.compare.LAWS and the loops
 # stay)
 from .laws import LAWS, ahv_law_loop, mds_law_loop
@@ -41,7 +41,7 @@ def _tv(y):
 
 
 def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
-                noise_scale=1.0, dt=1e-3, t_settle=5.0):
+                noise_scale=1.0, dt=1e-3, t_settle=5.0, backend="numpy"):
     """Fig. 3 noise runs of every law over the same seeds.
 
     Parameters
@@ -56,6 +56,12 @@ def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
         Factor on the noise standard deviation (1: the paper's variance).
     dt : float
         RK4 step [s].
+    t_settle : float
+        Start of the error metrics [s].
+    backend : {'numpy', 'numba', 'auto'}
+        Path of the batch (:func:`~iictrl.backends.compiled.for_backend`;
+        'auto': numba when installed). Every path gives a seed the same
+        run to rounding.
 
     Returns
     -------
@@ -84,9 +90,9 @@ def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
     for name in laws:
         loop = mds_law_loop(name, settings)
         rec = ["x1", "x_d", "u_c"] + list(ESTIMATES)
-        res = simulate_batch(loop, T, {"r": settings.reference,
-                                       "Delta": noise}, dt=dt,
-                             record_states=False, outputs=rec)
+        res = simulate_batch(for_backend(loop, backend),
+                             T, {"r": settings.reference, "Delta": noise},
+                             dt=dt, record_states=False, outputs=rec)
         ok = [k for k in range(seeds) if res.status[k] == "ok"]
         after = T >= t_settle
         half = T >= T[-1] / 2
@@ -159,7 +165,6 @@ def disturbance_mds(law, settings=MDSSettings(), amplitude=2.0, offset=0.5,
         ``rms_error`` of x1 − x_d over the second half [m]; and the thinned
         ``time``, ``estimates``.
     """
-    from ..backends.compiled import for_backend
     from ..simulation import simulate
     from ..errors import IictrlError
     s = settings
@@ -246,7 +251,7 @@ AHV_COLUMNS = ("V_err_max_last", "h_err_max_last", "V_err_rms", "h_err_rms",
 
 def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
                 horizon=150.0, store_dir=None, workers=None, executor=None,
-                resume=False, progress=False, dt=0.01):
+                resume=False, progress=False, dt=0.01, backend="numpy"):
     """Monte Carlo over ΔC (±40 %,
     :func:`~iictrl.studies.campaign.draw_uncertainty`) for every law: one
     campaign per law on the same draws and noise.
@@ -265,9 +270,10 @@ def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
     store_dir : str, optional
         Folder of the stores ``<law>.sqlite`` (kept, resumable with
         `resume`); default a temporary folder, removed afterwards.
-    workers, executor, resume, progress, dt
+    workers, executor, resume, progress, dt, backend
         As in :func:`~iictrl.studies.campaign.run_campaign` (`dt`: the RK4 step
-        [s], default the campaigns' 10 ms).
+        [s], default the campaigns' 10 ms; `backend`: the batch path,
+        'numpy' or 'numba').
 
     Returns
     -------
@@ -298,7 +304,7 @@ def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
                                executor=executor,
                                resume=resume and os.path.exists(path),
                                horizon=horizon, dt=dt, progress=progress,
-                               law=name)
+                               law=name, backend=backend)
             reasons = {}
             for f in res["failed"]:
                 key = _reason_key(f["reason"])

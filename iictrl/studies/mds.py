@@ -17,6 +17,7 @@ from ..adaptive import StepGains, TheoremAssumptionWarning
 from ..backstepping import ii_controller
 from ..backends.compiled import for_backend
 from ..filters import command_filter, reference_prefilter
+from ..metrics import transient_metrics
 from ..plants.mds import mds_plant, mds_strict_feedback_model, \
     mds_true_parameters
 from ..simulation import simulate
@@ -271,9 +272,10 @@ def mds_metrics(resp, settings=MDSSettings(), t_settle=5.0):
         ``tv_u_c`` (total variation of u_c on the output grid [N]),
         ``tv`` per estimate, ``final`` estimate values, ``limits``:
         ``{signal: {'max_abs', 'limit', 'respected'}}`` for x2_c, ẋ2_c,
-        u_c, u̇_c, and ``transient`` (:func:`transient_metrics` of x1
-        against the reference step: overshoot, settling time, peak error
-        over the whole run).
+        u_c, u̇_c, and ``transient``
+        (:func:`~iictrl.metrics.transient_metrics` of x1 against the
+        reference step: overshoot, settling time, peak error over the
+        whole run).
     """
     t = resp.time
     t_settle = min(float(t_settle), float(t[-1]) / 2)
@@ -299,72 +301,15 @@ def mds_metrics(resp, settings=MDSSettings(), t_settle=5.0):
     return out
 
 
-def transient_metrics(t, y, y_ref, final, start=0.0, threshold=0.02):
-    """Transient of a step response beside its tracking error.
-
-    The definitions are those of :func:`control.step_info`, on the
-    normalized response s = (y − start)/(final − start); a quantity the
-    run does not reach (a short run) is NaN instead of an error.
-
-    Parameters
-    ----------
-    t : array_like
-        Time [s].
-    y, y_ref : array_like
-        The response and the reference it tracks (same unit).
-    final : float
-        Value the step goes to (same unit), not equal to `start`.
-    start : float, optional
-        Value the step starts from (default 0).
-    threshold : float, optional
-        Settling band, a fraction of the step (default 0.02).
-
-    Returns
-    -------
-    dict
-        ``overshoot_percent`` and ``undershoot_percent`` [%] of the step,
-        ``peak`` [unit] (largest |y − start|) and ``peak_time`` [s],
-        ``rise_time`` (10 % to 90 % of the step) and ``settling_time``
-        (from which on |s − 1| < `threshold`; NaN if not settled at the
-        end) [s], and ``peak_error`` = max |y − y_ref| [unit] with
-        ``peak_error_time`` [s] over the whole run.
-    """
-    t = np.asarray(t, float)
-    y = np.asarray(y, float)
-    if final == start:
-        raise ValueError(f"final must differ from start, got {final!r}")
-    s = (y - start) / (final - start)
-    k = int(np.argmax(np.abs(y - start)))
-
-    def first(cond):
-        idx = np.flatnonzero(cond)
-        return t[idx[0]] if idx.size else np.nan
-
-    outside = np.flatnonzero(np.abs(s - 1.0) >= threshold)
-    if outside.size == 0:
-        settling = t[0]
-    elif outside[-1] + 1 < t.size:
-        settling = t[outside[-1] + 1]
-    else:
-        settling = np.nan
-    err = np.abs(y - np.asarray(y_ref, float))
-    j = int(np.argmax(err))
-    return {"overshoot_percent": float(max(0.0, s.max() - 1.0) * 100),
-            "undershoot_percent": float(max(0.0, -s.min()) * 100),
-            "peak": float(y[k]), "peak_time": float(t[k]),
-            "rise_time": float(first(s >= 0.9) - first(s >= 0.1)),
-            "settling_time": float(settling),
-            "peak_error": float(err[j]), "peak_error_time": float(t[j])}
-
-
 def _seed_metrics(args):
-    law, seed, settings, horizon = args
-    resp = run_mds("fig3", law, seed=seed, settings=settings, horizon=horizon)
+    law, seed, settings, horizon, backend = args
+    resp = run_mds("fig3", law, seed=seed, settings=settings, horizon=horizon,
+                   backend=backend)
     return law, seed, mds_metrics(resp, settings)
 
 
 def mds_seed_study(seeds, laws=LAWS, settings=MDSSettings(), horizon=None,
-                   workers=None):
+                   workers=None, backend=None):
     """Fig. 3 case over several noise seeds, for each law.
 
     Parameters
@@ -379,6 +324,9 @@ def mds_seed_study(seeds, laws=LAWS, settings=MDSSettings(), horizon=None,
     workers : int, optional
         Worker processes (default: the number of CPUs; 1 runs in this
         process).
+    backend : str, optional
+        Simulation backend of each run, as :func:`run_mds` takes it
+        (default the loop as built; ``'auto'``: numba when installed).
 
     Returns
     -------
@@ -387,7 +335,7 @@ def mds_seed_study(seeds, laws=LAWS, settings=MDSSettings(), horizon=None,
         :func:`mds_metrics`).
     """
     import os
-    jobs = [(law, int(seed), settings, horizon) for law in laws
+    jobs = [(law, int(seed), settings, horizon, backend) for law in laws
             for seed in seeds]
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
