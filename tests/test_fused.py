@@ -427,6 +427,18 @@ def test_a_lockstep_batch_is_its_cases_run_one_by_one():
         assert 0.25 <= b.failed_at[2] < 0.251
         assert np.isnan(b.outputs[2][:, T > 0.251]).all()
         assert not np.isnan(b.outputs[[0, 1, 3, 4, 5]]).any()
+    # parameters the lockstep form reads once for all cases (a linear
+    # block's matrices) must not differ between cases; a plant's named
+    # parameters may
+    Pm = np.repeat(cs._P[None], 3, axis=0)
+    p0, p1 = cs._block_params["prefilter"][:2]
+    Pm[1, p1 - 1] += 1.0
+    assert "block(s) ['prefilter'] differ between cases" in \
+        cs._lockstep_refusal(Pm)
+    Pm = np.repeat(cs._P[None], 3, axis=0)
+    p0, p1 = cs._block_params["mds"][:2]
+    Pm[1, p0] *= 2.0
+    assert cs._lockstep_refusal(Pm) is None
     # the default takes the lockstep path from LOCKSTEP_MIN_CASES cases a
     # thread, and gives the same numbers
     from iictrl.backends.fused import LOCKSTEP_MIN_CASES
