@@ -44,11 +44,31 @@ def transient_metrics(t: ArrayLike, y: ArrayLike, y_ref: ArrayLike,
         (from which on ``|s − 1|`` < `threshold`; NaN if not settled at the
         end) [s], and ``peak_error`` = max ``|y − y_ref|`` [unit] with
         ``peak_error_time`` [s] over the whole run.
+
+    Raises
+    ------
+    ValueError
+        If `t` is not increasing, `y` or `y_ref` is not shaped like it,
+        `final` equals `start`, or `threshold` is outside (0, 1).
     """
     t = np.asarray(t, float)
     y = np.asarray(y, float)
+    y_ref = np.asarray(y_ref, float)
+    if t.ndim != 1 or t.size < 2 or not (np.diff(t) > 0).all():
+        raise ValueError("t must be a 1-D array of at least 2 strictly "
+                         "increasing times [s]")
+    for name, a in (("y", y), ("y_ref", y_ref)):
+        if a.shape != t.shape:
+            raise ValueError(f"{name} must have the shape of t {t.shape}, "
+                             f"got {a.shape}")
+    if not (np.isfinite(final) and np.isfinite(start)):
+        raise ValueError(f"final and start must be finite, got "
+                         f"{final!r} and {start!r}")
     if final == start:
         raise ValueError(f"final must differ from start, got {final!r}")
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"threshold must be in (0, 1) (a fraction of the "
+                         f"step), got {threshold!r}")
     s = (y - start) / (final - start)
     k = int(np.argmax(np.abs(y - start)))
 
@@ -63,7 +83,7 @@ def transient_metrics(t: ArrayLike, y: ArrayLike, y_ref: ArrayLike,
         settling = t[outside[-1] + 1]
     else:
         settling = np.nan
-    err = np.abs(y - np.asarray(y_ref, float))
+    err = np.abs(y - y_ref)
     j = int(np.argmax(err))
     return {"overshoot_percent": float(max(0.0, s.max() - 1.0) * 100),
             "undershoot_percent": float(max(0.0, -s.min()) * 100),

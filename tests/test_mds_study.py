@@ -215,3 +215,21 @@ def test_the_seed_study_on_the_numba_backend_gives_the_same_metrics():
         for key in ("rms_error", "max_error", "tv_u_c"):
             assert mb[key] == pytest.approx(ma[key], rel=1e-6)
     assert a[0]["rms_error"] != pytest.approx(a[1]["rms_error"], rel=1e-3)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(t=[0.0, 0.0, 1.0]), "t must be a 1-D array of at least 2 strictly"),
+    (dict(y=[0.0, 1.0]), r"y must have the shape of t \(3,\)"),
+    (dict(y_ref=np.zeros((3, 1))), r"y_ref must have the shape of t"),
+    (dict(final=0.0), "final must differ from start"),
+    (dict(final=np.nan), "final and start must be finite"),
+    (dict(threshold=0.0), r"threshold must be in \(0, 1\)"),
+    (dict(threshold=1.5), r"threshold must be in \(0, 1\)"),
+])
+def test_transient_metrics_names_a_bad_argument(bad, match):
+    from iictrl import transient_metrics
+    args = dict(t=[0.0, 1.0, 2.0], y=[0.0, 1.1, 1.0], y_ref=[1.0] * 3,
+                final=1.0)
+    args.update(bad)
+    with pytest.raises(ValueError, match=match):
+        transient_metrics(**args)
