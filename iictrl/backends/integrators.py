@@ -149,6 +149,16 @@ def _input(t, T, U, linear, kz, last, u):
 
 
 @_jit
+def _note_trip(trip, t, x, u):
+    """``trip = [t, x, u]``: what failed, for the caller to replay (x and
+    u may be a column of a lockstep slice)."""
+    n, m = x.shape[0], u.shape[0]
+    trip[0] = t
+    trip[1:1 + n] = x
+    trip[1 + n:1 + n + m] = u
+
+
+@_jit
 def _f(t, y, T, U, linear, kz, last, u, rhs, wz, P, I, trip, stats, out):
     """Derivative at (t, y) into out; 1 if a guard tripped there (out is
     then NaN and trip holds [t, y, u]), else 0. A non-finite y (a stage
@@ -161,10 +171,7 @@ def _f(t, y, T, U, linear, kz, last, u, rhs, wz, P, I, trip, stats, out):
     if rhs(t, y.ctypes, u.ctypes, P.ctypes, I.ctypes, 1, wz.ctypes,
            out.ctypes):
         return 0
-    n = y.size
-    trip[0] = t
-    trip[1:1 + n] = y
-    trip[1 + n:] = u
+    _note_trip(trip, t, y, u)
     out[:] = np.nan
     return 1
 
@@ -425,23 +432,30 @@ def _record(rhs, wz, wdx, k, t, x, u, P, I, nout, usrc, ugain, og, Om, Yc,
                wdx.ctypes):
         return False
     z = wz
-    nfull = nout + usrc.size
-    full = np.empty(nfull)
+    full = np.empty(nout + usrc.size)
     full[:nout] = z[:nout]
     for j in range(usrc.size):
         full[nout + j] = z[usrc[j]] * ugain[j]
+    _store_outputs(full, og, Om, Yc, k)
+    if keep_x:
+        Xc[:, k] = x
+    return True
+
+
+@_jit
+def _store_outputs(full, og, Om, Yc, k):
+    """Yc[:, k] = the recorded outputs of one case from its vector `full`
+    of [block outputs; block inputs]: the gather `og`, or (`og` empty)
+    the map `Om`."""
     if og.size:
         for r in range(og.size):
             Yc[r, k] = full[og[r]]
     else:
         for r in range(Om.shape[0]):
             acc = 0.0
-            for j in range(nfull):
+            for j in range(full.shape[0]):
                 acc += Om[r, j] * full[j]
             Yc[r, k] = acc
-    if keep_x:
-        Xc[:, k] = x
-    return True
 
 
 @_jit
@@ -471,9 +485,7 @@ def _rk4_case(rhs, nz, T, U, x0, P, I, msub, nout, usrc, ugain, og, Om, Yc,
     wdx = np.empty(n)
     if not _record(rhs, wz, wdx, 0, T[0], x, U[0], P, I, nout, usrc, ugain,
                    og, Om, Yc, Xc, keep_x):
-        trip[0] = T[0]
-        trip[1:1 + n] = x
-        trip[1 + n:] = U[0]
+        _note_trip(trip, T[0], x, U[0])
         return OUTPUT_TRIPPED, T[0]
     xs = np.empty(n)
     K = np.empty((4, n))
@@ -488,25 +500,19 @@ def _rk4_case(rhs, nz, T, U, x0, P, I, msub, nout, usrc, ugain, og, Om, Yc,
                 ok = rhs(tq, xs.ctypes, u.ctypes, P.ctypes, I.ctypes, 1,
                          wz.ctypes, wdx.ctypes)
                 if not ok:
-                    trip[0] = tq            # the stage that tripped
-                    trip[1:1 + n] = xs
-                    trip[1 + n:] = u
+                    _note_trip(trip, tq, xs, u)    # the stage that tripped
                     return TRIPPED, t
                 K[q] = wdx
             for j in range(n):
                 xs[j] = x[j] + (h / 6) * (K[0, j] + 2 * K[1, j]
                                           + 2 * K[2, j] + K[3, j])
             if not _finite(xs):
-                trip[0] = t + h
-                trip[1:1 + n] = xs
-                trip[1 + n:] = u
+                _note_trip(trip, t + h, xs, u)
                 return NONFINITE_STATE, t
             x[:] = xs
         if not _record(rhs, wz, wdx, i + 1, T[i + 1], x, U[i + 1], P, I,
                        nout, usrc, ugain, og, Om, Yc, Xc, keep_x):
-            trip[0] = T[i + 1]
-            trip[1:1 + n] = x
-            trip[1 + n:] = U[i + 1]
+            _note_trip(trip, T[i + 1], x, U[i + 1])
             return OUTPUT_TRIPPED, T[i + 1]
     return FINISHED, T[T.size - 1]
 
@@ -559,7 +565,6 @@ def _record_lockstep(rhs, B, z, dx, ok, alive, k, t, x, u, P, Pc, I, nout,
                      t_fail, trip):
     """:func:`_record` for the live cases of a lockstep slice; a case
     whose outputs trip a guard stops there (OUTPUT_TRIPPED)."""
-    n, m = x.shape[0], u.shape[0]
     rhs(t, B, x.ctypes, u.ctypes, P.ctypes, Pc.ctypes, I.ctypes, 0,
         z.ctypes, dx.ctypes, ok.ctypes)
     for j in range(nout):
@@ -574,19 +579,9 @@ def _record_lockstep(rhs, B, z, dx, ok, alive, k, t, x, u, P, Pc, I, nout,
             alive[c] = 0
             code[c0 + c] = OUTPUT_TRIPPED
             t_fail[c0 + c] = t
-            trip[c0 + c, 0] = t
-            trip[c0 + c, 1:1 + n] = x[:, c]
-            trip[c0 + c, 1 + n:1 + n + m] = u[:, c]
+            _note_trip(trip[c0 + c], t, x[:, c], u[:, c])
             continue
-        if og.size:
-            for r in range(og.size):
-                Y[c0 + c, r, k] = full[og[r], c]
-        else:
-            for r in range(Om.shape[0]):
-                acc = 0.0
-                for j in range(full.shape[0]):
-                    acc += Om[r, j] * full[j, c]
-                Y[c0 + c, r, k] = acc
+        _store_outputs(full[:, c], og, Om, Y[c0 + c], k)
         if keep_x:
             Xs[c0 + c, :, k] = x[:, c]
 
@@ -644,9 +639,8 @@ def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                         live -= 1
                         code[c0 + c] = TRIPPED
                         t_fail[c0 + c] = t
-                        trip[c0 + c, 0] = tq    # the stage that tripped
-                        trip[c0 + c, 1:1 + n] = xs[:, c]
-                        trip[c0 + c, 1 + n:1 + n + m] = u[:, c]
+                        # the stage that tripped
+                        _note_trip(trip[c0 + c], tq, xs[:, c], u[:, c])
                 K[q] = dx
             for j in range(n):
                 for c in range(B):
@@ -659,9 +653,7 @@ def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                     live -= 1
                     code[c0 + c] = NONFINITE_STATE
                     t_fail[c0 + c] = t
-                    trip[c0 + c, 0] = t + h
-                    trip[c0 + c, 1:1 + n] = xs[:, c]
-                    trip[c0 + c, 1 + n:1 + n + m] = u[:, c]
+                    _note_trip(trip[c0 + c], t + h, xs[:, c], u[:, c])
             x[:] = xs
         for c in range(B):
             u[:, c] = U[c0 + c, i + 1]
