@@ -259,12 +259,19 @@ def throughput(sequential, batch, numba_batch=16):
             "numba_batch_statuses_equal": res_nb.status == res.status[:nb]}
 
 
+#: Runs ``python ARGS...`` (argv after -c) and prints the largest resident
+#: set of it and its children [KiB].
+_PEAK = ("import resource, subprocess, sys; "
+         "subprocess.run([sys.executable] + sys.argv[1:], check=True, "
+         "stdout=subprocess.DEVNULL); "
+         "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+
+
 def campaign(n, workers):
     """The campaign on both batch paths, side by side: the wall time of
     run_campaign, and of the whole command ``iictrl -q montecarlo`` in a
     new process (start-up and imports included), with the peak resident
     memory of that process tree."""
-    import resource
     import subprocess
     out = {"cases": n, "workers": workers}
     for backend in ("numpy", "numba"):
@@ -274,19 +281,19 @@ def campaign(n, workers):
                                workers=workers, progress=False,
                                backend=backend)
             wall = time.perf_counter() - t0
-            before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+            # in a wrapper process of its own, whose children are only the
+            # command and its workers: their largest resident set [KiB]
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "iictrl", "-q",
-                            "montecarlo", "--backend", backend, "--n",
-                            str(n), "--workers", str(workers), "--store",
-                            os.path.join(tmp, "cli.sqlite")], check=True,
-                           stdout=subprocess.DEVNULL)
+            peak = subprocess.run(
+                [sys.executable, "-c", _PEAK, "-m", "iictrl", "-q",
+                 "montecarlo", "--backend", backend, "--n", str(n),
+                 "--workers", str(workers), "--store",
+                 os.path.join(tmp, "cli.sqlite")], check=True,
+                capture_output=True, text=True).stdout.split()[-1]
             cli = time.perf_counter() - t0
-            peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
         out[backend] = {"wall_s": wall, "status": res["status"],
                         "command_wall_s": cli,
-                        # the largest child so far (KiB on Linux)
-                        "command_peak_rss_mb": max(peak, before) / 1024}
+                        "command_peak_rss_mb": int(peak) / 1024}
     out["numpy_over_numba"] = out["numpy"]["wall_s"] / out["numba"]["wall_s"]
     return out
 

@@ -33,7 +33,6 @@ The baseline certainty-equivalence law (``estimator='lyapunov'``) has
 
 from __future__ import annotations
 
-
 import warnings
 from dataclasses import dataclass
 

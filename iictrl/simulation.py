@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-
 import numpy as np
 from numpy.typing import ArrayLike
 import scipy.integrate as si

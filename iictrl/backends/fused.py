@@ -217,10 +217,12 @@ def _tuple_source(at, shape, P="P"):
                          for i in range(shape[0])) + ")"
 
 
+@functools.lru_cache(maxsize=None)
 def _batch_twins():
     """Kernels whose lockstep-batch form is another function (the linear
     blocks' and the guard's; every other kernel is written elementwise
-    and takes rows over cases as it is)."""
+    and takes rows over cases as it is); made once, at the first batch
+    source (importing the kernels needs numba)."""
     from . import kernels
     return {kernels.linear_update: kernels.linear_update_batch,
             kernels.linear_output: kernels.linear_output_batch,

@@ -27,7 +27,6 @@ the declaration on the object, with a DeprecationWarning.
 
 from __future__ import annotations
 
-
 import warnings
 
 from dataclasses import dataclass

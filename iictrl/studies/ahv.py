@@ -55,6 +55,7 @@ from .ahv_control import (alpha_protection, altitude_model,
 from ..backstepping import ii_controller
 from ..backends.compiled import for_backend
 from ..filters import command_filter, reference_prefilter
+from ..metrics import transient_metrics
 from ..plants import ahv_regressors as R
 from ..plants.ahv import ACTUATOR_LIMITS, ahv_actuators, ahv_flexible, \
     ahv_rigid, calibrate_flexible
@@ -755,7 +756,6 @@ def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
         the initial value to the commanded one: overshoot, settling time,
         peak error).
     """
-    from ..metrics import transient_metrics
     t = resp.time
     y = {n: resp.outputs[n] for n in resp.output_labels}
     tail = t >= t[-1] - last
