@@ -148,6 +148,21 @@ def test_rigid_model_is_eq36_by_hand(rng):
             assert d[n] == pytest.approx(expect[n], rel=1e-12, abs=1e-14), n
 
 
+def test_the_nominal_calibration_is_made_once_and_equals_a_fresh_one():
+    # calibrate_flexible() with its defaults (asked for per campaign case)
+    # is kept; a call with the same values given explicitly computes anew
+    from iictrl.plants.ahv import ETA0, NOMINAL_TRIM_H, NOMINAL_TRIM_V
+    first = iictrl.calibrate_flexible()
+    assert iictrl.calibrate_flexible() is first
+    fresh = iictrl.calibrate_flexible(iictrl.AHVParameters(), NOMINAL_TRIM_V,
+                                      NOMINAL_TRIM_H, list(ETA0[0::2]))
+    assert fresh is not first
+    assert fresh == first
+    # other arguments are not answered from the kept one
+    other = iictrl.calibrate_flexible(h=NOMINAL_TRIM_H + 1000.0)
+    assert other.flexible.n_0 != first.flexible.n_0
+
+
 def test_truth_model_without_couplings_is_the_rigid_model(rng):
     p = iictrl.calibrate_flexible()
     p0 = dataclasses.replace(p, flexible=p.flexible.without_couplings())

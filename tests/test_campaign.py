@@ -8,9 +8,9 @@ import sqlite3
 import numpy as np
 import pytest
 
-from iictrl.studies.campaign import (CampaignStore, draw_uncertainty,
-run_campaign,
-                             summarize)
+from iictrl.studies.campaign import (METRICS, CampaignStore,
+                                    draw_uncertainty, run_campaign,
+                                    summarize)
 from iictrl.plants.ahv_params import AHVParameters
 
 HORIZON = 61.0          # the metrics need the last 60 s
@@ -35,6 +35,36 @@ class SerialExecutor(cf.Executor):
         else:
             fut.set_result(fn(*args, **kwargs))
         return fut
+
+
+class ThreadsExecutor(cf.Executor):
+    """Records the CPUs each chunk is given (the last argument of
+    run_chunk) and returns made-up rows: tests the campaign loop only."""
+
+    def __init__(self):
+        self.threads = []
+
+    def submit(self, fn, scenario, seed, cases, *args):
+        self.threads.append(args[-1])
+        fut = cf.Future()
+        fut.set_result([dict(case=c, draw={}, status="ok", reason="",
+                             metrics=dict.fromkeys(METRICS, 0.5),
+                             elapsed=0.0) for c in cases])
+        return fut
+
+
+@pytest.mark.parametrize("n, chunks, threads", [(8, 1, 4), (32, 2, 2)])
+def test_the_cpus_are_shared_among_the_chunks_in_flight(
+        tmp_path, monkeypatch, n, chunks, threads):
+    # 4 CPUs, 2 workers: 8 cases make one chunk (the smallest chunk is 8
+    # cases), which gets every CPU; 32 cases make two, which share them
+    import iictrl.studies.campaign as campaign
+    monkeypatch.setattr(campaign.os, "cpu_count", lambda: 4)
+    ex = ThreadsExecutor()
+    campaign.run_campaign(str(tmp_path / "c.sqlite"), n=n, seed=0,
+                          workers=2, executor=ex, horizon=HORIZON, dt=DT,
+                          progress=False)
+    assert ex.threads == [threads] * chunks
 
 
 META = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,

@@ -460,12 +460,10 @@ def _store_outputs(full, og, Om, Yc, k):
 
 @_jit
 def _stage(q, t, h, x, K, xs):
-    """Time of RK4 stage q of the step [t, t + h], its state into `xs`,
-    as simulate_batch's numpy RK4 forms them: for one case (x (n,), K
-    (4, n)) or a lockstep slice (x (n, B), K (4, n, B); C-contiguous)."""
-    if q == 0:
-        xs[:] = x
-        return t
+    """Time of RK4 stage q (1, 2 or 3; stage 0 is x itself) of the step
+    [t, t + h], its state into `xs`, as simulate_batch's numpy RK4 forms
+    them: for one case (x (n,), K (4, n)) or a lockstep slice (x (n, B),
+    K (4, n, B); C-contiguous)."""
     a = h if q == 3 else h / 2
     xf, sf = x.reshape(x.size), xs.reshape(xs.size)
     kf = K[2 if q == 3 else q - 1].reshape(x.size)
@@ -496,20 +494,21 @@ def _rk4_case(rhs, nz, T, U, x0, P, I, msub, nout, usrc, ugain, og, Om, Yc,
         for s in range(m):
             t = T[i] + s * h
             for q in range(4):
-                tq = _stage(q, t, h, x, K, xs)
-                ok = rhs(tq, xs.ctypes, u.ctypes, P.ctypes, I.ctypes, 1,
-                         wz.ctypes, wdx.ctypes)
+                # the stage's derivative straight into K[q] (no copy)
+                tq = t if q == 0 else _stage(q, t, h, x, K, xs)
+                xq = x if q == 0 else xs
+                ok = rhs(tq, xq.ctypes, u.ctypes, P.ctypes, I.ctypes, 1,
+                         wz.ctypes, K[q].ctypes)
                 if not ok:
-                    _note_trip(trip, tq, xs, u)    # the stage that tripped
+                    _note_trip(trip, tq, xq, u)    # the stage that tripped
                     return TRIPPED, t
-                K[q] = wdx
             for j in range(n):
                 xs[j] = x[j] + (h / 6) * (K[0, j] + 2 * K[1, j]
                                           + 2 * K[2, j] + K[3, j])
             if not _finite(xs):
                 _note_trip(trip, t + h, xs, u)
                 return NONFINITE_STATE, t
-            x[:] = xs
+            x, xs = xs, x               # the new state (no copy)
         if not _record(rhs, wz, wdx, i + 1, T[i + 1], x, U[i + 1], P, I,
                        nout, usrc, ugain, og, Om, Yc, Xc, keep_x):
             _note_trip(trip, T[i + 1], x, U[i + 1])
@@ -630,9 +629,11 @@ def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
         for s in range(msteps):
             t = T[i] + s * h
             for q in range(4):
-                tq = _stage(q, t, h, x, K, xs)
-                rhs(tq, B, xs.ctypes, u.ctypes, P.ctypes, Pc.ctypes,
-                    I.ctypes, 1, z.ctypes, dx.ctypes, ok.ctypes)
+                # the stage's derivatives straight into K[q] (no copy)
+                tq = t if q == 0 else _stage(q, t, h, x, K, xs)
+                xq = x if q == 0 else xs
+                rhs(tq, B, xq.ctypes, u.ctypes, P.ctypes, Pc.ctypes,
+                    I.ctypes, 1, z.ctypes, K[q].ctypes, ok.ctypes)
                 for c in range(B):
                     if alive[c] and not ok[c]:
                         alive[c] = 0
@@ -640,8 +641,7 @@ def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                         code[c0 + c] = TRIPPED
                         t_fail[c0 + c] = t
                         # the stage that tripped
-                        _note_trip(trip[c0 + c], tq, xs[:, c], u[:, c])
-                K[q] = dx
+                        _note_trip(trip[c0 + c], tq, xq[:, c], u[:, c])
             for j in range(n):
                 for c in range(B):
                     xs[j, c] = x[j, c] + (h / 6) * (
@@ -654,7 +654,7 @@ def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                     code[c0 + c] = NONFINITE_STATE
                     t_fail[c0 + c] = t
                     _note_trip(trip[c0 + c], t + h, xs[:, c], u[:, c])
-            x[:] = xs
+            x, xs = xs, x               # the new states (no copy)
         for c in range(B):
             u[:, c] = U[c0 + c, i + 1]
         _record_lockstep(rhs, B, z, dx, ok, alive, i + 1, T[i + 1], x, u,

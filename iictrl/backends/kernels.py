@@ -23,10 +23,15 @@ from numba import njit
 __all__ = []          # internal: reached through iictrl.backends.fused
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+# the small kernels of one case are inlined into the generated right-hand
+# side: as calls they cost about 55 ns each (a 2-state linear block), and
+# the AHV loop calls six of them and the guard twice (measured: 2.5 µs a
+# call before, 2.0 µs after, the same numbers)
+_inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
 # -- linear blocks and command filters ---------------------------------------
-@_jit
+@_inline
 def _affine(p, a, b, rows, x, u, out):
     """M x + N u with M = p[a:], N = p[b:] row-major, `rows` rows (into
     `out`, or a new array when it is None)."""
@@ -43,7 +48,7 @@ def _affine(p, a, b, rows, x, u, out):
     return out
 
 
-@_jit
+@_inline
 def linear_update(t, x, u, p, out=None):
     """dx = A x + B u; p = [n, m, ny, A (row-major), B, C, D]; into
     `out` when given."""
@@ -51,7 +56,7 @@ def linear_update(t, x, u, p, out=None):
     return _affine(p, 3, 3 + n * n, n, x, u, out)
 
 
-@_jit
+@_inline
 def linear_output(t, x, u, p, out=None):
     """y = C x + D u (same packing as :func:`linear_update`); into `out`
     when given."""
@@ -60,7 +65,7 @@ def linear_output(t, x, u, p, out=None):
     return _affine(p, c, c + ny * n, ny, x, u, out)
 
 
-@_jit
+@_inline
 def states_output(t, x, u, p, out=None):
     """y = x (filters, actuators, the MDS plant); into `out` when
     given."""
@@ -70,7 +75,7 @@ def states_output(t, x, u, p, out=None):
     return out
 
 
-@_jit
+@_inline
 def all_finite(a):
     """True when every entry of the vector `a` is finite (an indexed
     loop: iterating ``a.flat`` costs about 7 ns an entry)."""

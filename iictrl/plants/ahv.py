@@ -511,6 +511,12 @@ def calibrate_flexible(params: AHVParameters | None = None,
     AHVParameters
         With ``flexible.n_0`` set.
     """
+    default = (params is None and V == NOMINAL_TRIM_V and h == NOMINAL_TRIM_H
+               and np.array_equal(eta0, ETA0[0::2]))
+    if default and _CALIBRATED:
+        # the nominal calibration (a trim), asked for once per campaign
+        # case: made once (AHVParameters are frozen)
+        return _CALIBRATED[0]
     params = _check_params(params)
     eta0 = np.asarray(eta0, dtype=float)
     op = trim_rigid_fixed_eta(params, V, h, eta0)
@@ -521,8 +527,14 @@ def calibrate_flexible(params: AHVParameters | None = None,
                      - (f.n_alpha2[i] * alpha ** 2 + f.n_alpha[i] * alpha
                         + f.n_de[i] * delta_e + np.dot(f.n_eta[i], eta0)))
                for i in range(3))
-    return dataclasses.replace(params, flexible=dataclasses.replace(
+    out = dataclasses.replace(params, flexible=dataclasses.replace(
         f, n_0=n0))
+    if default:
+        _CALIBRATED.append(out)
+    return out
+
+
+_CALIBRATED = []        # the nominal calibration, once made
 
 
 def ahv_actuators(limits: Mapping | None = None,

@@ -575,8 +575,7 @@ def ahv_start_values(settings=AHVSettings(), params=None, body=None):
         The vehicle does not trim there.
     """
     s = settings
-    nominal, _ = _truth_parameters(s)
-    p = nominal if params is None else params
+    p = _truth_parameters(s)[0] if params is None else params
     body = ahv_flexible(p) if body is None else body
     res = trim(body, s.V0, s.h0, params=p)
     vals = {f"{body.name}.{k}": v for k, v in res.states.items()}

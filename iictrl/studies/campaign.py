@@ -775,8 +775,11 @@ def _run_chunks(st, chunks, meta, law, start, design, executor, workers,
     total = sum(len(c) for c in chunks)
     report = Progress(total, _progress_mode(progress))
     own = executor is None
-    # numba batches: the CPUs shared among the chunks in flight
-    threads = max(1, (os.cpu_count() or 1) // max(1, window))
+    # numba batches: the CPUs shared among the chunks in flight (fewer
+    # chunks than the window share them among themselves: one chunk of 8
+    # cases with 2 workers runs on both CPUs, not on one)
+    threads = max(1, (os.cpu_count() or 1) // max(1, min(window,
+                                                          len(chunks))))
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
     ex = None
