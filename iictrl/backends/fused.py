@@ -94,10 +94,10 @@ def cache_dir():
     return _cache.cache_dir()
 
 
-def _resolve(ref, what):
+def _resolve(ref, what, form="kernel"):
     """The kernel a block declares: a function object (numba-jitted, or a
-    plain Python function, which is jitted here), or, deprecated, a
-    ``'module:function'`` string."""
+    plain Python function, which is jitted here in the `form` of
+    :func:`_jitted`), or, deprecated, a ``'module:function'`` string."""
     if isinstance(ref, str):
         if ref.count(":") != 1:
             raise ValueError(f"{what}: a kernel is a function (or, "
@@ -110,24 +110,36 @@ def _resolve(ref, what):
     if not callable(ref):
         raise TypeError(f"{what}: a kernel must be a function, got "
                         f"{type(ref).__name__}")
-    return _jitted(ref)
+    return _jitted(ref, form)
 
 
-#: Plain functions given as kernels, and their dispatchers (jitted once).
+#: Plain functions given as kernels or called by them, and their
+#: dispatchers: {function: {form: dispatcher}} (each jitted once).
 _JITTED = weakref.WeakKeyDictionary()
 
 
-def _jitted(fun):
-    """`fun` as a numba dispatcher (jitted here, once, if it is a plain
-    function; the plain functions it calls are jitted with it)."""
+def _jitted(fun, form="kernel"):
+    """`fun` as a numba dispatcher: jitted here, once per `form`, if it is
+    a plain function (a dispatcher is returned as it is); the plain
+    functions it calls are jitted with it.
+
+    `form` is 'kernel' (its helpers called: the lockstep batch's kernels,
+    where inlining the helpers was measured slower over rows, 1.18 against
+    1.02 µs a case for the AHV loop), 'case' (a single-case kernel, its
+    helpers inlined: the AHV loop's right-hand side 13 % faster, the same
+    bits) or 'inline' (such a helper, inlined where it is called).
+    """
     from numba.core.registry import CPUDispatcher
     if isinstance(fun, CPUDispatcher):
         return fun
-    if fun not in _JITTED:
+    forms = _JITTED.setdefault(fun, {})
+    if form not in forms:
         from numba import njit
-        _JITTED[fun] = njit(nogil=True, error_model="numpy")(
-            _with_jitted_helpers(fun))
-    return _JITTED[fun]
+        inline = {"inline": "always"} if form == "inline" else {}
+        forms[form] = njit(nogil=True, error_model="numpy", **inline)(
+            _with_jitted_helpers(fun, "kernel" if form == "kernel"
+                                 else "inline"))
+    return forms[form]
 
 
 def _as_written(fun):
@@ -147,10 +159,11 @@ def _code_names(code):
     return names
 
 
-def _with_jitted_helpers(fun):
-    """`fun`, or a copy of it whose globals hold the jitted versions of
-    the plain Python functions it calls (helpers written once for numpy
-    and numba: numba compiles a call only to a jitted function)."""
+def _with_jitted_helpers(fun, form="kernel"):
+    """`fun`, or a copy of it whose globals hold the jitted versions (in
+    the `form` of :func:`_jitted`) of the plain Python functions it calls
+    (helpers written once for numpy and numba: numba compiles a call only
+    to a jitted function)."""
     glb = getattr(fun, "__globals__", None)
     if glb is None:
         return fun
@@ -159,7 +172,7 @@ def _with_jitted_helpers(fun):
         val = glb.get(name)
         if inspect.isfunction(val) and val is not fun and not (
                 val.__module__ or "").startswith(("numpy", "numba")):
-            subs[name] = _jitted(val)
+            subs[name] = _jitted(val, form)
     if not subs:
         return fun
     copy = types.FunctionType(fun.__code__, {**glb, **subs}, fun.__name__,
@@ -253,7 +266,8 @@ class _Source:
         self.nwork = 0          # scratch entries after the signals in z
 
     def fn(self, ref, what):
-        fun = _resolve(ref, what)
+        # a single case: the kernel with its helpers inlined
+        fun = _resolve(ref, what, "kernel" if self.batch else "case")
         if self.batch:
             fun = _batch_twins().get(fun, fun)
         alias = self.aliases.get(id(fun))
@@ -381,7 +395,8 @@ class _Source:
                 "from iictrl.backends.integrators import EVALUATE, "
                 "EVALUATE_BATCH", "",
                 "# the kernels, set in the module's namespace before it "
-                "runs (digests: _fingerprint)"]
+                "runs (digests: _fingerprint); those of evaluate with "
+                "their plain helpers inlined"]
         for src in (self, batch):
             for alias, fun in src.objects.items():
                 py = getattr(fun, "py_func", fun)
