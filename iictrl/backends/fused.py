@@ -126,7 +126,7 @@ def _jitted(fun, form="kernel"):
     `form` is 'kernel' (its helpers called: the lockstep batch's kernels,
     where inlining the helpers was measured slower over rows, 1.18 against
     1.02 µs a case for the AHV loop), 'case' (a single-case kernel, its
-    helpers inlined: the AHV loop's right-hand side 13 % faster, the same
+    helpers inlined: the AHV loop's right-hand side 14 % faster, the same
     bits) or 'inline' (such a helper, inlined where it is called).
     """
     from numba.core.registry import CPUDispatcher

@@ -25,8 +25,8 @@ __all__ = []          # internal: reached through iictrl.backends.fused
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 # the small kernels of one case are inlined into the generated right-hand
 # side: as calls they cost about 55 ns each (a 2-state linear block), and
-# the AHV loop calls six of them and the guard twice (measured: 2.5 µs a
-# call before, 2.0 µs after, the same numbers)
+# the AHV loop calls six of them and the guard twice (measured: 2.44 µs
+# a call before, 2.15 µs after, the same numbers)
 _inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 

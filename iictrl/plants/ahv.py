@@ -509,7 +509,9 @@ def calibrate_flexible(params: AHVParameters | None = None,
     Returns
     -------
     AHVParameters
-        With ``flexible.n_0`` set.
+        With ``flexible.n_0`` set. The call with every default (the nominal
+        calibration, which each campaign case asks for) is computed once
+        per process; later calls return that same (frozen) object.
     """
     default = (params is None and V == NOMINAL_TRIM_V and h == NOMINAL_TRIM_H
                and np.array_equal(eta0, ETA0[0::2]))
