@@ -72,8 +72,17 @@ META = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
         "design": "default"}
 
 
-def _rows(path):
-    st = CampaignStore(str(path), META)
+#: The slow mechanics tests (resume, a killed command, a hanging worker,
+#: dask) run on the numba batch path: the same campaign code, 40 s a test
+#: less than numpy batches; the numpy path's own campaign is checked
+#: against numba's in test_the_numba_batch_path_gives_the_numpy_paths_
+#: campaign (default tier).
+FAST = {"backend": "numba"}
+FAST_META = dict(META, **FAST)
+
+
+def _rows(path, meta=META):
+    st = CampaignStore(str(path), meta)
     try:
         return [{k: r[k] for k in ("case", "draw", "status", "reason",
                                    "metrics")} for r in st.rows()]
@@ -88,6 +97,17 @@ def serial_store(tmp_path_factory):
     path = tmp_path_factory.mktemp("ref") / "full.sqlite"
     out = run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
                        chunk=1, horizon=HORIZON, dt=DT, progress=False)
+    assert out["cases"] == 3
+    return path
+
+
+@pytest.fixture(scope="module")
+def numba_store(tmp_path_factory):
+    """The same reference on the numba batch path (:data:`FAST`)."""
+    path = tmp_path_factory.mktemp("ref") / "fast.sqlite"
+    out = run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
+                       chunk=1, horizon=HORIZON, dt=DT, progress=False,
+                       **FAST)
     assert out["cases"] == 3
     return path
 
@@ -110,31 +130,33 @@ def test_draws_are_per_case_uniform_and_reproducible():
 
 @pytest.mark.slow
 def test_an_interrupted_campaign_resumes_without_loss_or_duplicates(
-        tmp_path, serial_store):
-    full = serial_store
+        tmp_path, numba_store):
+    full = numba_store
     part = tmp_path / "part.sqlite"
     # a worker that raises: its case is recorded as failed, with the
     # reason, and the campaign goes on
     first = run_campaign(str(part), n=3, seed=0,
                          executor=SerialExecutor(fail_at=2), chunk=1,
-                         horizon=HORIZON, dt=DT, progress=False)
+                         horizon=HORIZON, dt=DT, progress=False, **FAST)
     assert first["cases"] == 3 and first["status"].get("failed") == 1
     (bad,) = [f for f in first["failed"] if f["status"] == "failed"]
     assert bad["reason"] == "worker error: RuntimeError: worker lost"
     assert bad["draw"] == draw_uncertainty(0, bad["case"])
     with pytest.raises(ValueError, match="resume"):
         run_campaign(str(part), n=3, seed=0, executor=SerialExecutor(),
-                     chunk=1, horizon=HORIZON, dt=DT, progress=False)
+                     chunk=1, horizon=HORIZON, dt=DT, progress=False,
+                     **FAST)
     out = run_campaign(str(part), n=3, seed=0, executor=SerialExecutor(),
                        chunk=1, horizon=HORIZON, dt=DT, resume=True,
-                       progress=False)
+                       progress=False, **FAST)
     assert out["ran"] == 1 and out["cases"] == 3
     con = sqlite3.connect(part)
     ids = [r[0] for r in con.execute("SELECT case_id FROM cases")]
     assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     con.close()
     assert sorted(ids) == [0, 1, 2]
-    assert json.dumps(_rows(full)) == json.dumps(_rows(part))
+    assert json.dumps(_rows(full, FAST_META)) == \
+        json.dumps(_rows(part, FAST_META))
     summ = summarize(str(part))
     assert summ["cases"] == 3 and sum(summ["status"].values()) == 3
     assert 0 <= summ["success_rate"] <= 1
@@ -189,7 +211,7 @@ def test_montecarlo_cli_refuses_to_overwrite(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_dask_executor_gives_the_serial_results(tmp_path, serial_store):
+def test_dask_executor_gives_the_serial_results(tmp_path, numba_store):
     """A dask.distributed LocalCluster (through Client.get_executor), with
     the three cases in one batch instead of one per chunk, stores
     bit-identical results (floats compared through their JSON repr):
@@ -201,8 +223,8 @@ def test_dask_executor_gives_the_serial_results(tmp_path, serial_store):
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
         run_campaign(str(viadask), n=3, seed=0, executor=client, chunk=3,
-                     horizon=HORIZON, dt=DT, progress=False)
-    ra, rb = _rows(serial_store), _rows(viadask)
+                     horizon=HORIZON, dt=DT, progress=False, **FAST)
+    ra, rb = _rows(numba_store, FAST_META), _rows(viadask, FAST_META)
     assert len(ra) == 3 and json.dumps(ra) == json.dumps(rb)
     # seed 0, from each vehicle's trim: case 0 needs φ = 1.85 > 1.2 to trim
     assert ra[0]["status"] == "infeasible" and "phi" in ra[0]["reason"]
@@ -228,7 +250,7 @@ sys.exit(main(sys.argv[1:]))
 
 @pytest.mark.slow
 def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
-        tmp_path, serial_store):
+        tmp_path, numba_store):
     """`iictrl montecarlo` in a subprocess (local process pool), SIGKILLed
     with its workers right after the first case is committed, then resumed
     by the plain command: exactly N cases, no duplicates, SQLite's
@@ -241,7 +263,8 @@ def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
     store = tmp_path / "k.sqlite"
     args = ["montecarlo", "--scenario", "ahv-fig5", "--n", "3", "--seed",
             "0", "--store", str(store), "--workers", "1", "--chunk", "1",
-            "--horizon", str(HORIZON), "--dt", str(DT)]
+            "--horizon", str(HORIZON), "--dt", str(DT), "--backend",
+            FAST["backend"]]
     killed = subprocess.run(
         [sys.executable, "-c", _KILL_AFTER_FIRST_CHUNK, *args],
         start_new_session=True, stdout=subprocess.DEVNULL,
@@ -260,7 +283,8 @@ def test_a_killed_campaign_resumes_to_the_uninterrupted_result(
     assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     con.close()
     assert sorted(ids) == [0, 1, 2]
-    assert json.dumps(_rows(store)) == json.dumps(_rows(serial_store))
+    assert json.dumps(_rows(store, FAST_META)) == \
+        json.dumps(_rows(numba_store, FAST_META))
 
 
 @pytest.mark.slow
@@ -299,13 +323,13 @@ def test_a_hanging_worker_times_out_and_the_campaign_goes_on(tmp_path):
     path = str(tmp_path / "h.sqlite")
     out = run_campaign(path, n=3, seed=0, executor=HangingExecutor(fail_at=2),
                        chunk=1, horizon=HORIZON, dt=DT, progress=False,
-                       timeout=3.0, workers=1)
+                       timeout=3.0, workers=1, **FAST)
     assert out["cases"] == 3 and out["status"].get("failed") == 1
     (bad,) = [f for f in out["failed"] if f["status"] == "failed"]
     assert bad["case"] == 1 and bad["reason"].startswith("timeout:")
     again = run_campaign(path, n=3, seed=0, executor=SerialExecutor(),
                          chunk=1, horizon=HORIZON, dt=DT, progress=False,
-                         resume=True)
+                         resume=True, **FAST)
     assert again["ran"] == 1 and "failed" not in again["status"]
     with pytest.raises(ValueError, match="timeout must be > 0"):
         run_campaign(str(tmp_path / "x.sqlite"), n=1, timeout=0.0)
