@@ -1,6 +1,7 @@
 """The ``iictrl`` command line."""
 
 import argparse
+import gc
 import os
 import sys
 
@@ -613,6 +614,14 @@ def main(argv=None):
     from .plants.ahv_trim import TrimError
     parser = build_parser()
     args = parser.parse_args(argv)
+    if argv is None:
+        # the program itself (not a call from Python): the objects made so
+        # far, mostly the imports of python-control, scipy and numba, live
+        # to the end, so the garbage collector need not walk them, neither
+        # during the run nor at exit, nor in forked workers (measured: the
+        # 8-case montecarlo command 3.1 -> 2.7 s, of which 0.4 s was the
+        # collection at exit of the command and of its worker)
+        gc.freeze()
     _setup_logging(args.quiet)
     run = {"reproduce": _reproduce, "margins": _margins_report,
            "compare": _compare, "montecarlo": _montecarlo,

@@ -236,3 +236,22 @@ def test_campaign_progress_lines_off_a_terminal(caplog):
     p.close()
     assert "2/2 cases" in stream.getvalue()
     assert Progress(3, None).update(3) is None
+
+
+def test_the_program_freezes_its_imports_a_call_from_python_does_not(
+        monkeypatch, capsys):
+    # `iictrl ...` (argv None: the program itself) moves the objects made
+    # by the imports out of the garbage collector's reach, which saves
+    # the command their collection at exit; main([...]) called from
+    # Python leaves the caller's collector alone
+    import gc
+    gc.unfreeze()
+    assert main(["trim", "--json"]) == 0
+    assert gc.get_freeze_count() == 0
+    monkeypatch.setattr("sys.argv", ["iictrl", "trim", "--json"])
+    try:
+        assert main() == 0
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
+    capsys.readouterr()
