@@ -90,26 +90,26 @@ def _rows(path, meta=META):
         st.close()
 
 
-@pytest.fixture(scope="module")
-def serial_store(tmp_path_factory):
-    """The uninterrupted reference: 3 cases, one per chunk, run in this
+def _reference(factory, name, **kw):
+    """An uninterrupted campaign of 3 cases, one per chunk, run in this
     process (seed 0, each case from its own trim: case 0 is infeasible)."""
-    path = tmp_path_factory.mktemp("ref") / "full.sqlite"
+    path = factory.mktemp("ref") / name
     out = run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
-                       chunk=1, horizon=HORIZON, dt=DT, progress=False)
+                       chunk=1, horizon=HORIZON, dt=DT, progress=False, **kw)
     assert out["cases"] == 3
     return path
+
+
+@pytest.fixture(scope="module")
+def serial_store(tmp_path_factory):
+    """The reference on the numpy batch path."""
+    return _reference(tmp_path_factory, "full.sqlite")
 
 
 @pytest.fixture(scope="module")
 def numba_store(tmp_path_factory):
     """The same reference on the numba batch path (:data:`FAST`)."""
-    path = tmp_path_factory.mktemp("ref") / "fast.sqlite"
-    out = run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
-                       chunk=1, horizon=HORIZON, dt=DT, progress=False,
-                       **FAST)
-    assert out["cases"] == 3
-    return path
+    return _reference(tmp_path_factory, "fast.sqlite", **FAST)
 
 
 def test_draws_are_per_case_uniform_and_reproducible():
@@ -360,12 +360,7 @@ def test_the_numba_batch_path_gives_the_numpy_paths_campaign(
     path = tmp_path / "numba.sqlite"
     run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(), chunk=3,
                  horizon=HORIZON, dt=DT, progress=False, backend="numba")
-    st = CampaignStore(str(path), dict(META, backend="numba"))
-    try:
-        rows = [{k: r[k] for k in ("case", "draw", "status", "reason",
-                                   "metrics")} for r in st.rows()]
-    finally:
-        st.close()
+    rows = _rows(path, FAST_META)
     ref = _rows(serial_store)
     assert [(r["case"], r["status"]) for r in rows] == \
         [(r["case"], r["status"]) for r in ref]
