@@ -145,7 +145,11 @@ def test_a_kernel_numba_cannot_compile_is_named():
     pytest.importorskip("numba")
 
     def bad_update(t, x, u, p):
-        return np.array([x[0] * float(object() is not None)])  # an object
+        # a branch on a state (not traceable: compiled by numba) around
+        # an object numba cannot type
+        if x[0] > 0.0:
+            return np.array([x[0] * float(object() is not None)])
+        return np.array([x[0]])
     plant = iictrl.fast_nlsys(bad_update, None, states=["v"], inputs=["u"],
                               name="bad", params={"k": 1.0})
     loop = ct.interconnect([plant], inputs=["u"], outputs=["v"])

@@ -202,13 +202,22 @@ def test_blocks_without_kernels_are_named():
 
 def test_the_source_depends_on_structure_only():
     """Two gain sets of one structure share the generated module (and so
-    numba's cache); the numbers travel in the parameter vector."""
+    numba's cache); the numbers travel in the parameter vector. The
+    modification of the law is structure: its straight-line code is
+    another (its parameters are not in the source either)."""
     a = compile_system(mds_law_loop("ii-sigma"), backend="numba")
     b = compile_system(mds_law_loop("ii-pure"), backend="numba")
     c = compile_system(mds_law_loop("ii-emod"), backend="numba")
     assert a.source_path == b.source_path
     assert not np.array_equal(a._P, b._P)
-    assert c.source_path == a.source_path     # the law kind is in the layout
+    assert c.source_path != a.source_path
+    for cs in (a, c):
+        with open(cs.source_path) as fh:
+            text = fh.read()
+        gains = cs._P[np.abs(cs._P) > 1e-3]
+        # no gain is written as a literal (the module reads P)
+        assert not any(repr(float(g)) in text for g in gains
+                       if float(g) not in (1.0, 2.0, 0.5))
 
 
 
@@ -451,22 +460,30 @@ def test_a_lockstep_batch_is_its_cases_run_one_by_one():
     _assert_same_batches(a, b)
 
 
+def _user_plant_loop(update):
+    """A user's two-state plant (states q, w; input f; parameter k = 2)
+    of kernel `update`, on the numba backend."""
+    plant = iictrl.fast_nlsys(update, None, states=["q", "w"],
+                              inputs=["f"], name="user_plant",
+                              params={"k": 2.0})
+    return compile_system(ct.interconnect([plant], inputs=["f"],
+                                          outputs=["q", "w"]),
+                          backend="numba")
+
+
 def test_lockstep_is_refused_for_kernels_written_per_case(caplog):
     """A user's kernel that builds its result with np.array([...]) of
-    scalars compiles for one case only: lockstep=True says so, the
+    scalars and branches on a state (so it is compiled as written, not
+    traced) compiles for one case only: lockstep=True says so, the
     default runs the cases one by one (and logs why), and the numbers
     are those of lockstep=False."""
     import logging
 
     def update(t, x, u, p):
-        return np.array([x[1], -p.k * x[0] - 0.4 * x[1] + u[0]])
+        k = p.k if x[0] < 1e9 else 0.0
+        return np.array([x[1], -k * x[0] - 0.4 * x[1] + u[0]])
 
-    plant = iictrl.fast_nlsys(update, None, states=["q", "w"],
-                              inputs=["f"], name="user_plant",
-                              params={"k": 2.0})
-    cs = compile_system(ct.interconnect([plant], inputs=["f"],
-                                        outputs=["q", "w"]),
-                        backend="numba")
+    cs = _user_plant_loop(update)
     n = 32
     T = np.linspace(0, 1, 11)
     X0 = np.column_stack([np.linspace(-1, 1, n), np.zeros(n)])
@@ -481,6 +498,68 @@ def test_lockstep_is_refused_for_kernels_written_per_case(caplog):
     with pytest.raises(ValueError, match="lockstep must be None, True or "
                                          "False"):
         iictrl.simulate_batch(cs, T, 0.5, X0, lockstep="yes")
+
+
+def test_a_kernel_written_per_case_is_traced_and_runs_in_lockstep():
+    """np.array([...]) of scalars compiles for one case only, but traced
+    (iictrl.backends.trace) the kernel is straight-line code over one
+    case's values: the lockstep batch runs it, with the numbers of the
+    cases run one by one."""
+    def update(t, x, u, p):
+        return np.array([x[1], -p.k * x[0] - 0.4 * x[1] + u[0]])
+
+    cs = _user_plant_loop(update)
+    X0 = np.column_stack([np.linspace(-1, 1, 32), np.zeros(32)])
+    a, b = _lockstep_pair(cs, np.linspace(0, 1, 11), 0.5, X0, threads=1)
+    _assert_same_batches(a, b)
+    assert np.all(np.isfinite(a.outputs)) and a.status == ["ok"] * 32
+
+
+def test_a_thread_runs_its_lockstep_cases_in_slices(monkeypatch):
+    """More cases a thread than LOCKSTEP_MAX_CASES: lockstep slices of at
+    most that many, in turn (the working set stays in the cache), with the
+    numbers of the cases run one by one."""
+    from iictrl.backends import fused, integrators
+    loop = mds_law_loop("ii-sigma")
+    cs = compile_system(loop, backend="numba")
+    T = np.linspace(0, 2, 21)
+    X0 = np.repeat(iictrl.initial_state(loop)[None, :], 40, axis=0)
+    X0[:, 0] += np.linspace(-0.2, 0.2, 40)
+    slices = []
+    real = integrators.rk4_lockstep
+
+    def recorded(rhs, nz, c0, c1, *args):
+        slices.append((c0, c1))
+        return real(rhs, nz, c0, c1, *args)
+    monkeypatch.setattr(fused, "LOCKSTEP_MAX_CASES", 16)
+    monkeypatch.setattr(integrators, "rk4_lockstep", recorded)
+    kw = dict(dt=0.01, threads=1)
+    b = iictrl.simulate_batch(cs, T, 0.0, X0, lockstep=True, **kw)
+    assert slices == [(0, 13), (13, 27), (27, 40)]
+    assert b.status == ["ok"] * 40
+    a = iictrl.simulate_batch(cs, T, 0.0, X0, lockstep=False, **kw)
+    _assert_same_batches(a, b)
+
+
+def _called_kernels(cs):
+    """The kernels the generated functions still call, by qualified
+    name (the rest are traced into straight-line code)."""
+    import re
+    with open(cs.source_path) as fh:
+        text = fh.read()
+    names = dict(re.findall(r"^# (_b?k\d+) = (\S+) ", text, re.M))
+    body = text[text.index("def evaluate("):]
+    return {names[a] for a in re.findall(r"\b(_b?k\d+)\(", body)}
+
+
+def test_every_kernel_is_traced_except_the_guard_and_a_branching_law():
+    guard = {"iictrl.backends.kernels.all_finite",
+             "iictrl.backends.kernels.finite_columns"}
+    for name in ("ii-sigma", "lyap-pure", "ii-projection"):
+        cs = compile_system(mds_law_loop(name), backend="numba")
+        assert _called_kernels(cs) == guard
+    cs = compile_system(mds_law_loop("ii-deadzone"), backend="numba")
+    assert "iictrl.backstepping.ii_law" in _called_kernels(cs) - guard
 
 
 @pytest.mark.slow

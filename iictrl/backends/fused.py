@@ -26,6 +26,17 @@ elementwise functions run over the rows as they are; the linear blocks
 and the guard have twins in :mod:`iictrl.backends.kernels`).
 `StateSpace` blocks need nothing.
 
+Each kernel is first traced (:mod:`iictrl.backends.trace`): run once in
+Python for the block's structure, its floating-point operations are
+written into the generated function as straight-line code, in their
+order, with every number still read from the parameter vector at run
+time (the same bits as the kernel compiled as it is; no loop over a
+layout, no call). In ``evaluate_batch`` that code runs in a loop over the
+cases, one case's values at a time, so the lockstep batch makes no
+temporary rows. A kernel whose course depends on a run-time value (a
+branch on a state or a parameter, such as the dead zone's threshold) is
+called instead, compiled by numba as written.
+
 The source depends only on the structure (sizes, offsets, which kernels);
 every number (gains, ΔC, wiring indices) is passed in at run time. It is
 written to a cache directory (``IICTRL_CACHE_DIR``, default
@@ -78,6 +89,12 @@ _log = logging.getLogger("iictrl")
 #: cases (0.74 µs a case, as one case alone), 8.6 µs for 20 (0.43), 31 µs
 #: for 200 (0.16).
 LOCKSTEP_MIN_CASES = 16
+
+#: Most cases integrated together in one lockstep slice: a thread with more
+#: takes them in slices of this size, whose working set stays in the
+#: cache (measured on the AHV loop, 2026-12-18: 0.66 µs a case and
+#: right-hand side for 64 cases, 0.98 µs for 256).
+LOCKSTEP_MAX_CASES = 64
 
 
 def numba_available():
@@ -264,6 +281,8 @@ class _Source:
         self.sizes = (0, 0, 0)  # states, inputs, signals
         self.block_params = {}  # block name -> (P start, stop, kernels)
         self.nwork = 0          # scratch entries after the signals in z
+        self.uoff = {}          # block index -> offset of its inputs in z
+        self.ntapes = 0         # traced kernels so far
 
     def fn(self, ref, what):
         # a single case: the kernel with its helpers inlined
@@ -276,6 +295,71 @@ class _Source:
             self.aliases[id(fun)] = alias
             self.objects[alias] = fun
         return alias
+
+    def tape(self):
+        """A new :class:`trace.Tape` (names unique in the function)."""
+        from . import trace as tr
+        self.ntapes += 1
+        return tr.Tape(f"v{self.ntapes}_")
+
+    def el(self, arr, k):
+        """Source of entry `k` of the array `arr` of one case (in the batch,
+        of case ``c`` of the loop over cases)."""
+        return f"{arr}[{k}, c]" if self.batch else f"{arr}[{k}]"
+
+    def leaves(self, tape, arr, ks):
+        """Traced values of the entries `ks` of `arr` (one case's)."""
+        from . import trace as tr
+        return tr.leaves(tape, [self.el(arr, k) for k in ks])
+
+    def sym_params(self, tape, p0, p1, fields, values=None):
+        """The traced form of the parameter argument that :meth:`params`
+        wrote for P[p0:p1]: the vector (its first entries concrete where
+        `values` gives them: the sizes heading a linear block's), or the
+        namedtuple of `fields` (per case in the batch)."""
+        from . import trace as tr
+        if fields is None:
+            v = tr.leaves(tape, [f"P[{k}]" for k in range(p0, p1)])
+            for k, val in enumerate(values or ()):
+                v[k] = val
+            return v
+        P = "Pc" if self.batch else "P"
+
+        def nested(at, shape):
+            if len(shape) == 1:
+                return tuple(tape.leaf(self.el(P, at + i) if self.batch
+                                       else f"P[{at + i}]")
+                             for i in range(shape[0]))
+            step = int(np.prod(shape[1:], dtype=int))
+            return tuple(nested(at + i * step, shape[1:])
+                         for i in range(shape[0]))
+        parts, at = [], p0
+        for field in fields:
+            shape = tuple(field[1])
+            size = int(np.prod(shape, dtype=int))
+            if shape == ():
+                parts.append(tape.leaf(self.el(P, at) if self.batch
+                                       else f"P[{at}]"))
+            elif field[2:] == ("tuple",):
+                parts.append(nested(at, shape))
+            else:
+                flat = [self.el(P, k) if self.batch else f"P[{k}]"
+                        for k in range(at, at + size)]
+                parts.append(tr.leaves(tape, flat).reshape(shape))
+            at += size
+        from .elementwise import record_type
+        return record_type("p", tuple(f[0] for f in fields))(*parts)
+
+    def emit_traced(self, tape, outs, keep, tail, indent=""):
+        """Emit recorded straight-line code (:func:`trace.render`), then
+        `tail` (lines); in the batch, inside a loop over the cases."""
+        from . import trace as tr
+        inner = indent + ("    " if self.batch else "")
+        if self.batch:
+            self.emit(f"{indent}for c in range(x.shape[1]):")
+        self.lines += tr.render(tape, outs, "    " + inner, keep)
+        for line in (tail.splitlines() if tail else ()):
+            self.emit(inner + line)
 
     def scratch(self, n):
         """Offset in z of `n` new scratch entries (after the signals)."""
@@ -516,6 +600,7 @@ def _generate_source(cs, batch=False):
         src.emit(f"# block {j}: '{b.name}' ({kind})")
         src.gather(w, g0, nin, gain)
         src.emit(f"{uvar} = z[{w}:{w + nin}]")
+        src.uoff[j] = w
         xs = f"x[{b.ssl.start}:{b.ssl.stop}]"
         os_ = f"z[{b.osl.start}:{b.osl.stop}]"
         if kind == "ii":
@@ -534,11 +619,20 @@ def _generate_source(cs, batch=False):
         src.block_params[b.name] = (start, src.np, upd, out)
         src.emit(f"{pvar} = {parg}")
         sizes = (b.nstates, nin)
+        # a linear block's leading sizes are structure: known when traced
+        head = [float(v) for v in p[:3]] if kind == "linear" else None
+        bargs = (b, w, nin, start, src.np, fields, head)
         if out is None:
             src.emit(f"{os_} = {xs}")
         else:
             f = src.fn(out, f"block '{b.name}' output")
-            src.emit(_kernel_call(f, out, f"t, {xs}, {uvar}, {pvar}", os_))
+            tape = src.tape()
+            if not _traced_kernel(
+                    src, out, f"block '{b.name}' output", tape,
+                    _block_args(src, tape, *bargs),
+                    lambda i, o=b.osl.start: src.el("z", o + i), b.noutputs):
+                src.emit(_kernel_call(f, out, f"t, {xs}, {uvar}, {pvar}",
+                                      os_))
             src.checks.append((f, f"block '{b.name}' output", sizes,
                                parg, b.noutputs))
         if b.nstates:
@@ -546,15 +640,21 @@ def _generate_source(cs, batch=False):
                 raise ValueError(f"block '{b.name}' has states but its "
                                  f"kernel has no update function")
             f = src.fn(upd, f"block '{b.name}' update")
-            updates.append((j, b, f, upd, pvar, g0, nin, gain, w))
+            updates.append((j, b, f, upd, pvar, g0, nin, gain, w, bargs))
             src.checks.append((f, f"block '{b.name}' update", sizes,
                                parg, b.nstates))
     src.emit("if want_dx:")
-    for j, b, f, upd, pvar, g0, nin, gain, w in updates:
+    for j, b, f, upd, pvar, g0, nin, gain, w, bargs in updates:
         # the inputs again: a block without feedthrough may read outputs
         # of blocks evaluated after it
         src.emit(f"    # block {j}: '{b.name}'")
         src.gather(w, g0, nin, gain, indent="    ")
+        tape = src.tape()
+        if _traced_kernel(src, upd, f"block '{b.name}' update", tape,
+                          _block_args(src, tape, *bargs),
+                          lambda i, a=b.ssl.start: src.el("dx", a + i),
+                          b.nstates, indent="    "):
+            continue
         src.emit("    " + _kernel_call(
             f, upd, f"t, x[{b.ssl.start}:{b.ssl.stop}], u{j}, {pvar}",
             f"dx[{b.ssl.start}:{b.ssl.stop}]"))
@@ -566,6 +666,16 @@ def _generate_source(cs, batch=False):
     src.emit(f"ok = ok and {fin}(z[:{nz}])")
     src.emit("return ok")
     return src
+
+
+def _block_args(src, tape, b, w, nin, p0, p1, fields, head):
+    """Traced arguments ``(t, x, u, p)`` of block `b`'s kernels: its
+    states, its gathered inputs z[w:w + nin] and its parameters P[p0:p1]
+    (`head`: the leading entries that are structure)."""
+    return (tape.leaf("t"), src.leaves(tape, "x", range(b.ssl.start,
+                                                       b.ssl.stop)),
+            src.leaves(tape, "z", range(w, w + nin)),
+            src.sym_params(tape, p0, p1, fields, head))
 
 
 def _kernel_call(alias, fun, args, dest):
@@ -600,18 +710,24 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
             if fun is None:
                 src.emit(f"{dest} = 1.0")
                 continue
-            src.emit(_call_kernel(src, fun, law, st, which, uvar, dest))
+            at = w + off + (n1 if which == "phi2" else 0)
+            line = _call_kernel(src, fun, law, st, which, uvar, dest, at)
+            if line:
+                src.emit(line)
             src.regressors.append(
                 (regressor_kernel(fun), size,
                  f"controller '{law.name}', {st.label}: {which}"))
         if spec.drift is not None:
             call = _call_kernel(src, spec.drift, law, st, "drift", uvar,
-                                None)
-            src.emit(f"drift_{j}[{i}] = {call}")
+                                None, w + n1 + n2 + i)
+            if call:
+                src.emit(f"drift_{j}[{i}] = {call}")
         o1 += st.p1
         o2 += st.p2
     l0, l1 = src.ints(lay)
     p0, p1 = src.floats(p)
+    if _emit_traced_law(src, j, b, lay, p0, p1, w, n1, n2, ns, nw):
+        return
     law_fn = src.fn(ii_law, "controller")
     src.emit(f"nbad{j} = {law_fn}(t, {xs}, {uvar}, P[{p0}:{p1}], "
              f"I[{l0}:{l1}], phi1_{j}, phi2_{j}, drift_{j}, z[0:0], "
@@ -623,20 +739,90 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
         src.emit(f"ok = ok and nbad{j} == 0")
 
 
-def _call_kernel(src, fun, law, st, which, uvar, dest):
-    """Source of the call of a regressor (result into `dest`) or drift
-    kernel (`dest` None: the value of the expression); the signals it
-    reads are gathered into scratch."""
+def _emit_traced_law(src, j, b, lay, p0, p1, w, n1, n2, ns, nw):
+    """Emit controller `j`'s law as straight-line code for its layout
+    (:mod:`iictrl.backends.trace`); False (nothing emitted) where it
+    cannot be traced."""
+    from . import trace as tr
+    tape = src.tape()
+    a, o0, win = b.ssl.start, b.osl.start, src.uoff[j]
+    el = src.el
+    args = (tape.leaf("t"),
+            src.leaves(tape, "x", range(a, b.ssl.stop)),
+            src.leaves(tape, "z", range(win, win + len(b.src))),
+            tr.leaves(tape, [f"P[{k}]" for k in range(p0, p1)]),
+            np.asarray(lay),
+            src.leaves(tape, "z", range(w, w + n1)),
+            src.leaves(tape, "z", range(w + n1, w + n1 + n2)),
+            src.leaves(tape, "z", range(w + n1 + n2, w + n1 + n2 + ns)),
+            np.empty(0, object), np.full(b.nstates, None, object),
+            np.full(b.noutputs, None, object), np.full(nw, None, object))
+    try:
+        _, (dx, y, nbad) = tr.trace(ii_law, args, tape)
+    except tr.NotTraceable as exc:
+        _log.debug("controller '%s': law called, not traced: %s", b.name,
+                   exc)
+        return False
+    outs = ([(el("dx", a + i), v) for i, v in enumerate(dx)]
+            + [(el("z", o0 + i), v) for i, v in enumerate(y)])
+    bad = tr.source(nbad)
+    src.emit_traced(tape, outs, (nbad,),
+                    f"if {bad} != 0:\n    ok[c] = 0" if src.batch
+                    else f"ok = ok and {bad} == 0")
+    return True
+
+
+def _traced_kernel(src, fun, tag, tape, args, dest, size, indent=""):
+    """Emit the kernel call ``fun(*args)`` (`args`: leaves of `tape`,
+    object arrays of them and concrete structure) as straight-line code
+    storing its `size` values to ``dest(i)`` (`size` None: the kernel
+    returns one value, stored to ``dest(0)``). False (nothing emitted)
+    where it cannot be traced."""
+    from . import trace as tr
+    takes = size is not None and _takes_out(fun)
+    out = (np.full(size, None, object),) if takes else ()
+    try:
+        _, res = tr.trace(fun, tuple(args) + out, tape)
+        if size is None:
+            if isinstance(res, np.ndarray):
+                raise tr.NotTraceable("an array where a value was expected")
+            vals = [res]
+        else:
+            vals = list(np.asarray(res, dtype=object).ravel())
+            if len(vals) != size or any(v is None for v in vals):
+                raise tr.NotTraceable(f"{len(vals)} values, {size} "
+                                      f"expected")
+    except tr.NotTraceable as exc:
+        _log.debug("%s: kernel called, not traced: %s", tag, exc)
+        return False
+    src.emit_traced(tape, [(dest(i), v) for i, v in enumerate(vals)], (),
+                    None, indent)
+    return True
+
+
+def _call_kernel(src, fun, law, st, which, uvar, dest, at):
+    """Emit the call of a regressor (its result into `dest`, entries
+    from z[at] on) or drift kernel (`dest` None: into z[at]); the signals
+    it reads are gathered into scratch. Traced into straight-line code
+    where it can be, else returns the call's source (the value of the
+    expression for a drift)."""
     rk = _regressor(fun, law, st, which)
     size = st.p1 if which == "phi1" else st.p2
     s0, s1 = src.ints([law.inputs.index(s) for s in rk.signals])
     label = f"controller '{law.name}', {st.label}: {which}"
+    p0 = src.np
     parg = src.params(rk.params, rk.fields, label)
     f = src.fn(rk.function, label)
     src.checks.append((f, label, (len(rk.signals),), parg,
                        size if which != "drift" else None))
     w = src.scratch(s1 - s0)
     src.gather(w, s0, s1 - s0, frm=uvar)
+    tape = src.tape()
+    if _traced_kernel(src, rk.function, label, tape, (
+            src.leaves(tape, "z", range(w, s1 - s0 + w)),
+            src.sym_params(tape, p0, src.np, rk.fields)),
+            lambda i: src.el("z", at + i), None if dest is None else size):
+        return None
     args = f"z[{w}:{w + s1 - s0}], {parg}"
     if dest is None:
         return f"{f}({args})"
@@ -955,13 +1141,17 @@ class FusedSystem(CompiledSystem):
             run = functools.partial(_integrators.rk4_lockstep,
                                     self._lockstep_c, self._nbuf)
             args = args[:4] + (np.ascontiguousarray(Pm[0]),) + args[4:]
-        bounds = np.linspace(0, N, nthreads + 1).round().astype(int)
+        # one slice per thread; in lockstep, slices of at most
+        # LOCKSTEP_MAX_CASES cases, taken in turn by the threads
+        nslices = nthreads if run.func is _integrators.rk4_batch else max(
+            nthreads, -(-N // LOCKSTEP_MAX_CASES))
+        bounds = np.linspace(0, N, nslices + 1).round().astype(int)
         with np.errstate(all="ignore"):
             if nthreads == 1:
-                run(0, N, *args)
+                for a, b in zip(bounds[:-1], bounds[1:]):
+                    run(int(a), int(b), *args)
             else:
-                # the compiled function releases the GIL: one slice of
-                # the cases per thread
+                # the compiled function releases the GIL
                 with cf.ThreadPoolExecutor(nthreads) as pool:
                     jobs = [pool.submit(run, int(a), int(b), *args)
                             for a, b in zip(bounds[:-1], bounds[1:])]
