@@ -283,6 +283,8 @@ class _Source:
         self.nwork = 0          # scratch entries after the signals in z
         self.uoff = {}          # block index -> offset of its inputs in z
         self.ntapes = 0         # traced kernels so far
+        self.decls = {}         # name -> view or record, defined if used
+        self.used = set()
 
     def fn(self, ref, what):
         # a single case: the kernel with its helpers inlined
@@ -352,14 +354,18 @@ class _Source:
 
     def emit_traced(self, tape, outs, keep, tail, indent=""):
         """Emit recorded straight-line code (:func:`trace.render`), then
-        `tail` (lines); in the batch, inside a loop over the cases."""
+        `tail` (lines); in the batch, inside a loop over the cases of its
+        own (one loop for every traced kernel was measured faster than
+        one loop for all: 0.47-0.51 against 0.67-0.84 µs a case for the
+        AHV loop, probably because the code of all its kernels together
+        does not stay in the instruction cache)."""
         from . import trace as tr
-        inner = indent + ("    " if self.batch else "")
+        inner = "    " + indent
         if self.batch:
             self.emit(f"{indent}for c in range(x.shape[1]):")
-        self.lines += tr.render(tape, outs, "    " + inner, keep)
-        for line in (tail.splitlines() if tail else ()):
-            self.emit(inner + line)
+            inner += "    "
+        self.lines += tr.render(tape, outs, inner, keep)
+        self.lines += [inner + line for line in (tail or "").splitlines()]
 
     def scratch(self, n):
         """Offset in z of `n` new scratch entries (after the signals)."""
@@ -367,14 +373,39 @@ class _Source:
         self.nwork += int(n)
         return at
 
-    def gather(self, dest, g0, n, gain=None, frm="z", indent=""):
-        """Lines copying ``frm[I[g0 + q]]`` (times ``P[gain + q]``) to
+    def gather(self, dest, g0, n, gain=None, frm=0, indent=""):
+        """Copy ``z[frm + I[g0 + q]]`` (times ``P[gain + q]``) to
         ``z[dest + q]``, q < n: a block's inputs gathered into scratch,
         without an allocation (a fancy index allocates); `indent` nests
         them in a block of the generated function."""
+        at = f"{frm} + " if frm else ""
         for q in range(n):
             g = "" if gain is None else f" * P[{gain + q}]"
-            self.emit(f"{indent}z[{dest + q}] = {frm}[I[{g0 + q}]]{g}")
+            self.move(f"z[{dest + q}", f"z[{at}I[{g0 + q}]", g, indent)
+
+    def move(self, dest, frm, tail="", indent=""):
+        """The statement ``dest] = frm]tail`` (`dest`, `frm`: an array and
+        an index, the bracket left open; `frm` empty: ``dest] = tail``);
+        in the batch, over the rows (one statement for every case: as
+        one statement per case in the loops of the traced code it was
+        measured slower, 0.53-0.61 against 0.47-0.51 µs a case for the
+        AHV loop)."""
+        self.emit(f"{indent}{dest}] = {frm}]{tail}" if frm else
+                  f"{indent}{dest}] = {tail}")
+
+    def declare(self, name, text):
+        """A view or parameter record that calls may use: defined at the
+        top of the function if :meth:`use` asks for it."""
+        self.decls[name] = text
+
+    def use(self, *names):
+        self.used.update(names)
+        return names[0] if len(names) == 1 else names
+
+    def header(self):
+        """The definitions of the used declarations."""
+        return [f"    {name} = {text}" for name, text in self.decls.items()
+                if name in self.used]
 
     def c_wrapper(self):
         """Source of ``evaluate_c``: ``evaluate`` behind the C signature
@@ -470,6 +501,9 @@ class _Source:
     def emit(self, line):
         self.lines.append("    " + line)
 
+    def comment(self, line):
+        self.lines.append("    " + line)
+
     def module(self, batch):
         """The module's source: ``evaluate`` (this source), and
         ``evaluate_batch`` (`batch`, the source of the same system with
@@ -496,7 +530,8 @@ class _Source:
                  "def evaluate(t, x, u, P, I, want_dx, z, dx):"]
         body = ["", "", "@_jit",
                 "def evaluate_batch(t, x, u, P, Pc, I, want_dx, z, dx, ok):"]
-        return ("\n".join(head + self.lines + body + batch.lines) + "\n"
+        return ("\n".join(head + self.header() + self.lines + body
+                          + batch.header() + batch.lines) + "\n"
                 + self.c_wrapper())
 
 
@@ -597,9 +632,9 @@ def _generate_source(cs, batch=False):
         nin = g1 - g0
         w = src.scratch(nin)
         uvar = f"u{j}"
-        src.emit(f"# block {j}: '{b.name}' ({kind})")
+        src.comment(f"# block {j}: '{b.name}' ({kind})")
         src.gather(w, g0, nin, gain)
-        src.emit(f"{uvar} = z[{w}:{w + nin}]")
+        src.declare(uvar, f"z[{w}:{w + nin}]")
         src.uoff[j] = w
         xs = f"x[{b.ssl.start}:{b.ssl.stop}]"
         os_ = f"z[{b.osl.start}:{b.osl.stop}]"
@@ -617,13 +652,14 @@ def _generate_source(cs, batch=False):
         start = src.np
         parg = src.params(p, fields, f"block '{b.name}'")
         src.block_params[b.name] = (start, src.np, upd, out)
-        src.emit(f"{pvar} = {parg}")
+        src.declare(pvar, parg)
         sizes = (b.nstates, nin)
         # a linear block's leading sizes are structure: known when traced
         head = [float(v) for v in p[:3]] if kind == "linear" else None
         bargs = (b, w, nin, start, src.np, fields, head)
         if out is None:
-            src.emit(f"{os_} = {xs}")
+            for i in range(b.nstates):
+                src.move(f"z[{b.osl.start + i}", f"x[{b.ssl.start + i}")
         else:
             f = src.fn(out, f"block '{b.name}' output")
             tape = src.tape()
@@ -631,7 +667,8 @@ def _generate_source(cs, batch=False):
                     src, out, f"block '{b.name}' output", tape,
                     _block_args(src, tape, *bargs),
                     lambda i, o=b.osl.start: src.el("z", o + i), b.noutputs):
-                src.emit(_kernel_call(f, out, f"t, {xs}, {uvar}, {pvar}",
+                src.emit(_kernel_call(f, out, f"t, {xs}, "
+                                      f"{src.use(uvar)}, {src.use(pvar)}",
                                       os_))
             src.checks.append((f, f"block '{b.name}' output", sizes,
                                parg, b.noutputs))
@@ -647,7 +684,7 @@ def _generate_source(cs, batch=False):
     for j, b, f, upd, pvar, g0, nin, gain, w, bargs in updates:
         # the inputs again: a block without feedthrough may read outputs
         # of blocks evaluated after it
-        src.emit(f"    # block {j}: '{b.name}'")
+        src.comment(f"    # block {j}: '{b.name}'")
         src.gather(w, g0, nin, gain, indent="    ")
         tape = src.tape()
         if _traced_kernel(src, upd, f"block '{b.name}' update", tape,
@@ -656,7 +693,8 @@ def _generate_source(cs, batch=False):
                           b.nstates, indent="    "):
             continue
         src.emit("    " + _kernel_call(
-            f, upd, f"t, x[{b.ssl.start}:{b.ssl.stop}], u{j}, {pvar}",
+            f, upd, f"t, x[{b.ssl.start}:{b.ssl.stop}], "
+            f"{src.use(f'u{j}')}, {src.use(pvar)}",
             f"dx[{b.ssl.start}:{b.ssl.stop}]"))
     if batch:
         src.emit(f"    {fin}(dx, ok)")
@@ -694,11 +732,13 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
     lay, p = law.layout()
     nw = ii_work_rows(np.asarray(lay))
     w = src.scratch(n1 + n2 + ns + nw)
-    src.emit(f"phi1_{j} = z[{w}:{w + n1}]")
-    src.emit(f"phi2_{j} = z[{w + n1}:{w + n1 + n2}]")
-    src.emit(f"drift_{j} = z[{w + n1 + n2}:{w + n1 + n2 + ns}]")
-    src.emit(f"drift_{j}[:] = 0.0")
+    src.declare(f"phi1_{j}", f"z[{w}:{w + n1}]")
+    src.declare(f"phi2_{j}", f"z[{w + n1}:{w + n1 + n2}]")
+    src.declare(f"drift_{j}", f"z[{w + n1 + n2}:{w + n1 + n2 + ns}]")
+    for i in range(ns):
+        src.move(f"z[{w + n1 + n2 + i}", "", "0.0")
     work = f"z[{w + n1 + n2 + ns}:{w + n1 + n2 + ns + nw}]"
+    win = src.uoff[j]
     o1 = o2 = 0
     for i, st in enumerate(law.steps):
         spec = st.spec
@@ -707,21 +747,23 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
             if size == 0:
                 continue
             dest = f"{which}_{j}[{off}:{off + size}]"
-            if fun is None:
-                src.emit(f"{dest} = 1.0")
-                continue
             at = w + off + (n1 if which == "phi2" else 0)
-            line = _call_kernel(src, fun, law, st, which, uvar, dest, at)
+            if fun is None:
+                for e in range(size):
+                    src.move(f"z[{at + e}", "", "1.0")
+                continue
+            line = _call_kernel(src, fun, law, st, which, win, dest, at)
             if line:
+                src.use(f"{which}_{j}")
                 src.emit(line)
             src.regressors.append(
                 (regressor_kernel(fun), size,
                  f"controller '{law.name}', {st.label}: {which}"))
         if spec.drift is not None:
-            call = _call_kernel(src, spec.drift, law, st, "drift", uvar,
+            call = _call_kernel(src, spec.drift, law, st, "drift", win,
                                 None, w + n1 + n2 + i)
             if call:
-                src.emit(f"drift_{j}[{i}] = {call}")
+                src.emit(f"{src.use(f'drift_{j}')}[{i}] = {call}")
         o1 += st.p1
         o2 += st.p2
     l0, l1 = src.ints(lay)
@@ -729,6 +771,7 @@ def _emit_controller(src, law, j, uvar, xs, os_, b):
     if _emit_traced_law(src, j, b, lay, p0, p1, w, n1, n2, ns, nw):
         return
     law_fn = src.fn(ii_law, "controller")
+    src.use(uvar, f"phi1_{j}", f"phi2_{j}", f"drift_{j}")
     src.emit(f"nbad{j} = {law_fn}(t, {xs}, {uvar}, P[{p0}:{p1}], "
              f"I[{l0}:{l1}], phi1_{j}, phi2_{j}, drift_{j}, z[0:0], "
              f"dx[{b.ssl.start}:{b.ssl.stop}], {os_}, {work})[2]")
@@ -800,10 +843,11 @@ def _traced_kernel(src, fun, tag, tape, args, dest, size, indent=""):
     return True
 
 
-def _call_kernel(src, fun, law, st, which, uvar, dest, at):
+def _call_kernel(src, fun, law, st, which, win, dest, at):
     """Emit the call of a regressor (its result into `dest`, entries
     from z[at] on) or drift kernel (`dest` None: into z[at]); the signals
-    it reads are gathered into scratch. Traced into straight-line code
+    it reads (inputs of the controller, from z[win] on) are gathered into
+    scratch. Traced into straight-line code
     where it can be, else returns the call's source (the value of the
     expression for a drift)."""
     rk = _regressor(fun, law, st, which)
@@ -816,7 +860,7 @@ def _call_kernel(src, fun, law, st, which, uvar, dest, at):
     src.checks.append((f, label, (len(rk.signals),), parg,
                        size if which != "drift" else None))
     w = src.scratch(s1 - s0)
-    src.gather(w, s0, s1 - s0, frm=uvar)
+    src.gather(w, s0, s1 - s0, frm=win)
     tape = src.tape()
     if _traced_kernel(src, rk.function, label, tape, (
             src.leaves(tape, "z", range(w, s1 - s0 + w)),
