@@ -22,8 +22,8 @@ serve the fast paths:
   (extra ``iictrl[fast]``) into the loop's one generated right-hand side
   and integrates the whole run in compiled code;
 * :func:`~iictrl.backends.compiled.simulate_batch` evaluates the block for
-every
-  case of a batch, through the compiled functions when numba is there.
+  every case of a batch, through the compiled functions when numba is
+  there.
 
 A function may also take a last argument ``out=None``, an array to write
 its result into (returning it): the numba backend then passes slices of
@@ -42,16 +42,25 @@ over cases,
         out[1] = -p.k * x[0] - p.c * np.abs(x[1]) * x[1] + u[0] / p.m
         return out
 
-a function also serves the numba backend's lockstep batches
-(``simulate_batch(..., lockstep=...)``: the cases of a thread integrated
-together, each stage of all of them in one call). A function written for
-one case (``np.array([...])`` of scalars, the built-in ``abs``, ``if`` on
-a state) runs there case by case, with the same numbers.
+a function also serves the numpy batch path, which calls it once with
+arrays over all cases.
 
-Write the functions with the numpy subset numba supports (scalar
-arithmetic, ``np.sin``, ``np.array([...])`` of scalars, loops); a function
-numba cannot compile is named in a ValueError when the loop is compiled
-with ``backend='numba'``, and every other backend still works.
+The numba backend first traces each function
+(:mod:`iictrl.backends.trace`): it runs it once in Python on symbolic
+floats and writes the floating-point operations it performs, in order,
+into the generated code (every parameter is still read at run time).
+A function written for one case (``np.array([...])`` of scalars, the
+built-in ``abs``, loops over a fixed size) is then straight-line code,
+fast for one case and in the lockstep batches
+(``simulate_batch(..., lockstep=...)``: the cases of a thread integrated
+together) alike. A function whose course depends on a value (an ``if``
+on a state or a parameter, an index computed from one) cannot be traced
+and is compiled by numba as written: keep it in the numpy subset numba
+supports (scalar arithmetic, ``np.sin``, ``np.array([...])`` of scalars,
+loops). Written for one case, it then runs case by case in batches, with
+the same numbers; one numba cannot compile is named in a ValueError when
+the loop is compiled with ``backend='numba'``, and every other backend
+still works.
 
 :func:`regressor` does the same for the regressors φ_i1, φ_i2 and the
 drift f0_i of a :class:`~iictrl.backstepping.StrictFeedbackStep`, so a

@@ -542,14 +542,19 @@ def test_a_thread_runs_its_lockstep_cases_in_slices(monkeypatch):
 
 
 def _called_kernels(cs):
-    """The kernels the generated functions still call, by qualified
-    name (the rest are traced into straight-line code)."""
+    """The kernels the generated functions (one case, and the lockstep
+    batch's) still call, by qualified name (the rest are traced into
+    straight-line code)."""
     import re
+    from iictrl.backends.fused import _generate_batch
     with open(cs.source_path) as fh:
-        text = fh.read()
-    names = dict(re.findall(r"^# (_b?k\d+) = (\S+) ", text, re.M))
-    body = text[text.index("def evaluate("):]
-    return {names[a] for a in re.findall(r"\b(_b?k\d+)\(", body)}
+        texts = [fh.read(), _generate_batch(cs, cs._src)[0]]
+    called = set()
+    for text in texts:
+        names = dict(re.findall(r"^# (_b?k\d+) = (\S+) ", text, re.M))
+        body = text[text.index("\n@_jit"):]
+        called |= {names[a] for a in re.findall(r"\b(_b?k\d+)\(", body)}
+    return called
 
 
 def test_every_kernel_is_traced_except_the_guard_and_a_branching_law():

@@ -257,23 +257,26 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         compiled code: threads to split them over (default one per CPU).
     lockstep : bool, optional
         For a loop compiled with ``backend='numba'``: integrate the cases
-        of each thread's slice together, each stage of all of them in one
-        call whose arrays hold the cases on their last axis (the blocks'
-        elementwise equations then run as vector loops over the cases),
-        rather than one case after another. Each case's numbers are the
-        same either way. ``None`` (default): in lockstep when each thread
-        has at least :data:`~iictrl.backends.fused.LOCKSTEP_MIN_CASES`
-        cases (fewer do not pay for a lockstep call's fixed cost) and the
-        loop allows it, that is when its kernels compile for rows over
-        cases and the only parameters that differ between cases are the
-        named parameters of blocks' kernels (a plant's coefficients, as a
-        campaign's draws); otherwise case by case, with a log message on
-        the ``iictrl`` logger saying why when the loop does not allow it.
-        ``True``: in lockstep or raise ValueError saying why not;
-        ``False``: case by case. The lockstep form is compiled at its
-        first use (about 30 s for the MDS loop and 100 s for the AHV loop
-        on a 2-core machine) and cached like the single-case one. Ignored
-        on the numpy backend, which always evaluates the cases together.
+        of each thread's slice together, in slices of at most
+        :data:`~iictrl.backends.fused.LOCKSTEP_MAX_CASES`, each stage of
+        all of them in one call whose arrays hold the cases on their last
+        axis (each traced kernel's straight-line code runs in a loop over
+        the cases; a kernel called as written runs over rows), rather
+        than one case after another. Each case's numbers are the same
+        either way. ``None`` (default): in lockstep when each thread has
+        at least :data:`~iictrl.backends.fused.LOCKSTEP_MIN_CASES` cases
+        (fewer do not pay for a lockstep call's fixed cost) and the loop
+        allows it, that is when its kernels are traced or compile for
+        rows over cases, and the only parameters that differ between
+        cases are the named parameters of blocks' kernels (a plant's
+        coefficients, as a campaign's draws); otherwise case by case,
+        with a log message on the ``iictrl`` logger saying why when the
+        loop does not allow it. ``True``: in lockstep or raise ValueError
+        saying why not; ``False``: case by case. The lockstep form is
+        compiled at its first use (measured with empty caches on a
+        2-core machine, 2026-12-18: 16 s for the AHV loop) and cached like
+        the single-case one. Ignored on the numpy backend, which always
+        evaluates the cases together.
 
     Returns
     -------

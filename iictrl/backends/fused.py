@@ -6,11 +6,12 @@ there is written out as the source of one function that evaluates every
 block's equations in dependency order, with the gathers between them;
 numba compiles it to machine code. The equations are the blocks' own
 functions, the same the numpy paths run (written once, elementwise:
-:mod:`iictrl.backends.elementwise`), compiled here with the plain helpers
-they call; python-control's linear blocks use
-:mod:`iictrl.backends.kernels`. The block diagram stays the model: the
-generated code is derived from the interconnection's own maps and from
-each block's declared functions (``Block(kernel=...)``, and
+:mod:`iictrl.backends.elementwise`), traced into the source (below) or,
+where they cannot be, compiled with the plain helpers they call;
+python-control's linear blocks use :mod:`iictrl.backends.kernels`. The
+block diagram stays the model: the generated code is derived from the
+interconnection's own maps and from each block's declared functions
+(``Block(kernel=...)``, and
 :class:`~iictrl.backends.ordered.RegressorKernel` for the regressors of a
 :class:`~iictrl.backstepping.StrictFeedbackModel`; a user's blocks and
 regressors get theirs from :func:`iictrl.fast_nlsys` and
@@ -19,11 +20,12 @@ generated module's namespace; the source names each with a digest of its
 code (:func:`_fingerprint`), so a changed kernel is a new source. The
 integrators of :mod:`iictrl.backends.integrators` call it, through its C
 wrapper ``evaluate_c``, for whole single runs (``method='RK45'``) and
-batches case by case; the module's second function, ``evaluate_batch``
-(wrapper ``evaluate_batch_c``), takes every array with a last axis over
-the cases of a slice and serves the lockstep batches (the blocks'
-elementwise functions run over the rows as they are; the linear blocks
-and the guard have twins in :mod:`iictrl.backends.kernels`).
+batches case by case. A second module, generated at the first lockstep
+batch, holds ``evaluate_batch`` (wrapper ``evaluate_batch_c``): it takes
+every array with a last axis over the cases of a slice and serves the
+lockstep batches (a kernel that is called rather than traced runs over
+the rows as it is; the linear blocks and the guard have twins in
+:mod:`iictrl.backends.kernels`).
 `StateSpace` blocks need nothing.
 
 Each kernel is first traced (:mod:`iictrl.backends.trace`): run once in
@@ -410,7 +412,9 @@ class _Source:
     def c_wrapper(self):
         """Source of ``evaluate_c``: ``evaluate`` behind the C signature
         :data:`iictrl.backends.integrators.EVALUATE` (sizes fixed here;
-        the caller's buffers are written in place)."""
+        the caller's buffers are written in place), or for the batch
+        source, ``evaluate_batch_c`` (:data:`~iictrl.backends.
+        integrators.EVALUATE_BATCH`)."""
         nx, nu, nz = self.sizes
         return "\n".join([
             "", "",
@@ -429,7 +433,8 @@ class _Source:
             "        _C = cfunc(EVALUATE, cache=_CACHE, "
             "error_model=\"numpy\")(_evaluate_c)",
             "    return _C", "", "",
-            "_C = None", "", "",
+            "_C = None", ""]) if not self.batch else "\n".join([
+            "", "",
             "def _evaluate_batch_c(t, B, xp, up, Pp, Pcp, Ip, want_dx, zp,",
             "                      dxp, okp):",
             f"    evaluate_batch(t, carray(xp, ({nx}, B)), "
@@ -463,8 +468,7 @@ class _Source:
         self.records.append((alias, tuple(f[0] for f in fields)))
         # the batch reads named parameters per case: rows of Pc (nP, B)
         P = "Pc" if self.batch else "P"
-        if self.batch:
-            self.case_params.append((p0, p1))
+        self.case_params.append((p0, p1))
         parts, at = [], p0
         for field in fields:
             shape = tuple(field[1])
@@ -504,34 +508,28 @@ class _Source:
     def comment(self, line):
         self.lines.append("    " + line)
 
-    def module(self, batch):
-        """The module's source: ``evaluate`` (this source), and
-        ``evaluate_batch`` (`batch`, the source of the same system with
-        ``batch=True``), with their C wrappers."""
+    def module(self):
+        """The module's source: ``evaluate``, or for the batch source
+        ``evaluate_batch``, with its C wrapper."""
         head = ["import collections", "", "import numpy as np",
                 "from numba import carray, cfunc, njit", "",
                 "from iictrl.backends.integrators import EVALUATE, "
                 "EVALUATE_BATCH", "",
                 "# the kernels, set in the module's namespace before it "
-                "runs (digests: _fingerprint); those of evaluate with "
-                "their plain helpers inlined"]
-        for src in (self, batch):
-            for alias, fun in src.objects.items():
-                py = getattr(fun, "py_func", fun)
-                head.append(f"# {alias} = {py.__module__}."
-                            f"{py.__qualname__} ({_fingerprint(fun)})")
-        for src in (self, batch):
-            for alias, fields in src.records:
-                head.append(f"{alias} = collections.namedtuple({alias!r}, "
-                            f"{fields!r})")
+                "runs (digests: _fingerprint)"]
+        for alias, fun in self.objects.items():
+            py = getattr(fun, "py_func", fun)
+            head.append(f"# {alias} = {py.__module__}."
+                        f"{py.__qualname__} ({_fingerprint(fun)})")
+        for alias, fields in self.records:
+            head.append(f"{alias} = collections.namedtuple({alias!r}, "
+                        f"{fields!r})")
         head += ["", "_jit = njit(cache=_CACHE, nogil=True, "
-                 "error_model=\"numpy\")", "",
-                 "@_jit",
+                 "error_model=\"numpy\")", "", "@_jit",
+                 "def evaluate_batch(t, x, u, P, Pc, I, want_dx, z, dx, ok):"
+                 if self.batch else
                  "def evaluate(t, x, u, P, I, want_dx, z, dx):"]
-        body = ["", "", "@_jit",
-                "def evaluate_batch(t, x, u, P, Pc, I, want_dx, z, dx, ok):"]
-        return ("\n".join(head + self.header() + self.lines + body
-                          + batch.header() + batch.lines) + "\n"
+        return ("\n".join(head + self.header() + self.lines) + "\n"
                 + self.c_wrapper())
 
 
@@ -569,27 +567,34 @@ def _takes_out(fun):
 
 
 def _generate(cs):
-    """Source and parameter vectors of the fused functions of a compiled
-    system `cs`: ``evaluate`` (one case) and ``evaluate_batch`` (the
-    cases of a slice in lockstep), from one walk over the blocks each.
+    """Source and parameter vectors of the fused single-case function
+    ``evaluate`` of a compiled system `cs`.
 
     Returns
     -------
     text, objects, P, I, src
         The module's source, its kernels by alias, the parameter vectors
-        and the single-case :class:`_Source` (its attribute
-        ``case_params`` lists the ranges of P the batch reads per case).
+        and the :class:`_Source` (its attribute ``case_params`` lists the
+        ranges of P the batch reads per case).
     """
     src = _generate_source(cs)
-    batch = _generate_source(cs, batch=True)
-    if (src.np, src.ni, src.nwork) != (batch.np, batch.ni, batch.nwork):
-        raise AssertionError("the batch source lays out P, I or the "
-                             "scratch differently")    # a bug of this module
-    src.case_params = batch.case_params
-    text = src.module(batch)
+    text = src.module()
     P = np.concatenate(src.P) if src.P else np.zeros(0)
     I = np.concatenate(src.I) if src.I else np.zeros(0, np.int64)
-    return text, {**src.objects, **batch.objects}, P, I, src
+    return text, src.objects, P, I, src
+
+
+def _generate_batch(cs, src):
+    """Source and kernels of the module of ``evaluate_batch`` (the cases of
+    a slice in lockstep) of `cs`, whose single-case source is `src`: made
+    at the first lockstep batch (a loop only simulated once, or run case
+    by case, does not pay for it)."""
+    batch = _generate_source(cs, batch=True)
+    if ((src.np, src.ni, src.nwork, src.case_params) !=
+            (batch.np, batch.ni, batch.nwork, batch.case_params)):
+        raise AssertionError("the batch source lays out P, I or the "
+                             "scratch differently")    # a bug of this module
+    return batch.module(), batch.objects
 
 
 def _generate_source(cs, batch=False):
@@ -978,8 +983,9 @@ class FusedSystem(CompiledSystem):
     Every attribute of the compiled system is unchanged. Its batches
     (:func:`~iictrl.backends.compiled.simulate_batch`) run in compiled
     code too: each case alone, or the cases of a thread in lockstep
-    through the module's second function, ``evaluate_batch`` (the same
-    walk over the blocks with a last axis over cases on every array).
+    through ``evaluate_batch``, generated at the first lockstep batch in
+    a module of its own (the same walk over the blocks with a last axis
+    over cases on every array).
 
     Attributes
     ----------
@@ -1006,6 +1012,7 @@ class FusedSystem(CompiledSystem):
         self._module = _load(text, objects)
         self._block_params = src.block_params
         self._case_params = src.case_params
+        self._src = src
         self._lockstep_c = self._lockstep_error = None
         self.source_path = (self._module.__file__ if self._module._CACHE
                             else None)
@@ -1238,7 +1245,9 @@ class FusedSystem(CompiledSystem):
         if self._lockstep_c is None and self._lockstep_error is None:
             try:
                 with np.errstate(all="ignore"):
-                    self._lockstep_c = self._module.evaluate_batch_c()
+                    text, objects = _generate_batch(self, self._src)
+                    self._lockstep_c = _load(
+                        text, objects).evaluate_batch_c()
             except Exception as exc:
                 if not _is_numba_error(exc):
                     raise
