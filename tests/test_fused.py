@@ -515,6 +515,22 @@ def test_a_kernel_written_per_case_is_traced_and_runs_in_lockstep():
     assert np.all(np.isfinite(a.outputs)) and a.status == ["ok"] * 32
 
 
+def test_the_first_lockstep_batch_may_have_per_case_parameters():
+    """The lockstep module is generated at the first lockstep batch, from
+    the parameters the loop was built with, not from the batch's per-case
+    values (which no single kernel vector holds)."""
+    def update(t, x, u, p):
+        return np.array([x[1], -p.k * x[0] - 0.4 * x[1] + u[0]])
+    cs = _user_plant_loop(update)
+    X0 = np.column_stack([np.ones(20), np.zeros(20)])
+    k = np.linspace(1.0, 3.0, 20)
+    a, b = _lockstep_pair(cs, np.linspace(0, 1, 11), 0.5, X0, threads=1,
+                          params={"user_plant": {"k": k}})
+    _assert_same_batches(a, b)
+    # each case its own k: the cases differ
+    assert len({float(v) for v in b.outputs[:, 0, -1]}) == 20
+
+
 def test_a_thread_runs_its_lockstep_cases_in_slices(monkeypatch):
     """More cases a thread than LOCKSTEP_MAX_CASES: lockstep slices of at
     most that many, in turn (the working set stays in the cache), with the
@@ -548,7 +564,7 @@ def _called_kernels(cs):
     import re
     from iictrl.backends.fused import _generate_batch
     with open(cs.source_path) as fh:
-        texts = [fh.read(), _generate_batch(cs, cs._src)[0]]
+        texts = [fh.read(), _generate_batch(cs, cs._src, cs._params)[0]]
     called = set()
     for text in texts:
         names = dict(re.findall(r"^# (_b?k\d+) = (\S+) ", text, re.M))

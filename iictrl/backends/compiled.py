@@ -273,10 +273,10 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         with a log message on the ``iictrl`` logger saying why when the
         loop does not allow it. ``True``: in lockstep or raise ValueError
         saying why not; ``False``: case by case. The lockstep form is
-        compiled at its first use (measured with empty caches on a
-        2-core machine, 2026-12-18: 16 s for the AHV loop) and cached like
-        the single-case one. Ignored on the numpy backend, which always
-        evaluates the cases together.
+        generated and compiled at its first use (measured with an empty
+        cache on a 2-core machine, 2026-12-18: 23 s for the AHV loop)
+        and cached like the single-case one. Ignored on the numpy
+        backend, which always evaluates the cases together.
 
     Returns
     -------

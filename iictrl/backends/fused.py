@@ -85,11 +85,11 @@ __all__ = ["FusedSystem", "numba_available", "cache_dir"]
 _log = logging.getLogger("iictrl")
 
 #: Fewest cases per thread for which ``simulate_batch(lockstep=None)``
-#: integrates a slice in lockstep: one lockstep call has a fixed cost (an
-#: allocation per row statement of the kernels) that fewer cases do not
-#: pay back. Measured on the MDS loop (2026-12-18): 7.4 µs a call for 10
-#: cases (0.74 µs a case, as one case alone), 8.6 µs for 20 (0.43), 31 µs
-#: for 200 (0.16).
+#: integrates a slice in lockstep: one lockstep call has a fixed cost (the
+#: row gathers, one loop per traced kernel) that fewer cases do not pay
+#: back. Measured on the AHV loop with traced kernels (2026-12-18, µs a
+#: case and RK4 call, lockstep against case by case): 0.98 / 0.62 for 4
+#: cases, 0.74 / 0.68 for 8, 0.61 / 0.71 for 16, 0.56 / 0.72 for 32.
 LOCKSTEP_MIN_CASES = 16
 
 #: Most cases integrated together in one lockstep slice: a thread with more
@@ -584,12 +584,14 @@ def _generate(cs):
     return text, src.objects, P, I, src
 
 
-def _generate_batch(cs, src):
+def _generate_batch(cs, src, params):
     """Source and kernels of the module of ``evaluate_batch`` (the cases of
-    a slice in lockstep) of `cs`, whose single-case source is `src`: made
-    at the first lockstep batch (a loop only simulated once, or run case
-    by case, does not pay for it)."""
-    batch = _generate_source(cs, batch=True)
+    a slice in lockstep) of `cs`, whose single-case source is `src`, made
+    with the block parameters `params` of `src` (a batch's own per-case
+    values are set on `cs` while it runs): made at the first lockstep
+    batch (a loop only simulated once, or run case by case, does not pay
+    for it)."""
+    batch = _generate_source(cs, batch=True, params=params)
     if ((src.np, src.ni, src.nwork, src.case_params) !=
             (batch.np, batch.ni, batch.nwork, batch.case_params)):
         raise AssertionError("the batch source lays out P, I or the "
@@ -597,7 +599,7 @@ def _generate_batch(cs, src):
     return batch.module(), batch.objects
 
 
-def _generate_source(cs, batch=False):
+def _generate_source(cs, batch=False, params=None):
     """The :class:`_Source` of ``evaluate`` of a compiled system `cs`, or
     (`batch`) of ``evaluate_batch``, which takes the arrays of
     ``evaluate`` with the cases on a last axis, the parameters read per
@@ -609,7 +611,9 @@ def _generate_source(cs, batch=False):
     dx, and uses z[nz:] (``src.nwork`` entries) as scratch for the
     gathered block inputs, the regressors and the laws' intermediate
     values: a call allocates nothing when the kernels take ``out``.
+    `params` are the blocks' parameters (default: those set on `cs`).
     """
+    params = cs._params if params is None else params
     src = _Source(batch)
     src.sizes = (cs.nstates, cs.ninputs, cs._nz)
     from . import kernels
@@ -631,7 +635,7 @@ def _generate_source(cs, batch=False):
                 f"backend='numba': the inputs of block '{b.name}' sum "
                 f"several signals; the fused path supports one source per "
                 f"input (use backend='numpy')")
-        kind, data = _kernels_of(b, cs._params.get(b.name))
+        kind, data = _kernels_of(b, params.get(b.name))
         g0, g1 = src.ints(b.src)
         gain = None if b.gain1 is None else src.floats(b.gain1)[0]
         nin = g1 - g0
@@ -1012,7 +1016,9 @@ class FusedSystem(CompiledSystem):
         self._module = _load(text, objects)
         self._block_params = src.block_params
         self._case_params = src.case_params
+        # what the lockstep module is generated from, when first needed
         self._src = src
+        self._src_params = {k: dict(v) for k, v in self._params.items()}
         self._lockstep_c = self._lockstep_error = None
         self.source_path = (self._module.__file__ if self._module._CACHE
                             else None)
@@ -1245,7 +1251,8 @@ class FusedSystem(CompiledSystem):
         if self._lockstep_c is None and self._lockstep_error is None:
             try:
                 with np.errstate(all="ignore"):
-                    text, objects = _generate_batch(self, self._src)
+                    text, objects = _generate_batch(self, self._src,
+                                                    self._src_params)
                     self._lockstep_c = _load(
                         text, objects).evaluate_batch_c()
             except Exception as exc:
