@@ -122,3 +122,16 @@ def test_concrete_values_are_computed_at_tracing_and_written_exactly():
     with np.errstate(invalid="ignore"):
         assert np.array_equal(ns["out"], fun(np.array([0.7, -3.0])),
                               equal_nan=True)
+
+
+@pytest.mark.parametrize("body", [
+    lambda x: x @ x,
+    lambda x: np.dot(x, x),
+    lambda x: np.sum(x),
+    lambda x: x.sum(),
+])
+def test_products_and_reductions_over_arrays_are_not_traced(body):
+    """numba computes them in an order of its own (BLAS for a product):
+    such a kernel is compiled as written, not recorded."""
+    with pytest.raises(tr.NotTraceable, match="reduction"):
+        _trace_one(body, n=3)

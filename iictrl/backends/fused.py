@@ -807,8 +807,8 @@ def _emit_traced_law(src, j, b, lay, p0, p1, w, n1, n2, ns, nw):
             src.leaves(tape, "z", range(w, w + n1)),
             src.leaves(tape, "z", range(w + n1, w + n1 + n2)),
             src.leaves(tape, "z", range(w + n1 + n2, w + n1 + n2 + ns)),
-            np.empty(0, object), np.full(b.nstates, None, object),
-            np.full(b.noutputs, None, object), np.full(nw, None, object))
+            tr.slots(0), tr.slots(b.nstates), tr.slots(b.noutputs),
+            tr.slots(nw))
     try:
         _, (dx, y, nbad) = tr.trace(ii_law, args, tape)
     except tr.NotTraceable as exc:
@@ -832,7 +832,7 @@ def _traced_kernel(src, fun, tag, tape, args, dest, size, indent=""):
     where it cannot be traced."""
     from . import trace as tr
     takes = size is not None and _takes_out(fun)
-    out = (np.full(size, None, object),) if takes else ()
+    out = (tr.slots(size),) if takes else ()
     try:
         _, res = tr.trace(fun, tuple(args) + out, tape)
         if size is None:

@@ -159,6 +159,31 @@ def _scalar_fn(name, nargs):
     return f
 
 
+def _refuse(*args, **kwargs):
+    raise NotTraceable("a product or reduction over arrays (np.dot, @, "
+                       "np.sum, ...): numba's order of its sums differs "
+                       "from the one recorded")
+
+
+class _Values(np.ndarray):
+    """An object array of traced values: numpy's, with the matrix product
+    refused (numba computes it with BLAS, in another order)."""
+
+    __matmul__ = __rmatmul__ = __imatmul__ = _refuse
+    dot = sum = prod = cumsum = cumprod = mean = _refuse
+
+
+def slots(n):
+    """An object array of `n` empty slots (a kernel's ``out``)."""
+    return np.full(n, None, dtype=object).view(_Values)
+
+
+#: numpy functions that reduce or multiply arrays: refused (see _refuse).
+_REDUCTIONS = ("sum", "dot", "matmul", "prod", "cumsum", "cumprod", "mean",
+               "einsum", "inner", "outer", "tensordot", "vdot", "linalg",
+               "trace", "nansum", "average", "std", "var", "convolve",
+               "polyval", "interp")
+
 #: numpy's elementwise functions a kernel may call on traced values.
 _UFUNCS = {"abs": 1, "absolute": 1, "sin": 1, "cos": 1, "tan": 1, "exp": 1,
            "log": 1, "sqrt": 1, "arcsin": 1, "arccos": 1, "arctan": 1,
@@ -178,6 +203,8 @@ class _Numpy(types.ModuleType):
         for name, nargs in _UFUNCS.items():
             scalar = _scalar_fn(name, nargs)
             setattr(self, name, self._elementwise(scalar, nargs))
+        for name in _REDUCTIONS:
+            setattr(self, name, _refuse)
 
     @staticmethod
     def _elementwise(scalar, nargs):
@@ -191,15 +218,15 @@ class _Numpy(types.ModuleType):
 
     @staticmethod
     def empty(shape, dtype=None):
-        return np.full(shape, None, dtype=object)
+        return np.full(shape, None, dtype=object).view(_Values)
 
     @staticmethod
     def zeros(shape, dtype=None):
-        return np.full(shape, 0.0, dtype=object)
+        return np.full(shape, 0.0, dtype=object).view(_Values)
 
     @staticmethod
     def ones(shape, dtype=None):
-        return np.full(shape, 1.0, dtype=object)
+        return np.full(shape, 1.0, dtype=object).view(_Values)
 
     @staticmethod
     def where(cond, a, b):
@@ -256,7 +283,7 @@ def _names(code):
 
 def leaves(tape, texts):
     """An object array of the leaves reading each source of `texts`."""
-    a = np.empty(len(texts), dtype=object)
+    a = slots(len(texts))
     for i, text in enumerate(texts):
         a[i] = tape.leaf(text)
     return a
