@@ -39,7 +39,8 @@ temporary rows. A kernel whose course depends on a run-time value (a
 branch on a state or a parameter, such as the dead zone's threshold) is
 called instead, compiled by numba as written.
 
-The source depends only on the structure (sizes, offsets, which kernels);
+The source depends only on the structure (sizes, offsets, which kernels,
+the adaptive laws' layouts);
 every number (gains, ΔC, wiring indices) is passed in at run time. It is
 written to a cache directory (``IICTRL_CACHE_DIR``, default
 ``~/.cache/iictrl``), named by its hash, so numba's on-disk cache
@@ -269,7 +270,7 @@ class _Source:
         # lockstep, on the last axis of every array) instead of ``evaluate``
         self.batch = batch
         self.prefix = "_b" if batch else "_"
-        self.case_params = []   # (start, stop) in P read per case (batch)
+        self.case_params = []   # (start, stop) in P the batch reads per case
         self.objects = {}       # alias -> kernel (a numba dispatcher)
         self.aliases = {}       # id(kernel) -> alias
         self.records = []       # namedtuple types of kernels' parameters
@@ -505,9 +506,6 @@ class _Source:
     def emit(self, line):
         self.lines.append("    " + line)
 
-    def comment(self, line):
-        self.lines.append("    " + line)
-
     def module(self):
         """The module's source: ``evaluate``, or for the batch source
         ``evaluate_batch``, with its C wrapper."""
@@ -641,7 +639,7 @@ def _generate_source(cs, batch=False, params=None):
         nin = g1 - g0
         w = src.scratch(nin)
         uvar = f"u{j}"
-        src.comment(f"# block {j}: '{b.name}' ({kind})")
+        src.emit(f"# block {j}: '{b.name}' ({kind})")
         src.gather(w, g0, nin, gain)
         src.declare(uvar, f"z[{w}:{w + nin}]")
         src.uoff[j] = w
@@ -693,7 +691,7 @@ def _generate_source(cs, batch=False, params=None):
     for j, b, f, upd, pvar, g0, nin, gain, w, bargs in updates:
         # the inputs again: a block without feedthrough may read outputs
         # of blocks evaluated after it
-        src.comment(f"    # block {j}: '{b.name}'")
+        src.emit(f"    # block {j}: '{b.name}'")
         src.gather(w, g0, nin, gain, indent="    ")
         tape = src.tape()
         if _traced_kernel(src, upd, f"block '{b.name}' update", tape,
@@ -856,9 +854,9 @@ def _call_kernel(src, fun, law, st, which, win, dest, at):
     """Emit the call of a regressor (its result into `dest`, entries
     from z[at] on) or drift kernel (`dest` None: into z[at]); the signals
     it reads (inputs of the controller, from z[win] on) are gathered into
-    scratch. Traced into straight-line code
-    where it can be, else returns the call's source (the value of the
-    expression for a drift)."""
+    scratch. Traced into straight-line code where it can be (returns
+    None); else returns the call's source (for a drift, the value of the
+    expression)."""
     rk = _regressor(fun, law, st, which)
     size = st.p1 if which == "phi1" else st.p2
     s0, s1 = src.ints([law.inputs.index(s) for s in rk.signals])

@@ -12,8 +12,8 @@ the result is the kernel as straight-line code for that structure, with
 every number still read at run time (so the text depends on the
 structure only, and numba's cache keeps serving it). The numba backend
 writes it into its generated right-hand side: once for a single case,
-and inside one loop over the cases of a lockstep batch (one pass, no
-temporaries).
+and inside a loop over the cases of a lockstep batch (one case's values
+at a time, no temporary rows).
 
 The recorded code performs the kernel's operations, with the same
 operands in the same order and the same numpy functions, so it computes
@@ -48,8 +48,8 @@ def _lit(v):
             return "np.nan"
         if math.isinf(f):
             return "np.inf" if f > 0 else "(-np.inf)"
-        # np.float64(x) keeps numba's typing of the kernel's own float
-        # constants (a Python float literal is float64 there too)
+        # a Python float literal: float64 in numba, as the kernel's own
+        # constants and the values it computed from them are
         return repr(f)
     raise NotTraceable(f"a value of type {type(v).__name__} in arithmetic")
 
