@@ -135,3 +135,19 @@ def test_products_and_reductions_over_arrays_are_not_traced(body):
     such a kernel is compiled as written, not recorded."""
     with pytest.raises(tr.NotTraceable, match="reduction"):
         _trace_one(body, n=3)
+
+
+def test_the_lockstep_guard_clears_exactly_the_columns_not_finite():
+    pytest.importorskip("numba")
+    from iictrl.backends.kernels import finite_columns
+    a = np.ones((5, 7))
+    a[0, 1] = np.nan
+    a[4, 2] = np.inf
+    a[2, 3] = -np.inf
+    a[1, 4] = 1.7e308           # finite, near the largest double
+    a[:, 5] = -0.0
+    a[3, 6] = -1.7e308
+    ok = np.ones(7, np.int64)
+    ok[0] = 0                   # a cleared case stays cleared
+    finite_columns(a, ok)
+    assert ok.tolist() == [0, 0, 0, 0, 1, 1, 1]
