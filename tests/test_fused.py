@@ -573,14 +573,20 @@ def _called_kernels(cs):
     return called
 
 
-def test_every_kernel_is_traced_except_the_guard_and_a_branching_law():
+def test_every_kernel_of_every_law_is_traced_but_the_guard():
     guard = {"iictrl.backends.kernels.all_finite",
              "iictrl.backends.kernels.finite_columns"}
-    for name in ("ii-sigma", "lyap-pure", "ii-projection"):
+    for name in LAWS:
         cs = compile_system(mds_law_loop(name), backend="numba")
-        assert _called_kernels(cs) == guard
-    cs = compile_system(mds_law_loop("ii-deadzone"), backend="numba")
-    assert "iictrl.backstepping.ii_law" in _called_kernels(cs) - guard
+        assert _called_kernels(cs) == guard, name
+
+
+def test_a_kernel_that_branches_on_a_state_is_called():
+    def update(t, x, u, p):
+        k = p.k if x[0] < 1e9 else 0.0
+        return np.array([x[1], -k * x[0] - 0.4 * x[1] + u[0]])
+    called = _called_kernels(_user_plant_loop(update))
+    assert any(name.endswith("update") for name in called)
 
 
 @pytest.mark.slow

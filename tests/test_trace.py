@@ -46,7 +46,7 @@ def _traced_law(law):
     return ns_["f"], text, (lay, p, n1, n2, ns)
 
 
-@pytest.mark.parametrize("name", [n for n in LAWS if n != "ii-deadzone"])
+@pytest.mark.parametrize("name", LAWS)
 def test_the_traced_law_is_the_law_bit_for_bit(name):
     law = _law(name)
     f, text, (lay, p, n1, n2, ns) = _traced_law(law)
@@ -71,11 +71,16 @@ def test_the_traced_law_is_the_law_bit_for_bit(name):
         assert trial or nbad > 0
 
 
-def test_a_law_whose_course_depends_on_a_parameter_is_not_traced():
-    """The dead zone branches on its threshold e0, a parameter read at
-    run time: tracing says so (the numba backend then calls the law)."""
+def test_a_branch_on_a_parameter_is_not_traced():
+    """modified_rate branches on the dead zone's threshold e0 > 0, a
+    parameter read at run time: tracing says so (the law itself applies
+    its dead zone by the layout's flag, and traces)."""
+    from iictrl.adaptive import LEAK_SIGMA, modified_rate
+    tape = tr.Tape()
+    e0, g = tape.leaf("P[0]"), tape.leaf("x[0]")
     with pytest.raises(tr.NotTraceable, match="branch"):
-        _traced_law(_law("ii-deadzone"))
+        tr.trace(modified_rate, (g, g, g, 1.0, 0.1, LEAK_SIGMA, 1.0, e0, 0,
+                                 0.0, 1.0, 0.1), tape)
 
 
 def _trace_one(fun, n=2):

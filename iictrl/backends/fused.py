@@ -36,8 +36,8 @@ time (the same bits as the kernel compiled as it is; no loop over a
 layout, no call). In ``evaluate_batch`` that code runs in a loop over the
 cases, one case's values at a time, so the lockstep batch makes no
 temporary rows. A kernel whose course depends on a run-time value (a
-branch on a state or a parameter, such as the dead zone's threshold) is
-called instead, compiled by numba as written.
+branch on a state or a parameter) is called instead, compiled by numba as
+written.
 
 The source depends only on the structure (sizes, offsets, which kernels,
 the adaptive laws' layouts);
