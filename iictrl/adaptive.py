@@ -104,7 +104,7 @@ def ii_theta_hat_rate(r: ArrayLike, Phi: ArrayLike, coupling: ArrayLike,
         dθ̂_i/dt [unit of θ per second].
     """
     return modified_rate(r * Phi * coupling, theta_est - theta_c, 0.0, r,
-                         sigma, LEAK_SIGMA, 1.0, 0.0, 0, 0.0, 1.0, 1.0)
+                         sigma, LEAK_SIGMA, 1.0, 0, 0.0, 0, 0.0, 1.0, 1.0)
 
 
 # -- the modifications, entry by entry ---------------------------------------
@@ -146,8 +146,8 @@ def projected(rate, off, rho, eps):
     return rate * (1.0 - ((f > 0.0) & (rate * off > 0.0)) * f)
 
 
-def modified_rate(grad, d, xbar, r, sigma, leak, M0, e0, proj, off, rho,
-                  eps):
+def modified_rate(grad, d, xbar, r, sigma, leak, M0, dz, e0, proj, off,
+                  rho, eps):
     """dθ̂/dt of one entry with the step's modifications [unit of θ/s].
 
     Parameters
@@ -163,13 +163,18 @@ def modified_rate(grad, d, xbar, r, sigma, leak, M0, e0, proj, off, rho,
         Gain, leakage rate and switching radius of the entry.
     leak : int
         LEAK_SIGMA, LEAK_SWITCHING or LEAK_E.
+    dz : int
+        1 for the dead zone of threshold `e0` (> 0) on the gradient term,
+        0 for none. A flag, as `proj` is, so that whether the dead zone
+        applies is structure, not a branch on a value: the law then traces
+        into straight-line code (:mod:`iictrl.backends.trace`).
     e0 : float
-        Dead-zone threshold; <= 0 for none.
+        Dead-zone threshold (read only with `dz`).
     proj : int
         1 for the smooth projection with centre offset `off` = θ̂ − c,
         radius `rho` and boundary layer `eps`, 0 for none.
     """
-    if e0 > 0.0:
+    if dz:
         grad = grad * dead_zone_factor(xbar, e0)
     rate = grad - leakage(leak, r, sigma, d, M0, xbar)
     if proj:
@@ -338,8 +343,9 @@ def adaptive_rate(law, r, sigma, theta_c, Phi, coupling, xbar, theta_est,
     if law.proj is not None and batch:
         c, rho = c[:, None], rho[:, None]
     return modified_rate(grad, theta_est - theta_c, xbar, r, sigma,
-                         law.leak_code, M0, law.e0 or 0.0,
-                         int(law.proj is not None), theta_hat - c, rho, eps)
+                         law.leak_code, M0, int(law.e0 is not None),
+                         law.e0 or 0.0, int(law.proj is not None),
+                         theta_hat - c, rho, eps)
 
 
 @dataclass(frozen=True)

@@ -35,8 +35,7 @@ from typing import Callable, Mapping, Optional, Sequence
 import numpy as np
 
 from . import _validate as v
-from .adaptive import (ResolvedLaw, StepGains, dead_zone_factor, ii_beta,
-                       modified_rate)
+from .adaptive import ResolvedLaw, StepGains, ii_beta, modified_rate
 from .errors import NonFiniteSignalError, VanishingEffectivenessError
 from .backends.elementwise import rows
 from .backends.ordered import Block
@@ -688,15 +687,10 @@ def ii_law(t, x, u, p, lay, phi1, phi2, drift, trace, out_dx=None,
         for j in range(nest):
             r = p[base + j]
             grad = r * Phi_est[est + j] * (xbar[i] if ce else coupling)
-            if dz:
-                # the dead zone here, where its presence is structure (the
-                # layout's flag), not inside modified_rate, which branches
-                # on e0 > 0: the law then traces (iictrl.backends.trace)
-                grad = grad * dead_zone_factor(xbar[i], e0)
             rate = modified_rate(
                 grad, theta_est[est + j] - p[base + 2 * nest + j], xbar[i],
-                r, p[base + nest + j], leak, p[base + 3 * nest + j],
-                0.0, proj,
+                r, p[base + nest + j], leak, p[base + 3 * nest + j], dz, e0,
+                proj,
                 x[th_off + j] - p[base + 4 * nest + j],
                 p[base + 5 * nest + j], eps)
             dx[th_off + j] = rate if freeze == 0 else 0.0 * rate

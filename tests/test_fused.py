@@ -460,6 +460,17 @@ def test_a_lockstep_batch_is_its_cases_run_one_by_one():
     _assert_same_batches(a, b)
 
 
+def _one_case_update(t, x, u, p):
+    """A user's plant written for one case (np.array of scalars)."""
+    return np.array([x[1], -p.k * x[0] - 0.4 * x[1] + u[0]])
+
+
+def _branching_update(t, x, u, p):
+    """The same plant with a branch on a state (not traceable)."""
+    k = p.k if x[0] < 1e9 else 0.0
+    return np.array([x[1], -k * x[0] - 0.4 * x[1] + u[0]])
+
+
 def _user_plant_loop(update):
     """A user's two-state plant (states q, w; input f; parameter k = 2)
     of kernel `update`, on the numba backend."""
@@ -479,11 +490,7 @@ def test_lockstep_is_refused_for_kernels_written_per_case(caplog):
     are those of lockstep=False."""
     import logging
 
-    def update(t, x, u, p):
-        k = p.k if x[0] < 1e9 else 0.0
-        return np.array([x[1], -k * x[0] - 0.4 * x[1] + u[0]])
-
-    cs = _user_plant_loop(update)
+    cs = _user_plant_loop(_branching_update)
     n = 32
     T = np.linspace(0, 1, 11)
     X0 = np.column_stack([np.linspace(-1, 1, n), np.zeros(n)])
@@ -505,10 +512,7 @@ def test_a_kernel_written_per_case_is_traced_and_runs_in_lockstep():
     (iictrl.backends.trace) the kernel is straight-line code over one
     case's values: the lockstep batch runs it, with the numbers of the
     cases run one by one."""
-    def update(t, x, u, p):
-        return np.array([x[1], -p.k * x[0] - 0.4 * x[1] + u[0]])
-
-    cs = _user_plant_loop(update)
+    cs = _user_plant_loop(_one_case_update)
     X0 = np.column_stack([np.linspace(-1, 1, 32), np.zeros(32)])
     a, b = _lockstep_pair(cs, np.linspace(0, 1, 11), 0.5, X0, threads=1)
     _assert_same_batches(a, b)
@@ -519,9 +523,7 @@ def test_the_first_lockstep_batch_may_have_per_case_parameters():
     """The lockstep module is generated at the first lockstep batch, from
     the parameters the loop was built with, not from the batch's per-case
     values (which no single kernel vector holds)."""
-    def update(t, x, u, p):
-        return np.array([x[1], -p.k * x[0] - 0.4 * x[1] + u[0]])
-    cs = _user_plant_loop(update)
+    cs = _user_plant_loop(_one_case_update)
     X0 = np.column_stack([np.ones(20), np.zeros(20)])
     k = np.linspace(1.0, 3.0, 20)
     a, b = _lockstep_pair(cs, np.linspace(0, 1, 11), 0.5, X0, threads=1,
@@ -582,10 +584,7 @@ def test_every_kernel_of_every_law_is_traced_but_the_guard():
 
 
 def test_a_kernel_that_branches_on_a_state_is_called():
-    def update(t, x, u, p):
-        k = p.k if x[0] < 1e9 else 0.0
-        return np.array([x[1], -k * x[0] - 0.4 * x[1] + u[0]])
-    called = _called_kernels(_user_plant_loop(update))
+    called = _called_kernels(_user_plant_loop(_branching_update))
     assert any(name.endswith("update") for name in called)
 
 

@@ -72,15 +72,13 @@ def test_the_traced_law_is_the_law_bit_for_bit(name):
 
 
 def test_a_branch_on_a_parameter_is_not_traced():
-    """modified_rate branches on the dead zone's threshold e0 > 0, a
-    parameter read at run time: tracing says so (the law itself applies
-    its dead zone by the layout's flag, and traces)."""
-    from iictrl.adaptive import LEAK_SIGMA, modified_rate
+    """A branch on a parameter read at run time (as modified_rate's dead
+    zone once was, on e0 > 0): tracing says so."""
+    def dead_zone(s, e0):
+        return s * 2.0 if e0 > 0.0 else s
     tape = tr.Tape()
-    e0, g = tape.leaf("P[0]"), tape.leaf("x[0]")
     with pytest.raises(tr.NotTraceable, match="branch"):
-        tr.trace(modified_rate, (g, g, g, 1.0, 0.1, LEAK_SIGMA, 1.0, e0, 0,
-                                 0.0, 1.0, 0.1), tape)
+        tr.trace(dead_zone, (tape.leaf("x[0]"), tape.leaf("P[0]")), tape)
 
 
 def _trace_one(fun, n=2):

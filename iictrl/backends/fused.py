@@ -240,14 +240,36 @@ def _fingerprint(fun, seen=None):
     return h.hexdigest()[:16]
 
 
+def _nested(at, shape, leaf):
+    """Nested tuples of ``leaf(k)`` for k = at, at + 1, ... with `shape`
+    (row-major)."""
+    if len(shape) == 1:
+        return tuple(leaf(at + i) for i in range(shape[0]))
+    step = int(np.prod(shape[1:], dtype=int))
+    return tuple(_nested(at + i * step, shape[1:], leaf)
+                 for i in range(shape[0]))
+
+
 def _tuple_source(at, shape, P="P"):
     """Source of the nested tuple of P[at:] with `shape` (row-major)."""
-    if len(shape) == 1:
-        return "(" + "".join(f"{P}[{at + i}], "
-                             for i in range(shape[0])) + ")"
-    step = int(np.prod(shape[1:], dtype=int))
-    return "(" + "".join(_tuple_source(at + i * step, shape[1:], P) + ", "
-                         for i in range(shape[0])) + ")"
+    def text(t):
+        return "(" + "".join(text(e) + ", " for e in t) + ")" if \
+            isinstance(t, tuple) else t
+    return text(_nested(at, shape, lambda k: f"{P}[{k}]"))
+
+
+def _fields(fields, p0):
+    """``[(shape, start in P, kind)]`` of a kernel's named parameters
+    laid out from P[p0] (kind: 'scalar', 'tuple' or 'array'), and the
+    end."""
+    out, at = [], p0
+    for field in fields:
+        shape = tuple(field[1])
+        kind = ("scalar" if shape == () else
+                "tuple" if field[2:] == ("tuple",) else "array")
+        out.append((shape, at, kind))
+        at += int(np.prod(shape, dtype=int))
+    return out, at
 
 
 @functools.lru_cache(maxsize=None)
@@ -330,28 +352,18 @@ class _Source:
             return v
         P = "Pc" if self.batch else "P"
 
-        def nested(at, shape):
-            if len(shape) == 1:
-                return tuple(tape.leaf(self.el(P, at + i) if self.batch
-                                       else f"P[{at + i}]")
-                             for i in range(shape[0]))
-            step = int(np.prod(shape[1:], dtype=int))
-            return tuple(nested(at + i * step, shape[1:])
-                         for i in range(shape[0]))
-        parts, at = [], p0
-        for field in fields:
-            shape = tuple(field[1])
-            size = int(np.prod(shape, dtype=int))
-            if shape == ():
-                parts.append(tape.leaf(self.el(P, at) if self.batch
-                                       else f"P[{at}]"))
-            elif field[2:] == ("tuple",):
-                parts.append(nested(at, shape))
+        def leaf(k):
+            return tape.leaf(self.el(P, k))
+        parts = []
+        for shape, at, kind in _fields(fields, p0)[0]:
+            if kind == "scalar":
+                parts.append(leaf(at))
+            elif kind == "tuple":
+                parts.append(_nested(at, shape, leaf))
             else:
-                flat = [self.el(P, k) if self.batch else f"P[{k}]"
-                        for k in range(at, at + size)]
-                parts.append(tr.leaves(tape, flat).reshape(shape))
-            at += size
+                size = int(np.prod(shape, dtype=int))
+                parts.append(tr.leaves(tape, [self.el(P, k) for k in range(
+                    at, at + size)]).reshape(shape))
         from .elementwise import record_type
         return record_type("p", tuple(f[0] for f in fields))(*parts)
 
@@ -470,20 +482,18 @@ class _Source:
         # the batch reads named parameters per case: rows of Pc (nP, B)
         P = "Pc" if self.batch else "P"
         self.case_params.append((p0, p1))
-        parts, at = [], p0
-        for field in fields:
-            shape = tuple(field[1])
-            size = int(np.prod(shape, dtype=int))
-            if shape == ():
-                parts.append(f"{P}[{at}]")
-            elif field[2:] == ("tuple",):
-                parts.append(_tuple_source(at, shape, P))
+        parts = []
+        layout, at = _fields(fields, p0)
+        for shape, start, kind in layout:
+            end = start + int(np.prod(shape, dtype=int))
+            if kind == "scalar":
+                parts.append(f"{P}[{start}]")
+            elif kind == "tuple":
+                parts.append(_tuple_source(start, shape, P))
             elif self.batch:
-                parts.append(f"Pc[{at}:{at + size}].reshape("
-                             f"{shape + (-1,)})")
+                parts.append(f"Pc[{start}:{end}].reshape({shape + (-1,)})")
             else:
-                parts.append(f"P[{at}:{at + size}].reshape({shape})")
-            at += size
+                parts.append(f"P[{start}:{end}].reshape({shape})")
         if at != p1:
             raise ValueError(f"{what}: the parameter fields describe "
                              f"{at - p0} values, the kernel has {p1 - p0}")
@@ -800,7 +810,7 @@ def _emit_traced_law(src, j, b, lay, p0, p1, w, n1, n2, ns, nw):
     args = (tape.leaf("t"),
             src.leaves(tape, "x", range(a, b.ssl.stop)),
             src.leaves(tape, "z", range(win, win + len(b.src))),
-            tr.leaves(tape, [f"P[{k}]" for k in range(p0, p1)]),
+            src.sym_params(tape, p0, p1, None),
             np.asarray(lay),
             src.leaves(tape, "z", range(w, w + n1)),
             src.leaves(tape, "z", range(w + n1, w + n1 + n2)),
@@ -1189,7 +1199,8 @@ class FusedSystem(CompiledSystem):
         if lockstep is None and why:
             _log.info("simulate_batch: '%s' runs case by case: %s",
                       self.name, why)
-        if lockstep is False or why:
+        together = not (lockstep is False or why)
+        if not together:
             run = functools.partial(_integrators.rk4_batch,
                                     self._module.evaluate_c(), self._nbuf)
         else:
@@ -1198,8 +1209,8 @@ class FusedSystem(CompiledSystem):
             args = args[:4] + (np.ascontiguousarray(Pm[0]),) + args[4:]
         # one slice per thread; in lockstep, slices of at most
         # LOCKSTEP_MAX_CASES cases, taken in turn by the threads
-        nslices = nthreads if run.func is _integrators.rk4_batch else max(
-            nthreads, -(-N // LOCKSTEP_MAX_CASES))
+        nslices = max(nthreads, -(-N // LOCKSTEP_MAX_CASES)) if together \
+            else nthreads
         bounds = np.linspace(0, N, nslices + 1).round().astype(int)
         with np.errstate(all="ignore"):
             if nthreads == 1:
