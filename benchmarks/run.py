@@ -78,27 +78,57 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b) / np.where(rng > 0, rng, 1.0)))
 
 
-_COLD_BUILD = """
-import time, warnings
+# a fresh process: the seconds of compile_system(backend='numba') and of
+# the first Fig. 5 run after it (the loop and its inputs are made before
+# the clock starts; numba is not imported until compile_system)
+_FRESH = """
+import sys, time, warnings
 warnings.simplefilter("ignore")
+import numpy as np, iictrl
 from iictrl.backends.compiled import compile_system
 from iictrl.studies import ahv as study
-sys_ = study.ahv_closed_loop("sigma", study.AHVSettings())
+s = study.AHVSettings()
+sys_ = study.ahv_closed_loop("sigma", s)
+x0, _ = study.ahv_initial_state(sys_, s)
+T = np.arange(0, s.horizon + 1e-9, 0.05)
+U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
+assert "numba" not in sys.modules
 t0 = time.perf_counter()
-compile_system(sys_, backend="numba")
-print(time.perf_counter() - t0)
+fast = compile_system(sys_, backend="numba",
+                      ahead_of_time=sys.argv[1] == "aot")
+t1 = time.perf_counter()
+iictrl.simulate(fast, T, U, x0, rtol=s.rtol, atol=s.atol)
+print(t1 - t0, time.perf_counter() - t1)
 """
 
 
-def _cold_build_s():
-    """Seconds to build the fused Fig. 5 loop with empty numba and iictrl
-    caches (a fresh process; includes numba's compilation)."""
+def _fresh(form, env=None):
+    """(build, first run) seconds of the fused Fig. 5 loop in a fresh
+    process: `form` 'jit' (numba's on-disk cache) or 'aot' (the
+    ahead-of-time module)."""
     import subprocess
+    out = subprocess.run([sys.executable, "-c", _FRESH, form], env=env,
+                         capture_output=True, text=True, check=True)
+    build, run = map(float, out.stdout.split()[-2:])
+    return build, run
+
+
+def _cold(form):
+    """(build, first run) seconds of the fused Fig. 5 loop with empty
+    numba and iictrl caches (a fresh process; the first run compiles the
+    just-in-time integrator)."""
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, NUMBA_CACHE_DIR=tmp, IICTRL_CACHE_DIR=tmp)
-        out = subprocess.run([sys.executable, "-c", _COLD_BUILD], env=env,
-                             capture_output=True, text=True, check=True)
-    return float(out.stdout.split()[-1])
+        return _fresh(form, env)
+
+
+def _fresh_medians(form, repeat):
+    """Medians over `repeat` fresh processes with warm caches: build, first
+    run, and the two together."""
+    runs = [_fresh(form) for _ in range(repeat)]
+    return tuple(statistics.median(v) for v in
+                 ([b for b, _ in runs], [r for _, r in runs],
+                  [b + r for b, r in runs]))
 
 
 def fig5_single(repeat):
@@ -134,17 +164,31 @@ def fig5_single(repeat):
     # accuracy: each run against a reference 1000x tighter (numba path)
     ref = iictrl.simulate(fused, T, U, x0, rtol=s.rtol * 1e-3,
                           atol=s.atol * 1e-3)
-    cold = _cold_build_s()
+    # the ahead-of-time module (built here if the cache lacks it)
+    aot = compile_system(sys_, backend="numba", ahead_of_time=True)
+    t_a, r_a = _median(lambda: iictrl.simulate(aot, T, U, x0, rtol=s.rtol,
+                                               atol=s.atol), repeat)
+    fresh = {form: _fresh_medians(form, repeat) for form in ("jit", "aot")}
+    cold = {form: _cold(form) for form in ("jit", "aot")}
     return {"input_output_response_s": t_io, "compiled_s": t_c,
             "numba_s": t_f, "numba_scipy_stepping_s": t_fs,
             "numba_rhs_calls": stats["nfev"],
             "numba_us_per_rhs": 1e6 * t_f / stats["nfev"],
             "speedup_numba_scipy_stepping": t_io / t_fs,
             "numba_build_cached_s": warm_build,
-            "numba_build_cold_s": cold,
+            "numba_build_cold_s": cold["jit"][0],
+            "numba_first_run_cold_s": cold["jit"][1],
+            "aot_build_cold_s": cold["aot"][0],
+            "aot_s": t_a,
+            "aot_equals_numba": bool(np.array_equal(r_a.states, r_f.states)),
+            "fresh_process": {
+                form: {"build_s": b, "first_run_s": r, "total_s": tot,
+                       "speedup": t_io / tot}
+                for form, (b, r, tot) in fresh.items()},
             "speedup": t_io / t_c, "speedup_numba": t_io / t_f,
             "speedup_numba_incl_cached_build": t_io / (t_f + warm_build),
-            "speedup_numba_incl_cold_build": t_io / (t_f + cold),
+            "speedup_numba_incl_cold_build": t_io / (
+                t_f + cold["jit"][0] + cold["jit"][1]),
             "max_rel_difference": _rel(r_c.outputs, r_io.outputs),
             "max_rel_difference_numba": _rel(r_f.outputs, r_io.outputs),
             "max_rel_difference_numba_vs_scipy_stepping": _rel(
@@ -393,11 +437,22 @@ def main(argv=None):
               f" ({f['speedup_numba_incl_cached_build']:.1f}x with the cached"
               f" build of {f['numba_build_cached_s']:.2f} s, "
               f"{f['speedup_numba_incl_cold_build']:.1f}x with a cold build "
-              f"of {f['numba_build_cold_s']:.1f} s); error against a 1000x "
+              f"of {f['numba_build_cold_s']:.1f} s and first run of "
+              f"{f['numba_first_run_cold_s']:.1f} s); error against a 1000x "
               f"tighter reference: input_output_response "
               f"{e['input_output_response']:.1e}, compiled "
               f"{e['compiled']:.1e}, numba {e['numba']:.1e} of range",
               flush=True)
+        for form, label in (("jit", "numba's on-disk cache"),
+                            ("aot", "the ahead-of-time module")):
+            fp = f["fresh_process"][form]
+            print(f"  a fresh process, {label}: build {fp['build_s']:.3f} s "
+                  f"+ first run {fp['first_run_s']:.3f} s = "
+                  f"{fp['total_s']:.3f} s: {fp['speedup']:.1f}x "
+                  f"input_output_response", flush=True)
+        print(f"  ahead-of-time run {f['aot_s']:.3f} s, states equal to the "
+              f"numba run's: {f['aot_equals_numba']}; its cold build "
+              f"{f['aot_build_cold_s']:.1f} s", flush=True)
     if "fig3" not in skip:
         out["fig3_noise"] = f = fig3_noise(args.repeat, args.fig3_horizon)
         print(f"Fig. 3 noise run ({f['horizon_s']:g} s): simulate "

@@ -603,8 +603,14 @@ def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):
             # may try states where the model overflows (exp of the
             # atmosphere far off the trim): those give a failed solve
             with np.errstate(over="ignore", invalid="ignore"):
+                # the solver's own step tolerance far below its default
+                # (1.5e-8 relative): at the default it stops, converged,
+                # where the fast filter states still have |ẋ| ~ 1e-9
+                # (the MDS loop from its Fig. 2 end state), and a restart
+                # from there makes no progress
                 op = ct.find_operating_point(sys, x_eq, u_op,
-                                             root_method=method)
+                                             root_method=method,
+                                             root_kwargs={"tol": 1e-13})
         except SimulationError as exc:
             raise ValueError(f"no equilibrium of {sys.name} found near "
                              f"x_guess: the solver stepped where the loop "

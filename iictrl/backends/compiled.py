@@ -46,8 +46,8 @@ __all__ = ["CompiledSystem", "compile_system", "simulate_batch",
 #: Simulation backends of the studies (:func:`for_backend`).
 BACKENDS = ("interconnect", "numpy", "numba", "auto")
 
-def compile_system(sys: ct.InterconnectedSystem,
-                   backend: str = "numpy") -> CompiledSystem:
+def compile_system(sys: ct.InterconnectedSystem, backend: str = "numpy",
+                   ahead_of_time: bool = False) -> CompiledSystem:
     """Compile an interconnected system for fast and batched simulation.
 
     Parameters
@@ -62,6 +62,14 @@ def compile_system(sys: ct.InterconnectedSystem,
         numba-compiled function (:mod:`iictrl.backends.fused`; needs the extra
         ``iictrl[fast]`` and a kernel for every block, which every iictrl
         block has); batches are unchanged.
+    ahead_of_time : bool, optional
+        Backend 'numba' only: single runs (``iictrl.simulate`` with
+        ``method='RK45'``) and evaluations go through an extension module
+        compiled ahead of time (:mod:`iictrl.backends.aot`; needs a C
+        compiler). Its first build takes about a minute for the AHV
+        loop; later processes import it from the cache without starting
+        numba's compiler. The results are those of the default
+        just-in-time path, bit for bit. Default False.
 
     Returns
     -------
@@ -84,7 +92,15 @@ def compile_system(sys: ct.InterconnectedSystem,
     if backend not in ("numpy", "numba"):
         raise ValueError(f"backend must be 'numpy' or 'numba', got "
                          f"{backend!r}")
-    return FusedSystem(sys) if backend == "numba" else CompiledSystem(sys)
+    if ahead_of_time not in (True, False):
+        raise ValueError(f"ahead_of_time must be True or False, got "
+                         f"{ahead_of_time!r}")
+    if ahead_of_time and backend != "numba":
+        raise ValueError(f"ahead_of_time=True needs backend='numba', got "
+                         f"backend={backend!r}")
+    if backend == "numba":
+        return FusedSystem(sys, ahead_of_time=ahead_of_time)
+    return CompiledSystem(sys)
 
 
 def for_backend(sys, backend="interconnect"):

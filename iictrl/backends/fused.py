@@ -999,11 +999,23 @@ class FusedSystem(CompiledSystem):
     a module of its own (the same walk over the blocks with a last axis
     over cases on every array).
 
+    Parameters
+    ----------
+    sys : InterconnectedSystem
+    ahead_of_time : bool, optional
+        Single runs and evaluations through an ahead-of-time compiled
+        extension module (:mod:`iictrl.backends.aot`): built at the first
+        use of a structure (about a minute for the AHV loop), then
+        imported from the cache without numba's compiler start-up.
+        Default False.
+
     Attributes
     ----------
     source_path : str or None
         The generated module's file in :func:`cache_dir` (None when the
         run is uncached; the module always runs from memory).
+    ahead_of_time : bool
+        Whether single runs use the ahead-of-time module.
 
     Raises
     ------
@@ -1012,11 +1024,16 @@ class FusedSystem(CompiledSystem):
     ValueError
         If a block or regressor declares no kernel (naming it), or the
         wiring sums signals.
+    RuntimeError
+        With `ahead_of_time`, if the extension module cannot be built (no
+        C compiler, say).
     """
 
-    def __init__(self, sys):
+    def __init__(self, sys, ahead_of_time=False):
         _need_numba()
         super().__init__(sys)
+        self.ahead_of_time = bool(ahead_of_time)
+        self._aot = None
         self._build()
 
     def _build(self):
@@ -1033,11 +1050,32 @@ class FusedSystem(CompiledSystem):
         self._P, self._I = P, I
         self._nbuf = self._nz + src.nwork      # signals, then scratch
         self._evaluate = self._module.evaluate
+        self._check_lengths(src)
+        if self.ahead_of_time:
+            from . import aot as _aot
+            # an ahead-of-time module built before needs no compiler
+            self._aot = _aot.cached(text, self._nbuf)
+            if self._aot is None:
+                self._warm_up(src)
+                self._aot = _aot.build(text, self._nbuf, self._module)
+            self._evaluate = self._aot.evaluate
+        else:
+            self._warm_up(src)
+        gathers = [np.asarray(b.src) for b in self.blocks]
+        self._ulist_src = np.concatenate(gathers) if gathers else \
+            np.zeros(0, int)
+        gains = [b.gain1 if b.gain1 is not None else np.ones(len(b.src))
+                 for b in self.blocks]
+        self._ulist_gain = np.concatenate(gains) if gains else np.zeros(0)
+
+    def _check_lengths(self, src):
+        """Each regressor or drift kernel returns as many values as its
+        step has parameters (called as written, in Python)."""
         for alias, what, sizes, parg, size in src.checks:
             if len(sizes) == 1:             # a regressor or drift: f(s, p)
                 # its length, from the function as written (compiling each
-                # kernel alone would cost seconds per build; the generated
-                # function below is loaded from numba's cache)
+                # kernel alone would cost seconds per build; _warm_up
+                # compiles the generated function as a whole)
                 val = self._call_kernel(alias, what, parg,
                                         np.ones(sizes[0]),
                                         fun=_as_written(src.objects[alias]))
@@ -1046,6 +1084,10 @@ class FusedSystem(CompiledSystem):
                     raise ValueError(f"{what}: the kernel returns {got} "
                                      f"values, the step has {size} "
                                      f"parameters")
+
+    def _warm_up(self, src):
+        """Compile (or load from numba's cache) the generated function,
+        naming a kernel numba cannot compile."""
         # compile (or load from the cache) now, for the one signature used:
         # contiguous float64 vectors (the wrappers below make sure of it)
         try:
@@ -1063,12 +1105,6 @@ class FusedSystem(CompiledSystem):
             raise
         if self.source_path is not None:
             _cache.seal(os.path.dirname(self.source_path))
-        gathers = [np.asarray(b.src) for b in self.blocks]
-        self._ulist_src = np.concatenate(gathers) if gathers else \
-            np.zeros(0, int)
-        gains = [b.gain1 if b.gain1 is not None else np.ones(len(b.src))
-                 for b in self.blocks]
-        self._ulist_gain = np.concatenate(gains) if gains else np.zeros(0)
 
     def _call_kernel(self, alias, what, parg, *args, fun=None):
         """Call one kernel of the generated module (or `fun`, the same
@@ -1130,11 +1166,14 @@ class FusedSystem(CompiledSystem):
         Xr = np.full((len(T), n), np.nan)
         trip = np.full(1 + n + self.ninputs, np.nan)
         stats = np.zeros(len(_integrators.STATS), np.int64)
-        code, t = _integrators.rk45_run(
-            self._module.evaluate_c(), self._nbuf,
-            np.ascontiguousarray(T, float), np.ascontiguousarray(Uarr.T),
-            hold == "linear", x0, float(rtol), float(atol),
+        args = (np.ascontiguousarray(T, float), np.ascontiguousarray(
+            Uarr.T, float), hold == "linear", x0, float(rtol), float(atol),
             float(max_step), self._P, self._I, Xr, trip, stats)
+        if self._aot is not None:
+            code, t = self._aot.run(*args)
+        else:
+            code, t = _integrators.rk45_run(self._module.evaluate_c(),
+                                            self._nbuf, *args)
         X[:, :] = Xr.T
         info = dict(zip(_integrators.STATS, stats.tolist()))
         if warm_up or code == _integrators.FINISHED:

@@ -44,6 +44,7 @@ Result codes of :func:`rk45_run` (first value returned):
 
 import numpy as np
 from numba import njit, types
+from numba.extending import overload
 
 __all__ = []          # internal: reached through iictrl.backends.fused
 
@@ -116,6 +117,28 @@ _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
 _EXPONENT = -1.0 / 5.0          # −1 / (order of the error estimate + 1)
 
 
+def _call(rhs, t, x, u, P, I, want_dx, z, dx):
+    """``ok = rhs(t, x, u, P, I, want_dx, z, dx)`` for either form of the
+    right-hand side: a C function pointer (:data:`EVALUATE`, called with the
+    arrays' pointers) or, in an ahead-of-time module, the generated
+    ``evaluate`` itself (a jitted function, called with the arrays and
+    compiled into the integrator)."""
+    raise NotImplementedError("only callable from compiled code")
+
+
+@overload(_call, jit_options={"error_model": "numpy"})
+def _call_impl(rhs, t, x, u, P, I, want_dx, z, dx):
+    if isinstance(rhs, types.Dispatcher):
+        def direct(rhs, t, x, u, P, I, want_dx, z, dx):
+            return rhs(t, x, u, P, I, want_dx != 0, z, dx)
+        return direct
+
+    def pointer(rhs, t, x, u, P, I, want_dx, z, dx):
+        return rhs(t, x.ctypes, u.ctypes, P.ctypes, I.ctypes, want_dx,
+                   z.ctypes, dx.ctypes) != 0
+    return pointer
+
+
 @_jit
 def _rms(v):
     acc = 0.0
@@ -168,8 +191,7 @@ def _f(t, y, T, U, linear, kz, last, u, rhs, wz, P, I, trip, stats, out):
         return 0
     _input(t, T, U, linear, kz, last, u)
     stats[0] += 1
-    if rhs(t, y.ctypes, u.ctypes, P.ctypes, I.ctypes, 1, wz.ctypes,
-           out.ctypes):
+    if _call(rhs, t, y, u, P, I, 1, wz, out):
         return 0
     _note_trip(trip, t, y, u)
     out[:] = np.nan
@@ -428,8 +450,7 @@ def _record(rhs, wz, wdx, k, t, x, u, P, I, nout, usrc, ugain, og, Om, Yc,
             Xc, keep_x):
     """Outputs (and states) of one case at sample k; False if the outputs
     trip a guard."""
-    if not rhs(t, x.ctypes, u.ctypes, P.ctypes, I.ctypes, 0, wz.ctypes,
-               wdx.ctypes):
+    if not _call(rhs, t, x, u, P, I, 0, wz, wdx):
         return False
     z = wz
     full = np.empty(nout + usrc.size)
@@ -497,8 +518,7 @@ def _rk4_case(rhs, nz, T, U, x0, P, I, msub, nout, usrc, ugain, og, Om, Yc,
                 # the stage's derivative straight into K[q] (no copy)
                 tq = t if q == 0 else _stage(q, t, h, x, K, xs)
                 xq = x if q == 0 else xs
-                ok = rhs(tq, xq.ctypes, u.ctypes, P.ctypes, I.ctypes, 1,
-                         wz.ctypes, K[q].ctypes)
+                ok = _call(rhs, tq, xq, u, P, I, 1, wz, K[q])
                 if not ok:
                     _note_trip(trip, tq, xq, u)    # the stage that tripped
                     return TRIPPED, t
