@@ -188,3 +188,49 @@ def test_a_failing_case_stops_alone_and_keeps_its_trajectory():
         simulate_batch(sys, T, {"r": 1.0}, dt=0.0)
     with pytest.raises(TypeError, match="nonlinear InterconnectedSystem"):
         compile_system(iictrl.mds_plant())
+
+
+def _gain(t, x, u, p):
+    return p.k * u
+
+
+def _lag(t, x, u, p):
+    return (u[0] + u[1] - x) / p.tau
+
+
+def test_outputs_that_read_block_inputs_come_in_the_subsystems_order():
+    """A loop whose evaluation order (the lag, without feedthrough, first)
+    is not the order of its subsystems, with system outputs that read block
+    inputs: every path gives python-control's outputs, one case and a
+    batch (the compiled paths once concatenated the block inputs in
+    evaluation order)."""
+    gain = iictrl.fast_nlsys(None, _gain, inputs=["a_in"], outputs=["a_out"],
+                             params={"k": 2.0}, name="A")
+    lag = iictrl.fast_nlsys(_lag, None, states=["xb"],
+                            inputs=["b_in", "b_ref"], params={"tau": 0.5},
+                            name="B")
+    sys_ = ct.interconnect(
+        [gain, lag], connections=[["A.a_in", "B.xb"], ["B.b_in", "-A.a_out"]],
+        inplist=["B.b_ref"], inputs=["r"],
+        outlist=["A.a_in", "B.b_in", "B.b_ref", "A.a_out"],
+        outputs=["a_in", "b_in", "b_ref", "a_out"])
+    x, u = np.array([0.7]), np.array([0.3])
+    want = sys_.output(0.0, x, u)
+    np.testing.assert_array_equal(want, [0.7, -1.4, 0.3, 1.4])
+    T = np.linspace(0, 2, 21)
+    ref = iictrl.simulate(sys_, T, {"r": 1.0}, [0.7])
+    backends = ["numpy"] + (["numba"] if importlib.util.find_spec("numba")
+                            else [])
+    for backend in backends:
+        cs = compile_system(sys_, backend=backend)
+        assert [b.name for b in cs.blocks] == ["B", "A"]
+        np.testing.assert_array_equal(cs.output(0.0, x, u), want)
+        np.testing.assert_array_equal(
+            cs.output(0.0, x[:, None], u[:, None])[:, 0], want)
+        resp = iictrl.simulate(cs, T, {"r": 1.0}, [0.7])
+        np.testing.assert_allclose(resp.outputs, ref.outputs, rtol=1e-6,
+                                   atol=1e-9)
+        batch = simulate_batch(cs, T, {"r": 1.0}, X0=np.array([[0.7], [0.7]]),
+                               dt=0.01)
+        np.testing.assert_allclose(batch.outputs[0], ref.outputs, rtol=1e-6,
+                                   atol=1e-6)

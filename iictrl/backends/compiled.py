@@ -531,7 +531,7 @@ class _BatchRun:
         Ua = self.Uarr[idx, :, i].T
         while len(idx):
             self.cs._params = self.params_for(idx)
-            Y, bad = self.evaluate(self.cs._out2, t, Xa, Ua, idx)
+            Y, bad = self.evaluate(self.cs._out, t, Xa, Ua, idx)
             if bad is None:
                 self.Ys[idx, :, i] = Y[self.rows].T
                 if self.Xs is not None:
@@ -564,7 +564,7 @@ class _BatchRun:
         while True:
             Ua = self.Uarr[alive, :, i].T
             self.cs._params = self.params_for(alive)
-            step, bad = _rk4(self.cs._rhs2, t, Xa, Ua, h, self.evaluate,
+            step, bad = _rk4(self.cs._rhs, t, Xa, Ua, h, self.evaluate,
                              alive)
             if bad is None:
                 bad = self.finite_check(step, t + h, alive)

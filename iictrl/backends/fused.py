@@ -1061,12 +1061,9 @@ class FusedSystem(CompiledSystem):
             self._evaluate = self._aot.evaluate
         else:
             self._warm_up(src)
-        gathers = [np.asarray(b.src) for b in self.blocks]
-        self._ulist_src = np.concatenate(gathers) if gathers else \
-            np.zeros(0, int)
-        gains = [b.gain1 if b.gain1 is not None else np.ones(len(b.src))
-                 for b in self.blocks]
-        self._ulist_gain = np.concatenate(gains) if gains else np.zeros(0)
+        # the block inputs (python-control's ulist, in the subsystems'
+        # order) as a gather from the signals, for the system outputs
+        self._ulist_src, self._ulist_gain = self._walk.input_gather()
 
     def _check_lengths(self, src):
         """Each regressor or drift kernel returns as many values as its
@@ -1415,12 +1412,16 @@ class FusedSystem(CompiledSystem):
         return z[:self._nz], dx, ok
 
     def _rhs(self, t, x, u):
+        if np.ndim(x) != 1:                 # a batch: the numpy path
+            return CompiledSystem._rhs(self, t, x, u)
         z, dx, ok = self._call(t, x, u, True)
         if not ok:
             return CompiledSystem._rhs(self, t, x, u)   # raises, named
         return dx
 
     def _out(self, t, x, u):
+        if np.ndim(x) != 1:
+            return CompiledSystem._out(self, t, x, u)
         z, _, ok = self._call(t, x, u, False)
         if not ok:
             return CompiledSystem._out(self, t, x, u)

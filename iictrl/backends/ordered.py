@@ -39,7 +39,7 @@ __all__ = ["Block", "set_feedthrough", "has_feedthrough", "set_batch",
            "batch_functions",
            "set_kernel", "block_kernel", "BlockKernel", "RegressorKernel",
            "regressor_kernel", "set_param_check", "check_params",
-           "OrderedInterconnectedSystem", "order_system"]
+           "OrderedInterconnectedSystem", "order_system", "Walk"]
 
 # declarations on plain python-control blocks (deprecated) and the
 # kernel declaration of regressor callables
@@ -365,6 +365,200 @@ def batch_functions(sys):
     return flag
 
 
+class _Mat:
+    """A matrix applied to X (n,) or a batch X (n, N) as A @ X, summed
+    column by column in a fixed order, so that every case gives the same
+    bits alone and in a batch (BLAS picks its kernels, and FMA use, by
+    shape)."""
+
+    def __init__(self, A):
+        self.A = np.asarray(A, float)
+        self.cols = [(j, self.A[:, j:j + 1]) for j in
+                     np.flatnonzero(np.any(self.A != 0, axis=0))]
+
+    def __call__(self, X):
+        X2 = X.reshape(X.shape[0], -1)
+        acc = np.zeros((self.A.shape[0], X2.shape[1]))
+        for j, col in self.cols:
+            acc = acc + col * X2[j]
+        return acc.reshape((self.A.shape[0],) + X.shape[1:])
+
+
+class _Block:
+    """One block of a :class:`Walk`: its slices, its wiring as a gather
+    from Z = [block outputs; external inputs; 0], and its functions for
+    one case (1-D arrays) or a batch (a trailing case axis)."""
+
+    def __init__(self, sys, isl, osl, ssl, cmap, imap, nout, zero):
+        self.sys = sys
+        self.name = sys.name
+        self.isl, self.osl, self.ssl = isl, osl, ssl
+        self.nstates = sys.nstates
+        self.noutputs = sys.noutputs
+        rows = cmap.shape[0]
+        src = np.full(rows, zero)
+        gain = np.ones(rows)
+        simple = True
+        for r in range(rows):
+            c = np.flatnonzero(cmap[r])
+            i = np.flatnonzero(imap[r])
+            if len(c) + len(i) > 1:
+                simple = False
+                break
+            if len(c):
+                src[r], gain[r] = c[0], cmap[r, c[0]]
+            elif len(i):
+                src[r], gain[r] = nout + i[0], imap[r, i[0]]
+        #: the gather (None when an input sums several signals: then
+        #: ``M`` applies the block's rows of [connect_map, input_map, 0])
+        self.src = src if simple else None
+        self.gain1 = None if not simple or np.all(gain == 1.0) else gain
+        self.gain = None if self.gain1 is None else gain[:, None]
+        self.M = None if simple else _Mat(np.hstack(
+            [cmap, imap, np.zeros((rows, 1))]))
+        if isinstance(sys, ct.StateSpace):
+            self.kind = "ss"
+            self.A, self.B = np.asarray(sys.A), np.asarray(sys.B)
+            self.C, self.D = np.asarray(sys.C), np.asarray(sys.D)
+            self.mA, self.mB = _Mat(self.A), _Mat(self.B)
+            self.mC, self.mD = _Mat(self.C), _Mat(self.D)
+            self.batch = True
+        elif isinstance(sys, ct.NonlinearIOSystem):
+            self.kind = "nl"
+            self.params = dict(getattr(sys, "params", {}) or {})
+            pair = batch_functions(sys)
+            self.batch = pair is not None
+            self.upd = pair[0] if pair else sys.updfcn
+            self.out = pair[1] if pair else sys.outfcn
+            self.upd1, self.out1 = sys.updfcn, sys.outfcn
+        else:
+            raise TypeError(f"block '{sys.name}' of type "
+                            f"{type(sys).__name__} cannot be compiled")
+
+    def inputs(self, Z):
+        """The block's inputs from Z (one case or a batch)."""
+        if self.src is None:
+            return self.M(Z)
+        u = Z[self.src]
+        if self.gain1 is None:
+            return u
+        return (self.gain1 if Z.ndim == 1 else self.gain) * u
+
+    def output(self, t, x, u, params):
+        """The block's outputs: its own functions with `params`; x and u
+        1-D (one case) or with a trailing case axis."""
+        if x.ndim == 1:
+            if self.kind == "ss":
+                return self.C @ x + self.D @ u
+            return x if self.out1 is None else self.out1(t, x, u, params)
+        if self.kind == "ss":
+            return self.mC(x) + self.mD(u)
+        if self.out is None:
+            return x
+        return self._batch(self.out, self.out1, t, x, u, params,
+                           self.noutputs)
+
+    def update(self, t, x, u, params):
+        """The block's derivative (shapes as :meth:`output`)."""
+        if x.ndim == 1:
+            if self.kind == "ss":
+                return self.A @ x + self.B @ u
+            return self.upd1(t, x, u, params)
+        if self.kind == "ss":
+            return self.mA(x) + self.mB(u)
+        return self._batch(self.upd, self.upd1, t, x, u, params,
+                           self.nstates)
+
+    def _batch(self, fun, fun1, t, x, u, params, rows):
+        if self.batch:
+            return np.asarray(fun(t, x, u, params), float).reshape(
+                rows, u.shape[1])
+        # the safe path: one case at a time
+        n = u.shape[1]
+        out = np.empty((rows, n))
+        for k in range(n):
+            out[:, k] = np.reshape(fun1(t, x[:, k], u[:, k], params), -1)
+        return out
+
+
+class Walk:
+    """The evaluation of an interconnection in dependency order, written
+    once: python-control's path (:class:`OrderedInterconnectedSystem`),
+    the compiled numpy path (one case or a batch) and the source the numba
+    backend generates (from the same gathers) all walk these blocks.
+
+    Attributes
+    ----------
+    blocks : list of _Block
+        In evaluation order (no feedthrough first, then topological).
+    nout : int
+        Number of block outputs (the first rows of Z).
+    nin : int
+        External inputs of the interconnection (the next rows).
+    nz : int
+        Rows of Z = [block outputs; external inputs; 0].
+    nulist : int
+        Number of block inputs (python-control's ``ulist``).
+    """
+
+    def __init__(self, plan, nout, nin):
+        zero = nout + nin
+        self.blocks = [_Block(blk, isl, osl, ssl, cmap, imap, nout, zero)
+                       for blk, isl, osl, ssl, cmap, imap in plan]
+        self.dynamic = [b for b in self.blocks if b.nstates]
+        self.nout, self.nin, self.nz = nout, nin, nout + nin + 1
+        self.nulist = sum(b.sys.ninputs for b in self.blocks)
+
+    def signals(self, t, x, u, params=None):
+        """Z at (t, x, u): x (nstates,) and u (nin,), or both with a
+        trailing case axis. Each block is evaluated by its own functions
+        with ``params[name]`` (``{block name: parameters}``), or, with
+        `params` None, as python-control evaluates it (one case; its
+        parameters as python-control set them). The signals start at 0: a
+        block without feedthrough is evaluated before the blocks it
+        reads."""
+        Z = np.zeros((self.nz,) + x.shape[1:])
+        Z[self.nout:self.nout + self.nin] = u
+        if params is None:
+            for b in self.blocks:
+                Z[b.osl] = np.reshape(b.sys._out(t, x[b.ssl], b.inputs(Z)),
+                                      -1)
+            return Z
+        for b in self.blocks:
+            Z[b.osl] = b.output(t, x[b.ssl], b.inputs(Z), params.get(b.name))
+        return Z
+
+    def block_inputs(self, Z):
+        """Every block's inputs from Z, in the subsystems' order
+        (python-control's ``ulist``; a block evaluated early reads its
+        final inputs here)."""
+        ulist = np.empty((self.nulist,) + Z.shape[1:])
+        for b in self.blocks:
+            ulist[b.isl] = b.inputs(Z)
+        return ulist
+
+    def derivative(self, t, x, Z, params):
+        """dx/dt from the signals Z, each block's own functions with
+        ``params[name]``."""
+        dx = np.empty(x.shape)
+        for b in self.dynamic:
+            dx[b.ssl] = b.update(t, x[b.ssl], b.inputs(Z), params.get(b.name))
+        return dx
+
+    def input_gather(self):
+        """``(src, gain)``: ulist as ``Z[src] * gain`` (None when an input
+        sums several signals)."""
+        if any(b.src is None for b in self.blocks):
+            return None
+        src = np.zeros(self.nulist, np.int64)
+        gain = np.ones(self.nulist)
+        for b in self.blocks:
+            src[b.isl] = b.src
+            if b.gain1 is not None:
+                gain[b.isl] = b.gain1
+        return src, gain
+
+
 class OrderedInterconnectedSystem(ct.InterconnectedSystem):
     """InterconnectedSystem evaluated block by block in dependency order.
 
@@ -443,20 +637,16 @@ class OrderedInterconnectedSystem(ct.InterconnectedSystem):
                  self.connect_map[in_sl[j]], self.input_map[in_sl[j]])
                 for j in order]
         self._order = plan
+        self.walk = Walk(plan, self.connect_map.shape[1],
+                         self.input_map.shape[1])
         return plan
 
     def _compute_static_io(self, t, x, u):
-        ninputs, noutputs = self.connect_map.shape
-        ylist = np.zeros(noutputs + ninputs)
-        y = ylist[:noutputs]
-        for sys, isl, osl, ssl, cmap, imap in self._plan():
-            y[osl] = np.reshape(
-                sys._out(t, x[ssl], cmap @ y + imap @ u), -1)
-        # inputs of blocks evaluated early (no feedthrough) were not final
-        # when they were evaluated; their dynamics need the final values
-        ulist = self.connect_map @ y + self.input_map @ u
-        ylist[noutputs:] = ulist
-        return ulist, ylist
+        # python-control's contract: (ulist, [block outputs; ulist])
+        walk = self.walk
+        Z = walk.signals(t, np.asarray(x, float), np.asarray(u, float))
+        ulist = walk.block_inputs(Z)
+        return ulist, np.concatenate([Z[:walk.nout], ulist])
 
 
 def order_system(sys):
