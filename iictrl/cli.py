@@ -185,13 +185,15 @@ def _add_montecarlo(sub):
                          "(the paper's study)")
     mc.add_argument("--design", choices=list(DESIGNS), default="default",
                     help=DESIGN_HELP)
-    mc.add_argument("--backend", choices=["numpy", "numba"],
-                    default="numpy",
-                    help="batch path: numpy (default; vectorized over the "
-                         "cases of a chunk, fastest for large chunks) or "
-                         "numba (each case in compiled code, fastest for "
-                         "small campaigns; needs iictrl[fast]); recorded "
-                         "in the store")
+    mc.add_argument("--backend", choices=["auto", "numpy", "numba"],
+                    default="auto",
+                    help="batch path: numba (compiled code, the cases of a "
+                         "thread in lockstep; needs iictrl[fast]) or numpy "
+                         "(vectorized over the cases of a chunk); auto "
+                         "(default): the backend an existing store records, "
+                         "else numba when installed and the scenario's "
+                         "loop compiles on it, else numpy. Recorded in the "
+                         "store")
     mc.add_argument("--seed", type=_seed, default=0)
     mc.add_argument("--store", required=True, help="SQLite file")
     mc.add_argument("--workers", type=_count, default=None,

@@ -8,7 +8,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from iictrl.studies.campaign import (METRICS, CampaignStore,
+from iictrl.studies.campaign import (METRICS, CampaignStore, StoreError,
                                     draw_uncertainty, run_campaign,
                                     summarize)
 from iictrl.plants.ahv_params import AHVParameters
@@ -103,7 +103,7 @@ def _reference(factory, name, **kw):
 @pytest.fixture(scope="module")
 def serial_store(tmp_path_factory):
     """The reference on the numpy batch path."""
-    return _reference(tmp_path_factory, "full.sqlite")
+    return _reference(tmp_path_factory, "full.sqlite", backend="numpy")
 
 
 @pytest.fixture(scope="module")
@@ -344,7 +344,7 @@ def test_the_pool_of_a_timed_out_chunk_is_replaced(tmp_path):
     t0 = time.perf_counter()
     out = run_campaign(str(tmp_path / "p.sqlite"), n=2, seed=1, chunk=1,
                        workers=1, horizon=HORIZON, dt=DT, progress=False,
-                       timeout=0.5)
+                       timeout=0.5, backend="numpy")
     assert time.perf_counter() - t0 < 30
     assert out["status"] == {"failed": 2}
     assert all(f["reason"].startswith("timeout:") for f in out["failed"])
@@ -374,7 +374,43 @@ def test_the_numba_batch_path_gives_the_numpy_paths_campaign(
     with pytest.raises(ValueError, match="backend"):
         run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
                      chunk=3, horizon=HORIZON, dt=DT, progress=False,
-                     resume=True)
+                     resume=True, backend="numpy")
+    # the default ('auto') resumes a store on the backend it records
+    out = run_campaign(str(path), n=3, seed=0, executor=SerialExecutor(),
+                       chunk=3, horizon=HORIZON, dt=DT, progress=False,
+                       resume=True)
+    assert out["ran"] == 0 and out["meta"]["backend"] == "numba"
     with pytest.raises(ValueError, match="backend must be"):
         run_campaign(str(tmp_path / "x.sqlite"), n=3, backend="jax",
                      horizon=HORIZON, dt=DT)
+
+
+def test_the_default_backend_is_numba_where_the_loop_compiles(tmp_path,
+                                                              caplog):
+    """backend='auto' (the default): a new store runs on numba when numba
+    is there and the scenario's loop compiles on it; a scenario with a
+    block numba cannot run (the stuck elevator's actuator) runs on numpy,
+    with the reason logged; an existing store keeps its own backend (one
+    without the key is numpy's)."""
+    import logging
+    from iictrl.studies.campaign import _campaign_backend
+    from iictrl.backends.fused import numba_available
+    new = str(tmp_path / "new.sqlite")
+    want = "numba" if numba_available() else "numpy"
+    assert _campaign_backend("auto", new, "ahv-fig5", HORIZON, "ii-sigma",
+                             "default") == want
+    assert _campaign_backend("numpy", new, "ahv-fig5", HORIZON, "ii-sigma",
+                             "default") == "numpy"
+    with caplog.at_level(logging.INFO, logger="iictrl"):
+        assert _campaign_backend("auto", new, "ahv-elevator-stuck", HORIZON,
+                                 "ii-sigma", "default") == "numpy"
+    assert "the campaign runs on the numpy batch path" in caplog.text
+    old = tmp_path / "old.sqlite"
+    CampaignStore(str(old), META).close()
+    assert _campaign_backend("auto", str(old), "ahv-fig5", HORIZON,
+                             "ii-sigma", "default") == "numpy"
+    junk = tmp_path / "junk.sqlite"
+    junk.write_text("not a store")
+    with pytest.raises(StoreError):
+        _campaign_backend("auto", str(junk), "ahv-fig5", HORIZON,
+                          "ii-sigma", "default")

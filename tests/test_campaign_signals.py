@@ -50,7 +50,10 @@ def _start(store, n, workers):
     cmd = [sys.executable, "-m", "iictrl", "montecarlo", "--scenario",
            "ahv-fig5", "--n", str(n), "--seed", "0", "--store", str(store),
            "--workers", str(workers), "--chunk", "1", "--horizon",
-           str(HORIZON), "--dt", str(DT)]
+           str(HORIZON), "--dt", str(DT),
+           # numpy batches: a case takes seconds, so the signals land
+           # while cases run
+           "--backend", "numpy"]
     proc = subprocess.Popen(cmd, start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)

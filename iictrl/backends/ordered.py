@@ -377,11 +377,11 @@ class _Mat:
                      np.flatnonzero(np.any(self.A != 0, axis=0))]
 
     def __call__(self, X):
-        X2 = X.reshape(X.shape[0], -1)
+        X2 = X[:, None] if X.ndim == 1 else X
         acc = np.zeros((self.A.shape[0], X2.shape[1]))
         for j, col in self.cols:
             acc = acc + col * X2[j]
-        return acc.reshape((self.A.shape[0],) + X.shape[1:])
+        return acc[:, 0] if X.ndim == 1 else acc
 
 
 class _Block:

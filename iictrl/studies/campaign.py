@@ -71,6 +71,9 @@ _RECORDED = ("V", "V_ref", "h", "h_ref", "alpha", "Q", "phi", "phi_dot",
              "delta_e", "delta_e_dot", "eta1", "eta2", "eta3")
 _CACHE = {}
 
+#: The batch paths of :func:`run_campaign` ('auto' picks one of the others).
+CAMPAIGN_BACKENDS = ("auto", "numpy", "numba")
+
 
 def draw_uncertainty(seed, case, spread=0.4):
     """The ΔC draw of one case: ``{coefficient: ΔC}``, each uniform in
@@ -531,7 +534,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
                  executor=None, chunk=None, resume=False, horizon=150.0,
                  spread=0.4, dt=0.01, progress=None, law="ii-sigma",
                  timeout=None, oversubscribe=False, start="truth-trim",
-                 design="default", backend="numpy"):
+                 design="default", backend="auto"):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
 
     The store has one writer at a time
@@ -604,14 +607,17 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         of the campaign's identity, always recorded: a store of the
         earlier default design (now 'uniform-kappa'), which recorded no
         design, is refused rather than resumed with the new default.
-    backend : {'numpy', 'numba'}, optional
+    backend : {'auto', 'numpy', 'numba'}, optional
         The batch path (:func:`~iictrl.backends.compiled.simulate_batch`):
-        'numpy' (default, vectorized over a chunk's cases) or 'numba'
-        (compiled code, the CPUs shared among the chunks in flight, the
-        cases of each thread in lockstep from 16 of them; extra
-        ``iictrl[fast]``; 4.5x faster on 1000 cases, measured). 'numba' is
-        recorded in the store; the two agree to rounding, not to the
-        bit.
+        'numpy' (vectorized over a chunk's cases) or 'numba' (compiled
+        code, the CPUs shared among the chunks in flight, the cases of
+        each thread in lockstep from 16 of them; extra ``iictrl[fast]``;
+        6.9x faster on 1000 cases, measured). 'auto' (default): the
+        backend an existing `store` records (a campaign resumes as it
+        began; a store without one is numpy's), else 'numba' when numba is
+        installed and the scenario's loop compiles on it, else 'numpy'
+        (the reason logged). 'numba' is recorded in the store; the two
+        agree to rounding, not to the bit.
 
     Returns
     -------
@@ -636,12 +642,14 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     n, horizon, spread, dt, workers = _check_campaign(
         scenario, n, seed, workers, executor, chunk, horizon, spread, dt,
         law, timeout, oversubscribe, start, design, backend)
-    meta = _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
-                          design, backend)
     if resume and not os.path.exists(store):
         raise ValueError(f"store {store!r} does not exist: nothing to "
                          f"resume (check the path, or drop --resume to "
                          f"start the campaign)")
+    backend = _campaign_backend(backend, store, scenario, horizon, law,
+                                design)
+    meta = _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
+                          design, backend)
     t0 = time.perf_counter()
     n_todo, out = _stored_state(store, meta, n, resume)
     if out is not None:                 # finished: nothing to run
@@ -723,10 +731,35 @@ def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
     if chunk is not None and not (isinstance(chunk, (int, np.integer))
                                   and chunk >= 1):
         raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
-    if backend not in ("numpy", "numba"):
-        raise ValueError(f"backend must be 'numpy' or 'numba', got "
+    if backend not in CAMPAIGN_BACKENDS:
+        raise ValueError(f"backend must be one of {CAMPAIGN_BACKENDS}, got "
                          f"{backend!r}")
     return n, horizon, spread, dt, workers
+
+
+def _campaign_backend(backend, store, scenario, horizon, law, design):
+    """The batch path a campaign runs: `backend`, or for 'auto' the one
+    the existing `store` records, else 'numba' when the scenario's loop
+    compiles on it, else 'numpy'."""
+    if backend != "auto":
+        return backend
+    if os.path.exists(store) and os.path.getsize(store) > 0:
+        # a campaign goes on as it began (a file that is not a store
+        # raises StoreError here, before any loop is built)
+        with CampaignStore(store, None, mode="r") as st:
+            return st.meta.get("backend", "numpy")
+    from ..backends.fused import numba_available
+    if not numba_available():
+        _LOG.info("backend='auto': numba is not installed; the campaign "
+                  "runs on the numpy batch path")
+        return "numpy"
+    try:
+        _setup(scenario, horizon, law, design, "numba")
+    except ValueError as exc:          # a block without a numba kernel
+        _LOG.info("backend='auto': %s; the campaign runs on the numpy "
+                  "batch path", exc)
+        return "numpy"
+    return "numba"
 
 
 def _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
