@@ -11,7 +11,11 @@ Measured in one run, medians of --repeat:
    output difference relative to each signal's range, and each path's
    error against a reference run at 1000x tighter tolerances (equal
    accuracy). The numba build is timed from warm caches and, in a fresh
-   process, from empty ones.
+   process, from empty ones. Then, in fresh processes (medians of
+   --repeat): the build and first run from numba's on-disk cache, and from
+   the ahead-of-time module (``compile_system(..., ahead_of_time=True)``,
+   :mod:`iictrl.backends.aot`), whose run is checked equal to the
+   just-in-time run.
 2. Fig. 3 noise run (MDS, one seed, --fig3-horizon seconds, Δ held over
    1 ms): ``iictrl.simulate(hold='zoh')`` on the loop and on the compiled
    loop, the batched RK4 path for one case, and the hand-written
