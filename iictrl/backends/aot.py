@@ -18,9 +18,11 @@ bit for bit). It serves the single-case paths (``iictrl.simulate`` with
 batches run the just-in-time modules as before.
 
 The costs, measured on the AHV loop (``benchmarks/run.py``): the first build
-of a structure takes about a minute (numba compiles the integrator with the
+of a structure takes about 40 s (numba compiles the integrator with the
 right-hand side inlined, then a C compiler builds the module), against
-about 20 s for the just-in-time path. It needs a C compiler and Python's
+about 30 s for the just-in-time path's build and first run with empty
+caches (the first run compiles the integrator, once per machine for every
+loop). It needs a C compiler and Python's
 headers (and setuptools on Python >= 3.12, for ``distutils``). ``numba.pycc``
 is marked *pending deprecation* by numba (since 0.57, with a replacement
 announced but not released); numba's warning about it is silenced here,

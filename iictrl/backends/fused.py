@@ -1005,7 +1005,7 @@ class FusedSystem(CompiledSystem):
     ahead_of_time : bool, optional
         Single runs and evaluations through an ahead-of-time compiled
         extension module (:mod:`iictrl.backends.aot`): built at the first
-        use of a structure (about a minute for the AHV loop), then
+        use of a structure (about 40 s for the AHV loop), then
         imported from the cache without numba's compiler start-up.
         Default False.
 

@@ -612,7 +612,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         'numpy' (vectorized over a chunk's cases) or 'numba' (compiled
         code, the CPUs shared among the chunks in flight, the cases of
         each thread in lockstep from 16 of them; extra ``iictrl[fast]``;
-        6.9x faster on 1000 cases, measured). 'auto' (default): the
+        4.6x to 6.9x faster on 1000 cases, measured). 'auto' (default): the
         backend an existing `store` records (a campaign resumes as it
         began; a store without one is numpy's), else 'numba' when numba is
         installed and the scenario's loop compiles on it, else 'numpy'
