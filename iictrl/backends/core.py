@@ -100,8 +100,9 @@ class CompiledSystem:
                              for b in blocks})
 
     # -- evaluation: the Walk of the ordered system, with this system's
-    # parameters; one case (1-D arrays) or a batch (a trailing case axis),
-    # the same code, so a case gives the same bits alone and in a batch
+    # parameters, for one case (1-D arrays) or a batch (a trailing case
+    # axis); a batch sums in a fixed order, so a case gives the same bits
+    # in a batch of any size (one case alone: to rounding, A @ x)
     def _signals(self, t, x, u):
         return self._walk.signals(t, x, u, self._params)
 

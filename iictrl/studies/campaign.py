@@ -616,8 +616,9 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         backend an existing `store` records (a campaign resumes as it
         began; a store without one is numpy's), else 'numba' when numba is
         installed and the scenario's loop compiles on it, else 'numpy'
-        (the reason logged). 'numba' is recorded in the store; the two
-        agree to rounding, not to the bit.
+        (the reason logged; decided in this process: the workers of a
+        dask cluster need numba too). 'numba' is recorded in the store;
+        the two agree to rounding, not to the bit.
 
     Returns
     -------

@@ -251,7 +251,7 @@ AHV_COLUMNS = ("V_err_max_last", "h_err_max_last", "V_err_rms", "h_err_rms",
 
 def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
                 horizon=150.0, store_dir=None, workers=None, executor=None,
-                resume=False, progress=False, dt=0.01, backend="numpy"):
+                resume=False, progress=False, dt=0.01, backend="auto"):
     """Monte Carlo over ΔC (±40 %,
     :func:`~iictrl.studies.campaign.draw_uncertainty`) for every law: one
     campaign per law on the same draws and noise.
@@ -273,7 +273,7 @@ def compare_ahv(laws=LAWS, n=200, seed=0, scenario="ahv-fig6",
     workers, executor, resume, progress, dt, backend
         As in :func:`~iictrl.studies.campaign.run_campaign` (`dt`: the RK4 step
         [s], default the campaigns' 10 ms; `backend`: the batch path,
-        'numpy' or 'numba').
+        'auto' (default), 'numpy' or 'numba').
 
     Returns
     -------
