@@ -22,8 +22,9 @@ of a structure takes about 40 s (numba compiles the integrator with the
 right-hand side inlined, then a C compiler builds the module), against
 about 30 s for the just-in-time path's build and first run with empty
 caches (the first run compiles the integrator, once per machine for every
-loop). It needs a C compiler and Python's
-headers (and setuptools on Python >= 3.12, for ``distutils``). ``numba.pycc``
+loop). It needs a C compiler, Python's headers and setuptools, which
+``numba.pycc`` imports (a Python 3.11 venv has it; from 3.12 it must be
+installed). ``numba.pycc``
 is marked *pending deprecation* by numba (since 0.57, with a replacement
 announced but not released); numba's warning about it is silenced here,
 since the choice is made knowingly and the just-in-time path stays the
@@ -133,7 +134,8 @@ def build(text, nbuf, module):
     Raises
     ------
     ImportError
-        If numba has no ``numba.pycc``.
+        If ``numba.pycc`` cannot be imported (no setuptools, or a numba
+        without it).
     RuntimeError
         If the compilation fails (the message says why; typically no C
         compiler or no Python headers).
@@ -144,7 +146,9 @@ def build(text, nbuf, module):
             from numba.pycc import CC
     except ImportError as exc:
         raise ImportError(f"ahead_of_time=True needs numba.pycc, which "
-                          f"this numba does not have ({exc}); use "
+                          f"cannot be imported ({exc}; it needs "
+                          f"setuptools: pip install 'iictrl[aot]', and a "
+                          f"numba that still has it); or use "
                           f"ahead_of_time=False") from exc
     name = _digest(text, nbuf)
     folder = _cache.cache_dir()

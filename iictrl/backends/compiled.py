@@ -65,10 +65,10 @@ def compile_system(sys: ct.InterconnectedSystem, backend: str = "numpy",
     ahead_of_time : bool, optional
         Backend 'numba' only: single runs (``iictrl.simulate`` with
         ``method='RK45'``) and evaluations go through an extension module
-        compiled ahead of time (:mod:`iictrl.backends.aot`; needs a C
-        compiler). Its first build takes about 40 s for the AHV loop;
-        later processes import it from the cache without starting
-        numba's compiler. The results are those of the default
+        compiled ahead of time (:mod:`iictrl.backends.aot`; extra
+        ``iictrl[aot]`` and a C compiler). Its first build takes about
+        40 s for the AHV loop; later processes import it from the cache
+        without starting numba's compiler. The results are those of the default
         just-in-time path, bit for bit. Default False.
 
     Returns
