@@ -191,8 +191,10 @@ def fig5_single(repeat):
                 for form, (b, r, tot) in fresh.items()},
             "speedup": t_io / t_c, "speedup_numba": t_io / t_f,
             "speedup_numba_incl_cached_build": t_io / (t_f + warm_build),
+            # the cold first run is the run itself (and the integrator's
+            # compilation)
             "speedup_numba_incl_cold_build": t_io / (
-                t_f + cold["jit"][0] + cold["jit"][1]),
+                cold["jit"][0] + cold["jit"][1]),
             "max_rel_difference": _rel(r_c.outputs, r_io.outputs),
             "max_rel_difference_numba": _rel(r_f.outputs, r_io.outputs),
             "max_rel_difference_numba_vs_scipy_stepping": _rel(
