@@ -32,6 +32,7 @@ default. If numba drops it, ``ahead_of_time=True`` raises ImportError and
 nothing else changes.
 """
 
+import functools
 import hashlib
 import importlib.machinery
 import importlib.util
@@ -75,15 +76,22 @@ def evaluate_export(t, x, u, P, I, want_dx, z, dx):
 """
 
 
+@functools.lru_cache(maxsize=None)
+def _fixed_parts():
+    """What every module is also built from, the same for the whole
+    process: the signatures, the wrappers, the integrator's source (read
+    from its file once) and the versions of Python, numpy and numba."""
+    import numba
+    return (EVALUATE_SIGNATURE, RUN_SIGNATURE, _RUN,
+            inspect.getsource(_integrators), numba.__version__,
+            np.__version__, _sys.version)
+
+
 def _digest(text, nbuf):
     """Name of the module of a generated source `text` (scratch length
-    `nbuf`): a digest of the source, the integrator's source, the
-    signatures and the versions of Python, numpy and numba."""
-    import numba
+    `nbuf`): a digest of the source and :func:`_fixed_parts`."""
     h = hashlib.sha256()
-    for part in (text, str(nbuf), EVALUATE_SIGNATURE, RUN_SIGNATURE, _RUN,
-                 inspect.getsource(_integrators), numba.__version__,
-                 np.__version__, _sys.version):
+    for part in (text, str(nbuf)) + _fixed_parts():
         h.update(part.encode())
         h.update(b"\0")
     return "iictrl_aot_" + h.hexdigest()[:32]
