@@ -50,10 +50,6 @@ _LATER = textwrap.dedent("""
 """)
 
 
-def _last_state(fast, T, U):
-    return iictrl.simulate(fast, T, U).states[:, -1].tolist()
-
-
 def _later(env):
     return subprocess.run([sys.executable, "-c", _LATER], env=env,
                           capture_output=True, text=True)
@@ -73,8 +69,9 @@ def test_ahead_of_time_runs_are_the_just_in_time_runs(tmp_path,
     assert fast._aot is not None and jit._aot is None
     T = np.linspace(0, 8, 161)
     U = {"r": np.where(T < 1, 0.0, 1.0)}
+    runs = {}
     for hold in ("linear", "zoh"):
-        a = iictrl.simulate(fast, T, U, hold=hold)
+        a = runs[hold] = iictrl.simulate(fast, T, U, hold=hold)
         b = iictrl.simulate(jit, T, U, hold=hold)
         assert np.array_equal(a.states, b.states), hold
         assert np.array_equal(a.outputs, b.outputs), hold
@@ -101,7 +98,7 @@ def test_ahead_of_time_runs_are_the_just_in_time_runs(tmp_path,
     env = dict(os.environ, IICTRL_CACHE_DIR=str(tmp_path))
     out = _later(env)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == repr(_last_state(fast, T, U))
+    assert out.stdout.strip() == repr(runs["linear"].states[:, -1].tolist())
     # writable by the group: not imported, so built again
     os.chmod(path, stat.S_IMODE(os.stat(path).st_mode) | stat.S_IWGRP)
     out = _later(env)
