@@ -535,8 +535,10 @@ def test_the_first_lockstep_batch_may_have_per_case_parameters():
 
 def test_a_thread_runs_its_lockstep_cases_in_slices(monkeypatch):
     """More cases a thread than LOCKSTEP_MAX_CASES: lockstep slices of at
-    most that many, in turn (the working set stays in the cache), with the
-    numbers of the cases run one by one."""
+    most that many, in turn (the working set stays in the cache), through
+    a lockstep function generated for slices of exactly that width (the
+    shorter slices padded), with the numbers of the cases run one by
+    one."""
     from iictrl.backends import fused, integrators
     loop = mds_law_loop("ii-sigma")
     cs = compile_system(loop, backend="numba")
@@ -546,14 +548,14 @@ def test_a_thread_runs_its_lockstep_cases_in_slices(monkeypatch):
     slices = []
     real = integrators.rk4_lockstep
 
-    def recorded(rhs, nz, c0, c1, *args):
-        slices.append((c0, c1))
-        return real(rhs, nz, c0, c1, *args)
+    def recorded(rhs, nz, width, c0, c1, *args):
+        slices.append((width, c0, c1))
+        return real(rhs, nz, width, c0, c1, *args)
     monkeypatch.setattr(fused, "LOCKSTEP_MAX_CASES", 16)
     monkeypatch.setattr(integrators, "rk4_lockstep", recorded)
     kw = dict(dt=0.01, threads=1)
     b = iictrl.simulate_batch(cs, T, 0.0, X0, lockstep=True, **kw)
-    assert slices == [(0, 13), (13, 27), (27, 40)]
+    assert slices == [(16, 0, 13), (16, 13, 27), (16, 27, 40)]
     assert b.status == ["ok"] * 40
     a = iictrl.simulate_batch(cs, T, 0.0, X0, lockstep=False, **kw)
     _assert_same_batches(a, b)

@@ -96,7 +96,14 @@ LOCKSTEP_MIN_CASES = 16
 #: Most cases integrated together in one lockstep slice: a thread with more
 #: takes them in slices of this size, whose working set stays in the
 #: cache (measured on the AHV loop, 2026-12-18: 0.66 µs a case and
-#: right-hand side for 64 cases, 0.98 µs for 256).
+#: right-hand side for 64 cases, 0.98 µs for 256). It is also the width
+#: the lockstep function is generated for (read when it is generated):
+#: every slice runs this many columns, a shorter one padded with copies
+#: of its first case. User-mode cycles of 128 AHV cases for 59.5 s
+#: (``perf stat``, 2026-12-21; instructions in brackets): width 8
+#: 5.6e9 (16.1e9), 16 7.2e9 (10.3e9), 32 5.7e9 (7.9e9), 64 4.1e9
+#: (7.2e9), 128 6.3e9 (6.9e9); the cycles vary by about 20 % between runs
+#: of one width on this shared machine, the instructions do not.
 LOCKSTEP_MAX_CASES = 64
 
 
@@ -287,10 +294,12 @@ def _batch_twins():
 class _Source:
     """Accumulates the generated module (internal)."""
 
-    def __init__(self, batch=False):
+    def __init__(self, batch=False, width=None):
         # batch: the source of ``evaluate_batch`` (the cases of a slice in
-        # lockstep, on the last axis of every array) instead of ``evaluate``
+        # lockstep, on the last axis of every array) instead of
+        # ``evaluate``, for slices of `width` cases exactly
         self.batch = batch
+        self.width = width
         self.prefix = "_b" if batch else "_"
         self.case_params = []   # (start, stop) in P the batch reads per case
         self.objects = {}       # alias -> kernel (a numba dispatcher)
@@ -331,8 +340,13 @@ class _Source:
 
     def el(self, arr, k):
         """Source of entry `k` of the array `arr` of one case (in the batch,
-        of case ``c`` of the loop over cases)."""
-        return f"{arr}[{k}, c]" if self.batch else f"{arr}[{k}]"
+        of case ``c`` of the loop over cases: read through the flat view
+        of `arr`, at a literal offset, see :meth:`header`)."""
+        if not self.batch:
+            return f"{arr}[{k}]"
+        self.used.add(f"{arr}f")
+        at = int(k) * self.width
+        return f"{arr}f[{at} + c]" if at else f"{arr}f[c]"
 
     def leaves(self, tape, arr, ks):
         """Traced values of the entries `ks` of `arr` (one case's)."""
@@ -377,7 +391,7 @@ class _Source:
         from . import trace as tr
         inner = "    " + indent
         if self.batch:
-            self.emit(f"{indent}for c in range(x.shape[1]):")
+            self.emit(f"{indent}for c in range({self.width}):")
             inner += "    "
         self.lines += tr.render(tape, outs, inner, keep)
         self.lines += [inner + line for line in (tail or "").splitlines()]
@@ -418,9 +432,23 @@ class _Source:
         return names[0] if len(names) == 1 else names
 
     def header(self):
-        """The definitions of the used declarations."""
-        return [f"    {name} = {text}" for name, text in self.decls.items()
-                if name in self.used]
+        """The definitions of the used declarations; in the batch, first
+        the flat views (``zf`` of ``z``, ...) that the traced code reads
+        and writes case ``c``'s entries through, ``zf[k * W + c]`` with a
+        literal offset and a loop of literal length W (the slice's
+        width). Through them LLVM sees that the rows a loop touches are a
+        fixed distance apart and vectorizes it over the cases: in the
+        two-dimensional form (``z[k, c]``, the row length known at run time
+        only) it proved the rows apart by run-time checks, one per pair,
+        and gave up (AHV loop, 2026-12-21, 128 cases for 59.5 s in slices
+        of 64, counted by ``perf stat``: 4.1e9 cycles and 7.2e9
+        instructions, against 6.3e9 and 11.5e9 in the two-dimensional
+        form)."""
+        flat = [f"    {name} = {name[:-1]}.reshape({name[:-1]}.size)"
+                for name in ("xf", "uf", "Pcf", "zf", "dxf")
+                if name in self.used] if self.batch else []
+        return flat + [f"    {name} = {text}" for name, text in
+                       self.decls.items() if name in self.used]
 
     def c_wrapper(self):
         """Source of ``evaluate_c``: ``evaluate`` behind the C signature
@@ -429,6 +457,7 @@ class _Source:
         source, ``evaluate_batch_c`` (:data:`~iictrl.backends.
         integrators.EVALUATE_BATCH`)."""
         nx, nu, nz = self.sizes
+        W = self.width
         return "\n".join([
             "", "",
             "def _evaluate_c(t, xp, up, Pp, Ip, want_dx, zp, dxp):",
@@ -450,15 +479,19 @@ class _Source:
             "", "",
             "def _evaluate_batch_c(t, B, xp, up, Pp, Pcp, Ip, want_dx, zp,",
             "                      dxp, okp):",
-            f"    evaluate_batch(t, carray(xp, ({nx}, B)), "
-            f"carray(up, ({nu}, B)),",
+            f"    # slices of {W} cases exactly (WIDTH)",
+            f"    if B != {W}:",
+            "        return 0",
+            f"    evaluate_batch(t, carray(xp, ({nx}, {W})), "
+            f"carray(up, ({nu}, {W})),",
             f"                   carray(Pp, {self.np}), carray(Pcp, "
-            f"({self.np}, B)),",
+            f"({self.np}, {W})),",
             f"                   carray(Ip, {self.ni}), want_dx != 0,",
-            f"                   carray(zp, ({nz + self.nwork}, B)), "
-            f"carray(dxp, ({nx}, B)),",
-            "                   carray(okp, B))",
+            f"                   carray(zp, ({nz + self.nwork}, {W})), "
+            f"carray(dxp, ({nx}, {W})),",
+            f"                   carray(okp, {W}))",
             "    return 1", "", "",
+            f"WIDTH = {W}", "", "",
             "def evaluate_batch_c():",
             "    # compiled at the first lockstep batch",
             "    global _CB",
@@ -592,14 +625,16 @@ def _generate(cs):
     return text, src.objects, P, I, src
 
 
-def _generate_batch(cs, src, params):
+def _generate_batch(cs, src, params, width=None):
     """Source and kernels of the module of ``evaluate_batch`` (the cases of
-    a slice in lockstep) of `cs`, whose single-case source is `src`, made
-    with the block parameters `params` of `src` (a batch's own per-case
-    values are set on `cs` while it runs): made at the first lockstep
-    batch (a loop only simulated once, or run case by case, does not pay
-    for it)."""
-    batch = _generate_source(cs, batch=True, params=params)
+    a slice in lockstep, `width` of them: default
+    :data:`LOCKSTEP_MAX_CASES`) of `cs`, whose single-case source is
+    `src`, made with the block parameters `params` of `src` (a batch's own
+    per-case values are set on `cs` while it runs): made at the first
+    lockstep batch (a loop only simulated once, or run case by case, does
+    not pay for it)."""
+    width = LOCKSTEP_MAX_CASES if width is None else int(width)
+    batch = _generate_source(cs, batch=True, params=params, width=width)
     if ((src.np, src.ni, src.nwork, src.case_params) !=
             (batch.np, batch.ni, batch.nwork, batch.case_params)):
         raise AssertionError("the batch source lays out P, I or the "
@@ -607,7 +642,7 @@ def _generate_batch(cs, src, params):
     return batch.module(), batch.objects
 
 
-def _generate_source(cs, batch=False, params=None):
+def _generate_source(cs, batch=False, params=None, width=None):
     """The :class:`_Source` of ``evaluate`` of a compiled system `cs`, or
     (`batch`) of ``evaluate_batch``, which takes the arrays of
     ``evaluate`` with the cases on a last axis, the parameters read per
@@ -619,10 +654,12 @@ def _generate_source(cs, batch=False, params=None):
     dx, and uses z[nz:] (``src.nwork`` entries) as scratch for the
     gathered block inputs, the regressors and the laws' intermediate
     values: a call allocates nothing when the kernels take ``out``.
-    `params` are the blocks' parameters (default: those set on `cs`).
+    `params` are the blocks' parameters (default: those set on `cs`);
+    `width` the number of cases of a batch's slice (its arrays' last
+    axis, fixed in the batch source).
     """
     params = cs._params if params is None else params
-    src = _Source(batch)
+    src = _Source(batch, width)
     src.sizes = (cs.nstates, cs.ninputs, cs._nz)
     from . import kernels
     fin = src.fn(kernels.all_finite, "guard")
@@ -1045,6 +1082,7 @@ class FusedSystem(CompiledSystem):
         self._src = src
         self._src_params = {k: dict(v) for k, v in self._params.items()}
         self._lockstep_c = self._lockstep_error = None
+        self._lockstep_width = None
         self.source_path = (self._module.__file__ if self._module._CACHE
                             else None)
         self._P, self._I = P, I
@@ -1241,11 +1279,12 @@ class FusedSystem(CompiledSystem):
                                     self._module.evaluate_c(), self._nbuf)
         else:
             run = functools.partial(_integrators.rk4_lockstep,
-                                    self._lockstep_c, self._nbuf)
+                                    self._lockstep_c, self._nbuf,
+                                    self._lockstep_width)
             args = args[:4] + (np.ascontiguousarray(Pm[0]),) + args[4:]
         # one slice per thread; in lockstep, slices of at most
         # LOCKSTEP_MAX_CASES cases, taken in turn by the threads
-        nslices = max(nthreads, -(-N // LOCKSTEP_MAX_CASES)) if together \
+        nslices = max(nthreads, -(-N // self._lockstep_width)) if together \
             else nthreads
         bounds = np.linspace(0, N, nslices + 1).round().astype(int)
         with np.errstate(all="ignore"):
@@ -1298,8 +1337,9 @@ class FusedSystem(CompiledSystem):
                 with np.errstate(all="ignore"):
                     text, objects = _generate_batch(self, self._src,
                                                     self._src_params)
-                    self._lockstep_c = _load(
-                        text, objects).evaluate_batch_c()
+                    mod = _load(text, objects)
+                    self._lockstep_c = mod.evaluate_batch_c()
+                    self._lockstep_width = mod.WIDTH
             except Exception as exc:
                 if not _is_numba_error(exc):
                     raise

@@ -583,8 +583,9 @@ def _record_lockstep(rhs, B, z, dx, ok, alive, k, t, x, u, P, Pc, I, nout,
                      usrc, ugain, og, Om, full, Y, Xs, keep_x, c0, code,
                      t_fail, trip):
     """:func:`_record` for the live cases of a lockstep slice; a case
-    whose outputs trip a guard stops there (OUTPUT_TRIPPED)."""
-    rhs(t, B, x.ctypes, u.ctypes, P.ctypes, Pc.ctypes, I.ctypes, 0,
+    whose outputs trip a guard stops there (OUTPUT_TRIPPED); the arrays
+    have the slice's width, its first B columns the cases c0...c0+B-1."""
+    rhs(t, x.shape[1], x.ctypes, u.ctypes, P.ctypes, Pc.ctypes, I.ctypes, 0,
         z.ctypes, dx.ctypes, ok.ctypes)
     for j in range(nout):
         full[j] = z[j]
@@ -606,34 +607,43 @@ def _record_lockstep(rhs, B, z, dx, ok, alive, k, t, x, u, P, Pc, I, nout,
 
 
 @_jit
-def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
+def rk4_lockstep(rhs, nz, W, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                  ugain, og, Om, Y, Xs, keep_x, code, t_fail, trip):
     """Cases c0..c1-1 of a batch integrated together: each stage of every
     case in one call of the lockstep right-hand side `rhs`
     (:data:`EVALUATE_BATCH`), whose arrays hold the cases on their last
     axis, so the blocks' elementwise equations run over the cases in
-    vector loops. The arithmetic of each case is the one of
-    :func:`rk4_batch` (the same stages, hold, records and failure rules,
-    the same numbers); a case that fails stops being recorded, and the
-    slice ends when none is left. Arguments as :func:`rk4_batch`, with
-    `P` the parameters shared by the cases (``Pm[c0]``: the generated
-    code reads the ones that may differ per case from ``Pm``).
+    vector loops. `rhs` takes slices of `W` cases exactly (its source
+    fixes the width, so that its loops vectorize): c1 - c0 <= W, and the
+    columns after the slice's cases run copies of case c0, which nothing
+    reads. The arithmetic of each case is the one of :func:`rk4_batch`
+    (the same stages, hold, records and failure rules, the same numbers);
+    a case that fails stops being recorded, and the slice ends when none
+    is left. Arguments as :func:`rk4_batch`, with `P` the parameters
+    shared by the cases (``Pm[c0]``: the generated code reads the ones
+    that may differ per case from ``Pm``).
     """
     B = c1 - c0
+    if B > W:
+        raise ValueError("rk4_lockstep: more cases than the slice width")
     n, m, nP = X0.shape[1], U.shape[2], Pm.shape[1]
-    x = np.empty((n, B))
-    Pc = np.empty((nP, B))
-    u = np.empty((m, B))
+    # the case of each column (the padding: case c0)
+    of = np.full(W, c0, np.int64)
     for c in range(B):
-        x[:, c] = X0[c0 + c]
-        Pc[:, c] = Pm[c0 + c]
-        u[:, c] = U[c0 + c, 0]
-    z = np.empty((nz, B))
-    dx = np.empty((n, B))
-    xs = np.empty((n, B))
-    K = np.empty((4, n, B))
-    full = np.empty((nout + usrc.size, B))
-    ok = np.ones(B, np.int64)
+        of[c] = c0 + c
+    x = np.empty((n, W))
+    Pc = np.empty((nP, W))
+    u = np.empty((m, W))
+    for c in range(W):
+        x[:, c] = X0[of[c]]
+        Pc[:, c] = Pm[of[c]]
+        u[:, c] = U[of[c], 0]
+    z = np.empty((nz, W))
+    dx = np.empty((n, W))
+    xs = np.empty((n, W))
+    K = np.empty((4, n, W))
+    full = np.empty((nout + usrc.size, W))
+    ok = np.ones(W, np.int64)
     alive = np.ones(B, np.int64)
     _record_lockstep(rhs, B, z, dx, ok, alive, 0, T[0], x, u, P, Pc, I,
                      nout, usrc, ugain, og, Om, full, Y, Xs, keep_x, c0,
@@ -652,7 +662,7 @@ def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                 # the stage's derivatives straight into K[q] (no copy)
                 tq = t if q == 0 else _stage(q, t, h, x, K, xs)
                 xq = x if q == 0 else xs
-                rhs(tq, B, xq.ctypes, u.ctypes, P.ctypes, Pc.ctypes,
+                rhs(tq, W, xq.ctypes, u.ctypes, P.ctypes, Pc.ctypes,
                     I.ctypes, 1, z.ctypes, K[q].ctypes, ok.ctypes)
                 for c in range(B):
                     if alive[c] and not ok[c]:
@@ -663,7 +673,7 @@ def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                         # the stage that tripped
                         _note_trip(trip[c0 + c], tq, xq[:, c], u[:, c])
             for j in range(n):
-                for c in range(B):
+                for c in range(W):
                     xs[j, c] = x[j, c] + (h / 6) * (
                         K[0, j, c] + 2 * K[1, j, c] + 2 * K[2, j, c]
                         + K[3, j, c])
@@ -675,8 +685,8 @@ def rk4_lockstep(rhs, nz, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                     t_fail[c0 + c] = t
                     _note_trip(trip[c0 + c], t + h, xs[:, c], u[:, c])
             x, xs = xs, x               # the new states (no copy)
-        for c in range(B):
-            u[:, c] = U[c0 + c, i + 1]
+        for c in range(W):
+            u[:, c] = U[of[c], i + 1]
         _record_lockstep(rhs, B, z, dx, ok, alive, i + 1, T[i + 1], x, u,
                          P, Pc, I, nout, usrc, ugain, og, Om, full, Y, Xs,
                          keep_x, c0, code, t_fail, trip)
