@@ -48,6 +48,12 @@ def test_feasibility_is_decided_by_trim_within_the_actuator_limits():
         assert abs(t["delta_e"]) <= np.deg2rad(30.0)
     # the end of the manoeuvre is faster and higher: more throttle
     assert nominal["end"]["phi"] > nominal["start"]["phi"]
+    # the start trim it returns is the one ahv_start_values would make
+    # (a campaign passes it on instead of trimming again)
+    start = nominal["trims"]["start"]
+    assert start.inputs["phi"] == nominal["start"]["phi"]
+    assert study.ahv_start_values(s, base, trim_result=start)[0] == \
+        study.ahv_start_values(s, base)[0]
     # case 0 of seed 0 trims at δe = 26.3 deg, inside ±30, but needs φ = 1.85
     from iictrl.studies.campaign import draw_uncertainty
     weak = study.ahv_feasibility(base.with_uncertainty(draw_uncertainty(0, 0)),

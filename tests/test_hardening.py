@@ -73,6 +73,20 @@ def test_numpy_scalars_are_accepted_and_huge_uncertainty_refused():
         p.with_uncertainty(L=1e300)
     with pytest.raises(ValueError, match=r"must be in \(0, 11\]"):
         AHVParameters(scale={"CL_alpha": -3.0})
+    # compounded past the largest factor: refused by one case and in a
+    # batch (naming the draw), whose factors are each case's
+    big = p.with_uncertainty(L=9.0)
+    with pytest.raises(ValueError, match=r"must be in \(0, 11\]"):
+        big.with_uncertainty(L=0.5)
+    with pytest.raises(ValueError, match=r"draw 1: scale\['CL_alpha'\] "
+                                         r"must be in \(0, 11\]"):
+        big.with_uncertainty_batch([{"L": 0.0}, {"L": 0.5}])
+    draws = [{"L": -0.25}, {"CM_de": 0.1, "T": 0.3}]
+    batch = p.with_uncertainty_batch(draws)
+    for k, d in enumerate(draws):
+        one = p.with_uncertainty(d).scale
+        assert {n: float(v[k]) for n, v in batch.scale.items()} == \
+            {n: one.get(n, 1.0) for n in batch.scale}
     with pytest.raises(TypeError, match="m must be a real number"):
         AHVParameters(m=True)
 

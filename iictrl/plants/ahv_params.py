@@ -350,9 +350,18 @@ class AHVParameters:
         if not deltas:
             raise ValueError("deltas must hold at least one draw")
         names = self.coefficient_names()
-        per_case = [self.with_uncertainty(d).scale for d in deltas]
+        per_case = [self._scaled(d) for d in deltas]
         scale = {n: np.array([sc.get(n, 1.0) for sc in per_case])
                  for n in names}
+        # the check __post_init__ makes of each case's factors
+        for n, v in scale.items():
+            bad = np.flatnonzero(~((v > 0) & (v <= 1 + MAX_DELTA)))
+            if bad.size:
+                raise ValueError(
+                    f"draw {int(bad[0])}: scale[{n!r}] must be in (0, "
+                    f"{1 + MAX_DELTA:g}] (a factor 1 + ΔC with ΔC in (-1, "
+                    f"{MAX_DELTA:g}]: C_j keeps its sign), got "
+                    f"{v[bad[0]]}")
         out = copy.copy(self)
         out.__dict__.pop("_coefficients", None)
         object.__setattr__(out, "scale", scale)
@@ -388,13 +397,19 @@ class AHVParameters:
         AHVParameters
             A new object; ΔC compounds with any uncertainty already applied.
         """
+        return dataclasses.replace(self, scale=self._scaled(deltas,
+                                                            families))
+
+    def _scaled(self, deltas, families=None):
+        """The ``scale`` of :meth:`with_uncertainty` (arguments as there),
+        checked, without making the object."""
         if isinstance(deltas, str):
             if deltas != "paper":
                 raise ValueError(f"deltas: unknown case {deltas!r}; allowed "
                                  f"'paper' or a dict")
             deltas = PAPER_HARD_CASE
         spec = dict(deltas or {})
-        spec.update(families)
+        spec.update(families or {})
         per = {}
         # families first, so that a coefficient named explicitly overrides
         for key in sorted(spec, key=lambda k: k not in COEFFICIENT_FAMILIES):
@@ -410,7 +425,7 @@ class AHVParameters:
         scale = dict(self.scale)
         for name, val in per.items():
             scale[name] = scale.get(name, 1.0) * (1.0 + val)
-        return dataclasses.replace(self, scale=scale)
+        return scale
 
     # -- files ----------------------------------------------------------------
     def to_dict(self):

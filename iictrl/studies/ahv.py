@@ -551,7 +551,8 @@ def _plant_block(sys):
     raise ValueError(f"'{sys.name}' has no block named 'ahv'")
 
 
-def ahv_start_values(settings=AHVSettings(), params=None, body=None):
+def ahv_start_values(settings=AHVSettings(), params=None, body=None,
+                     trim_result=None):
     """The trimmed start of the plant, filters, actuators and prefilters.
 
     Parameters
@@ -561,6 +562,10 @@ def ahv_start_values(settings=AHVSettings(), params=None, body=None):
         The vehicle to trim (default: the nominal one).
     body : NonlinearIOSystem, optional
         The plant model to trim (default the flexible truth model).
+    trim_result : TrimResult, optional
+        The trim of `body` with `params` at (V0, h0), already made (for
+        example by :func:`ahv_feasibility`, key ``'trims'``): used as it
+        is instead of trimming again.
 
     Returns
     -------
@@ -577,7 +582,8 @@ def ahv_start_values(settings=AHVSettings(), params=None, body=None):
     s = settings
     p = _truth_parameters(s)[0] if params is None else params
     body = ahv_flexible(p) if body is None else body
-    res = trim(body, s.V0, s.h0, params=p)
+    res = trim(body, s.V0, s.h0, params=p) if trim_result is None \
+        else trim_result
     vals = {f"{body.name}.{k}": v for k, v in res.states.items()}
     vals.update({"V_pre.V_ref": s.V0, "h_pre.h_ref": s.h0,
                  "alpha_filter.alpha_c": res.states["alpha"],
@@ -640,26 +646,28 @@ def ahv_feasibility(params, settings=AHVSettings()):
     dict
         ``feasible`` (bool), ``reason`` ('' when feasible), and per end
         ``start``/``end``: ``{'alpha', 'delta_e' [rad], 'phi' [-]}``
-        (None where the trim failed).
+        (None where the trim failed); ``trims``: ``{'start': TrimResult,
+        'end': TrimResult}`` (None where the trim failed), the trims
+        themselves (:func:`ahv_start_values` takes the start's).
     """
     from ..plants.ahv_trim import TrimError
     s = settings
     body = ahv_flexible(params)
-    out = {"feasible": True, "reason": ""}
+    out = {"feasible": True, "reason": "", "trims": {}}
     why = []
     for key, V, h in (("start", s.V0, s.h0),
                       ("end", s.V0 + s.dV, s.h0 + s.dh)):
         try:
             res = trim(body, V, h, params=params)
         except TrimError as exc:
-            out[key] = None
+            out[key] = out["trims"][key] = None
             why.append(f"no trim at the {key} ({V:g} ft/s, {h:g} ft): "
                        f"{str(exc)[:80]}")
             continue
         vals = {"alpha": float(res.states["alpha"]),
                 "delta_e": float(res.inputs["delta_e"]),
                 "phi": float(res.inputs["phi"])}
-        out[key] = vals
+        out[key], out["trims"][key] = vals, res
         for name in ("phi", "delta_e"):
             lim = ACTUATOR_LIMITS[name]
             if not lim["lower"] <= vals[name] <= lim["upper"]:

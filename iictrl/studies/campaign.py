@@ -253,7 +253,8 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
             continue
         keep.append(c)
         draws.append(d)
-        X0.append(_start_state(sys_, study.ahv_start_values(s, p)[0])
+        X0.append(_start_state(sys_, study.ahv_start_values(
+            s, p, trim_result=feas["trims"]["start"])[0])
                   if start == "truth-trim" else x0)
     rows = _run_feasible(s, cs, T, noise, fault, base, seed, keep, draws,
                          np.array(X0), dt, threads) if keep else []
