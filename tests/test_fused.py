@@ -221,6 +221,51 @@ def test_the_source_depends_on_structure_only():
 
 
 
+def _joined_blocks(cs):
+    """Names of the blocks whose update the generated single-case source
+    computes with their outputs (not in its closing update section)."""
+    import re
+    with open(cs.source_path) as fh:
+        text = fh.read()
+    body = text[text.index("def evaluate("):]
+    # the closing section: the blocks' updates after every output
+    head, _, tail = body.partition("\n    if want_dx:\n        # block")
+    late = set(re.findall(r"^        # block \d+: '(\w+)'$",
+                          "        # block" + tail, re.M))
+    together = set()
+    for seg in re.split(r"^    # block \d+: ", head, flags=re.M)[1:]:
+        name, kind = re.match(r"'(\w+)' \((\w+)\)", seg).groups()
+        if kind != "ii" and "\n    if want_dx:\n" in seg:
+            together.add(name)
+    return together, late
+
+
+def test_a_block_whose_inputs_are_known_runs_output_and_update_together(
+        monkeypatch, rng):
+    """A block whose inputs all come from blocks before it (or from
+    outside) has its output and update traced on one tape, in one piece
+    of code (what both compute is computed once); one that reads a later
+    block's output (a command filter reading the controller) keeps its
+    update in the closing section, after every output. The numbers are
+    those of the separate form, bit for bit."""
+    from iictrl.backends import fused
+    loop = mds_law_loop("ii-sigma")
+    joined = compile_system(loop, backend="numba")
+    together, late = _joined_blocks(joined)
+    assert together == {"prefilter"}
+    assert {"x2_filter", "u_filter"} <= late and "prefilter" not in late
+    monkeypatch.setattr(fused, "_emit_joined", lambda *a: False)
+    apart = compile_system(loop, backend="numba")
+    assert apart.source_path != joined.source_path
+    assert _joined_blocks(apart)[0] == set()
+    x0 = iictrl.initial_state(loop)
+    for _ in range(5):
+        x = x0 + rng.standard_normal(x0.size)
+        u = rng.standard_normal(2)
+        assert np.array_equal(joined._rhs(0.3, x, u), apart._rhs(0.3, x, u))
+        assert np.array_equal(joined._out(0.3, x, u), apart._out(0.3, x, u))
+
+
 @pytest.mark.parametrize("hold", ["linear", "zoh"])
 def test_the_compiled_integrator_takes_scipys_steps(hold, monkeypatch):
     """The whole RK45 run in compiled code (iictrl.backends.integrators)

@@ -114,6 +114,35 @@ def test_only_the_statements_an_output_needs_are_written():
                               equal_nan=True)
 
 
+def test_an_operation_repeated_on_the_same_operands_is_recorded_once():
+    """Two kernels traced on one tape (a block's output and update) and a
+    kernel that repeats itself: each operation of the same operands is
+    one statement, whose value both use (the same bits: it is pure)."""
+    def output(x):
+        return np.exp(-x[0] / 7.0) * x[1]
+
+    def update(x):
+        q = np.exp(-x[0] / 7.0)
+        return q * np.sin(x[1]) + np.exp(-x[0] / 7.0) * np.sin(x[1])
+    tape = tr.Tape()
+    x = tr.leaves(tape, ["x[0]", "x[1]"])
+    _, y = tr.trace(output, (x,), tape)
+    _, d = tr.trace(update, (x,), tape)
+    text = "\n".join(tr.render(tape, [("y", y), ("d", d)], ""))
+    assert text.count("np.exp(") == 1 and text.count("np.sin(") == 1
+    assert text.count("x[0]") == 1
+    for v in ([0.3, -2.0], [np.inf, 1.0]):
+        ns = {"np": np, "x": np.array(v)}
+        exec(text, ns)                       # noqa: S102 (own source)
+        assert ns["y"] == output(np.array(v))
+        assert np.array_equal(ns["d"], update(np.array(v)), equal_nan=True)
+    # a different operand, or another operation, is a new statement
+    _, e = tr.trace(lambda x: np.exp(-x[1] / 7.0) + np.cos(x[1]), (x,), tape)
+    text = "\n".join(tr.render(tape, [("e", e)], ""))
+    assert text.count("np.exp(") == 1 and "np.cos(" in text and \
+        "x[1]" in text
+
+
 def test_concrete_values_are_computed_at_tracing_and_written_exactly():
     def fun(x):
         return x[0] * (0.1 + 0.2) + np.inf * 0.0 + x[1] ** 2

@@ -711,13 +711,20 @@ def _generate_source(cs, batch=False, params=None, width=None):
         # a linear block's leading sizes are structure: known when traced
         head = [float(v) for v in p[:3]] if kind == "linear" else None
         bargs = (b, w, nin, start, src.np, fields, head)
+        # its inputs all known now (outputs of earlier blocks, or external):
+        # output and update in one piece of code
+        early = b.nstates and upd is not None and out is not None and all(
+            q >= nout or position[q] < j for q in b.src)
+        joined = False
         if out is None:
             for i in range(b.nstates):
                 src.move(f"z[{b.osl.start + i}", f"x[{b.ssl.start + i}")
         else:
             f = src.fn(out, f"block '{b.name}' output")
             tape = src.tape()
-            if not _traced_kernel(
+            joined = early and _emit_joined(src, b, out, upd, tape,
+                                            _block_args(src, tape, *bargs))
+            if not joined and not _traced_kernel(
                     src, out, f"block '{b.name}' output", tape,
                     _block_args(src, tape, *bargs),
                     lambda i, o=b.osl.start: src.el("z", o + i), b.noutputs):
@@ -731,7 +738,9 @@ def _generate_source(cs, batch=False, params=None, width=None):
                 raise ValueError(f"block '{b.name}' has states but its "
                                  f"kernel has no update function")
             f = src.fn(upd, f"block '{b.name}' update")
-            updates.append((j, b, f, upd, pvar, g0, nin, gain, w, bargs))
+            if not joined:
+                updates.append((j, b, f, upd, pvar, g0, nin, gain, w,
+                                bargs))
             src.checks.append((f, f"block '{b.name}' update", sizes,
                                parg, b.nstates))
     src.emit("if want_dx:")
@@ -875,6 +884,18 @@ def _traced_kernel(src, fun, tag, tape, args, dest, size, indent=""):
     storing its `size` values to ``dest(i)`` (`size` None: the kernel
     returns one value, stored to ``dest(0)``). False (nothing emitted)
     where it cannot be traced."""
+    vals = _trace_values(fun, tag, tape, args, size)
+    if vals is None:
+        return False
+    src.emit_traced(tape, [(dest(i), v) for i, v in enumerate(vals)], (),
+                    None, indent)
+    return True
+
+
+def _trace_values(fun, tag, tape, args, size):
+    """The traced values of ``fun(*args)`` on `tape` (as
+    :func:`_traced_kernel` takes them), or None where it cannot be
+    traced; nothing is emitted."""
     from . import trace as tr
     takes = size is not None and _takes_out(fun)
     out = (tr.slots(size),) if takes else ()
@@ -891,9 +912,30 @@ def _traced_kernel(src, fun, tag, tape, args, dest, size, indent=""):
                                       f"expected")
     except tr.NotTraceable as exc:
         _log.debug("%s: kernel called, not traced: %s", tag, exc)
+        return None
+    return vals
+
+
+def _emit_joined(src, b, out, upd, tape, args):
+    """Emit block `b`'s output and update as one traced piece of code,
+    where both trace: with ``want_dx`` its outputs and derivatives
+    together (what they compute alike, such as a plant's forces, is
+    computed once: the tape records each operation of the same operands
+    once), else the outputs alone. Only for a block whose inputs are all
+    known when its outputs are evaluated. False (nothing emitted) where
+    either does not trace."""
+    y = _trace_values(out, f"block '{b.name}' output", tape, args,
+                      b.noutputs)
+    d = None if y is None else _trace_values(
+        upd, f"block '{b.name}' update", tape, args, b.nstates)
+    if d is None:
         return False
-    src.emit_traced(tape, [(dest(i), v) for i, v in enumerate(vals)], (),
-                    None, indent)
+    ys = [(src.el("z", b.osl.start + i), v) for i, v in enumerate(y)]
+    ds = [(src.el("dx", b.ssl.start + i), v) for i, v in enumerate(d)]
+    src.emit("if want_dx:")
+    src.emit_traced(tape, ys + ds, (), None, "    ")
+    src.emit("else:")
+    src.emit_traced(tape, ys, (), None, "    ")
     return True
 
 

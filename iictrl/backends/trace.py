@@ -56,17 +56,28 @@ def _lit(v):
 
 class Tape:
     """The recorded statements: ``(name, expression, operands)`` in order;
-    leaves are statements that read an argument (their source)."""
+    leaves are statements that read an argument (their source).
+
+    A statement whose expression was recorded before (the same function
+    or operator of the same operands) is that earlier value: every
+    recorded operation is pure, so it would compute the same bits. A
+    kernel that repeats a computation, and two kernels traced on one tape
+    (a block's output and update), compute it once.
+    """
 
     def __init__(self, prefix="v"):
         self.prefix = prefix
         self.lines = []
         self.leaves = {}
+        self._seen = {}         # expression -> its Sym
 
     def new(self, expr, deps):
-        name = f"{self.prefix}{len(self.lines)}"
-        self.lines.append((name, expr, deps))
-        return Sym(self, name)
+        sym = self._seen.get(expr)
+        if sym is None:
+            name = f"{self.prefix}{len(self.lines)}"
+            self.lines.append((name, expr, deps))
+            sym = self._seen[expr] = Sym(self, name)
+        return sym
 
     def leaf(self, text):
         """The value read by the source `text` (one statement per text)."""
