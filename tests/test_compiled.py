@@ -125,6 +125,34 @@ def test_a_batch_equals_its_cases_run_alone():
     assert r1.output_labels == ref.output_labels
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_inputs_the_cases_share_are_held_once(backend):
+    """Inputs given once for every case (scalars, or one time series) are
+    one row, seen by every case (a read-only view in the result): the
+    numbers of the same inputs given per case, bit for bit, in lockstep
+    and case by case."""
+    if backend == "numba":
+        pytest.importorskip("numba")
+    s = MDSSettings()
+    cs = compile_system(mds_closed_loop("sigma", s), backend=backend)
+    T, D = mds_noise(0, s, horizon=0.3)
+    X0 = np.repeat(iictrl.initial_state(cs.system)[None], 20, axis=0)
+    X0[:, 0] += np.linspace(-0.1, 0.1, 20)
+    shared = {"r": s.reference, "Delta": D}
+    per = {"r": np.full((20, len(T)), s.reference),
+           "Delta": np.repeat(D[None], 20, axis=0)}
+    for kw in ([{}] if backend == "numpy" else
+               [{"lockstep": True}, {"lockstep": False}]):
+        a = simulate_batch(cs, T, shared, X0, dt=2.5e-4, **kw)
+        b = simulate_batch(cs, T, per, X0, dt=2.5e-4, **kw)
+        assert a.inputs.shape == b.inputs.shape == (20, 2, len(T))
+        assert a.inputs.strides[0] == 0 and not a.inputs.flags.writeable
+        np.testing.assert_array_equal(a.inputs, b.inputs)
+        np.testing.assert_array_equal(a.outputs, b.outputs)
+        np.testing.assert_array_equal(a.states, b.states)
+        assert a.status == b.status == ["ok"] * 20
+
+
 def test_per_case_ahv_parameters_equal_scalar_runs(ahv_loop):
     """ΔC drawn per case (batched AHVParameters) = each case with its own
     scalar parameters."""

@@ -601,6 +601,16 @@ def test_a_thread_runs_its_lockstep_cases_in_slices(monkeypatch):
     kw = dict(dt=0.01, threads=1)
     b = iictrl.simulate_batch(cs, T, 0.0, X0, lockstep=True, **kw)
     assert slices == [(16, 0, 13), (16, 13, 27), (16, 27, 40)]
+    # fewer cases than the limit: the function of the next power of two
+    # from 8 (padded), compiled for that width at its first use
+    monkeypatch.setattr(fused, "LOCKSTEP_MAX_CASES", 64)
+    assert [fused._slice_width(k) for k in (1, 8, 9, 20, 33, 64, 65)] == \
+        [8, 8, 16, 32, 64, 64, 64]
+    slices.clear()
+    c = iictrl.simulate_batch(cs, T, 0.0, X0[:20], lockstep=True, **kw)
+    assert slices == [(32, 0, 20)] and set(cs._lockstep) == {16, 32}
+    _assert_same_batches(c, iictrl.simulate_batch(cs, T, 0.0, X0[:20],
+                                                  lockstep=False, **kw))
     assert b.status == ["ok"] * 40
     a = iictrl.simulate_batch(cs, T, 0.0, X0, lockstep=False, **kw)
     _assert_same_batches(a, b)

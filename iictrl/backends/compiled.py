@@ -148,6 +148,7 @@ class BatchResult:
     states, outputs, inputs : ndarray
         Shapes (N, nstates, nt), (N, len(output_labels), nt),
         (N, ninputs, nt); after a case failed, its samples are NaN.
+        Inputs that every case shares are a read-only view of one row.
     output_labels : list of str
         The recorded outputs.
     status : list of str
@@ -278,8 +279,11 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         all of them in one call whose arrays hold the cases on their last
         axis (each traced kernel's straight-line code runs in a loop over
         the cases; a kernel called as written runs over rows), rather
-        than one case after another. Each case's numbers are the same
-        either way. ``None`` (default): in lockstep when each thread has
+        than one case after another. That function is generated for a
+        slice width, the next power of two from 8 up to the limit (a
+        shorter slice is padded with copies of its first case), so that
+        its loops over the cases vectorize. Each case's numbers are the
+        same either way. ``None`` (default): in lockstep when each thread has
         at least :data:`~iictrl.backends.fused.LOCKSTEP_MIN_CASES` cases
         (fewer do not pay for a lockstep call's fixed cost) and the loop
         allows it, that is when its kernels are traced or compile for
@@ -289,9 +293,9 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         with a log message on the ``iictrl`` logger saying why when the
         loop does not allow it. ``True``: in lockstep or raise ValueError
         saying why not; ``False``: case by case. The lockstep form is
-        generated and compiled at its first use (measured with an empty
-        cache on a 2-core machine, 2026-12-18: 23 s for the AHV loop)
-        and cached like the single-case one. Ignored on the numpy
+        generated and compiled at the first use of its width (measured
+        with an empty cache on a 2-core machine, 2026-12-18: 23 s for
+        the AHV loop) and cached like the single-case one. Ignored on the numpy
         backend, which always evaluates the cases together.
 
     Returns
@@ -351,7 +355,10 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
     N = sizes.pop() if sizes else 1
     if isinstance(Uin, dict):
         Uin = complete_inputs(cs, Uin)
-        Uarr = np.zeros((N, cs.ninputs, nt))
+        # inputs the same for every case are held once (a campaign's
+        # references: 48 MB less for 500 AHV cases over 150 s)
+        shared = not any(np.ndim(v) == 2 for v in Uin.values())
+        Uarr = np.zeros((1 if shared else N, cs.ninputs, nt))
         for key, val in Uin.items():
             a = np.asarray(val, float)
             if a.ndim > 2 or (a.ndim == 2 and a.shape != (N, nt)) or (
@@ -369,11 +376,14 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
             raise ValueError(f"U must have shape ({N}, {cs.ninputs}, {nt}), "
                              f"got {Uarr.shape}")
     if not np.isfinite(Uarr).all():
+        # (k = 0 for inputs shared by the cases: the first case's)
         k, j, i = np.argwhere(~np.isfinite(Uarr))[0]
         raise NonFiniteSignalError(
             f"simulate_batch: input '{cs.input_labels[j]}' of case {k} is "
             f"not finite at t = {T[i]:.6g} s", t=float(T[i]), block=cs.name,
             signal=cs.input_labels[j])
+    # (N, ninputs, nt); a view of one row when the cases share it
+    Uarr = np.broadcast_to(Uarr, (N, cs.ninputs, nt))
     x0 = initial_state(cs.system) if X0 is None else X0
     X = np.array(_per_case(x0, (cs.nstates,), N, "X0"), float).T.copy()
     if not np.isfinite(X).all():

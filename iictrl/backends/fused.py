@@ -96,15 +96,26 @@ LOCKSTEP_MIN_CASES = 16
 #: Most cases integrated together in one lockstep slice: a thread with more
 #: takes them in slices of this size, whose working set stays in the
 #: cache (measured on the AHV loop, 2026-12-18: 0.66 µs a case and
-#: right-hand side for 64 cases, 0.98 µs for 256). It is also the width
-#: the lockstep function is generated for (read when it is generated):
-#: every slice runs this many columns, a shorter one padded with copies
-#: of its first case. User-mode cycles of 128 AHV cases for 59.5 s
+#: right-hand side for 64 cases, 0.98 µs for 256). A lockstep function is
+#: generated for one slice width (:func:`_slice_width`; a shorter slice
+#: padded with copies of its first case): this one for a full slice.
+#: User-mode cycles of 128 AHV cases for 59.5 s
 #: (``perf stat``, 2026-12-21; instructions in brackets): width 8
 #: 5.6e9 (16.1e9), 16 7.2e9 (10.3e9), 32 5.7e9 (7.9e9), 64 4.1e9
 #: (7.2e9), 128 6.3e9 (6.9e9); the cycles vary by about 20 % between runs
 #: of one width on this shared machine, the instructions do not.
 LOCKSTEP_MAX_CASES = 64
+
+
+def _slice_width(cases):
+    """Width of the lockstep function for slices of at most `cases`
+    cases: the next power of two from 8 (a slice pads at most to twice
+    its cases, and a system has at most four such functions), at most
+    :data:`LOCKSTEP_MAX_CASES`."""
+    width = 8
+    while width < cases:
+        width *= 2
+    return min(width, LOCKSTEP_MAX_CASES)
 
 
 def numba_available():
@@ -479,7 +490,7 @@ class _Source:
             "", "",
             "def _evaluate_batch_c(t, B, xp, up, Pp, Pcp, Ip, want_dx, zp,",
             "                      dxp, okp):",
-            f"    # slices of {W} cases exactly (WIDTH)",
+            f"    # slices of {W} cases exactly",
             f"    if B != {W}:",
             "        return 0",
             f"    evaluate_batch(t, carray(xp, ({nx}, {W})), "
@@ -491,7 +502,6 @@ class _Source:
             f"carray(dxp, ({nx}, {W})),",
             f"                   carray(okp, {W}))",
             "    return 1", "", "",
-            f"WIDTH = {W}", "", "",
             "def evaluate_batch_c():",
             "    # compiled at the first lockstep batch",
             "    global _CB",
@@ -1123,8 +1133,9 @@ class FusedSystem(CompiledSystem):
         # what the lockstep module is generated from, when first needed
         self._src = src
         self._src_params = {k: dict(v) for k, v in self._params.items()}
-        self._lockstep_c = self._lockstep_error = None
-        self._lockstep_width = None
+        # the lockstep functions made so far, by slice width
+        self._lockstep = {}
+        self._lockstep_error = None
         self.source_path = (self._module.__file__ if self._module._CACHE
                             else None)
         self._P, self._I = P, I
@@ -1293,8 +1304,10 @@ class FusedSystem(CompiledSystem):
               if self._ogather is not None else np.zeros(0, np.int64))
         Om = np.ascontiguousarray(self._omap[rows] if og.size == 0
                                   else np.zeros((0, 0)))
-        U = np.ascontiguousarray(np.broadcast_to(Uarr, (N, m, nt))
-                                 .transpose(0, 2, 1))
+        Uarr = np.broadcast_to(Uarr, (N, m, nt))
+        # (cases, time, inputs); one case's row when every case has it
+        U = np.ascontiguousarray(
+            (Uarr[:1] if Uarr.strides[0] == 0 else Uarr).transpose(0, 2, 1))
         X0 = np.ascontiguousarray(X.T)
         Y = np.full((N, len(rows), nt), np.nan)
         Xs = np.full((N, n, nt) if record_states else (N, 0, 0), np.nan)
@@ -1309,7 +1322,12 @@ class FusedSystem(CompiledSystem):
                               else (os.cpu_count() or 1)))
         if lockstep is None and N / nthreads < LOCKSTEP_MIN_CASES:
             lockstep = False        # too few cases a thread to pay off
-        why = None if lockstep is False else self._lockstep_refusal(Pm)
+        # in lockstep, slices of at most LOCKSTEP_MAX_CASES cases, taken
+        # in turn by the threads, through the function of their width
+        together_slices = max(nthreads, -(-N // LOCKSTEP_MAX_CASES))
+        width = _slice_width(-(-N // together_slices))
+        why = None if lockstep is False else self._lockstep_refusal(Pm,
+                                                                    width)
         if lockstep and why:
             raise ValueError(f"simulate_batch(lockstep=True): {why}")
         if lockstep is None and why:
@@ -1321,13 +1339,11 @@ class FusedSystem(CompiledSystem):
                                     self._module.evaluate_c(), self._nbuf)
         else:
             run = functools.partial(_integrators.rk4_lockstep,
-                                    self._lockstep_c, self._nbuf,
-                                    self._lockstep_width)
+                                    self._lockstep[width], self._nbuf,
+                                    width)
             args = args[:4] + (np.ascontiguousarray(Pm[0]),) + args[4:]
-        # one slice per thread; in lockstep, slices of at most
-        # LOCKSTEP_MAX_CASES cases, taken in turn by the threads
-        nslices = max(nthreads, -(-N // self._lockstep_width)) if together \
-            else nthreads
+        # one slice per thread, or the lockstep slices
+        nslices = together_slices if together else nthreads
         bounds = np.linspace(0, N, nslices + 1).round().astype(int)
         with np.errstate(all="ignore"):
             if nthreads == 1:
@@ -1357,10 +1373,12 @@ class FusedSystem(CompiledSystem):
             Xs = np.full((N, n, 1), np.nan)
         return Xs, Y, status, errors, failed_at
 
-    def _lockstep_refusal(self, Pm):
+    def _lockstep_refusal(self, Pm, width=None):
         """Why the cases of a batch with parameter vectors `Pm` cannot run
-        in lockstep, or None (the lockstep function compiled now, or
-        loaded from the cache, at its first use)."""
+        in lockstep, or None (the lockstep function for slices of `width`
+        cases, default :data:`LOCKSTEP_MAX_CASES`, compiled now, or loaded
+        from the cache, at its first use)."""
+        width = LOCKSTEP_MAX_CASES if width is None else int(width)
         varying = np.flatnonzero(np.any(Pm != Pm[:1], axis=0))
         per_case = np.zeros(Pm.shape[1], bool)
         for p0, p1 in self._case_params:
@@ -1374,14 +1392,13 @@ class FusedSystem(CompiledSystem):
                     f"differ between cases, and the lockstep form reads "
                     f"them as shared (only the named parameters of a "
                     f"block's kernel may differ per case)")
-        if self._lockstep_c is None and self._lockstep_error is None:
+        if width not in self._lockstep and self._lockstep_error is None:
             try:
                 with np.errstate(all="ignore"):
                     text, objects = _generate_batch(self, self._src,
-                                                    self._src_params)
-                    mod = _load(text, objects)
-                    self._lockstep_c = mod.evaluate_batch_c()
-                    self._lockstep_width = mod.WIDTH
+                                                    self._src_params, width)
+                    self._lockstep[width] = _load(
+                        text, objects).evaluate_batch_c()
             except Exception as exc:
                 if not _is_numba_error(exc):
                     raise

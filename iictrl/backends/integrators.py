@@ -548,7 +548,8 @@ def rk4_batch(rhs, nz, c0, c1, T, U, X0, Pm, I, msub, nout, usrc, ugain, og,
         The slice of cases.
     T : float64[nt]
         Output times [s]; inputs U[c, k] are held over [T[k], T[k+1]).
-    U : float64[N, nt, ninputs]
+    U : float64[N, nt, ninputs] or [1, nt, ninputs]
+        Inputs per case, or one row that every case has.
     X0 : float64[N, nstates]
     Pm : float64[N, nP]
         Each case's parameter vector of ``evaluate``.
@@ -572,7 +573,9 @@ def rk4_batch(rhs, nz, c0, c1, T, U, X0, Pm, I, msub, nout, usrc, ugain, og,
         Per failed case: [t, x, u] of what failed.
     """
     for c in range(c0, c1):
-        code[c], t_fail[c] = _rk4_case(rhs, nz, T, U[c], X0[c], Pm[c], I,
+        code[c], t_fail[c] = _rk4_case(rhs, nz, T,
+                                       U[c if U.shape[0] > 1 else 0],
+                                       X0[c], Pm[c], I,
                                        msub, nout, usrc, ugain, og, Om, Y[c],
                                        Xs[c], keep_x, trip[c])
 
@@ -627,17 +630,18 @@ def rk4_lockstep(rhs, nz, W, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
     if B > W:
         raise ValueError("rk4_lockstep: more cases than the slice width")
     n, m, nP = X0.shape[1], U.shape[2], Pm.shape[1]
-    # the case of each column (the padding: case c0)
+    # the case of each column (the padding: case c0), and its row of U
     of = np.full(W, c0, np.int64)
     for c in range(B):
         of[c] = c0 + c
+    ur = of.copy() if U.shape[0] > 1 else np.zeros(W, np.int64)
     x = np.empty((n, W))
     Pc = np.empty((nP, W))
     u = np.empty((m, W))
     for c in range(W):
         x[:, c] = X0[of[c]]
         Pc[:, c] = Pm[of[c]]
-        u[:, c] = U[of[c], 0]
+        u[:, c] = U[ur[c], 0]
     z = np.empty((nz, W))
     dx = np.empty((n, W))
     xs = np.empty((n, W))
@@ -686,7 +690,7 @@ def rk4_lockstep(rhs, nz, W, c0, c1, T, U, X0, Pm, P, I, msub, nout, usrc,
                     _note_trip(trip[c0 + c], t + h, xs[:, c], u[:, c])
             x, xs = xs, x               # the new states (no copy)
         for c in range(W):
-            u[:, c] = U[of[c], i + 1]
+            u[:, c] = U[ur[c], i + 1]
         _record_lockstep(rhs, B, z, dx, ok, alive, i + 1, T[i + 1], x, u,
                          P, Pc, I, nout, usrc, ugain, og, Om, full, Y, Xs,
                          keep_x, c0, code, t_fail, trip)
