@@ -68,8 +68,7 @@ class Tape:
     def __init__(self, prefix="v"):
         self.prefix = prefix
         self.lines = []
-        self.leaves = {}
-        self._seen = {}         # expression -> its Sym
+        self._seen = {}         # expression (a leaf: its source) -> Sym
 
     def new(self, expr, deps):
         sym = self._seen.get(expr)
@@ -80,10 +79,9 @@ class Tape:
         return sym
 
     def leaf(self, text):
-        """The value read by the source `text` (one statement per text)."""
-        if text not in self.leaves:
-            self.leaves[text] = self.new(text, ())
-        return self.leaves[text]
+        """The value read by the source `text` (one statement per text,
+        as for every expression)."""
+        return self.new(text, ())
 
 
 def _src(v):
