@@ -490,9 +490,7 @@ class _Source:
             "", "",
             "def _evaluate_batch_c(t, B, xp, up, Pp, Pcp, Ip, want_dx, zp,",
             "                      dxp, okp):",
-            f"    # slices of {W} cases exactly",
-            f"    if B != {W}:",
-            "        return 0",
+            f"    # B is {W}: rk4_lockstep passes this width, padded",
             f"    evaluate_batch(t, carray(xp, ({nx}, {W})), "
             f"carray(up, ({nu}, {W})),",
             f"                   carray(Pp, {self.np}), carray(Pcp, "
