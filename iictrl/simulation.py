@@ -17,6 +17,7 @@ import scipy.integrate as si
 import control as ct
 
 from .backends.ordered import check_params
+from ._limits import adaptive_steps
 from .errors import NonFiniteSignalError, SimulationError
 from .wiring import initial_state
 
@@ -194,6 +195,12 @@ def simulate(sys: ct.InputOutputSystem, T: ArrayLike,
     if method not in _METHODS:
         raise ValueError(f"method must be one of {sorted(_METHODS)}, got "
                          f"{method!r}")
+    try:
+        max_step = float(max_step)
+    except (TypeError, ValueError):
+        raise TypeError(f"max_step must be a number [s], got "
+                        f"{max_step!r}") from None
+    adaptive_steps(T, max_step)
     Uarr = input_array(sys, T, U)
     _check_finite("input", sys.input_labels, Uarr, T, sys.name)
     # a CompiledSystem (iictrl.backends.compiled) keeps its source in .system

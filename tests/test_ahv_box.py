@@ -109,7 +109,7 @@ def test_a_shortened_corner_run(tmp_path):
 
 
 def test_summary_rates_are_over_feasible_cases(tmp_path):
-    from iictrl.studies.campaign import METRICS
+    from iictrl.studies.campaign import METRICS, case_draw
     from iictrl.studies.store import CampaignStore
     meta = {"scenario": "ahv-fig5", "n": 4, "seed": 0, "spread": 0.4,
             "horizon": HORIZON, "dt": 0.01, "start": "truth-trim"}
@@ -117,14 +117,18 @@ def test_summary_rates_are_over_feasible_cases(tmp_path):
     ok = dict.fromkeys(METRICS, 0.5)
     with CampaignStore(str(path), meta) as st:
         st.write([
-            dict(case=0, draw={}, status="infeasible", reason="phi",
+            dict(case=0, draw=case_draw("ahv-fig5", 0, 0),
+                 status="infeasible", reason="phi",
                  metrics={"feasible": 0.0}, elapsed=0.0),
-            dict(case=1, draw={}, status="ok", reason="",
+            dict(case=1, draw=case_draw("ahv-fig5", 0, 1),
+                 status="ok", reason="",
                  metrics={**ok, "tracks": 1.0}, elapsed=1.0),
-            dict(case=2, draw={}, status="ok", reason="",
+            dict(case=2, draw=case_draw("ahv-fig5", 0, 2),
+                 status="ok", reason="",
                  metrics={**ok, "tracks": 0.0, "delta_e_late_pp_deg": 3.0},
                  elapsed=1.0),
-            dict(case=3, draw={}, status="diverged", reason="lost",
+            dict(case=3, draw=case_draw("ahv-fig5", 0, 3),
+                 status="diverged", reason="lost",
                  metrics={"t_fail": 2.0, "feasible": 1.0}, elapsed=1.0)])
     out = summarize(str(path))
     assert out["infeasible"] == 1 and out["feasible"] == 3

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from iictrl.studies.campaign import (METRICS, CampaignStore, StoreError,
-                                    draw_uncertainty, run_campaign,
+                                    case_draw, draw_uncertainty, run_campaign,
                                     summarize)
 from iictrl.plants.ahv_params import AHVParameters
 
@@ -47,7 +47,8 @@ class ThreadsExecutor(cf.Executor):
     def submit(self, fn, scenario, seed, cases, *args):
         self.threads.append(args[-1])
         fut = cf.Future()
-        fut.set_result([dict(case=c, draw={}, status="ok", reason="",
+        fut.set_result([dict(case=c, draw=case_draw(scenario, seed, c),
+                             status="ok", reason="",
                              metrics=dict.fromkeys(METRICS, 0.5),
                              elapsed=0.0) for c in cases])
         return fut

@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from iictrl.studies.campaign import METRICS, summarize
+from iictrl.studies.campaign import METRICS, case_draw, summarize
 from iictrl.cli import main
 from iictrl.studies.store import CampaignStore, StoreError, StoreLockedError
 
@@ -29,7 +29,7 @@ def _finished(path):
     """A store holding every case of META (rows made up: this tests the
     store, not the simulation)."""
     with CampaignStore(str(path), META) as st:
-        st.write([dict(case=k, draw={"CL_alpha": 0.1}, status="ok",
+        st.write([dict(case=k, draw=case_draw("ahv-fig5", 0, k), status="ok",
                        reason="", metrics=dict.fromkeys(METRICS, 0.5),
                        elapsed=1.0) for k in range(2)])
 
@@ -157,7 +157,8 @@ def test_a_finished_store_on_a_read_only_medium_can_be_read(
 def test_a_read_only_store_is_refused_before_computing(tmp_path, capsys):
     path = tmp_path / "part.sqlite"
     with CampaignStore(str(path), META) as st:
-        st.write([dict(case=0, draw={}, status="ok", reason="",
+        st.write([dict(case=0, draw=case_draw("ahv-fig5", 0, 0),
+                       status="ok", reason="",
                        metrics=dict.fromkeys(METRICS, 0.5), elapsed=1.0)])
     if not _immutable(path, True):
         pytest.skip("chattr +i is not available here")
@@ -195,7 +196,8 @@ class _RowsExecutor:
     def submit(self, fn, scenario, seed, cases, *args):
         import concurrent.futures as cf
         fut = cf.Future()
-        fut.set_result([dict(case=c, draw={}, status="ok", reason="",
+        fut.set_result([dict(case=c, draw=case_draw(scenario, seed, c),
+                             status="ok", reason="",
                              metrics=dict.fromkeys(METRICS, 0.5),
                              elapsed=0.0) for c in cases])
         return fut
@@ -246,7 +248,8 @@ def test_a_full_disk_at_creation_is_named_and_leaves_no_file(
 def test_a_campaign_with_no_case_kept_exits_3(tmp_path, capsys):
     path = tmp_path / "lost.sqlite"
     with CampaignStore(str(path), META) as st:
-        st.write([dict(case=k, draw={}, status="diverged", reason="lost",
+        st.write([dict(case=k, draw=case_draw("ahv-fig5", 0, k),
+                       status="diverged", reason="lost",
                        metrics={"t_fail": 1.0}, elapsed=1.0)
                   for k in range(2)])
     assert main(ARGS + ["--store", str(path), "--resume"]) == 3

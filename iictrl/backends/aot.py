@@ -102,13 +102,14 @@ def _suffix():
 
 
 def _trusted(path):
-    """A regular file (not a symlink) of this user, not writable by group
-    or others."""
+    """A regular file (not a symlink) of this user with one link, not
+    writable by group or others."""
     try:
         st = os.lstat(path)
     except OSError:
         return False
     return (stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
+            and st.st_nlink == 1
             and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH))
 
 

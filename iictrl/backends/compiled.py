@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .core import _CASE_ERRORS, CompiledSystem, _slice_param
+from .._limits import check_batch_memory, rk4_steps
 from ..errors import NonFiniteSignalError, SlowPathWarning
 from .fused import FusedSystem, numba_available
 
@@ -330,6 +331,7 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         raise ValueError(f"lockstep must be None, True or False, got "
                          f"{lockstep!r}")
     _check_rk4_step(cs, dt if dt is not None else float(np.max(np.diff(T))))
+    rk4_steps(T, dt)                  # refuses a step count beyond bounds
     nt = len(T)
     # --- number of cases and per-case arrays
     sizes = set()
@@ -396,6 +398,8 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
             raise ValueError(f"outputs: unknown signal(s) {unknown}; outputs "
                              f"are {cs.output_labels}")
         rows = np.array([cs.output_labels.index(o) for o in outputs], int)
+    check_batch_memory(N, nt, len(rows) + (cs.nstates if record_states
+                                           else 0))
     saved = cs._params
     # (the fused form keeps its build; the batch's values, per case or
     # shared, go into each case's parameter vector)
@@ -554,12 +558,13 @@ class _BatchRun:
     # -- the time loop
     def march(self, X, dt):
         T = self.T
+        self.steps = rk4_steps(T, dt)
         Xa, alive = self.record(0, T[0], X, np.arange(self.N))
         for i in range(len(T) - 1):
             if not len(alive):
                 break
             span = T[i + 1] - T[i]
-            m = 1 if dt is None else max(1, int(np.ceil(span / dt - 1e-9)))
+            m = int(self.steps[i])
             h = span / m
             for s in range(m):
                 Xa, alive = self._step(T[i] + s * h, h, i, Xa, alive)

@@ -76,6 +76,7 @@ import weakref
 import numpy as np
 
 from . import cache as _cache
+from .._limits import rk4_steps
 from .ordered import block_kernel, regressor_kernel
 from ..backstepping import find_law, ii_law, ii_work_rows
 from .core import CompiledSystem
@@ -483,7 +484,7 @@ class _Source:
             "    # system only evaluated does not pay for it)",
             "    global _C",
             "    if _C is None:",
-            "        _C = cfunc(EVALUATE, cache=_CACHE, "
+            "        _C = _cfunc(EVALUATE, "
             "error_model=\"numpy\")(_evaluate_c)",
             "    return _C", "", "",
             "_C = None", ""]) if not self.batch else "\n".join([
@@ -504,7 +505,7 @@ class _Source:
             "    # compiled at the first lockstep batch",
             "    global _CB",
             "    if _CB is None:",
-            "        _CB = cfunc(EVALUATE_BATCH, cache=_CACHE, "
+            "        _CB = _cfunc(EVALUATE_BATCH, "
             "error_model=\"numpy\")(_evaluate_batch_c)",
             "    return _CB", "", "",
             "_CB = None", ""])
@@ -561,7 +562,7 @@ class _Source:
         """The module's source: ``evaluate``, or for the batch source
         ``evaluate_batch``, with its C wrapper."""
         head = ["import collections", "", "import numpy as np",
-                "from numba import carray, cfunc, njit", "",
+                "from numba import carray", "",
                 "from iictrl.backends.integrators import EVALUATE, "
                 "EVALUATE_BATCH", "",
                 "# the kernels, set in the module's namespace before it "
@@ -573,8 +574,10 @@ class _Source:
         for alias, fields in self.records:
             head.append(f"{alias} = collections.namedtuple({alias!r}, "
                         f"{fields!r})")
-        head += ["", "_jit = njit(cache=_CACHE, nogil=True, "
-                 "error_model=\"numpy\")", "", "@_jit",
+        head += ["", "# _njit, _cfunc: numba's, cached in iictrl's private "
+                 "folder (or not at all)",
+                 "_jit = _njit(nogil=True, error_model=\"numpy\")", "",
+                 "@_jit",
                  "def evaluate_batch(t, x, u, P, Pc, I, want_dx, z, dx, ok):"
                  if self.batch else
                  "def evaluate(t, x, u, P, I, want_dx, z, dx):"]
@@ -1021,13 +1024,17 @@ def _load(text, objects=None):
         if on_disk != text:
             # missing, or not the text its name is the hash of: numba's
             # compiled files of it cannot be trusted either
-            for stale in glob.glob(os.path.join(folder, "__pycache__",
+            numba_dir = _cache.numba_cache_path(path, folder)
+            for stale in glob.glob(os.path.join(numba_dir,
                                                 glob.escape(name) + ".*")):
                 os.unlink(stale)
             _cache.write_private(path, text)
     mod = types.ModuleType(name)
     mod.__file__ = path
     mod._CACHE = cached
+    root = folder if cached else None
+    mod._njit = functools.partial(_cache.njit, root)
+    mod._cfunc = functools.partial(_cache.cfunc, root)
     mod.__dict__.update(objects or {})
     _sys.modules[name] = mod
     try:
@@ -1189,8 +1196,6 @@ class FusedSystem(CompiledSystem):
                     0.0, np.ones(sizes[0]), np.ones(sizes[1]))
                 self._call_kernel(alias, what, parg, *args)
             raise
-        if self.source_path is not None:
-            _cache.seal(os.path.dirname(self.source_path))
 
     def _call_kernel(self, alias, what, parg, *args, fun=None):
         """Call one kernel of the generated module (or `fun`, the same
@@ -1294,9 +1299,7 @@ class FusedSystem(CompiledSystem):
         from . import integrators as _integrators
         from .core import _slice_param
         nt, n, m = len(T), self.nstates, self.ninputs
-        spans = np.diff(T)
-        msub = np.ones(nt - 1, np.int64) if dt is None else np.maximum(
-            1, np.ceil(spans / dt - 1e-9).astype(np.int64))
+        msub = rk4_steps(T, dt)
         Pm = self._case_vectors(batch_params, N)
         og = (np.asarray(self._ogather, np.int64)[rows]
               if self._ogather is not None else np.zeros(0, np.int64))

@@ -43,12 +43,16 @@ Result codes of :func:`rk45_run` (first value returned):
 """
 
 import numpy as np
-from numba import njit, types
+from numba import types
 from numba.extending import overload
+
+from . import cache as _cache
 
 __all__ = []          # internal: reached through iictrl.backends.fused
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
+# cached in iictrl's private folder, never in numba's own locations
+# (iictrl.backends.cache); decided once, at import
+_jit = _cache.njit(_cache.cache_dir(), nogil=True, error_model="numpy")
 
 #: Signature of the right-hand side the integrators call: the C-callable
 #: wrapper (``evaluate_c``) of a generated module's ``evaluate``:

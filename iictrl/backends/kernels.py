@@ -18,16 +18,20 @@ Importing this module requires numba.
 import math
 
 import numpy as np
-from numba import njit
+from . import cache as _cache
 
 __all__ = []          # internal: reached through iictrl.backends.fused
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
+# cached in iictrl's private folder, never in numba's own locations
+# (iictrl.backends.cache); decided once, at import
+_ROOT = _cache.cache_dir()
+_jit = _cache.njit(_ROOT, nogil=True, error_model="numpy")
 # the small kernels of one case are inlined into the generated right-hand
 # side: as calls they cost about 55 ns each (a 2-state linear block), and
 # the AHV loop calls six of them and the guard twice (measured: 2.44 µs
 # a call before, 2.15 µs after, the same numbers)
-_inline = njit(cache=True, nogil=True, error_model="numpy", inline="always")
+_inline = _cache.njit(_ROOT, nogil=True, error_model="numpy",
+                      inline="always")
 
 
 # -- linear blocks and command filters ---------------------------------------

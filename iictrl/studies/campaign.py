@@ -38,6 +38,7 @@ import time
 
 import numpy as np
 
+from .._limits import grid_size, rk4_steps, run_signals, time_grid
 from .store import CampaignStore, StoreError, StoreLockedError
 
 _LOG = logging.getLogger("iictrl")
@@ -64,6 +65,24 @@ METRICS = ("V_err_rms", "V_err_max_last", "h_err_rms", "h_err_max_last",
            "alpha_max_deg", "alpha_min_deg", "delta_e_peak_rate_deg_s",
            "phi_peak_rate", "delta_e_time_saturated", "delta_e_late_pp_deg",
            "eta1_peak", "tracks")
+
+#: The metrics a stored case of each status records (the rows of a store
+#: are checked against them, :class:`~iictrl.studies.store.RowRules`):
+#: an ok case (or one whose actuators left their limits) all of
+#: :data:`METRICS`; a diverged, infeasible or failed case what it has.
+STATUS_METRICS = {"ok": METRICS, "limit violated": METRICS,
+                  "diverged": (), "infeasible": (), "failed": ()}
+
+
+def store_rules(meta):
+    """The :class:`~iictrl.studies.store.RowRules` of a campaign's store
+    (from its meta: n cases, the draws' coefficient names)."""
+    from .store import RowRules
+    names = tuple(case_draw(meta["scenario"], meta.get("seed", 0), 0,
+                            meta.get("spread", 0.4)))
+    return RowRules(n=int(meta["n"]), metrics=STATUS_METRICS,
+                    draw_keys=names)
+
 
 #: The outputs the campaign metrics read (recording only these keeps a
 #: 150 s case at 0.4 MB).
@@ -174,7 +193,7 @@ def _setup(scenario, horizon, law="ii-sigma", design="default",
         else:
             from .faults import fault_loop
             sys_, x0 = fault_loop(fault, law, s)
-        T = np.arange(int(round(horizon / grid)) + 1) * grid
+        T = time_grid(horizon, grid, run_signals(sys_))
         _CACHE.clear()
         _CACHE[key] = (s, sys_, compile_system(sys_, backend=backend), x0,
                        T, (noise, fault), calibrate_flexible())
@@ -669,7 +688,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     # every case as diverged: refuse it before the store is touched
     from ..backends.compiled import _check_rk4_step
     _check_rk4_step(_setup(scenario, horizon, law, design, backend)[2], dt)
-    with CampaignStore(store, meta) as st:
+    with CampaignStore(store, meta, rules=store_rules) as st:
         done = st.done()
         # infrastructure failures are retried on resume
         done = done - st.failed() if resume else done
@@ -721,6 +740,10 @@ def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
                          f"60 s), got {horizon!r}")
     spread = real_scalar(spread, "spread", low=0, high=1, high_open=True)
     dt = real_scalar(dt, "dt [s]", low=0, high=0.05, low_open=True)
+    # sizes before anything is built or allocated: a case's recorded
+    # outputs on the scenario's grid, and its RK4 steps
+    grid_size(horizon, SCENARIOS[scenario][1], len(_RECORDED) + 1)
+    rk4_steps(np.array([0.0, horizon]), dt)
     ncpu = os.cpu_count() or 1
     workers = ncpu if workers is None else workers
     if not (isinstance(workers, (int, np.integer)) and workers >= 1):
@@ -748,7 +771,7 @@ def _campaign_backend(backend, store, scenario, horizon, law, design):
     if os.path.exists(store) and os.path.getsize(store) > 0:
         # a campaign goes on as it began (a file that is not a store
         # raises StoreError here, before any loop is built)
-        with CampaignStore(store, None, mode="r") as st:
+        with CampaignStore(store, None, mode="r", rules=store_rules) as st:
             return st.meta.get("backend", "numpy")
     from ..backends.fused import numba_available
     if not numba_available():
@@ -789,7 +812,7 @@ def _stored_state(store, meta, n, resume):
     if not os.path.exists(store):
         return n, None
     # read first: a finished store needs no lock and no write access
-    with CampaignStore(store, meta, mode="r") as st:
+    with CampaignStore(store, meta, mode="r", rules=store_rules) as st:
         done = st.done()
         failed = st.failed()
         if done and not resume:
@@ -924,7 +947,8 @@ def summarize(store, worst=5):
     own = isinstance(store, (str, os.PathLike))
     # a path is opened read-only: no lock, and a store on a read-only
     # medium (or one another run is writing) can be summarized
-    st = CampaignStore(store, mode="r") if own else store
+    st = CampaignStore(store, mode="r", rules=store_rules) if own \
+        else store
     try:
         rows = st.rows()
         meta = dict(st.meta)

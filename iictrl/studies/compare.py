@@ -439,7 +439,7 @@ def theorem1_mds(settings=MDSSettings(), amplitude=1.0, offset=0.5,
     from ..simulation import simulate
     s = settings
     loop = mds_closed_loop("sigma", s)
-    T = np.arange(int(round(horizon / dt_out)) + 1) * dt_out
+    T = time_grid(horizon, dt_out, run_signals(loop))
     D = offset + amplitude * np.sin(omega * T)
     r = simulate(loop, T, {"r": s.reference, "Delta": D}, rtol=s.rtol,
                  atol=s.atol)

@@ -33,6 +33,8 @@ true plant outputs (not the noisy measurements).
 import numpy as np
 import control as ct
 
+from .._limits import grid_size, run_signals, time_grid
+
 __all__ = ["FAULTS", "SENSOR_NOISE", "fault_loop", "fault_inputs",
            "run_fault", "fault_table"]
 
@@ -223,11 +225,14 @@ def run_fault(fault, law="ii-sigma", settings=None, seed=0, horizon=None,
     from ..simulation import simulate
     from . import ahv as study
     settings = settings or study.AHVSettings()
-    sys, x0 = fault_loop(fault, law, settings)
     horizon = settings.horizon if horizon is None else horizon
     noisy = fault == "sensor-noise"
     dt = _NOISE_DT if noisy else 0.05
-    T = np.arange(int(round(horizon / dt)) + 1) * dt
+    # the grid checked before the loop is built (the outputs of the
+    # loop, about 60 signals, bound what is recorded)
+    grid_size(horizon, dt, 64)
+    sys, x0 = fault_loop(fault, law, settings)
+    T = time_grid(horizon, dt, run_signals(sys))
     U = {"V_r": settings.V0 + settings.dV, "h_r": settings.h0 + settings.dh}
     U.update(fault_inputs(fault, T, np.random.default_rng(seed)))
     try:

@@ -17,18 +17,31 @@ long campaigns on shared machines neither lose nor fake results:
   naming the file and the cause: read-only, disk full, locked, not a
   store;
 * readers take no lock, and a finished store on a read-only medium can
-  still be read (``mode='r'``).
+  still be read (``mode='r'``);
+* every value read is checked: JSON nested at most :data:`MAX_JSON_DEPTH`
+  deep, and, with :class:`RowRules`, every row (case id in range, a known
+  status, the metrics that status records as numbers or null, the draw
+  as a flat object of the expected names); a failure is one
+  :class:`StoreError` naming the store and the row;
+* the lock file is used only if it is a regular file of the user with
+  one link (a hard link to another file, a FIFO or a device is refused,
+  never written to).
 """
 
 import json
+import math
 import os
+import re
 import sqlite3
+import stat
 import tempfile
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 
 from .._files import new_file_mode
 
-__all__ = ["CampaignStore", "StoreError", "StoreLockedError",
-           "CASE_COLUMNS", "STORE_VERSION"]
+__all__ = ["CampaignStore", "StoreError", "StoreLockedError", "RowRules",
+           "CASE_COLUMNS", "STORE_VERSION", "MAX_JSON_DEPTH"]
 
 STORE_VERSION = 1
 #: Columns of the ``cases`` table, in order.
@@ -39,8 +52,100 @@ _DDL = ("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
         "NULL, elapsed REAL NOT NULL)")
 
 
+#: Deepest nesting of a JSON value read from a store (a store's own values
+#: nest at most 2 deep; Python's parser overflows its stack near 1000).
+MAX_JSON_DEPTH = 16
+
+_STRINGS = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
 class StoreError(ValueError):
     """A campaign store cannot be used; the message names file and cause."""
+
+
+def _json_depth(text):
+    """Deepest bracket nesting of JSON `text` (strings left out)."""
+    depth = deepest = 0
+    for ch in re.findall(r"[\[\]{}]", _STRINGS.sub("", text)):
+        depth += 1 if ch in "[{" else -1
+        deepest = max(deepest, depth)
+    return deepest
+
+
+def load_json(text, where):
+    """`text` parsed as JSON, at most :data:`MAX_JSON_DEPTH` deep; else
+    :class:`StoreError` naming `where` (the store and the row or key)."""
+    if not isinstance(text, str):
+        raise StoreError(f"{where} is not JSON text (an SQLite "
+                         f"{type(text).__name__})")
+    if _json_depth(text) > MAX_JSON_DEPTH:
+        raise StoreError(f"{where} is nested more than {MAX_JSON_DEPTH} "
+                         f"deep")
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise StoreError(f"{where} is not valid JSON ({exc})") from None
+
+
+@dataclass(frozen=True)
+class RowRules:
+    """What each stored case must hold; :class:`CampaignStore` checks
+    every row against it when the store is opened and when rows are read.
+
+    Parameters
+    ----------
+    n : int
+        Case ids are 0 .. n-1.
+    metrics : mapping of str to sequence of str
+        The statuses a case may have, each with the metric names a case
+        of that status records (more are allowed). A metric is a finite
+        number, NaN (what iictrl writes for a metric a run does not
+        have), null, or a flat object of such values; never infinite.
+    draw_keys : sequence of str, optional
+        The names of a draw (a flat object of finite numbers); None
+        accepts any flat object of finite numbers.
+    """
+
+    n: int
+    metrics: Mapping[str, Sequence[str]]
+    draw_keys: Sequence[str] | None = None
+
+    def check(self, row):
+        """Why `row` (case, draw, status, reason, metrics, elapsed as
+        read, JSON parsed) breaks the rules, or None."""
+        case, draw, status, reason, metrics, elapsed = row
+        if not isinstance(case, int) or not 0 <= case < self.n:
+            return f"case id {case!r} is not in [0, {self.n})"
+        if status not in self.metrics:
+            return (f"status {status!r} is not one of "
+                    f"{sorted(self.metrics)}")
+        if not isinstance(reason, str):
+            return f"reason is not text ({reason!r})"
+        if not _is_number(elapsed, finite=True) or elapsed < 0:
+            return f"elapsed {elapsed!r} is not a time >= 0 [s]"
+        if not isinstance(draw, dict) or not all(
+                _is_number(v, finite=True) for v in draw.values()):
+            return "draw is not an object of finite numbers"
+        if self.draw_keys is not None and set(draw) != set(self.draw_keys):
+            return (f"draw has the names {sorted(draw)}, expected "
+                    f"{sorted(self.draw_keys)}")
+        if not isinstance(metrics, dict):
+            return "metrics is not an object"
+        missing = [k for k in self.metrics[status] if k not in metrics]
+        if missing:
+            return f"a case of status {status!r} lacks the metrics {missing}"
+        for k, v in metrics.items():
+            vals = v.values() if isinstance(v, dict) else [v]
+            if not all(x is None or _is_number(x) for x in vals):
+                return (f"metric {k!r} is {v!r}, not a number, null or an "
+                        f"object of them")
+        return None
+
+
+def _is_number(x, finite=False):
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    return math.isfinite(x) or (not finite and math.isnan(x))
 
 
 class StoreLockedError(StoreError):
@@ -97,11 +202,23 @@ class _Lock:
         while True:
             try:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT
-                             | getattr(os, "O_NOFOLLOW", 0), 0o644)
+                             | getattr(os, "O_NOFOLLOW", 0)
+                             | getattr(os, "O_NONBLOCK", 0), 0o644)
             except OSError as exc:
                 raise StoreError(f"store {store!r}: cannot create its lock "
                                  f"file {self.path!r} ({exc.strerror}); is "
                                  f"the folder writable?") from None
+            st = os.fstat(fd)
+            if st.st_nlink == 0:        # its holder removed it: again
+                os.close(fd)
+                continue
+            why = _lock_file_problem(st)
+            if why:
+                os.close(fd)
+                raise StoreError(f"store {store!r}: its lock file "
+                                 f"{self.path!r} is {why}; it is not used "
+                                 f"(remove it if it is not another file's "
+                                 f"link)")
             if not _try_lock(fd):
                 pid = _read_pid(fd)
                 os.close(fd)
@@ -134,6 +251,19 @@ class _Lock:
         self.fd = None
 
 
+def _lock_file_problem(st):
+    """Why the opened lock file `st` (its fstat) must not be used, or
+    None: it must be a regular file of this user with one link."""
+    if not stat.S_ISREG(st.st_mode):
+        return "not a regular file"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return f"owned by uid {st.st_uid}, not by {os.getuid()}"
+    if st.st_nlink != 1:
+        return (f"a file with {st.st_nlink} links (a hard link to another "
+                f"file would be overwritten)")
+    return None
+
+
 def _try_lock(fd):
     try:
         import fcntl
@@ -159,13 +289,14 @@ def _read_pid(fd):
         return None
 
 
-def _open_ro(path):
-    """Read-only connection; an immutable one when neither the file nor
-    its folder can be written (a read-only medium, where SQLite could not
-    create the WAL index)."""
+def _open_ro(path, immutable=False):
+    """Read-only connection; an immutable one when asked or when neither
+    the file nor its folder can be written (a read-only medium, where
+    SQLite could not create the WAL index)."""
     uri = f"file:{_quote(path)}?mode=ro"
     folder = os.path.dirname(os.path.abspath(path))
-    if not (os.access(path, os.W_OK) and os.access(folder, os.W_OK)):
+    if immutable or not (os.access(path, os.W_OK)
+                         and os.access(folder, os.W_OK)):
         uri += "&immutable=1"
     return sqlite3.connect(uri, uri=True, timeout=30)
 
@@ -191,6 +322,11 @@ class CampaignStore:
         'w' (default): the one writer, holding the store's lock until
         :meth:`close`. 'r': read only, no lock (works on a read-only
         medium).
+    rules : RowRules or callable, optional
+        What every row must hold (or a function of the store's meta
+        returning them); every stored row is checked when the store is
+        opened, and :meth:`rows` checks what it returns. None: rows are
+        only parsed (JSON, bounded nesting).
 
     Raises
     ------
@@ -201,7 +337,8 @@ class CampaignStore:
         read or (``mode='w'``) written; the message names the cause.
     """
 
-    def __init__(self, path, meta=None, mode="w"):
+    def __init__(self, path, meta=None, mode="w",
+                 rules: RowRules | Callable | None = None):
         if mode not in ("w", "r"):
             raise ValueError(f"mode must be 'w' or 'r', got {mode!r}")
         if not isinstance(path, (str, os.PathLike)):
@@ -248,6 +385,14 @@ class CampaignStore:
                 self.con = self._connect_rw(path)
             else:
                 self.con = self._connect_rw(path)
+            try:
+                self.rules = rules(self.meta) if callable(rules) else rules
+            except (KeyError, TypeError, ValueError) as exc:
+                raise StoreError(f"store {path!r}: its meta does not "
+                                 f"describe a campaign ({type(exc).__name__}"
+                                 f": {exc})") from None
+            if stored is not None and self.rules is not None:
+                self.rows()                 # every row, before any use
         except BaseException:
             self.close()
             raise
@@ -257,7 +402,9 @@ class CampaignStore:
     def _validate(path):
         """Stored meta of an existing file, read without writing to it."""
         try:
-            con = _open_ro(path)
+            # immutable when no writer keeps a WAL: a refused file gets
+            # no -wal and -shm files beside it
+            con = _open_ro(path, immutable=not os.path.exists(path + "-wal"))
         except sqlite3.Error as exc:
             raise StoreError(f"store {path!r} cannot be opened: "
                              f"{_cause(exc)}") from None
@@ -274,10 +421,11 @@ class CampaignStore:
                                  f"another file")
             try:
                 rows = list(con.execute("SELECT key, value FROM meta"))
-                stored = {k: json.loads(v) for k, v in rows}
-            except (sqlite3.Error, ValueError, TypeError) as exc:
+            except sqlite3.Error as exc:
                 raise StoreError(f"store {path!r}: its meta table cannot be "
                                  f"read ({exc})") from None
+            stored = {k: load_json(v, f"store {path!r}: meta {k!r}")
+                      for k, v in rows}
         finally:
             con.close()
         if stored.get("version") != STORE_VERSION:
@@ -372,8 +520,8 @@ class CampaignStore:
                 self.con.executemany(
                     "INSERT OR REPLACE INTO cases VALUES (?, ?, ?, ?, ?, ?)",
                     [(r["case"], json.dumps(r["draw"]), r["status"],
-                      r["reason"], json.dumps(r["metrics"]), r["elapsed"])
-                     for r in rows])
+                      r["reason"], json.dumps(r["metrics"]),
+                      r["elapsed"]) for r in rows])
         except sqlite3.Error as exc:
             raise StoreError(f"store {self.path!r}: writing {len(rows)} "
                              f"case(s) failed: {_cause(exc)}") from None
@@ -383,9 +531,15 @@ class CampaignStore:
         out = []
         for cid, draw, status, reason, metrics, el in self._query(
                 "SELECT * FROM cases ORDER BY case_id"):
-            out.append(dict(case=cid, draw=json.loads(draw), status=status,
-                            reason=reason, metrics=json.loads(metrics),
-                            elapsed=el))
+            where = f"store {self.path!r}, case row {cid!r}:"
+            row = (cid, load_json(draw, f"{where} draw"), status, reason,
+                   load_json(metrics, f"{where} metrics"), el)
+            why = None if self.rules is None else self.rules.check(row)
+            if why:
+                raise StoreError(f"{where} {why}; the store was not "
+                                 f"written by iictrl (or is damaged)")
+            out.append(dict(zip(("case", "draw", "status", "reason",
+                                 "metrics", "elapsed"), row)))
         return out
 
     def to_dataframe(self):
