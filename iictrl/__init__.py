@@ -22,32 +22,55 @@ that compose with `control.interconnect`:
   step response)
 """
 
-from .adaptive import (DeadZone, EModification, Projection, SwitchingSigma,
-                       StepGains, TheoremAssumptionWarning, ii_beta,
-                       ii_theta_hat_rate)
-from .backstepping import (IIController, StrictFeedbackModel,
-                           StrictFeedbackStep, controller_law, ii_controller,
-                           step_signal_names)
-from .errors import (IictrlError, NonFiniteSignalError, SimulationError,
-                     SlowPathWarning, VanishingEffectivenessError)
-from .filters import command_filter, filter_output_names, reference_prefilter
-from .plants import mds_plant, mds_strict_feedback_model, mds_true_parameters
-from .plants.ahv import (ahv_actuators, ahv_flexible, ahv_forces, ahv_rigid,
-                         calibrate_flexible)
-from .plants.ahv_params import AHVParameters, FlexibleParameters
-from .plants.ahv_trim import TrimError, TrimResult, trim
-from .simulation import simulate
-from .backends.compiled import compile_system, simulate_batch
-from .backends.ordered import Block, set_batch, set_feedthrough
-from .fastsys import fast_nlsys, regressor
-from . import margins  # noqa: F401  (iictrl.margins)
-from .margins import (disk_margin, frozen_loop, loop_margins, loop_transfer,
-                      margins_table)
-from .wiring import check_param_collisions, closed_loop, initial_state
-from .frames import to_dataframe
-from .metrics import transient_metrics
+import sys as _sys
 
-from . import _moved
+
+def _interrupted_while_importing():
+    """Ctrl-C while the package is imported by the ``iictrl`` program
+    (the console script, or ``python -m iictrl``): one line and exit code
+    130, as later in the run, instead of a traceback; for anyone else
+    the KeyboardInterrupt goes on."""
+    import os
+    prog = os.path.basename(_sys.argv[0]) if _sys.argv else ""
+    if prog in ("iictrl", "iictrl.exe", "-m"):
+        print("iictrl: interrupted", file=_sys.stderr)
+        raise SystemExit(130)
+
+
+try:
+    from .adaptive import (DeadZone, EModification, Projection,
+                           SwitchingSigma, StepGains,
+                           TheoremAssumptionWarning, ii_beta,
+                           ii_theta_hat_rate)
+    from .backstepping import (IIController, StrictFeedbackModel,
+                               StrictFeedbackStep, controller_law,
+                               ii_controller, step_signal_names)
+    from .errors import (IictrlError, NonFiniteSignalError,
+                         SimulationError, SlowPathWarning,
+                         VanishingEffectivenessError)
+    from .filters import (command_filter, filter_output_names,
+                          reference_prefilter)
+    from .plants import (mds_plant, mds_strict_feedback_model,
+                         mds_true_parameters)
+    from .plants.ahv import (ahv_actuators, ahv_flexible, ahv_forces,
+                             ahv_rigid, calibrate_flexible)
+    from .plants.ahv_params import AHVParameters, FlexibleParameters
+    from .plants.ahv_trim import TrimError, TrimResult, trim
+    from .simulation import simulate
+    from .backends.compiled import compile_system, simulate_batch
+    from .backends.ordered import Block, set_batch, set_feedthrough
+    from .fastsys import fast_nlsys, regressor
+    from . import margins  # noqa: F401  (iictrl.margins)
+    from .margins import (disk_margin, frozen_loop, loop_margins,
+                          loop_transfer, margins_table)
+    from .wiring import check_param_collisions, closed_loop, initial_state
+    from .frames import to_dataframe
+    from .metrics import transient_metrics
+except KeyboardInterrupt:
+    _interrupted_while_importing()
+    raise
+
+from . import _moved  # noqa: E402  (after the guarded imports)
 
 __version__ = "0.2.0.dev0"
 

@@ -55,6 +55,13 @@ def output_folder(path, option="out"):
         what = ("a symlink that leads to no folder (broken or looping)"
                 if os.path.islink(path) else "not a folder")
         raise ValueError(f"{option} {path!r} exists and is {what}")
+    if os.path.isdir(path):
+        # an existing folder must take a file now, not after the run
+        try:
+            tempfile.TemporaryFile(dir=path).close()
+        except OSError as exc:
+            raise OSError(exc.errno, f"{option} {path!r} cannot be written "
+                                     f"({exc.strerror})") from None
 
 
 def make_folder(path, option="out"):

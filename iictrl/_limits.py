@@ -61,10 +61,12 @@ def read_capped(path, what, limit=MAX_PARAMETER_FILE, binary=False):
     except OSError as exc:
         raise OSError(exc.errno, f"{what} {path!r} cannot be opened: "
                                  f"{exc.strerror}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        kind = "a folder, " if stat.S_ISDIR(st.st_mode) else ""
+        raise ValueError(f"{what} {path!r} is {kind}not a regular file")
     with os.fdopen(fd, "rb") as fh:
-        st = os.fstat(fh.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            raise ValueError(f"{what} {path!r} is not a regular file")
         if st.st_size > limit:
             raise ValueError(f"{what} {path!r} has {st.st_size} bytes; at "
                              f"most {limit} are read")

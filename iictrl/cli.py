@@ -21,15 +21,26 @@ def _positive_float(text):
     return val
 
 
+#: Largest integer option (seeds, counts): what SQLite and numpy's seed
+#: sequences hold as one 64-bit word.
+MAX_INT_OPTION = 2 ** 63 - 1
+
+
 def _int_at_least(low):
-    """argparse type: an integer >= `low`."""
+    """argparse type: an integer in [`low`, :data:`MAX_INT_OPTION`]."""
     def parse(text):
+        digits = text.strip().lstrip("+-")
+        if digits.isdigit() and len(digits) > 19:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer in [{low}, 2**63 - 1], got a "
+                f"{len(digits)}-digit number")
         try:
             val = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"not an integer: {text!r}")
-        if val < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {val}")
+        if not low <= val <= MAX_INT_OPTION:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer in [{low}, 2**63 - 1], got {val}")
         return val
     return parse
 
@@ -395,10 +406,24 @@ def _montecarlo(args):
         except ImportError:
             raise ValueError("--executor dask needs the optional extra: pip "
                              "install 'iictrl[dask]'")
+        # every argument checked before a cluster starts; the local
+        # cluster's workers are capped at the CPU count as the process
+        # pool's are (a remote --scheduler has its own)
+        from .studies.campaign import _check_campaign
+        _check_campaign(
+            args.scenario, args.n, args.seed, args.workers,
+            None if args.scheduler is None else "remote", args.chunk,
+            args.horizon, 0.4, args.dt, args.law, args.timeout,
+            args.oversubscribe, args.start, args.design, args.backend)
+        if args.resume and not os.path.exists(args.store):
+            raise ValueError(f"store {args.store!r} does not exist: nothing "
+                             f"to resume (check the path, or drop --resume "
+                             f"to start the campaign)")
         if args.scheduler:
             executor = Client(args.scheduler)
         else:
-            cluster = LocalCluster(n_workers=args.workers or 2,
+            cluster = LocalCluster(n_workers=args.workers or
+                                   (os.cpu_count() or 1),
                                    threads_per_worker=1,
                                    processes=True, dashboard_address=None)
             executor = Client(cluster)
@@ -418,6 +443,11 @@ def _montecarlo(args):
             cluster.close()
     status = out["status"]
     code = 3 if status.get("failed") or not status.get("ok") else 0
+    if code:
+        print("iictrl montecarlo: exit 3: " + (
+            "some cases are recorded as failed (worker error or timeout); "
+            "run again with --resume" if status.get("failed") else
+            "no case kept the loop"), file=sys.stderr)
     if args.json:
         print(json.dumps(jsonable(out), indent=2, allow_nan=False))
         return code
@@ -442,11 +472,6 @@ def _montecarlo(args):
               f"{w['metrics']['h_err_max_last']:.3g} ft")
     for f in out["failed"][:5]:
         print(f"{f['status']}: case {f['case']}: {f['reason'][:100]}")
-    if code:
-        print("exit 3: " + ("some cases are recorded as failed (worker "
-                            "error or timeout); run again with --resume"
-                            if status.get("failed") else
-                            "no case kept the loop"), file=sys.stderr)
     return code
 
 
@@ -611,7 +636,17 @@ def main(argv=None):
     a store of another campaign, an output path that is not a folder)
     gives one line on stderr, ``iictrl <command>: error: ...``, and exit
     code 2, with nothing written; argparse's own errors also exit with 2.
+    Ctrl-C gives one line and exit code 130, at any point (while the
+    package is imported too: see ``iictrl/__init__.py``).
     """
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("iictrl: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv):
     from .studies.campaign import CampaignInterrupted
     from .plants.ahv_trim import TrimError
     parser = build_parser()

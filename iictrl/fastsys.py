@@ -215,7 +215,14 @@ class _Call:
 
 
 def _shaped(out, rows, what):
-    out = np.asarray(out, dtype=float).reshape(-1)
+    if out is None:
+        raise ValueError(f"{what} returned None; it must return {rows} "
+                         f"values (an array, or the `out` it fills)")
+    try:
+        out = np.asarray(out, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} returned {type(out).__name__} "
+                         f"{out!r:.60}, not {rows} numbers") from None
     if out.shape != (rows,):
         raise ValueError(f"{what} returned {out.size} values, expected "
                          f"{rows}")

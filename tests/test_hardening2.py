@@ -7,6 +7,7 @@ before the fix. CLI errors are one line naming the argument (exit 2, no
 traceback) and leave nothing behind.
 """
 
+import json
 import os
 
 import numpy as np
@@ -219,3 +220,156 @@ def test_a_refused_wal_mode_file_gets_no_wal_and_shm_beside_it(tmp_path,
     assert "not an iictrl campaign store" in _one_line_error(capsys,
                                                              "montecarlo")
     assert sorted(os.listdir(tmp_path)) == names
+
+
+# -- the dask path ---------------------------------------------------------
+@pytest.fixture
+def no_cluster(monkeypatch):
+    """Fails the test if a LocalCluster or Client is started."""
+    distributed = pytest.importorskip("dask.distributed")
+
+    def refuse(*a, **k):
+        raise AssertionError("a dask cluster was started")
+    monkeypatch.setattr(distributed, "LocalCluster", refuse)
+    monkeypatch.setattr(distributed, "Client", refuse)
+
+
+@pytest.mark.parametrize("extra,message", [
+    (["--workers", str((os.cpu_count() or 1) + 4)],
+     "workers must be <= the CPU count"),
+    (["--workers", "1", "--horizon", "30"], "horizon must be > 60 s"),
+    (["--workers", "1", "--horizon", "1e9"], "memory"),
+    (["--workers", "1", "--resume"], "nothing to resume"),
+])
+def test_the_dask_path_validates_before_starting_a_cluster(
+        tmp_path, monkeypatch, capsys, no_cluster, extra, message):
+    """--workers 6 on 2 CPUs started 6 dask workers; an invalid --horizon
+    started the cluster before the refusal."""
+    monkeypatch.chdir(tmp_path)
+    argv = ["montecarlo", "--n", "4", "--store", "s.sqlite", "--executor",
+            "dask"] + extra
+    assert main(argv) == 2
+    assert message in _one_line_error(capsys, "montecarlo")
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- the command line's smaller edges ---------------------------------------
+def test_exit_3_with_json_still_says_why_on_stderr(tmp_path, capsys):
+    from iictrl.studies.campaign import case_draw
+    from iictrl.studies.store import CampaignStore
+    path = tmp_path / "lost.sqlite"
+    with CampaignStore(str(path), STORE_META) as st:
+        st.write([dict(case=k, draw=case_draw("ahv-fig5", 0, k),
+                       status="diverged", reason="lost",
+                       metrics={"t_fail": 1.0}, elapsed=1.0)
+                  for k in range(4)])
+    assert main(STORE_ARGS + ["--store", str(path), "--resume",
+                              "--json"]) == 3
+    out = capsys.readouterr()
+    assert json.loads(out.out)["cases"] == 4
+    assert out.err.strip() == ("iictrl montecarlo: exit 3: no case kept "
+                               "the loop")
+
+
+def test_an_unwritable_out_folder_is_refused_before_the_run(
+        tmp_path, monkeypatch, capsys):
+    import subprocess
+    import iictrl.studies.reproduce as rep
+    out = tmp_path / "out"
+    out.mkdir()
+    if os.getuid() == 0:
+        if subprocess.run(["chattr", "+i", str(out)],
+                          capture_output=True).returncode:
+            pytest.skip("root, and chattr +i is not available here")
+    else:
+        os.chmod(out, 0o500)
+
+    def never(*a, **k):
+        raise AssertionError("the simulation ran")
+    monkeypatch.setattr(rep, "reproduce_mds", never)
+    try:
+        assert main(["reproduce", "fig2", "--out", str(out)]) == 2
+    finally:
+        subprocess.run(["chattr", "-i", str(out)], capture_output=True)
+        os.chmod(out, 0o700)
+    err = _one_line_error(capsys, "reproduce")
+    assert "--out" in err and "cannot be written" in err
+
+
+def test_a_folder_named_like_a_parameter_file_is_named(tmp_path, capsys):
+    """'[Errno 21] Is a directory: 3' (a file descriptor) before."""
+    (tmp_path / "x.json").mkdir()
+    assert main(["trim", "--params", str(tmp_path / "x.json")]) == 2
+    err = _one_line_error(capsys, "trim")
+    assert "is a folder, not a regular file" in err and "x.json" in err
+
+
+@pytest.mark.parametrize("text,message", [
+    ("9" * 5000, "a 5000-digit number"),
+    (str(2 ** 63), "got 9223372036854775808"),
+    ("-1", "in [0, 2**63 - 1], got -1"),
+])
+def test_a_huge_seed_is_out_of_range_not_not_an_integer(capsys, text,
+                                                        message):
+    with pytest.raises(SystemExit) as info:
+        main(["montecarlo", "--n", "4", "--store", "s.sqlite", "--seed",
+              text])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "not an integer" not in err and message in err
+
+
+@pytest.mark.parametrize("delay", [0.2, 0.8, 2.0])
+def test_ctrl_c_at_any_point_gives_one_line_and_exit_130(delay):
+    """During the 3-5 s import phase a KeyboardInterrupt traceback was
+    printed."""
+    import shutil
+    import signal
+    import subprocess
+    import sys
+    import time
+    exe = shutil.which("iictrl", path=os.path.dirname(sys.executable))
+    if exe is None:
+        pytest.skip("the iictrl console script is not installed")
+    proc = subprocess.Popen([exe, "faults", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err, err
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert err.strip().endswith("interrupted"), err
+
+
+@pytest.mark.parametrize("value", ["nan", "0", "-5", "inf", "x"])
+def test_the_notebook_executor_validates_its_timeout(value, capsys):
+    """nan gave a traitlets traceback; 0 and -5 were taken as 'no
+    timeout'."""
+    import importlib.util
+    import pathlib
+    path = pathlib.Path(__file__).parent.parent / "notebooks" / "execute.py"
+    spec = importlib.util.spec_from_file_location("nb_execute", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    with pytest.raises(SystemExit) as info:
+        mod.main(["--timeout", value, "01_mds"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--timeout" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("ret,message", [
+    ("None", "returned None; it must return 1 values"),
+    ("'ab'", "returned str 'ab', not 1 numbers"),
+    ("np.zeros(3)", "returned 3 values, expected 1"),
+])
+def test_a_user_kernel_returning_the_wrong_thing_is_named(ret, message):
+    """A kernel returning None was called 'not finite' on the numpy
+    path."""
+    ns = {"np": np}
+    exec(f"def f(t, x, u, p):\n    return {ret}\n", ns)
+    blk = iictrl.fast_nlsys(ns["f"], None, states=1, inputs=1, outputs=1,
+                            name="mine")
+    with pytest.raises(ValueError, match=message):
+        iictrl.simulate(blk, np.linspace(0, 1, 3), np.zeros(3), [0.0])
