@@ -208,8 +208,9 @@ def _add_montecarlo(sub):
     mc.add_argument("--seed", type=_seed, default=0)
     mc.add_argument("--store", required=True, help="SQLite file")
     mc.add_argument("--workers", type=_count, default=None,
-                    help="local worker processes (default and maximum: the "
-                         "CPU count)")
+                    help="local worker processes, or the workers of the "
+                         "dask LocalCluster (default and maximum: the CPU "
+                         "count)")
     mc.add_argument("--oversubscribe", action="store_true",
                     help="allow more --workers than CPUs")
     mc.add_argument("--executor", choices=["process", "dask"],
