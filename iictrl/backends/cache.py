@@ -230,22 +230,6 @@ def write_private(path, text):
         fh.write(text)
 
 
-def seal(path):
-    """Remove group/other write bits from what this user owns under `path`
-    (a compiler writing with the process umask)."""
-    uid = os.getuid()
-    for root, dirs, files in os.walk(path):
-        for name in dirs + files:
-            p = os.path.join(root, name)
-            try:
-                st = os.lstat(p)
-                if st.st_uid == uid and not stat.S_ISLNK(st.st_mode) and \
-                        st.st_mode & 0o022:
-                    os.chmod(p, stat.S_IMODE(st.st_mode) & ~0o022)
-            except OSError:
-                continue
-
-
 def open_trusted(path):
     """`path` opened for reading in binary mode if it is a regular file of
     this user with one link and no group or other write bit (checked on
