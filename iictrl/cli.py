@@ -445,7 +445,7 @@ def _montecarlo(args):
     status = out["status"]
     code = 3 if status.get("failed") or not status.get("ok") else 0
     if code:
-        print("iictrl montecarlo: exit 3: " + (
+        print("exit 3: " + (
             "some cases are recorded as failed (worker error or timeout); "
             "run again with --resume" if status.get("failed") else
             "no case kept the loop"), file=sys.stderr)

@@ -267,8 +267,7 @@ def test_exit_3_with_json_still_says_why_on_stderr(tmp_path, capsys):
                               "--json"]) == 3
     out = capsys.readouterr()
     assert json.loads(out.out)["cases"] == 4
-    assert out.err.strip() == ("iictrl montecarlo: exit 3: no case kept "
-                               "the loop")
+    assert out.err.strip() == "exit 3: no case kept the loop"
 
 
 def test_an_unwritable_out_folder_is_refused_before_the_run(
