@@ -330,7 +330,7 @@ def test_ctrl_c_at_any_point_gives_one_line_and_exit_130(delay):
     exe = shutil.which("iictrl", path=os.path.dirname(sys.executable))
     if exe is None:
         pytest.skip("the iictrl console script is not installed")
-    proc = subprocess.Popen([exe, "faults", "--quiet"],
+    proc = subprocess.Popen([exe, "-q", "faults"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     time.sleep(delay)
