@@ -122,3 +122,22 @@ def signal_names(value, name, count=None):
         raise ValueError(f"{name} must have {count} entries, got "
                          f"{len(names)}")
     return names
+
+
+def kernel_values(out, rows, what):
+    """What a block's kernel returned, as a float vector of `rows` values;
+    ValueError naming the kernel (`what`) when it returned None, something
+    that is not numbers, or another count."""
+    import numpy as np
+    if out is None:
+        raise ValueError(f"{what} returned None; it must return {rows} "
+                         f"values (an array, or the `out` it fills)")
+    try:
+        arr = np.asarray(out, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} returned {type(out).__name__} "
+                         f"{out!r:.60}, not {rows} numbers") from None
+    if arr.shape != (rows,):
+        raise ValueError(f"{what} returned {arr.size} values, expected "
+                         f"{rows}")
+    return arr

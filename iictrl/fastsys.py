@@ -78,6 +78,7 @@ import keyword
 import numpy as np
 
 from ._validate import as_real_array
+from ._validate import kernel_values
 from .backends.fused import _jitted, numba_available
 from .backends.ordered import Block, BlockKernel, RegressorKernel
 
@@ -215,18 +216,7 @@ class _Call:
 
 
 def _shaped(out, rows, what):
-    if out is None:
-        raise ValueError(f"{what} returned None; it must return {rows} "
-                         f"values (an array, or the `out` it fills)")
-    try:
-        out = np.asarray(out, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} returned {type(out).__name__} "
-                         f"{out!r:.60}, not {rows} numbers") from None
-    if out.shape != (rows,):
-        raise ValueError(f"{what} returned {out.size} values, expected "
-                         f"{rows}")
-    return out
+    return kernel_values(out, rows, what)
 
 
 class FastNonlinearIOSystem(Block):

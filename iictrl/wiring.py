@@ -135,8 +135,9 @@ def closed_loop(blocks: Sequence[ct.InputOutputSystem],
     unknown = [s for s in outputs if s not in source]
     if unknown:
         raise ValueError(f"outputs {unknown} are not outputs of any block")
+    # (an empty list would be python-control's "one connection": [[]])
     sys = order_system(ct.interconnect(
-        blocks, connections=connections,
+        blocks, connections=connections or False,
         inplist=[external[s] for s in inputs], inputs=inputs,
         outlist=[f"{source[s]}.{s}" for s in outputs], outputs=list(outputs),
         name=name, **kwargs))

@@ -372,3 +372,33 @@ def test_a_user_kernel_returning_the_wrong_thing_is_named(ret, message):
                             name="mine")
     with pytest.raises(ValueError, match=message):
         iictrl.simulate(blk, np.linspace(0, 1, 3), np.zeros(3), [0.0])
+
+
+@pytest.mark.parametrize("ret,message", [
+    ("None", "update kernel returned None; it must return 1 values"),
+    ("'ab'", "update kernel returned str 'ab', not 1 numbers"),
+    ("np.zeros(3)", "update kernel returned 3 values, expected 1"),
+])
+def test_a_user_kernel_returning_the_wrong_thing_is_named_on_numba(
+        ret, message):
+    """numba's own typing message (None), 'cannot assign slice of shape
+    (1,) from input of shape (3,)' and the tracer's internal NotTraceable
+    (text) before."""
+    pytest.importorskip("numba")
+    ns = {"np": np}
+    exec(f"def f(t, x, u, p):\n    return {ret}\n", ns)
+    blk = iictrl.fast_nlsys(ns["f"], None, states=1, inputs=1, outputs=1,
+                            name="mine")
+    loop = iictrl.closed_loop([blk], inputs=["u[0]"])
+    with pytest.raises(ValueError, match="block 'mine' " + message):
+        iictrl.compile_system(loop, backend="numba")
+
+
+def test_a_loop_of_one_block_without_connections_builds():
+    """closed_loop([block], inputs=[...]) gave python-control's IndexError
+    (an empty connection list is its 'one connection' [[]])."""
+    blk = iictrl.fast_nlsys(lambda t, x, u, p: -x + u, None, states=1,
+                            inputs=1, outputs=1, name="lag")
+    loop = iictrl.closed_loop([blk], inputs=["u[0]"])
+    resp = iictrl.simulate(loop, np.linspace(0, 1, 11), np.ones(11), [0.0])
+    assert resp.states[0, -1] == pytest.approx(1 - np.exp(-1), rel=1e-3)

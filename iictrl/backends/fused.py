@@ -918,13 +918,23 @@ def _trace_values(fun, tag, tape, args, size):
             vals = [res]
         else:
             vals = list(np.asarray(res, dtype=object).ravel())
-            if len(vals) != size or any(v is None for v in vals):
+            if len(vals) != size or not all(_traced_number(v) for v in
+                                            vals):
                 raise tr.NotTraceable(f"{len(vals)} values, {size} "
                                       f"expected")
     except tr.NotTraceable as exc:
         _log.debug("%s: kernel called, not traced: %s", tag, exc)
         return None
     return vals
+
+
+def _traced_number(v):
+    """A traced value the generated code can store: a tape symbol or a
+    real number (None, text or an array are not)."""
+    from . import trace as tr
+    return isinstance(v, tr.Sym) or (
+        isinstance(v, (int, float, np.integer, np.floating))
+        and not isinstance(v, bool))
 
 
 def _emit_joined(src, b, out, upd, tape, args):
@@ -1163,8 +1173,25 @@ class FusedSystem(CompiledSystem):
 
     def _check_lengths(self, src):
         """Each regressor or drift kernel returns as many values as its
-        step has parameters (called as written, in Python)."""
+        step has parameters, and each block kernel as many as the block
+        has outputs or states (called as written, in Python, before numba
+        compiles anything: a kernel returning None, text or another count
+        is named here rather than in numba's typing message)."""
+        from .._validate import kernel_values
         for alias, what, sizes, parg, size in src.checks:
+            own = getattr(_as_written(src.objects[alias]), "__module__",
+                          "") == __name__.rsplit(".", 1)[0] + ".kernels"
+            if len(sizes) == 2 and not own:  # a block's f(t, x, u, p)
+                # (a kernel with `out` returns a new array without it;
+                # one that cannot run as Python is left to numba)
+                try:
+                    val = self._call_kernel(
+                        alias, what, parg, 0.0, np.ones(sizes[0]),
+                        np.ones(sizes[1]), fun=_as_written(
+                            src.objects[alias]))
+                except Exception:      # noqa: BLE001 (judged by numba)
+                    continue
+                kernel_values(val, size, f"{what} kernel")
             if len(sizes) == 1:             # a regressor or drift: f(s, p)
                 # its length, from the function as written (compiling each
                 # kernel alone would cost seconds per build; _warm_up
