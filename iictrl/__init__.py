@@ -71,6 +71,9 @@ except KeyboardInterrupt:
     raise
 
 from . import _moved  # noqa: E402  (after the guarded imports)
+from . import _pickle  # noqa: E402
+
+_pickle.install()
 
 __version__ = "0.2.0.dev0"
 

@@ -132,6 +132,17 @@ class _Record:
         self.owner = owner
         self.type = collections.namedtuple("params", self.names)
 
+    # the namedtuple type is made here, not importable by name: a pickle
+    # holds the fields and the type is made again when it is loaded
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        del state["type"]
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self.type = collections.namedtuple("params", self.names)
+
     def check(self, params):
         """Shapes and finiteness of run-time values (scalars or arrays of
         the declared shape; in batches with a leading case axis)."""

@@ -24,7 +24,8 @@ from .backends.elementwise import Record, clip, rows
 from .backends.ordered import Block, BlockKernel
 from .errors import NonFiniteSignalError
 
-__all__ = ["command_filter", "reference_prefilter", "filter_output_names"]
+__all__ = ["command_filter", "reference_prefilter", "filter_output_names",
+           "active_limits"]
 
 
 def filter_output_names(input_name: str) -> tuple[str, str]:
@@ -73,6 +74,57 @@ class _FarrellDynamics:
         compiled; the outputs are the states."""
         return BlockKernel(farrell_update, None, self.record.packed,
                            self.record.fields)
+
+
+def active_limits(sys, x, u, t=0.0):
+    """The command-filter limits active at an operating point.
+
+    A limit is active when the filter's input lies strictly outside its
+    magnitude range, or its rate command strictly beyond the rate limit:
+    there the saturation's slope is zero, so a linearization sees no path
+    through that channel.
+
+    Parameters
+    ----------
+    sys : InterconnectedSystem
+        A loop holding :func:`command_filter` blocks (iictrl's ordered
+        interconnection, as :func:`~iictrl.wiring.closed_loop` makes).
+    x, u : array_like
+        States and inputs of `sys` at the point.
+    t : float, optional
+        Time [s] (default 0).
+
+    Returns
+    -------
+    list of dict
+        One per active limit: ``filter`` (block name), ``channel``
+        (input signal), ``limit`` ('magnitude' or 'rate'), ``value``
+        (the input [unit] or the rate command [unit/s]) and ``bound``
+        (the limit it exceeds).
+    """
+    x, u = np.asarray(x, float), np.asarray(u, float)
+    ulist, _ = sys._compute_static_io(t, x, u)
+    found = []
+    for blk, io, so in zip(sys.syslist, sys.input_offset,
+                           sys.state_offset):
+        dyn = getattr(blk, "updfcn", None)
+        if not isinstance(dyn, _FarrellDynamics):
+            continue
+        p = dyn.record.value
+        for c, name in enumerate(dyn.inputs):
+            x_cd = float(ulist[io + c])
+            lo, hi = float(p.lower[c]), float(p.upper[c])
+            if x_cd < lo or x_cd > hi:
+                found.append(dict(filter=blk.name, channel=name,
+                                  limit="magnitude", value=x_cd,
+                                  bound=lo if x_cd < lo else hi))
+                continue
+            cmd = float(p.gain[c]) * (x_cd - float(x[so + 2 * c]))
+            if abs(cmd) > float(p.rate[c]):
+                found.append(dict(filter=blk.name, channel=name,
+                                  limit="rate", value=cmd,
+                                  bound=float(p.rate[c])))
+    return found
 
 
 def farrell_update(t, x, u, p, out=None):

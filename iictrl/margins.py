@@ -84,7 +84,8 @@ def freeze_at(block, mode, x_block, u_block):
 
 def loop_transfer(sys_open: ct.InterconnectedSystem, x_op: ArrayLike,
                   u_op: ArrayLike, inject: Sequence[str],
-                  returned: Sequence[str]) -> ct.StateSpace:
+                  returned: Sequence[str],
+                  allow_saturated: bool = False) -> ct.StateSpace:
     """Loop transfer function of a broken loop, as a named StateSpace.
 
     With the loop broken at an actuator input, the injected signal ``u``
@@ -103,19 +104,59 @@ def loop_transfer(sys_open: ct.InterconnectedSystem, x_op: ArrayLike,
         Names of the injected inputs.
     returned : list of str
         Names of the returned outputs, in the same order.
+    allow_saturated : bool, optional
+        Linearize even where a command filter's magnitude or rate limit
+        is active (:func:`~iictrl.filters.active_limits`): its channel then
+        has zero slope, and the margins describe a loop that is open
+        there. Default False: that is an error.
 
     Returns
     -------
     StateSpace
         L(s), inputs `inject`, outputs `returned`.
+
+    Raises
+    ------
+    ValueError
+        A command filter's limit is active at the operating point (naming
+        the filter, channel and limit; unless `allow_saturated`), or L(s)
+        is identically zero (no path from `inject` back to `returned`).
     """
+    if not allow_saturated and hasattr(sys_open, "_compute_static_io"):
+        from .filters import active_limits
+        active = active_limits(sys_open, x_op, u_op)
+        if active:
+            raise ValueError(
+                "the operating point saturates " + "; ".join(
+                    f"command filter '{a['filter']}' ({a['channel']}: "
+                    f"{a['limit']} limit {a['bound']:.6g}, at "
+                    f"{a['value']:.6g})" for a in active)
+                + ": the loop is open there and its margins would be "
+                  "meaningless (pass allow_saturated=True to linearize "
+                  "anyway)")
     lin = ct.linearize(sys_open, x_op, u_op, copy_names=True)
     i_in = [lin.input_labels.index(n) for n in inject]
     i_out = [lin.output_labels.index(n) for n in returned]
     G = ct.ss(lin.A, lin.B[:, i_in], -lin.C[i_out, :], -lin.D[np.ix_(
         i_out, i_in)], inputs=list(inject), outputs=list(returned),
         states=lin.state_labels, name="L")
+    _refuse_zero_loop(G)
     return G
+
+
+def _refuse_zero_loop(L):
+    """ValueError when L(s) is identically zero (its frequency response
+    vanishes on a wide grid): a broken loop has no margins, and reporting
+    infinite ones would mislead."""
+    w = np.logspace(-4, 4, 81)
+    resp = ct.frequency_response(L, w)
+    mag = np.abs(np.asarray(resp.complex))
+    if not np.any(mag > 0):
+        raise ValueError(
+            f"L(s) from {list(L.input_labels)} to {list(L.output_labels)} "
+            f"is identically zero: nothing of the injected signal returns "
+            f"(a saturated element or a path cut elsewhere); the loop has "
+            f"no margins")
 
 
 def loop_margins(L: ct.StateSpace, omega: ArrayLike | None = None,
@@ -164,6 +205,7 @@ def loop_margins(L: ct.StateSpace, omega: ArrayLike | None = None,
         complex perturbation that also couples the channels (it depends
         on the channels' units).
     """
+    _refuse_zero_loop(L)
     omega = np.logspace(-3, 3, 2000) if omega is None else np.asarray(omega)
     out = {}
     # margins only mean something for a loop that is stable when closed;

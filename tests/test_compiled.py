@@ -262,3 +262,35 @@ def test_outputs_that_read_block_inputs_come_in_the_subsystems_order():
                                dt=0.01)
         np.testing.assert_allclose(batch.outputs[0], ref.outputs, rtol=1e-6,
                                    atol=1e-6)
+
+
+def test_compile_system_auto_picks_numba_else_numpy_and_says_why(
+        monkeypatch, caplog):
+    """compile_system(loop, backend='auto') was refused although the
+    CLI, the studies and the notebooks take 'auto' (issue 34)."""
+    import logging
+    from iictrl.backends import compiled
+    from iictrl.backends.core import CompiledSystem
+    from iictrl.studies.mds import mds_closed_loop
+    loop = mds_closed_loop("sigma")
+    caplog.set_level(logging.INFO, logger="iictrl")
+    if compiled.numba_available():
+        from iictrl.backends.fused import FusedSystem
+        assert isinstance(compile_system(loop, backend="auto"), FusedSystem)
+    # a block without a numba kernel: numpy, and the log says which
+    lag = ct.nlsys(lambda t, x, u, p: -x + u, None, inputs=["r"],
+                   states=["y"], outputs=["y"], name="plain")
+    plain = iictrl.closed_loop([lag], inputs=["r"])
+    got = compile_system(plain, backend="auto")
+    assert type(got) is CompiledSystem
+    if compiled.numba_available():
+        assert "backend='auto'" in caplog.text and "plain" in caplog.text
+    monkeypatch.setattr(compiled, "numba_available", lambda: False)
+    caplog.clear()
+    assert type(compile_system(loop, backend="auto")) is CompiledSystem
+    assert "numba is not installed" in caplog.text
+    with pytest.raises(ValueError, match="ahead_of_time=True needs "
+                                         "backend='numba'"):
+        compile_system(loop, backend="auto", ahead_of_time=True)
+    with pytest.raises(ValueError, match="'numpy', 'numba' or 'auto'"):
+        compile_system(loop, backend="jax")

@@ -58,3 +58,31 @@ def test_without_pandas_the_error_names_the_extra(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_pandas)
     with pytest.raises(ImportError, match=r"iictrl\[frames\]"):
         iictrl.to_dataframe([{"a": 1}])
+
+
+def test_a_batch_gives_a_long_frame_and_a_mapping_of_arrays():
+    """to_dataframe(BatchResult) was refused (issue 34)."""
+    import iictrl
+    from iictrl.studies.mds import mds_closed_loop
+    loop = mds_closed_loop("sigma")
+    T = np.linspace(0, 0.2, 21)
+    res = iictrl.simulate_batch(loop, T, {"r": [[1.0] * 21, [2.0] * 21],
+                                          "Delta": 0.0}, n=2)
+    d = res.to_dict()
+    assert set(d["outputs"]) == set(res.output_labels)
+    i = res.output_labels.index("x1")
+    assert np.array_equal(d["outputs"]["x1"], res.outputs[:, i])
+    assert d["inputs"]["r"].shape == (2, 21)
+    frame = iictrl.to_dataframe(res)
+    assert list(frame.columns) == ["case", "status", "time", "kind",
+                                   "signal", "value"]
+    nx, ny, nu = loop.nstates, len(res.output_labels), loop.ninputs
+    assert len(frame) == 2 * 21 * (nx + ny + nu)
+    x1 = frame[(frame.case == 1) & (frame.kind == "output")
+               & (frame.signal == "x1")]
+    assert np.array_equal(x1["time"].to_numpy(), T)
+    assert np.array_equal(x1["value"].to_numpy(),
+                          d["outputs"]["x1"][1])
+    r = frame[(frame.kind == "input") & (frame.signal == "r")
+              & (frame.case == 1)]["value"]
+    assert (r == 2.0).all()

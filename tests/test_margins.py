@@ -567,3 +567,36 @@ def test_the_settled_ahv_point_on_the_numba_backend_is_the_same_point():
     np.testing.assert_array_equal(a[2], b[2])
     assert b[3] == pytest.approx(a[3], rel=1e-6, abs=1e-9)
     assert a[3] > 1e-6            # 4 s is not settled: the test could fail
+
+
+def test_a_saturated_operating_point_has_no_margins_and_says_why():
+    """At an operating point where the command filter is at its magnitude
+    limit, loop_transfer and loop_margins returned GM = PM = DM = inf and
+    a stable closed loop for every freeze mode (L(s) is identically zero;
+    issue 34). Now: an error naming the filter, or, when asked to
+    linearize anyway, an error saying L is zero. A user's plant (the
+    tests' velocity loop), not the MDS or AHV."""
+    import sys
+    import os
+    sys.path.insert(0, os.path.dirname(__file__))
+    from test_fastsys import _loop
+    from iictrl.filters import active_limits
+    loop = _loop()
+    x = iictrl.initial_state(loop)
+    assert active_limits(loop, x, [0.0]) == []
+    x[loop.state_labels.index("prefilter_v_d")] = 50.0    # far beyond ±2
+    (hit,) = active_limits(loop, x, [50.0])
+    assert (hit["filter"], hit["channel"], hit["limit"], hit["bound"]) == (
+        "u_filter", "u_cd", "magnitude", 2.0)
+    for mode in FREEZINGS:
+        fr, xo, uo = frozen_loop(loop, x, [50.0], mode,
+                                 cut={"act.u_c": "u_in"})
+        with pytest.raises(ValueError, match=r"saturates command filter "
+                                             r"'u_filter' \(u_cd: magnitude "
+                                             r"limit 2, at 33\.4"):
+            loop_transfer(fr, xo, uo, ["u_in"], ["u_c"])
+        with pytest.raises(ValueError, match="identically zero"):
+            loop_transfer(fr, xo, uo, ["u_in"], ["u_c"],
+                          allow_saturated=True)
+    with pytest.raises(ValueError, match="identically zero"):
+        loop_margins(ct.ss([[-1.0]], [[0.0]], [[1.0]], [[0.0]]))

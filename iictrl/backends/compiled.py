@@ -30,6 +30,7 @@ from collections.abc import Mapping, Sequence
 
 import control as ct
 
+import logging
 import time
 import warnings
 
@@ -47,6 +48,8 @@ __all__ = ["CompiledSystem", "compile_system", "simulate_batch",
 #: Simulation backends of the studies (:func:`for_backend`).
 BACKENDS = ("interconnect", "numpy", "numba", "auto")
 
+_log = logging.getLogger("iictrl")
+
 def compile_system(sys: ct.InterconnectedSystem, backend: str = "numpy",
                    ahead_of_time: bool = False) -> CompiledSystem:
     """Compile an interconnected system for fast and batched simulation.
@@ -57,12 +60,15 @@ def compile_system(sys: ct.InterconnectedSystem, backend: str = "numpy",
         Typically from :func:`~iictrl.wiring.closed_loop`; any nonlinear
         python-control interconnection of `NonlinearIOSystem` and
         `StateSpace` blocks without algebraic loops works.
-    backend : {'numpy', 'numba'}, optional
+    backend : {'numpy', 'numba', 'auto'}, optional
         'numpy' (default): the blocks' own Python functions, called
         directly. 'numba': single runs go through one generated,
         numba-compiled function (:mod:`iictrl.backends.fused`; needs the extra
         ``iictrl[fast]`` and a kernel for every block, which every iictrl
-        block has); batches are unchanged.
+        block has); batches are unchanged. 'auto': 'numba' when numba is
+        installed and the loop compiles on it, else 'numpy', the reason
+        logged on the ``iictrl`` logger (as the campaigns and the command
+        line decide).
     ahead_of_time : bool, optional
         Backend 'numba' only: single runs (``iictrl.simulate`` with
         ``method='RK45'``) and evaluations go through an extension module
@@ -90,8 +96,8 @@ def compile_system(sys: ct.InterconnectedSystem, backend: str = "numpy",
     ...                  loop.dynamics(0.0, x0, [1.0, 0.0])))
     True
     """
-    if backend not in ("numpy", "numba"):
-        raise ValueError(f"backend must be 'numpy' or 'numba', got "
+    if backend not in ("numpy", "numba", "auto"):
+        raise ValueError(f"backend must be 'numpy', 'numba' or 'auto', got "
                          f"{backend!r}")
     if ahead_of_time not in (True, False):
         raise ValueError(f"ahead_of_time must be True or False, got "
@@ -99,6 +105,18 @@ def compile_system(sys: ct.InterconnectedSystem, backend: str = "numpy",
     if ahead_of_time and backend != "numba":
         raise ValueError(f"ahead_of_time=True needs backend='numba', got "
                          f"backend={backend!r}")
+    if backend == "auto":
+        if not numba_available():
+            _log.info("backend='auto': numba is not installed (extra "
+                      "iictrl[fast]); the numpy backend is used")
+            return CompiledSystem(sys)
+        try:
+            return FusedSystem(sys)
+        except ValueError as exc:
+            # a block without a numba kernel (e.g. a scheduled fault): the
+            # numpy compiled path runs the same equations
+            _log.info("backend='auto': %s; the numpy backend is used", exc)
+            return CompiledSystem(sys)
     if backend == "numba":
         return FusedSystem(sys, ahead_of_time=ahead_of_time)
     return CompiledSystem(sys)
@@ -127,15 +145,6 @@ def for_backend(sys, backend="interconnect"):
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS} or None, got "
                          f"{backend!r}")
-    if backend == "auto":
-        if numba_available():
-            try:
-                return compile_system(sys, backend="numba")
-            except ValueError:
-                # a block without a numba kernel (e.g. a scheduled fault):
-                # the numpy compiled path runs the same equations
-                pass
-        backend = "numpy"
     return compile_system(sys, backend=backend)
 
 
@@ -197,6 +206,32 @@ class BatchResult:
     def responses(self):
         """Every case as `TimeResponseData` (see :meth:`response`)."""
         return [self.response(k) for k in range(len(self))]
+
+    def to_dict(self):
+        """The batch as a mapping of arrays, by signal name.
+
+        Returns
+        -------
+        dict
+            ``time`` (nt,) [s]; ``status`` (list of N str) and
+            ``failed_at`` (N,) [s]; ``outputs``, ``states`` and ``inputs``:
+            ``{signal name: array (N, nt)}`` in the system's units (views
+            of the batch's arrays; ``states`` is empty when the states
+            were not recorded). A failed case's samples after its failure
+            are NaN.
+        """
+        have_x = self.states.shape[-1] == len(self.time)
+        s = self._sys
+        return {
+            "time": self.time, "status": list(self.status),
+            "failed_at": self.failed_at,
+            "outputs": {n: self.outputs[:, i]
+                        for i, n in enumerate(self.output_labels)},
+            "states": ({n: self.states[:, i]
+                        for i, n in enumerate(s.state_labels)}
+                       if have_x else {}),
+            "inputs": {n: self.inputs[:, i]
+                       for i, n in enumerate(s.input_labels)}}
 
 
 def _per_case(arr, shape_one, n, what):

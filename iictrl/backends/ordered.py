@@ -84,10 +84,23 @@ class Block(ct.NonlinearIOSystem):
     def __init__(self, updfcn, outfcn=None, *, feedthrough=True, batch=None,
                  kernel=None, param_check=None, **kwargs):
         super().__init__(updfcn, outfcn, **kwargs)
+        # python-control fills a missing update (no states) or output (no
+        # outputs) with a lambda of its __init__, which cannot be pickled:
+        # the same function, at module level
+        if updfcn is None and self.nstates == 0:
+            self.updfcn = _nothing
+        if outfcn is None and self.noutputs == 0:
+            self.outfcn = _nothing
         self.feedthrough = bool(feedthrough)
         self.batch = _batch_value(batch)
         self.kernel = _callable(kernel, "kernel")
         self.param_check = _callable(param_check, "param_check")
+
+
+def _nothing(t, x, u, params):
+    """No values (the update of a block without states, the output of one
+    without outputs), as python-control's own default."""
+    return np.zeros(0)
 
 
 def _callable(fun, what):
@@ -599,6 +612,17 @@ class OrderedInterconnectedSystem(ct.InterconnectedSystem):
         self._order = None
         self._plan()
 
+    # python-control's update and output functions of an interconnection
+    # are closures made in its __init__ (they cannot be pickled), and the
+    # plan holds views of the maps: a pickle keeps the rest, and loading
+    # makes the closures and the plan anew (see _rebuild_ordered)
+    _NOT_PICKLED = ("updfcn", "outfcn", "_order", "walk")
+
+    def __reduce__(self):
+        state = {k: v for k, v in self.__dict__.items()
+                 if k not in self._NOT_PICKLED}
+        return _rebuild_ordered, (type(self), state)
+
     def _plan(self):
         plan = self._order
         if plan is not None:
@@ -647,6 +671,23 @@ class OrderedInterconnectedSystem(ct.InterconnectedSystem):
         Z = walk.signals(t, np.asarray(x, float), np.asarray(u, float))
         ulist = walk.block_inputs(Z)
         return ulist, np.concatenate([Z[:walk.nout], ulist])
+
+
+def _rebuild_ordered(cls, state):
+    """An :class:`OrderedInterconnectedSystem` (or subclass `cls`) from its
+    pickled attributes `state`: python-control's constructor makes the
+    update and output closures for the new object, then every attribute
+    is the pickled one and the plan is made again."""
+    obj = cls.__new__(cls)
+    ct.InterconnectedSystem.__init__(
+        obj, state["syslist"], warn_duplicate=False, name=state["name"],
+        inputs=list(state["input_index"]),
+        outputs=list(state["output_index"]),
+        states=list(state["state_index"]), dt=state["dt"])
+    obj.__dict__.update(state)
+    obj._order = None
+    obj._plan()
+    return obj
 
 
 def order_system(sys):
