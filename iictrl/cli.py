@@ -45,6 +45,22 @@ def _int_at_least(low):
     return parse
 
 
+def _operating_point(text):
+    """argparse type of ``margins --at``: a name or a time [s] >= 0."""
+    if text in ("settled", "trim", "equilibrium"):
+        return text
+    try:
+        val = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be settled, trim, equilibrium or a time [s], got "
+            f"{text!r}")
+    if not (val >= 0 and val != float("inf")):
+        raise argparse.ArgumentTypeError(f"a time must be >= 0 and finite "
+                                         f"[s], got {text}")
+    return val
+
+
 _seed = _int_at_least(0)
 _count = _int_at_least(1)
 
@@ -147,10 +163,27 @@ def _add_margins(sub):
                          "estimates: hold θ̂ + β; none: the adaptive loop "
                          "itself, linearized")
     mg.add_argument("--law", choices=["sigma", "pure"], default="sigma")
-    mg.add_argument("--at", choices=["settled", "trim"], default="settled",
-                    help="AHV operating point: after 300 s of level flight "
-                         "(default) or the nominal trim with the estimates "
-                         "at the nominal θ")
+    mg.add_argument("--at", type=_operating_point, default=None,
+                    help="operating point. AHV: settled (after 300 s of "
+                         "level flight, the default) or trim (the nominal "
+                         "trim, estimates at the nominal θ). --loop: a "
+                         "time T [s] (the state of a run from the loop's "
+                         "initial state to T) or equilibrium (the default: "
+                         "refined from the initial state, inputs held)")
+    mg.add_argument("--loop", default=None, metavar="FILE.py:FUNCTION",
+                    help="your own loop instead of --system: FUNCTION() in "
+                         "FILE.py (or package.module:FUNCTION) returns an "
+                         "iictrl.closed_loop. THIS RUNS THAT FILE'S CODE; "
+                         "only the path you name is loaded")
+    mg.add_argument("--cut", action="append", default=None,
+                    metavar="BLOCK.INPUT",
+                    help="with --loop: break the loop at this block input "
+                         "(repeatable: one SISO loop each)")
+    mg.add_argument("--input", action="append", default=None,
+                    metavar="NAME=VALUE",
+                    help="with --loop: a loop input held at VALUE (its "
+                         "unit); inputs with a declared default may be "
+                         "left out")
     mg.add_argument("--plant", choices=["flexible", "rigid"],
                     default="flexible",
                     help="AHV truth model (flexible data ILLUSTRATIVE)")
@@ -476,6 +509,97 @@ def _montecarlo(args):
     return code
 
 
+def _user_margins(args):
+    """``iictrl margins --loop``: a user's loop, broken at each --cut."""
+    import json
+    import numpy as np
+    from ._userload import build_loop
+    from .margins import (frozen_loop, jsonable, loop_margins,
+                          loop_transfer, refine_equilibrium, state_at)
+    from .wiring import initial_state
+    if not args.cut:
+        raise ValueError("--loop needs at least one --cut BLOCK.INPUT")
+    loop = build_loop(args.loop)
+    given = {}
+    for item in args.input or []:
+        name, sep, value = item.partition("=")
+        if not sep or name not in loop.input_labels:
+            raise ValueError(f"--input must be NAME=VALUE with NAME one of "
+                             f"{loop.input_labels}, got {item!r}")
+        try:
+            given[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--input {name}: not a number: "
+                             f"{value!r}") from None
+        if not np.isfinite(given[name]):
+            raise ValueError(f"--input {name} must be finite, got {value}")
+    defaults = loop.wiring.get("defaults") or {}
+    missing = [n for n in loop.input_labels
+               if n not in given and n not in defaults]
+    if missing:
+        raise ValueError(f"--input: give a value for {missing} (no "
+                         f"declared default)")
+    u_op = np.array([given.get(n, defaults.get(n, 0.0))
+                     for n in loop.input_labels], float)
+    x0 = initial_state(loop)
+    at = "equilibrium" if args.at is None else args.at
+    if at == "equilibrium":
+        x_op, res = refine_equilibrium(loop, x0, u_op)
+        point = f"equilibrium from the initial state (max |dx/dt| {res:.2g})"
+    elif isinstance(at, float):
+        from .simulation import simulate
+        T = np.linspace(0.0, at, max(2, int(round(at / 0.01)) + 1)) \
+            if at > 0 else np.array([0.0, 1e-9])
+        resp = simulate(loop, T, dict(zip(loop.input_labels, u_op)), x0)
+        x_op, u_op = state_at(resp, at)
+        res = float(np.max(np.abs(loop.dynamics(at, x_op, u_op))))
+        point = f"t = {at:g} s of a run from the initial state"
+    else:
+        raise ValueError(f"--at for --loop must be a time [s] or "
+                         f"equilibrium, got {at!r}")
+    aliases = loop.wiring.get("aliases") or {}
+    margins = {}
+    for cut in args.cut:
+        block, _, inp = cut.partition(".")
+        known = [f"{b.name}.{i}" for b in loop.syslist
+                 for i in b.input_labels]
+        if cut not in known:
+            raise ValueError(f"--cut {cut!r} is not a block input; block "
+                             f"inputs are {known}")
+        returned = aliases.get(cut, aliases.get(inp, inp))
+        if returned not in loop.output_labels:
+            raise ValueError(f"--cut {cut!r}: the signal that drives it, "
+                             f"{returned!r}, is not an output of the loop")
+        injected = f"{inp}_injected"
+        fr, xo, uo = frozen_loop(loop, x_op, u_op, args.freeze,
+                                 cut={cut: injected})
+        L = loop_transfer(fr, xo, uo, [injected], [returned])
+        margins[cut] = loop_margins(L)
+    report = {"loop": args.loop, "freeze": args.freeze,
+              "operating_point": point, "operating_point_residual": res,
+              "margins": margins}
+    if args.json:
+        print(json.dumps(jsonable(report), indent=2, allow_nan=False))
+        return 0
+    print(f"{args.loop}: frozen-loop margins ({args.freeze} frozen) at "
+          f"the {point}")
+    for cut, m in margins.items():
+        print(f"  {cut}: GM {m['gain_margin_dB']:.3g} dB (lower "
+              f"{_db(m['gain_margin_lower'])}, upper "
+              f"{_db(m['gain_margin_upper'])}), PM "
+              f"{m['phase_margin']:.3g} deg, DM {m['delay_margin']:.3g} s, "
+              f"disk α {m['disk_margin']:.3g}; closed loop "
+              f"{'stable' if m['closed_loop_stable'] else 'UNSTABLE'}")
+    return 0
+
+
+def _db(g):
+    import math
+    if g == 0:
+        return "-inf dB"
+    return "inf dB" if math.isinf(g) else f"{20 * math.log10(g):.3g} dB"
+
+
 def _margins_report(args):
     import json
     import warnings
@@ -483,6 +607,15 @@ def _margins_report(args):
     from .margins import jsonable, loop_margins, margins_table
     warnings.simplefilter("ignore", TheoremAssumptionWarning)
     output_folder(args.plot, "--plot")
+    if args.loop is not None:
+        return _user_margins(args)
+    if args.cut or args.input:
+        raise ValueError("--cut and --input need --loop")
+    if args.at is None:
+        args.at = "settled"
+    if args.at not in ("settled", "trim"):
+        raise ValueError(f"--at for --system must be settled or trim, got "
+                         f"{args.at!r}")
     if args.system == "mds":
         from .studies import mds as study
         sys_, x_op, u_op, res = study.mds_operating_point(args.law)

@@ -18,7 +18,9 @@ Usage::
     python notebooks/execute.py [--fast | --full] [--timeout 900] [NAME ...]
 
 NAME is a notebook's file name or stem (default: every notebook here).
-Needs the test extra (nbclient, nbformat, ipykernel).
+Needs the ``notebooks`` extra (``pip install -e '.[notebooks]'``:
+nbclient, nbformat, ipykernel, nbconvert); the test extra has the first
+three.
 """
 
 import argparse

@@ -48,3 +48,13 @@ def test_the_concepts_page_runs_as_written(capsys):
         < 1e-6
     assert "ctrl_xi_x1" in ns["ctrl"].state_labels or any(
         "xi" in s for s in ns["ctrl"].state_labels)
+
+
+def test_every_public_name_has_an_api_page():
+    """14 of the 53 names in iictrl.__all__ had no API page (issue 34):
+    the reference lists exactly the public names."""
+    import iictrl
+    text = (ROOT / "docs" / "api.rst").read_text()
+    listed = re.findall(r"^   ([A-Za-z_]\w*)\s*$", text, re.M)
+    assert sorted(listed) == sorted(set(listed)), "listed twice"
+    assert set(listed) == set(iictrl.__all__)

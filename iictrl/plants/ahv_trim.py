@@ -38,9 +38,9 @@ class TrimResult:
     inputs : dict
         ``{input name: value}`` (φ [-], δe [rad], noise inputs 0).
     residual : float
-        max_i |ẋ_i| / s_i over the constrained derivatives, where s_i is
+        max_i abs(ẋ_i) / s_i over the constrained derivatives, where s_i is
         the largest magnitude of the terms that cancel in ẋ_i (for
-        example max(|T cos α|, |D|)/m for V̇) [-].
+        example max(abs(T cos α), abs(D))/m for V̇) [-].
     residuals : dict
         ``{state name: ẋ_i}`` of the constrained derivatives (own units).
     params : dict
