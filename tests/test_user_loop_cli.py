@@ -1,7 +1,8 @@
 """The command line on a user's own loop (issue 34, part): ``iictrl
 margins --loop FILE.py:FUNCTION --cut BLOCK.INPUT``. The loop is the
-tests' own velocity plant (not the MDS or AHV), written to a file as a
-user would, from public names only."""
+tests' own velocity plant (tests/test_fastsys.py, public names only; not
+the MDS or AHV), named on the command line through a file of the user's
+that builds it."""
 
 import json
 import textwrap
@@ -12,53 +13,14 @@ import pytest
 import iictrl
 from iictrl.cli import main
 
+# the user's file: the tests' velocity loop (tests/test_fastsys.py, public
+# names only), as a module the user names on the command line
 USER_FILE = textwrap.dedent('''
-    import numpy as np
-    import iictrl
-    from iictrl import StepGains, StrictFeedbackModel, StrictFeedbackStep
-
-
-    def velocity_update(t, x, u, p):
-        v = x[0]
-        return np.array([-0.3 + p.a * v * abs(v)
-                         + p.b * (2 + np.cos(v)) * u[0]])
-
-
-    def actuator_update(t, x, u, p):
-        return np.array([(u[0] - x[0]) / p.tau])
-
-
-    def phi1(s, p):
-        return np.array([s[0] * abs(s[0])])
-
-
-    def phi2(s, p):
-        return np.array([2 + np.cos(s[0])])
-
-
-    def drift(s, p):
-        return p.d0
+    from test_fastsys import _loop
 
 
     def loop():
-        plant = iictrl.fast_nlsys(velocity_update, None, states=["v"],
-                                  inputs=["u"], name="vel",
-                                  params={"a": -0.2, "b": 1.5})
-        act = iictrl.fast_nlsys(actuator_update, None, states=["u_act"],
-                                inputs=["u_c"], name="act",
-                                params={"tau": 0.02})
-        model = StrictFeedbackModel(steps=[StrictFeedbackStep(
-            "v", theta1=("a",), phi1=iictrl.regressor(phi1, ["v"]),
-            theta2=("b",), phi2=iictrl.regressor(phi2, ["v"]),
-            drift=iictrl.regressor(drift, ["v"], params={"d0": -0.3}))],
-            input="u")
-        ctrl = iictrl.ii_controller(model, [StepGains(
-            k=2.0, r=[1.0, 0.5], sigma=0.01, theta_c=[-0.1, 1.0],
-            theta_hat0=[-0.1, 1.0])], reference=("v_d", "v_d_dot"))
-        return iictrl.closed_loop(
-            [iictrl.reference_prefilter(1.0, outputs=["v_d", "v_d_dot"]),
-             ctrl, iictrl.command_filter("u_cd", 50, 1, -2.0, 2.0, 20.0),
-             act, plant], aliases={"vel.u": "u_act"}, inputs=["r"])
+        return _loop()
 
 
     def not_a_loop():
