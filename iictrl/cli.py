@@ -558,7 +558,7 @@ def _user_margins(args):
         raise ValueError(f"--at for --loop must be a time [s] or "
                          f"equilibrium, got {at!r}")
     aliases = loop.wiring.get("aliases") or {}
-    margins = {}
+    margins, loops = {}, {}
     for cut in args.cut:
         block, _, inp = cut.partition(".")
         known = [f"{b.name}.{i}" for b in loop.syslist
@@ -573,11 +573,24 @@ def _user_margins(args):
         injected = f"{inp}_injected"
         fr, xo, uo = frozen_loop(loop, x_op, u_op, args.freeze,
                                  cut={cut: injected})
-        L = loop_transfer(fr, xo, uo, [injected], [returned])
-        margins[cut] = loop_margins(L)
+        loops[cut] = loop_transfer(fr, xo, uo, [injected], [returned])
+        margins[cut] = loop_margins(loops[cut])
     report = {"loop": args.loop, "freeze": args.freeze,
               "operating_point": point, "operating_point_residual": res,
               "margins": margins}
+    if args.plot:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from .plotting import plot_loop_margins
+        make_folder(args.plot, "--plot")
+        for cut, L in loops.items():
+            fig = plot_loop_margins(
+                L, margins[cut], title=f"{args.loop} broken at {cut}, "
+                f"{args.freeze} frozen, {point}")
+            save_figure(fig, os.path.join(args.plot,
+                                          f"margins_{cut}.png"), dpi=100)
+            plt.close(fig)
     if args.json:
         print(json.dumps(jsonable(report), indent=2, allow_nan=False))
         return 0

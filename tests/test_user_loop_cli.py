@@ -98,3 +98,10 @@ def test_a_bad_loop_spec_is_named(user_file, capsys, spec, message):
                  "act.u_c", "--input", "r=1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err, err
+
+
+def test_margins_loop_plots_each_cut(user_file, tmp_path, capsys):
+    out = tmp_path / "plots"
+    assert main(["margins", "--loop", f"{user_file}:loop", "--cut",
+                 "act.u_c", "--input", "r=1", "--plot", str(out)]) == 0
+    assert (out / "margins_act.u_c.png").stat().st_size > 1000
