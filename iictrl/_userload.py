@@ -1,5 +1,6 @@
-"""Loading a user's loop-building function for the command line
-(``--loop FILE.py:FUNCTION`` or ``--loop package.module:FUNCTION``).
+"""A user's loop on the command line: loading its building function
+(``--loop FILE.py:FUNCTION`` or ``--loop package.module:FUNCTION``), its
+held inputs (``--input``) and operating point (``--at``).
 
 Loading runs the user's code: the command line says so in its help, and
 takes only a path the user names (no search of the working folder, no
@@ -73,3 +74,55 @@ def build_loop(spec, option="--loop"):
         raise ValueError(f"{option} {spec!r} must return a loop made by "
                          f"iictrl.closed_loop, got {type(loop).__name__}")
     return loop
+
+
+def held_inputs(loop, items):
+    """The loop's inputs [their units] from `items` (``--input
+    NAME=VALUE`` strings), the rest at their declared defaults."""
+    import numpy as np
+    given = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or name not in loop.input_labels:
+            raise ValueError(f"--input must be NAME=VALUE with NAME one of "
+                             f"{loop.input_labels}, got {item!r}")
+        try:
+            given[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--input {name}: not a number: "
+                             f"{value!r}") from None
+        if not np.isfinite(given[name]):
+            raise ValueError(f"--input {name} must be finite, got {value}")
+    defaults = loop.wiring.get("defaults") or {}
+    missing = [n for n in loop.input_labels
+               if n not in given and n not in defaults]
+    if missing:
+        raise ValueError(f"--input: give a value for {missing} (no "
+                         f"declared default)")
+    return np.array([given.get(n, defaults.get(n, 0.0))
+                     for n in loop.input_labels], float)
+
+
+def operating_point(loop, u_op, at):
+    """``margins --loop --at``: states, inputs, max |dx/dt| and a
+    description of the operating point (the equilibrium refined from the
+    initial state, default, or the state of a run to a time [s])."""
+    import numpy as np
+    from .margins import refine_equilibrium, state_at
+    from .wiring import initial_state
+    x0 = initial_state(loop)
+    at = "equilibrium" if at is None else at
+    if at == "equilibrium":
+        x_op, res = refine_equilibrium(loop, x0, u_op)
+        return x_op, u_op, res, (f"equilibrium from the initial state (max "
+                                 f"|dx/dt| {res:.2g})")
+    if not isinstance(at, float):
+        raise ValueError(f"--at for --loop must be a time [s] or "
+                         f"equilibrium, got {at!r}")
+    from .simulation import simulate
+    T = np.linspace(0.0, at, max(2, int(round(at / 0.01)) + 1)) \
+        if at > 0 else np.array([0.0, 1e-9])
+    resp = simulate(loop, T, dict(zip(loop.input_labels, u_op)), x0)
+    x_op, u_op = state_at(resp, at)
+    res = float(np.max(np.abs(loop.dynamics(at, x_op, u_op))))
+    return x_op, u_op, res, f"t = {at:g} s of a run from the initial state"

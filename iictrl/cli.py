@@ -425,6 +425,32 @@ def _compare_plots(out, folder):
         plt.close(fig)
 
 
+def _dask_executor(args):
+    """The dask client (and the LocalCluster it owns, or None for a
+    --scheduler) of ``montecarlo --executor dask``, started only after
+    every argument is checked; the local cluster's workers are capped at
+    the CPU count as the process pool's are."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ValueError("--executor dask needs the optional extra: pip "
+                         "install 'iictrl[dask]'")
+    from .studies.campaign import _check_campaign, _check_resume
+    _check_campaign(
+        args.scenario, args.n, args.seed, args.workers,
+        None if args.scheduler is None else "remote", args.chunk,
+        args.horizon, 0.4, args.dt,  # 0.4: run_campaign's spread
+        args.law, args.timeout,
+        args.oversubscribe, args.start, args.design, args.backend)
+    _check_resume(args.store, args.resume)
+    if args.scheduler:
+        return Client(args.scheduler), None
+    cluster = LocalCluster(n_workers=args.workers or (os.cpu_count() or 1),
+                           threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
 def _montecarlo(args):
     import json
     from .studies.campaign import run_campaign
@@ -433,34 +459,8 @@ def _montecarlo(args):
         raise ValueError("--scheduler needs --executor dask")
     if args.n is None and args.scenario != "ahv-corners":
         raise ValueError(f"--n is required for --scenario {args.scenario}")
-    executor, cluster = None, None
-    if args.executor == "dask":
-        try:
-            from dask.distributed import Client, LocalCluster
-        except ImportError:
-            raise ValueError("--executor dask needs the optional extra: pip "
-                             "install 'iictrl[dask]'")
-        # every argument checked before a cluster starts; the local
-        # cluster's workers are capped at the CPU count as the process
-        # pool's are (a remote --scheduler has its own)
-        from .studies.campaign import _check_campaign
-        _check_campaign(
-            args.scenario, args.n, args.seed, args.workers,
-            None if args.scheduler is None else "remote", args.chunk,
-            args.horizon, 0.4, args.dt, args.law, args.timeout,
-            args.oversubscribe, args.start, args.design, args.backend)
-        if args.resume and not os.path.exists(args.store):
-            raise ValueError(f"store {args.store!r} does not exist: nothing "
-                             f"to resume (check the path, or drop --resume "
-                             f"to start the campaign)")
-        if args.scheduler:
-            executor = Client(args.scheduler)
-        else:
-            cluster = LocalCluster(n_workers=args.workers or
-                                   (os.cpu_count() or 1),
-                                   threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
-            executor = Client(cluster)
+    executor, cluster = _dask_executor(args) if args.executor == "dask" \
+        else (None, None)
     try:
         out = run_campaign(args.store, args.scenario, args.n, args.seed,
                            workers=args.workers, executor=executor,
@@ -512,85 +512,21 @@ def _montecarlo(args):
 def _user_margins(args):
     """``iictrl margins --loop``: a user's loop, broken at each --cut."""
     import json
-    import numpy as np
-    from ._userload import build_loop
-    from .margins import (frozen_loop, jsonable, loop_margins,
-                          loop_transfer, refine_equilibrium, state_at)
-    from .wiring import initial_state
+    from ._userload import build_loop, held_inputs, operating_point
+    from .margins import _db, cut_loop_transfers, jsonable, loop_margins
     if not args.cut:
         raise ValueError("--loop needs at least one --cut BLOCK.INPUT")
     loop = build_loop(args.loop)
-    given = {}
-    for item in args.input or []:
-        name, sep, value = item.partition("=")
-        if not sep or name not in loop.input_labels:
-            raise ValueError(f"--input must be NAME=VALUE with NAME one of "
-                             f"{loop.input_labels}, got {item!r}")
-        try:
-            given[name] = float(value)
-        except ValueError:
-            raise ValueError(f"--input {name}: not a number: "
-                             f"{value!r}") from None
-        if not np.isfinite(given[name]):
-            raise ValueError(f"--input {name} must be finite, got {value}")
-    defaults = loop.wiring.get("defaults") or {}
-    missing = [n for n in loop.input_labels
-               if n not in given and n not in defaults]
-    if missing:
-        raise ValueError(f"--input: give a value for {missing} (no "
-                         f"declared default)")
-    u_op = np.array([given.get(n, defaults.get(n, 0.0))
-                     for n in loop.input_labels], float)
-    x0 = initial_state(loop)
-    at = "equilibrium" if args.at is None else args.at
-    if at == "equilibrium":
-        x_op, res = refine_equilibrium(loop, x0, u_op)
-        point = f"equilibrium from the initial state (max |dx/dt| {res:.2g})"
-    elif isinstance(at, float):
-        from .simulation import simulate
-        T = np.linspace(0.0, at, max(2, int(round(at / 0.01)) + 1)) \
-            if at > 0 else np.array([0.0, 1e-9])
-        resp = simulate(loop, T, dict(zip(loop.input_labels, u_op)), x0)
-        x_op, u_op = state_at(resp, at)
-        res = float(np.max(np.abs(loop.dynamics(at, x_op, u_op))))
-        point = f"t = {at:g} s of a run from the initial state"
-    else:
-        raise ValueError(f"--at for --loop must be a time [s] or "
-                         f"equilibrium, got {at!r}")
-    aliases = loop.wiring.get("aliases") or {}
-    margins, loops = {}, {}
-    for cut in args.cut:
-        block, _, inp = cut.partition(".")
-        known = [f"{b.name}.{i}" for b in loop.syslist
-                 for i in b.input_labels]
-        if cut not in known:
-            raise ValueError(f"--cut {cut!r} is not a block input; block "
-                             f"inputs are {known}")
-        returned = aliases.get(cut, aliases.get(inp, inp))
-        if returned not in loop.output_labels:
-            raise ValueError(f"--cut {cut!r}: the signal that drives it, "
-                             f"{returned!r}, is not an output of the loop")
-        injected = f"{inp}_injected"
-        fr, xo, uo = frozen_loop(loop, x_op, u_op, args.freeze,
-                                 cut={cut: injected})
-        loops[cut] = loop_transfer(fr, xo, uo, [injected], [returned])
-        margins[cut] = loop_margins(loops[cut])
+    x_op, u_op, res, point = operating_point(
+        loop, held_inputs(loop, args.input), args.at)
+    loops = cut_loop_transfers(loop, args.cut, x_op, u_op, args.freeze)
+    margins = {cut: loop_margins(L) for cut, L in loops.items()}
     report = {"loop": args.loop, "freeze": args.freeze,
               "operating_point": point, "operating_point_residual": res,
               "margins": margins}
     if args.plot:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        from .plotting import plot_loop_margins
-        make_folder(args.plot, "--plot")
-        for cut, L in loops.items():
-            fig = plot_loop_margins(
-                L, margins[cut], title=f"{args.loop} broken at {cut}, "
-                f"{args.freeze} frozen, {point}")
-            save_figure(fig, os.path.join(args.plot,
-                                          f"margins_{cut}.png"), dpi=100)
-            plt.close(fig)
+        _save_margin_plots(args.plot, loops, margins, lambda cut: (
+            f"{args.loop} broken at {cut}, {args.freeze} frozen, {point}"))
     if args.json:
         print(json.dumps(jsonable(report), indent=2, allow_nan=False))
         return 0
@@ -598,19 +534,28 @@ def _user_margins(args):
           f"the {point}")
     for cut, m in margins.items():
         print(f"  {cut}: GM {m['gain_margin_dB']:.3g} dB (lower "
-              f"{_db(m['gain_margin_lower'])}, upper "
-              f"{_db(m['gain_margin_upper'])}), PM "
+              f"{_db(m['gain_margin_lower']):.3g} dB, upper "
+              f"{_db(m['gain_margin_upper']):.3g} dB), PM "
               f"{m['phase_margin']:.3g} deg, DM {m['delay_margin']:.3g} s, "
               f"disk α {m['disk_margin']:.3g}; closed loop "
               f"{'stable' if m['closed_loop_stable'] else 'UNSTABLE'}")
     return 0
 
 
-def _db(g):
-    import math
-    if g == 0:
-        return "-inf dB"
-    return "inf dB" if math.isinf(g) else f"{20 * math.log10(g):.3g} dB"
+def _save_margin_plots(folder, loops, margins, title, note=""):
+    """A Bode/Nyquist figure per loop, ``margins_<name>.png`` in `folder`
+    (`title`: the figure's title for a loop's name)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .plotting import plot_loop_margins
+    make_folder(folder, "--plot")
+    for name, L in loops.items():
+        fig = plot_loop_margins(L, margins[name], title=title(name),
+                                note=note)
+        save_figure(fig, os.path.join(folder, f"margins_{name}.png"),
+                    dpi=100)
+        plt.close(fig)
 
 
 def _margins_report(args):
@@ -656,20 +601,9 @@ def _margins_report(args):
               "freeze": args.freeze, "operating_point": point,
               "operating_point_residual": res, "margins": margins}
     if args.plot:
-        import os
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        from .plotting import plot_loop_margins
-        make_folder(args.plot, "--plot")
-        for name, L in loops.items():
-            fig = plot_loop_margins(
-                L, margins[name], title=f"{args.system} loop broken at "
-                f"{name}, {args.freeze} frozen, law {args.law}, case "
-                f"{args.case}", note=note)
-            save_figure(fig, os.path.join(args.plot, f"margins_{name}.png"),
-                        dpi=100)
-            plt.close(fig)
+        _save_margin_plots(args.plot, loops, margins, lambda name: (
+            f"{args.system} loop broken at {name}, {args.freeze} frozen, "
+            f"law {args.law}, case {args.case}"), note=note)
     if args.json:
         print(json.dumps(jsonable(report), indent=2, allow_nan=False))
         return

@@ -206,7 +206,7 @@ class _Call:
     def __call__(self, t, x, u, params):
         out = self.fun(t, np.asarray(x, float), np.asarray(u, float),
                        self.record.one(params))
-        return _shaped(out, self.rows, self.what)
+        return kernel_values(out, self.rows, self.what)
 
     def batch(self, t, X, U, params):
         n = X.shape[1]
@@ -214,7 +214,7 @@ class _Call:
         Xt, Ut = np.ascontiguousarray(X.T), np.ascontiguousarray(U.T)
         out = np.empty((self.rows, n))
         for c, p in enumerate(self.record.cases(params, n)):
-            out[:, c] = _shaped(fun(t, Xt[c], Ut[c], p), self.rows,
+            out[:, c] = kernel_values(fun(t, Xt[c], Ut[c], p), self.rows,
                                 self.what)
         return out
 
@@ -224,10 +224,6 @@ class _Call:
         if self._compiled is None:
             self._compiled = _jitted(self.kernel)
         return self._compiled
-
-
-def _shaped(out, rows, what):
-    return kernel_values(out, rows, what)
 
 
 class FastNonlinearIOSystem(Block):

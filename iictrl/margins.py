@@ -40,7 +40,7 @@ from .errors import SimulationError
 
 __all__ = ["freeze_at", "frozen_loop", "loop_transfer", "loop_margins",
            "disk_margin", "balanced_sensitivity", "crossovers",
-           "margins_table", "jsonable", "state_at",
+           "margins_table", "jsonable", "state_at", "cut_loop_transfers",
            "refine_equilibrium", "sweep_configurations", "sweep_rows",
            "FREEZINGS", "MarginsTable",
            "LINEARIZATIONS"]
@@ -562,6 +562,55 @@ def frozen_loop(sys: ct.InterconnectedSystem, x_op: ArrayLike,
         extra.append(ulist[sys.input_offset[j] + blk.input_labels.index(inp)])
     u_new = np.concatenate([u_op, extra]) if extra else u_op
     return frozen, x_op, u_new
+
+
+def cut_loop_transfers(sys: ct.InterconnectedSystem, cuts: Sequence[str],
+                       x_op: ArrayLike, u_op: ArrayLike,
+                       mode: str = "integrators") -> dict:
+    """Frozen loop transfer functions of a loop broken at block inputs,
+    one SISO loop per cut.
+
+    Parameters
+    ----------
+    sys : OrderedInterconnectedSystem
+        A loop made by :func:`~iictrl.wiring.closed_loop`.
+    cuts : sequence of str
+        Block inputs ``'block.input'``: each breaks the loop there; the
+        signal returned is the one that drove it (its alias in the
+        loop's wiring, else the signal of the same name).
+    x_op, u_op : array_like
+        Operating point of `sys` (states, inputs).
+    mode : {'integrators', 'estimates', 'none'}
+        Freezing of the controllers (:func:`frozen_loop`).
+
+    Returns
+    -------
+    dict
+        ``{cut: StateSpace L(s)}`` (:func:`loop_transfer`; its input is
+        ``'<input>_injected'``).
+
+    Raises
+    ------
+    ValueError
+        A cut that is not a block input, or whose driving signal is not
+        an output of `sys`; and as :func:`loop_transfer` raises.
+    """
+    aliases = (getattr(sys, "wiring", None) or {}).get("aliases") or {}
+    known = [f"{b.name}.{i}" for b in sys.syslist for i in b.input_labels]
+    loops = {}
+    for cut in cuts:
+        if cut not in known:
+            raise ValueError(f"cut {cut!r} is not a block input; block "
+                             f"inputs are {known}")
+        inp = cut.partition(".")[2]
+        returned = aliases.get(cut, aliases.get(inp, inp))
+        if returned not in sys.output_labels:
+            raise ValueError(f"cut {cut!r}: the signal that drives it, "
+                             f"{returned!r}, is not an output of the loop")
+        injected = f"{inp}_injected"
+        fr, xo, uo = frozen_loop(sys, x_op, u_op, mode, cut={cut: injected})
+        loops[cut] = loop_transfer(fr, xo, uo, [injected], [returned])
+    return loops
 
 
 def state_at(resp, t):

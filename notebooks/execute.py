@@ -84,19 +84,6 @@ def execute(path, fast, timeout, store=True):
     return wall
 
 
-def _timeout(text):
-    """argparse type of --timeout: seconds per cell, > 0 and finite."""
-    import math
-    try:
-        val = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}")
-    if not (math.isfinite(val) and val > 0):
-        raise argparse.ArgumentTypeError(
-            f"must be > 0 and finite [s per cell], got {text}")
-    return val
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*")
@@ -106,7 +93,9 @@ def main(argv=None):
                       "stored")
     mode.add_argument("--full", action="store_true",
                       help="only the full studies, stored")
-    ap.add_argument("--timeout", type=_timeout, default=900.0,
+    # > 0 and finite [s per cell], as the iictrl command line's times
+    from iictrl.cli import _positive_float
+    ap.add_argument("--timeout", type=_positive_float, default=900.0,
                     help="per cell [s] (default 900)")
     args = ap.parse_args(argv)
     paths = sorted(HERE.glob("*.ipynb"))

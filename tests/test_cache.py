@@ -394,7 +394,7 @@ def test_cache_files_are_private_under_any_umask(cache):
 @pytest.mark.parametrize("attack", ["hard link", "group-writable",
                                     "symlink", "other owner"])
 def test_a_cache_file_is_checked_again_when_it_is_loaded(cache, tmp_path,
-                                                        attack):
+                                                        monkeypatch, attack):
     """Between the folder's check and numba's read, a file that is not the
     user's own private regular file is not read (on its descriptor)."""
     if attack == "other owner" and not IS_ROOT:
@@ -416,14 +416,10 @@ def test_a_cache_file_is_checked_again_when_it_is_loaded(cache, tmp_path,
         else:
             os.chown(f, NOBODY, NOBODY)
     # the load itself, past cache_dir's check of the folder
-    monkeypatch_check = _cache.check_private
-    try:
-        _cache.check_private = lambda path, uid=None: None
-        with pytest.warns(_cache.CacheWarning, match="cache file refused"):
-            mod = fused._load(text)
-            assert mod.evaluate(1.0) == 2.0
-    finally:
-        _cache.check_private = monkeypatch_check
+    monkeypatch.setattr(_cache, "check_private", lambda path, uid=None: None)
+    with pytest.warns(_cache.CacheWarning, match="cache file refused"):
+        mod = fused._load(text)
+        assert mod.evaluate(1.0) == 2.0
     assert not marker.exists()
     _forget(text)
 

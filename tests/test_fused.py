@@ -370,7 +370,8 @@ def test_numba_batches_of_one_thread_and_many_agree():
     for threads in (1, 3):
         cs = fast
         Xs, Y, status, errors, failed = cs._simulate_batch(
-            T, _batch_inputs(cs, T, U, 5), X0.T.copy(), 5, None, True,
+            T, _batch_inputs(cs, T, U, 5), X0.T.copy(), 5,
+            np.ones(len(T) - 1, np.int64), True,
             cs._params, np.arange(cs.noutputs), threads=threads)
         assert status == ["ok"] * 5
         outs.append((Xs, Y))

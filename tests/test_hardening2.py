@@ -255,14 +255,8 @@ def test_the_dask_path_validates_before_starting_a_cluster(
 
 # -- the command line's smaller edges ---------------------------------------
 def test_exit_3_with_json_still_says_why_on_stderr(tmp_path, capsys):
-    from iictrl.studies.campaign import case_draw
-    from iictrl.studies.store import CampaignStore
-    path = tmp_path / "lost.sqlite"
-    with CampaignStore(str(path), STORE_META) as st:
-        st.write([dict(case=k, draw=case_draw("ahv-fig5", 0, k),
-                       status="diverged", reason="lost",
-                       metrics={"t_fail": 1.0}, elapsed=1.0)
-                  for k in range(4)])
+    from test_store import lost_store
+    path = lost_store(tmp_path / "lost.sqlite", STORE_META)
     assert main(STORE_ARGS + ["--store", str(path), "--resume",
                               "--json"]) == 3
     out = capsys.readouterr()

@@ -245,13 +245,20 @@ def test_a_full_disk_at_creation_is_named_and_leaves_no_file(
     assert os.listdir(tmp_path) == []
 
 
-def test_a_campaign_with_no_case_kept_exits_3(tmp_path, capsys):
-    path = tmp_path / "lost.sqlite"
-    with CampaignStore(str(path), META) as st:
-        st.write([dict(case=k, draw=case_draw("ahv-fig5", 0, k),
+def lost_store(path, meta=META):
+    """A finished store of `meta` whose every case diverged (rows made
+    up: this tests the store and the exit code, not the simulation)."""
+    with CampaignStore(str(path), meta) as st:
+        st.write([dict(case=k, draw=case_draw(meta["scenario"], meta["seed"],
+                                              k),
                        status="diverged", reason="lost",
                        metrics={"t_fail": 1.0}, elapsed=1.0)
-                  for k in range(2)])
+                  for k in range(meta["n"])])
+    return path
+
+
+def test_a_campaign_with_no_case_kept_exits_3(tmp_path, capsys):
+    path = lost_store(tmp_path / "lost.sqlite")
     assert main(ARGS + ["--store", str(path), "--resume"]) == 3
     captured = capsys.readouterr()
     assert "success rate 0.000" in captured.out

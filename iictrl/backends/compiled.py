@@ -366,7 +366,9 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         raise ValueError(f"lockstep must be None, True or False, got "
                          f"{lockstep!r}")
     _check_rk4_step(cs, dt if dt is not None else float(np.max(np.diff(T))))
-    rk4_steps(T, dt)                  # refuses a step count beyond bounds
+    # RK4 steps per output interval (refused beyond the bound, before
+    # anything is allocated); both batch paths march by them
+    steps = rk4_steps(T, dt)
     nt = len(T)
     # --- number of cases and per-case arrays
     sizes = set()
@@ -446,12 +448,12 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
     try:
         if isinstance(cs, FusedSystem):
             Xs, Ys, status, errors, failed_at = cs._simulate_batch(
-                T, Uarr, X, N, dt, record_states, batch_params, rows,
+                T, Uarr, X, N, steps, record_states, batch_params, rows,
                 threads, lockstep)
             return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status,
                                errors, failed_at, time.perf_counter() - t0,
                                [cs.output_labels[r] for r in rows])
-        return _simulate_batch(cs, T, Uarr, X, N, dt, record_states,
+        return _simulate_batch(cs, T, Uarr, X, N, steps, record_states,
                                batch_params, t0, rows)
     finally:
         cs._params = saved
@@ -468,14 +470,14 @@ def _per_case_list(value, n):
         return value
 
 
-def _simulate_batch(cs, T, Uarr, X, N, dt, record_states, batch_params,
+def _simulate_batch(cs, T, Uarr, X, N, steps, record_states, batch_params,
                     t0, rows):
     """The numpy batch path of :func:`simulate_batch` (a
-    :class:`_BatchRun`)."""
+    :class:`_BatchRun`; `steps`: RK4 steps per output interval)."""
     run = _BatchRun(cs, T, Uarr, N, record_states, batch_params, rows)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         # overflow and NaN are caught per case by the guards
-        run.march(X, dt)
+        run.march(X, steps)
     Xs = run.Xs if run.Xs is not None else np.full((N, cs.nstates, 1),
                                                    np.nan)
     return BatchResult(cs, T, Xs, run.Ys, np.asarray(Uarr), run.status,
@@ -591,15 +593,16 @@ class _BatchRun:
         return Xa, idx
 
     # -- the time loop
-    def march(self, X, dt):
+    def march(self, X, steps):
+        """March the live cases through T, `steps` RK4 steps per output
+        interval."""
         T = self.T
-        self.steps = rk4_steps(T, dt)
         Xa, alive = self.record(0, T[0], X, np.arange(self.N))
         for i in range(len(T) - 1):
             if not len(alive):
                 break
             span = T[i + 1] - T[i]
-            m = int(self.steps[i])
+            m = int(steps[i])
             h = span / m
             for s in range(m):
                 Xa, alive = self._step(T[i] + s * h, h, i, Xa, alive)

@@ -76,7 +76,6 @@ import weakref
 import numpy as np
 
 from . import cache as _cache
-from .._limits import rk4_steps
 from .ordered import block_kernel, regressor_kernel
 from ..backstepping import find_law, ii_law, ii_work_rows
 from .core import CompiledSystem
@@ -928,6 +927,12 @@ def _trace_values(fun, tag, tape, args, size):
     return vals
 
 
+#: The module of iictrl's own fixed kernels (linear blocks, the guard):
+#: not called as written by _check_lengths (their helpers are numba
+#: dispatchers, which Python would compile).
+_OWN_KERNELS = __name__.rsplit(".", 1)[0] + ".kernels"
+
+
 def _traced_number(v):
     """A traced value the generated code can store: a tape symbol or a
     real number (None, text or an array are not)."""
@@ -1180,7 +1185,7 @@ class FusedSystem(CompiledSystem):
         from .._validate import kernel_values
         for alias, what, sizes, parg, size in src.checks:
             own = getattr(_as_written(src.objects[alias]), "__module__",
-                          "") == __name__.rsplit(".", 1)[0] + ".kernels"
+                          "") == _OWN_KERNELS
             if len(sizes) == 2 and not own:  # a block's f(t, x, u, p)
                 # (a kernel with `out` returns a new array without it;
                 # one that cannot run as Python is left to numba)
@@ -1308,15 +1313,16 @@ class FusedSystem(CompiledSystem):
             f"{t:.6g} s: the step size fell below the spacing of "
             f"floating-point numbers", t=float(t), block=self.name)
 
-    def _simulate_batch(self, T, Uarr, X, N, dt, record_states, batch_params,
-                        rows, threads=None, lockstep=None):
+    def _simulate_batch(self, T, Uarr, X, N, msub, record_states,
+                        batch_params, rows, threads=None, lockstep=None):
         """:func:`~iictrl.backends.compiled.simulate_batch` in compiled code:
         the fixed-step RK4 of :func:`iictrl.backends.integrators.rk4_batch`
         (each case alone) or :func:`~iictrl.backends.integrators.
         rk4_lockstep` (the cases of a slice together; `lockstep` as
         simulate_batch documents it), slices of the cases on `threads`
         threads (default one per CPU), with the numpy path's stages, hold
-        and failure rules.
+        and failure rules; `msub` the RK4 steps of each output interval
+        (:func:`iictrl._limits.rk4_steps`).
 
         Returns
         -------
@@ -1326,7 +1332,6 @@ class FusedSystem(CompiledSystem):
         from . import integrators as _integrators
         from .core import _slice_param
         nt, n, m = len(T), self.nstates, self.ninputs
-        msub = rk4_steps(T, dt)
         Pm = self._case_vectors(batch_params, N)
         og = (np.asarray(self._ogather, np.int64)[rows]
               if self._ogather is not None else np.zeros(0, np.int64))

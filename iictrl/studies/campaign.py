@@ -663,10 +663,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     n, horizon, spread, dt, workers = _check_campaign(
         scenario, n, seed, workers, executor, chunk, horizon, spread, dt,
         law, timeout, oversubscribe, start, design, backend)
-    if resume and not os.path.exists(store):
-        raise ValueError(f"store {store!r} does not exist: nothing to "
-                         f"resume (check the path, or drop --resume to "
-                         f"start the campaign)")
+    _check_resume(store, resume)
     backend = _campaign_backend(backend, store, scenario, horizon, law,
                                 design)
     meta = _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
@@ -760,6 +757,14 @@ def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
         raise ValueError(f"backend must be one of {CAMPAIGN_BACKENDS}, got "
                          f"{backend!r}")
     return n, horizon, spread, dt, workers
+
+
+def _check_resume(store, resume):
+    """Refuse to resume a store that does not exist."""
+    if resume and not os.path.exists(store):
+        raise ValueError(f"store {store!r} does not exist: nothing to "
+                         f"resume (check the path, or drop --resume to "
+                         f"start the campaign)")
 
 
 def _campaign_backend(backend, store, scenario, horizon, law, design):
