@@ -39,7 +39,6 @@ import importlib.util
 import inspect
 import os
 import shutil
-import stat
 import sys as _sys
 import tempfile
 import warnings
@@ -108,9 +107,7 @@ def _trusted(path):
         st = os.lstat(path)
     except OSError:
         return False
-    return (stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
-            and st.st_nlink == 1
-            and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH))
+    return _cache.file_problem(st) is None
 
 
 def _import(name, path):

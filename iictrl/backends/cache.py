@@ -230,6 +230,22 @@ def write_private(path, text):
         fh.write(text)
 
 
+def file_problem(st):
+    """Why a file (its ``stat`` result, not following links) must not be
+    loaded from the cache, or None: it must be a regular file of this
+    user with one link and no group or other write bit."""
+    if not stat.S_ISREG(st.st_mode):
+        return "not a regular file"
+    if st.st_uid != os.getuid():
+        return f"owned by uid {st.st_uid}, not by {os.getuid()}"
+    if _writable_by_others(st):
+        return (f"writable by group or others (mode "
+                f"{stat.S_IMODE(st.st_mode):o})")
+    if st.st_nlink != 1:
+        return f"a file with {st.st_nlink} links"
+    return None
+
+
 def open_trusted(path):
     """`path` opened for reading in binary mode if it is a regular file of
     this user with one link and no group or other write bit (checked on
@@ -249,17 +265,7 @@ def open_trusted(path):
     except OSError as exc:
         raise PermissionError(f"{path!r} cannot be opened ({exc.strerror};"
                               f" a symlink is refused)") from None
-    st = os.fstat(fd)
-    why = None
-    if not stat.S_ISREG(st.st_mode):
-        why = "not a regular file"
-    elif st.st_uid != os.getuid():
-        why = f"owned by uid {st.st_uid}, not by {os.getuid()}"
-    elif _writable_by_others(st):
-        why = (f"writable by group or others (mode "
-               f"{stat.S_IMODE(st.st_mode):o})")
-    elif st.st_nlink != 1:
-        why = f"a file with {st.st_nlink} links"
+    why = file_problem(os.fstat(fd))
     if why:
         os.close(fd)
         raise PermissionError(f"{path!r} is {why}")
