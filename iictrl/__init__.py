@@ -20,6 +20,11 @@ that compose with `control.interconnect`:
   their margins; more in :mod:`iictrl.margins`)
 - :func:`transient_metrics` (overshoot, settling time, peak error of a
   step response)
+- :class:`Campaign` and :func:`run_campaign` (Monte Carlo campaigns of any
+  loop into a resumable :class:`CampaignStore`), with :class:`Uncertainty`
+  (:class:`Uniform`, :class:`Normal`) over named block parameters and the
+  metrics :class:`Tracking`, :class:`Peak`, :class:`TimeAtLimits` and
+  :class:`Metric`
 """
 
 import sys as _sys
@@ -65,7 +70,11 @@ try:
                           loop_transfer, margins_table)
     from .wiring import check_param_collisions, closed_loop, initial_state
     from .frames import to_dataframe
-    from .metrics import transient_metrics
+    from .metrics import (Metric, Peak, TimeAtLimits, Tracking,
+                          transient_metrics)
+    from .uncertainty import Normal, Uncertainty, Uniform
+    from .montecarlo import Campaign, run_campaign
+    from .store import CampaignStore, StoreError
 except KeyboardInterrupt:
     _interrupted_while_importing()
     raise
@@ -103,4 +112,7 @@ __all__ = [
     "check_param_collisions", "closed_loop", "initial_state",
     "loop_margins", "loop_transfer", "frozen_loop", "disk_margin",
     "margins_table", "to_dataframe", "transient_metrics",
+    "Campaign", "run_campaign", "Uncertainty", "Uniform", "Normal",
+    "Tracking", "Peak", "TimeAtLimits", "Metric", "CampaignStore",
+    "StoreError",
 ]

@@ -32,7 +32,6 @@ MOVED = {
     "iictrl.openloop": "iictrl.plants.ahv_openloop",
     "iictrl.ahv_control": "iictrl.studies.ahv_control",
     "iictrl.campaign": "iictrl.studies.campaign",
-    "iictrl.store": "iictrl.studies.store",
     "iictrl.compare": "iictrl.studies.compare",
     "iictrl.faults": "iictrl.studies.faults",
     "iictrl.laws": "iictrl.studies.laws",

@@ -76,6 +76,52 @@ def build_loop(spec, option="--loop"):
     return loop
 
 
+class UserLoop:
+    """A picklable builder of a user's loop by its ``--loop`` spec: a
+    worker process loads the file (or module) itself and calls the
+    function (a file's path is made absolute where the spec is read)."""
+
+    def __init__(self, spec, option="--loop"):
+        load_function(spec, option)            # checked here, at once
+        where, name = spec.split(":")
+        if where.endswith(".py") or os.sep in where:
+            where = os.path.abspath(where)
+        self.spec, self.option = f"{where}:{name}", option
+
+    def __call__(self):
+        return build_loop(self.spec, self.option)
+
+    def __repr__(self):
+        return f"UserLoop({self.spec!r})"
+
+
+def parse_box(items, option="--box"):
+    """``{'block.param': (lo, hi)}`` from ``BLOCK.PARAM=LO:HI`` strings
+    (ValueError naming `option` and the item)."""
+    import math
+    box = {}
+    for item in items or []:
+        name, sep, rng = item.partition("=")
+        lo, sep2, hi = rng.partition(":")
+        if not sep or not sep2 or name.count(".") != 1 or \
+                not all(name.split(".")):
+            raise ValueError(f"{option} must be BLOCK.PARAM=LO:HI, got "
+                             f"{item!r}")
+        try:
+            bounds = (float(lo), float(hi))
+        except ValueError:
+            raise ValueError(f"{option} {name}: LO and HI must be numbers, "
+                             f"got {rng!r}") from None
+        if not all(math.isfinite(b) for b in bounds) or \
+                bounds[0] > bounds[1]:
+            raise ValueError(f"{option} {name}: need finite LO <= HI, got "
+                             f"{rng!r}")
+        if name in box:
+            raise ValueError(f"{option} {name} is given twice")
+        box[name] = bounds
+    return box
+
+
 def held_inputs(loop, items):
     """The loop's inputs [their units] from `items` (``--input
     NAME=VALUE`` strings), the rest at their declared defaults."""

@@ -170,20 +170,11 @@ def _add_margins(sub):
                          "time T [s] (the state of a run from the loop's "
                          "initial state to T) or equilibrium (the default: "
                          "refined from the initial state, inputs held)")
-    mg.add_argument("--loop", default=None, metavar="FILE.py:FUNCTION",
-                    help="your own loop instead of --system: FUNCTION() in "
-                         "FILE.py (or package.module:FUNCTION) returns an "
-                         "iictrl.closed_loop. THIS RUNS THAT FILE'S CODE; "
-                         "only the path you name is loaded")
+    _add_loop_options(mg, "--system", "")
     mg.add_argument("--cut", action="append", default=None,
                     metavar="BLOCK.INPUT",
                     help="with --loop: break the loop at this block input "
                          "(repeatable: one SISO loop each)")
-    mg.add_argument("--input", action="append", default=None,
-                    metavar="NAME=VALUE",
-                    help="with --loop: a loop input held at VALUE (its "
-                         "unit); inputs with a declared default may be "
-                         "left out")
     mg.add_argument("--plant", choices=["flexible", "rigid"],
                     default="flexible",
                     help="AHV truth model (flexible data ILLUSTRATIVE)")
@@ -196,14 +187,30 @@ def _add_margins(sub):
                          "(MIMO: μ and σ̄ of ½(S − T) with the disk margin)")
 
 
+def _add_loop_options(parser, instead, where):
+    """``--loop`` and ``--input`` of a command that takes a user's loop
+    `instead` of one of the paper's."""
+    parser.add_argument(
+        "--loop", default=None, metavar="FILE.py:FUNCTION",
+        help=f"your own loop instead of {instead}: FUNCTION() in FILE.py "
+             f"(or package.module:FUNCTION) returns an iictrl.closed_loop. "
+             f"THIS RUNS THAT FILE'S CODE{where}; only the path you name "
+             f"is loaded")
+    parser.add_argument(
+        "--input", action="append", default=None, metavar="NAME=VALUE",
+        help="with --loop: a loop input held at VALUE (its unit); inputs "
+             "with a declared default may be left out")
+
+
 def _add_montecarlo(sub):
     """The ``iictrl montecarlo`` sub-parser."""
     from .studies.ahv import DESIGNS
     from .studies.campaign import SCENARIOS
     from .studies.laws import LAWS
     mc = sub.add_parser(
-        "montecarlo", help="Monte Carlo campaign over ΔC (uniform ±40 %% per "
-                           "coefficient) into an SQLite store; resumable",
+        "montecarlo", help="Monte Carlo campaign into an SQLite store, "
+                           "resumable: an AHV scenario (ΔC uniform ±40 %% "
+                           "per coefficient) or your own loop (--loop)",
         epilog="exit codes: 0 the campaign is stored and at least one case "
                "kept the loop; 2 bad input or an unusable store (one line "
                "on stderr, nothing computed); 3 every case is stored but "
@@ -211,23 +218,37 @@ def _add_montecarlo(sub):
                "error or timeout: run again with --resume); 130/143 "
                "interrupted by SIGINT/SIGTERM (finished chunks are kept: "
                "resume with --resume)")
-    mc.add_argument("--scenario", choices=sorted(SCENARIOS),
-                    default="ahv-fig5",
-                    help="the Fig. 5 manoeuvre, with the Fig. 6 noise, or "
-                         "with a fault (ahv-<fault>, see iictrl faults)")
-    mc.add_argument("--law", choices=list(LAWS), default="ii-sigma",
-                    help="adaptive law of both controllers (default "
+    mc.add_argument("--scenario", choices=sorted(SCENARIOS), default=None,
+                    help="the Fig. 5 manoeuvre (ahv-fig5, the default "
+                         "without --loop), with the Fig. 6 noise, or with "
+                         "a fault (ahv-<fault>, see iictrl faults)")
+    _add_loop_options(mc, "--scenario", " (here and in every worker)")
+    mc.add_argument("--box", action="append", default=None,
+                    metavar="BLOCK.PARAM=LO:HI",
+                    help="with --loop: the block parameter uniform in "
+                         "[LO, HI] (its unit; repeatable)")
+    mc.add_argument("--track", action="append", default=None,
+                    metavar="OUTPUT:REFERENCE",
+                    help="with --loop: tracking metrics of OUTPUT against "
+                         "REFERENCE (loop outputs; repeatable)")
+    mc.add_argument("--tol", type=_positive_float, default=None,
+                    help="with --track: the summary gives per pair the "
+                         "share of cases whose max |error| over the last "
+                         "fifth of the horizon is <= TOL (the output's "
+                         "unit)")
+    mc.add_argument("--law", choices=list(LAWS), default=None,
+                    help="adaptive law of both AHV controllers (default "
                          "ii-sigma, the paper's)")
     mc.add_argument("--n", type=_count, default=None,
                     help="cases (required, except for ahv-corners, whose "
                          "cases are fixed)")
     mc.add_argument("--start", choices=["truth-trim", "nominal-trim"],
-                    default="truth-trim",
-                    help="truth-trim (default): each case starts trimmed "
-                         "for its own ΔC, the estimates at nominal; "
+                    default=None,
+                    help="AHV: truth-trim (default): each case starts "
+                         "trimmed for its own ΔC, the estimates at nominal; "
                          "nominal-trim: every case at the nominal trim "
                          "(the paper's study)")
-    mc.add_argument("--design", choices=list(DESIGNS), default="default",
+    mc.add_argument("--design", choices=list(DESIGNS), default=None,
                     help=DESIGN_HELP)
     mc.add_argument("--backend", choices=["auto", "numpy", "numba"],
                     default="auto",
@@ -235,7 +256,7 @@ def _add_montecarlo(sub):
                          "thread in lockstep; needs iictrl[fast]) or numpy "
                          "(vectorized over the cases of a chunk); auto "
                          "(default): the backend an existing store records, "
-                         "else numba when installed and the scenario's "
+                         "else numba when installed and the "
                          "loop compiles on it, else numpy. Recorded in the "
                          "store")
     mc.add_argument("--seed", type=_seed, default=0)
@@ -252,11 +273,12 @@ def _add_montecarlo(sub):
                     help="dask scheduler address (default: a LocalCluster)")
     mc.add_argument("--chunk", type=_count, default=None,
                     help="cases per batch (default n/workers, 8..512)")
-    mc.add_argument("--horizon", type=_positive_float, default=150.0,
-                    help="simulated time [s], > 60 (default 150)")
+    mc.add_argument("--horizon", type=_positive_float, default=None,
+                    help="simulated time [s]: AHV > 60 (default 150); "
+                         "--loop default 10")
     mc.add_argument("--dt", type=_positive_float, default=0.01,
-                    help="RK4 step [s], at most 0.05 (default 0.01; "
-                         "ahv-input-delay needs 0.002: its delay has a "
+                    help="RK4 step [s] (default 0.01); AHV at most 0.05 "
+                         "(ahv-input-delay needs 0.002: its delay has a "
                          "pole near 1000 1/s)")
     mc.add_argument("--resume", action="store_true",
                     help="continue a store of the same campaign (cases "
@@ -425,23 +447,18 @@ def _compare_plots(out, folder):
         plt.close(fig)
 
 
-def _dask_executor(args):
+def _dask_executor(args, check):
     """The dask client (and the LocalCluster it owns, or None for a
     --scheduler) of ``montecarlo --executor dask``, started only after
-    every argument is checked; the local cluster's workers are capped at
-    the CPU count as the process pool's are."""
+    `check` (every argument) has passed; the local cluster's workers are
+    capped at the CPU count as the process pool's are."""
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
         raise ValueError("--executor dask needs the optional extra: pip "
                          "install 'iictrl[dask]'")
-    from .studies.campaign import _check_campaign, _check_resume
-    _check_campaign(
-        args.scenario, args.n, args.seed, args.workers,
-        None if args.scheduler is None else "remote", args.chunk,
-        args.horizon, 0.4, args.dt,  # 0.4: run_campaign's spread
-        args.law, args.timeout,
-        args.oversubscribe, args.start, args.design, args.backend)
+    from .montecarlo import _check_resume
+    check(None if args.scheduler is None else "remote")
     _check_resume(args.store, args.resume)
     if args.scheduler:
         return Client(args.scheduler), None
@@ -451,25 +468,32 @@ def _dask_executor(args):
     return Client(cluster), cluster
 
 
+_AHV_OPTIONS = ("scenario", "law", "start", "design")
+_LOOP_OPTIONS = ("box", "input", "track", "tol")
+
+
 def _montecarlo(args):
     import json
-    from .studies.campaign import run_campaign
     from .margins import jsonable
     if args.scheduler and args.executor != "dask":
         raise ValueError("--scheduler needs --executor dask")
-    if args.n is None and args.scenario != "ahv-corners":
-        raise ValueError(f"--n is required for --scenario {args.scenario}")
-    executor, cluster = _dask_executor(args) if args.executor == "dask" \
-        else (None, None)
+    if args.loop is not None:
+        given = [f"--{o}" for o in _AHV_OPTIONS
+                 if getattr(args, o) is not None]
+        if given:
+            raise ValueError(f"{given} are options of the AHV scenarios, "
+                             f"not of --loop")
+        campaign, run, check = _user_campaign(args)
+    else:
+        given = [f"--{o}" for o in _LOOP_OPTIONS
+                 if getattr(args, o) is not None]
+        if given:
+            raise ValueError(f"{given} need --loop")
+        run, check = _ahv_campaign(args)
+    executor, cluster = _dask_executor(args, check) \
+        if args.executor == "dask" else (None, None)
     try:
-        out = run_campaign(args.store, args.scenario, args.n, args.seed,
-                           workers=args.workers, executor=executor,
-                           chunk=args.chunk, resume=args.resume,
-                           horizon=args.horizon, timeout=args.timeout,
-                           law=args.law, oversubscribe=args.oversubscribe,
-                           start=args.start, dt=args.dt,
-                           design=args.design, backend=args.backend,
-                           progress=False if args.quiet else None)
+        out = run(executor)
     finally:
         if executor is not None:
             executor.close()
@@ -485,6 +509,113 @@ def _montecarlo(args):
     if args.json:
         print(json.dumps(jsonable(out), indent=2, allow_nan=False))
         return code
+    if args.loop is not None:
+        _print_loop_campaign(args, out)
+    else:
+        _print_ahv_campaign(args, out)
+    return code
+
+
+def _ahv_campaign(args):
+    """``montecarlo --scenario``: its run and its argument check."""
+    from .studies.campaign import _check_campaign, run_campaign
+    scenario = args.scenario or "ahv-fig5"
+    law, start = args.law or "ii-sigma", args.start or "truth-trim"
+    design = args.design or "default"
+    horizon = 150.0 if args.horizon is None else args.horizon
+    args.scenario, args.start, args.design = scenario, start, design
+    if args.n is None and scenario != "ahv-corners":
+        raise ValueError(f"--n is required for --scenario {scenario}")
+
+    def check(executor):
+        _check_campaign(scenario, args.n, args.seed, args.workers, executor,
+                        args.chunk, horizon, 0.4, args.dt,  # run_campaign's
+                        law, args.timeout, args.oversubscribe,  # spread
+                        start, design, args.backend)
+
+    def run(executor):
+        return run_campaign(args.store, scenario, args.n, args.seed,
+                            workers=args.workers, executor=executor,
+                            chunk=args.chunk, resume=args.resume,
+                            horizon=horizon, timeout=args.timeout,
+                            law=law, oversubscribe=args.oversubscribe,
+                            start=start, dt=args.dt, design=design,
+                            backend=args.backend,
+                            progress=False if args.quiet else None)
+    return run, check
+
+
+def _user_campaign(args):
+    """``montecarlo --loop``: the campaign, its run and its check."""
+    from ._userload import UserLoop, held_inputs, parse_box
+    from .metrics import TimeAtLimits, Tracking
+    from .montecarlo import Campaign, check_execution, run_campaign
+    if args.n is None:
+        raise ValueError("--n is required with --loop")
+    if args.tol is not None and not args.track:
+        raise ValueError("--tol needs at least one --track OUTPUT:REFERENCE")
+    build = UserLoop(args.loop)
+    loop = build()
+    u = held_inputs(loop, args.input)
+    given = {item.partition("=")[0] for item in args.input or []}
+    tracks = []
+    for item in args.track or []:
+        out, sep, ref = item.partition(":")
+        if not sep or not out or not ref or ":" in ref:
+            raise ValueError(f"--track must be OUTPUT:REFERENCE, got "
+                             f"{item!r}")
+        tracks.append(Tracking(out, ref, tol=args.tol))
+    campaign = Campaign(
+        build, parse_box(args.box),
+        inputs={n: float(v) for n, v in zip(loop.input_labels, u)
+                if n in given},
+        horizon=10.0 if args.horizon is None else args.horizon,
+        dt=args.dt, metrics=[*tracks, TimeAtLimits()],
+        name=args.loop.rpartition(":")[2])
+    args.campaign = campaign
+
+    def check(executor):
+        check_execution(args.seed, args.workers, executor, args.chunk,
+                        args.timeout, args.oversubscribe, args.backend)
+
+    def run(executor):
+        return run_campaign(args.store, campaign, args.n, args.seed,
+                            workers=args.workers, executor=executor,
+                            chunk=args.chunk, resume=args.resume,
+                            timeout=args.timeout,
+                            oversubscribe=args.oversubscribe,
+                            backend=args.backend,
+                            progress=False if args.quiet else None)
+    return campaign, run, check
+
+
+def _print_percentiles(out, width=26):
+    print(f"{'metric (ok cases)':{width}s} {'p5':>10s} {'p50':>10s} "
+          f"{'p95':>10s} {'max':>10s}")
+    for m, p in out["percentiles"].items():
+        print(f"{m:{width}s} " + " ".join(f"{p[k]:10.4g}" for k in
+                                          ("p5", "p50", "p95", "max")))
+
+
+def _print_loop_campaign(args, out):
+    meta = out["meta"]
+    print(f"campaign {meta['campaign']} ({args.loop}), {out['cases']} cases "
+          f"(seed {args.seed}, {meta['backend']} backend) in {args.store}; "
+          f"ran {out['ran']} now in {out['wall_time']:.1f} s")
+    print("status: " + ", ".join(f"{k} {v}" for k, v in
+                                 sorted(out["status"].items())))
+    print(f"success rate {out['success_rate']:.3f} over the "
+          f"{out['feasible']} simulated cases")
+    for pair, t in out["tracking"].items():
+        share = "no --tol" if t["tol"] is None else (
+            f"share within {t['tol']:g}: {t['share']:.3f}")
+        print(f"tracking {pair}: last {t['window']:g} s, {share}")
+    _print_percentiles(out, 30)
+    for f in out["failed"][:5]:
+        print(f"{f['status']}: case {f['case']}: {f['reason'][:100]}")
+
+
+def _print_ahv_campaign(args, out):
     print(f"campaign {args.scenario} ({args.design} design) from the "
           f"{args.start}, "
           f"{out['cases']} cases (seed {args.seed}) in {args.store}; ran "
@@ -496,17 +627,12 @@ def _montecarlo(args):
           f"{out['success_rate']:.3f}, tracking rate (Fig. 5 bounds) "
           f"{out['tracking_rate']:.3f}, no sustained δe oscillation "
           f"{out['steady_rate']:.3f}")
-    print(f"{'metric (ok cases)':26s} {'p5':>10s} {'p50':>10s} {'p95':>10s} "
-          f"{'max':>10s}")
-    for m, p in out["percentiles"].items():
-        print(f"{m:26s} " + " ".join(f"{p[k]:10.4g}" for k in
-                                     ("p5", "p50", "p95", "max")))
+    _print_percentiles(out)
     for w in out["worst"]:
         print(f"worst: case {w['case']}: last-30-s |dh| "
               f"{w['metrics']['h_err_max_last']:.3g} ft")
     for f in out["failed"][:5]:
         print(f"{f['status']}: case {f['case']}: {f['reason'][:100]}")
-    return code
 
 
 def _user_margins(args):
@@ -728,7 +854,7 @@ def main(argv=None):
 
 
 def _main(argv):
-    from .studies.campaign import CampaignInterrupted
+    from .montecarlo import CampaignInterrupted
     from .plants.ahv_trim import TrimError
     parser = build_parser()
     args = parser.parse_args(argv)

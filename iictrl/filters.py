@@ -25,7 +25,7 @@ from .backends.ordered import Block, BlockKernel
 from .errors import NonFiniteSignalError
 
 __all__ = ["command_filter", "reference_prefilter", "filter_output_names",
-           "active_limits"]
+           "active_limits", "filter_channels"]
 
 
 def filter_output_names(input_name: str) -> tuple[str, str]:
@@ -105,26 +105,54 @@ def active_limits(sys, x, u, t=0.0):
     x, u = np.asarray(x, float), np.asarray(u, float)
     ulist, _ = sys._compute_static_io(t, x, u)
     found = []
-    for blk, io, so in zip(sys.syslist, sys.input_offset,
-                           sys.state_offset):
+    offsets = {blk.name: (io, so) for blk, io, so in zip(
+        sys.syslist, sys.input_offset, sys.state_offset)}
+    for ch in filter_channels(sys):
+        io, so = offsets[ch["filter"]]
+        c = ch["index"]
+        x_cd = float(ulist[io + c])
+        lo, hi = ch["lower"], ch["upper"]
+        if x_cd < lo or x_cd > hi:
+            found.append(dict(filter=ch["filter"], channel=ch["input"],
+                              limit="magnitude", value=x_cd,
+                              bound=lo if x_cd < lo else hi))
+            continue
+        cmd = ch["gain"] * (x_cd - float(x[so + 2 * c]))
+        if abs(cmd) > ch["rate"]:
+            found.append(dict(filter=ch["filter"], channel=ch["input"],
+                              limit="rate", value=cmd, bound=ch["rate"]))
+    return found
+
+
+def filter_channels(sys):
+    """The channels of every :func:`command_filter` block of `sys`.
+
+    Parameters
+    ----------
+    sys : InterconnectedSystem
+        A loop (or any interconnection of python-control systems).
+
+    Returns
+    -------
+    list of dict
+        Per channel, in block order: ``filter`` (block name), ``index``
+        (channel of the block), ``input`` (its x_cd signal) and
+        ``output`` (its x_c signal), ``lower``, ``upper`` [unit],
+        ``rate`` [unit/s] and ``gain`` = ω_n/(2ζ) [1/s] (the rate
+        command is gain·(S_M(x_cd) − x_c)).
+    """
+    out = []
+    for blk in getattr(sys, "syslist", ()):
         dyn = getattr(blk, "updfcn", None)
         if not isinstance(dyn, _FarrellDynamics):
             continue
         p = dyn.record.value
         for c, name in enumerate(dyn.inputs):
-            x_cd = float(ulist[io + c])
-            lo, hi = float(p.lower[c]), float(p.upper[c])
-            if x_cd < lo or x_cd > hi:
-                found.append(dict(filter=blk.name, channel=name,
-                                  limit="magnitude", value=x_cd,
-                                  bound=lo if x_cd < lo else hi))
-                continue
-            cmd = float(p.gain[c]) * (x_cd - float(x[so + 2 * c]))
-            if abs(cmd) > float(p.rate[c]):
-                found.append(dict(filter=blk.name, channel=name,
-                                  limit="rate", value=cmd,
-                                  bound=float(p.rate[c])))
-    return found
+            out.append(dict(filter=blk.name, index=c, input=name,
+                            output=blk.output_labels[2 * c],
+                            lower=float(p.lower[c]), upper=float(p.upper[c]),
+                            rate=float(p.rate[c]), gain=float(p.gain[c])))
+    return out
 
 
 def farrell_update(t, x, u, p, out=None):

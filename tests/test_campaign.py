@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from iictrl.studies.campaign import (METRICS, CampaignStore, StoreError,
-                                    case_draw, draw_uncertainty, run_campaign,
+                                    draw_uncertainty, run_campaign,
                                     summarize)
 from iictrl.plants.ahv_params import AHVParameters
 
@@ -44,10 +44,10 @@ class ThreadsExecutor(cf.Executor):
     def __init__(self):
         self.threads = []
 
-    def submit(self, fn, scenario, seed, cases, *args):
+    def submit(self, fn, campaign, seed, cases, *args):
         self.threads.append(args[-1])
         fut = cf.Future()
-        fut.set_result([dict(case=c, draw=case_draw(scenario, seed, c),
+        fut.set_result([dict(case=c, draw=campaign.draw(seed, c),
                              status="ok", reason="",
                              metrics=dict.fromkeys(METRICS, 0.5),
                              elapsed=0.0) for c in cases])
@@ -238,7 +238,7 @@ def test_dask_executor_gives_the_serial_results(tmp_path, numba_store):
 #: case stored, the others running or queued.
 _KILL_AFTER_FIRST_CHUNK = """
 import os, signal, sys
-from iictrl.studies import store
+from iictrl import store
 _write = store.CampaignStore.write
 def write(self, rows):
     _write(self, rows)

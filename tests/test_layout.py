@@ -100,11 +100,27 @@ def test_the_top_level_holds_the_toolbox():
     top = sorted(p.stem for p in PACKAGE.glob("*.py")
                  if not p.stem.startswith("_"))
     assert top == ["adaptive", "backstepping", "cli", "errors", "fastsys",
-                   "filters", "frames", "margins", "metrics", "plotting",
-                   "simulation", "wiring"]
+                   "filters", "frames", "margins", "metrics", "montecarlo",
+                   "plotting", "simulation", "store", "uncertainty",
+                   "wiring"]
     assert sorted(p.name for p in PACKAGE.iterdir() if p.is_dir()
                   and (p / "__init__.py").exists()) == [
         "backends", "plants", "studies"]
+
+
+def test_the_campaign_machinery_does_not_know_the_studies():
+    """Campaigns, stores, uncertainty and metrics serve any loop: none of
+    them imports the paper's studies or plants (the studies import
+    them)."""
+    modules = _modules()
+    for name in ("iictrl.montecarlo", "iictrl.store", "iictrl.uncertainty",
+                 "iictrl.metrics"):
+        deps = _imports(name, modules[name], modules)
+        assert not [d for d in deps if d.startswith(("iictrl.studies",
+                                                     "iictrl.plants"))], name
+    assert "iictrl.montecarlo" in _imports(
+        "iictrl.studies.campaign", modules["iictrl.studies.campaign"],
+        modules)
 
 
 def test_old_module_paths_still_work_with_a_deprecation():

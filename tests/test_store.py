@@ -230,7 +230,7 @@ def test_a_disk_full_mid_campaign_stops_and_says_what_is_kept(
 
 def test_a_full_disk_at_creation_is_named_and_leaves_no_file(
         tmp_path, monkeypatch):
-    import iictrl.studies.store as store
+    import iictrl.store as store
     real = sqlite3.connect
 
     def full(*args, **kwargs):

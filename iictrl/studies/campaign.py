@@ -15,6 +15,11 @@ dask.distributed ``Client`` works through its ``get_executor()``), and each
 finished chunk is written to an SQLite store in one transaction: an interrupted
 campaign resumes (``resume=True``) without losing or duplicating a case.
 
+A scenario is an :class:`AHVCampaign`, a :class:`~iictrl.montecarlo.Campaign`
+whose draws, starts, inputs and metrics are the vehicle's: the store, the
+workers, the progress and resume are those of every campaign
+(:mod:`iictrl.montecarlo`).
+
 Statuses: ``infeasible`` (the vehicle does not trim within the actuator
 limits at the start or the end of the manoeuvre; decided by trim alone,
 not simulated; the summary's rates are over the other cases); ``ok``;
@@ -27,25 +32,26 @@ chunk exceeded the timeout; retried by ``resume``). The
 |V − V_ref| <= 1 ft/s, |h − h_ref| <= 10 ft) hold.
 """
 
-import concurrent.futures as cf
 import logging
 import math
 import os
-import signal
-import sys
-import threading
-import time
 
 import numpy as np
 
 from .._limits import grid_size, rk4_steps, run_signals, time_grid
-from .store import CampaignStore, StoreError, StoreLockedError
+from ..montecarlo import (  # noqa: F401  (the names of this module's API)
+    CAMPAIGN_BACKENDS, Campaign, CampaignInterrupted, Progress,
+    RUN_BYTES_PER_CASE, STORE_BYTES_PER_CASE, _check_resume,
+    check_execution, execute, generic_rules, stored_backend)
+from ..montecarlo import summarize as _generic_summary
+from ..store import CampaignStore, StoreError, StoreLockedError
 
 _LOG = logging.getLogger("iictrl")
 
 __all__ = ["SCENARIOS", "draw_uncertainty", "run_chunk", "CampaignStore",
            "StoreError", "StoreLockedError", "CampaignInterrupted",
-           "run_campaign", "summarize", "METRICS", "Progress"]
+           "run_campaign", "summarize", "METRICS", "Progress",
+           "AHVCampaign"]
 
 #: Scenarios: name -> (process noise on, output grid [s], fault or None): the
 #: Fig. 5 manoeuvre, with the Fig. 6 noise, and each fault of
@@ -75,9 +81,12 @@ STATUS_METRICS = {"ok": METRICS, "limit violated": METRICS,
 
 
 def store_rules(meta):
-    """The :class:`~iictrl.studies.store.RowRules` of a campaign's store
-    (from its meta: n cases, the draws' coefficient names)."""
-    from .store import RowRules
+    """The :class:`~iictrl.store.RowRules` of a campaign's store (from its
+    meta: n cases, the draws' coefficient names); a store of a
+    :class:`~iictrl.montecarlo.Campaign` of any loop gets its own."""
+    from ..store import RowRules
+    if meta.get("kind") == "loop":
+        return generic_rules(meta)
     names = tuple(case_draw(meta["scenario"], meta.get("seed", 0), 0,
                             meta.get("spread", 0.4)))
     return RowRules(n=int(meta["n"]), metrics=STATUS_METRICS,
@@ -89,9 +98,6 @@ def store_rules(meta):
 _RECORDED = ("V", "V_ref", "h", "h_ref", "alpha", "Q", "phi", "phi_dot",
              "delta_e", "delta_e_dot", "eta1", "eta2", "eta3")
 _CACHE = {}
-
-#: The batch paths of :func:`run_campaign` ('auto' picks one of the others).
-CAMPAIGN_BACKENDS = ("auto", "numpy", "numba")
 
 
 def draw_uncertainty(seed, case, spread=0.4):
@@ -225,6 +231,128 @@ def _case_metrics(resp, settings):
     }, all(a["within_limits"] for a in act.values())
 
 
+class _AHVSetup:
+    """A scenario's loop as a process builds it once (:func:`_setup`)."""
+
+    def __init__(self, scenario, horizon, law, design, backend):
+        (self.settings, self.loop, self.compiled, self.x0, self.T,
+         (self.noise, self.fault), self.base) = _setup(
+            scenario, horizon, law, design, backend)
+        self.outputs = _RECORDED
+
+
+class AHVCampaign(Campaign):
+    """A scenario of :data:`SCENARIOS` as a campaign of the toolbox.
+
+    A :class:`~iictrl.montecarlo.Campaign` whose pieces are the AHV's.
+
+    Its cases draw ΔC (:func:`case_draw`), are refused as ``infeasible``
+    when the vehicle cannot trim within the actuator limits
+    (:func:`~iictrl.studies.ahv.ahv_feasibility`), start from their own
+    trim or the nominal one (`start`), fly the Fig. 5 commands (with the
+    scenario's noise or fault inputs) and record :data:`METRICS`; the
+    store's identity is the scenario's (:func:`_campaign_meta`), so stores
+    made before the generic campaign existed resume unchanged.
+
+    Parameters
+    ----------
+    scenario : str
+        A name of :data:`SCENARIOS`.
+    horizon, spread, dt : float
+        Simulated time [s], ΔC half-width [-], RK4 step [s].
+    law, start, design : str
+        As in :func:`run_campaign`.
+    """
+
+    def __init__(self, scenario="ahv-fig5", horizon=150.0, spread=0.4,
+                 dt=0.01, law="ii-sigma", start="truth-trim",
+                 design="default"):
+        # the arguments are checked by _check_campaign; nothing is built
+        # until a process needs the loop
+        self.scenario, self.horizon, self.spread, self.dt = (
+            scenario, float(horizon), float(spread), float(dt))
+        self.law, self.start_mode, self.design = law, start, design
+
+    # -- identity ---------------------------------------------------------
+    @property
+    def loop(self):
+        return self.setup("numpy").loop
+
+    def meta(self, n, seed, backend):
+        return _campaign_meta(self.scenario, n, seed, self.spread,
+                              self.horizon, self.dt, self.law,
+                              self.start_mode, self.design, backend)
+
+    def rules(self, meta):
+        return store_rules(meta)
+
+    def summarize(self, store, worst=5):
+        return summarize(store, worst)
+
+    def pick_backend(self, backend):
+        return _campaign_backend(backend, None, self.scenario, self.horizon,
+                                 self.law, self.design)
+
+    def setup(self, backend):
+        return _AHVSetup(self.scenario, self.horizon, self.law, self.design,
+                         backend)
+
+    # -- one case ---------------------------------------------------------
+    def draw(self, seed, case):
+        return case_draw(self.scenario, seed, case, self.spread)
+
+    def start(self, setup, seed, case, draw):
+        from . import ahv as study
+        p = setup.base.with_uncertainty(draw)
+        feas = study.ahv_feasibility(p, setup.settings)
+        if not feas["feasible"]:
+            return None, feas["reason"], {"feasible": 0.0,
+                                          "trim_start": feas["start"],
+                                          "trim_end": feas["end"]}
+        if self.start_mode == "truth-trim":
+            x0 = _start_state(setup.loop, study.ahv_start_values(
+                setup.settings, p, trim_result=feas["trims"]["start"])[0])
+        else:
+            x0 = setup.x0
+        return x0, None, {"feasible": 1.0}
+
+    def case_inputs(self, setup, seed, cases):
+        s, T = setup.settings, setup.T
+        U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
+        if setup.noise:
+            std = math.sqrt(s.noise_variance)
+            wv, wh = [], []
+            for c in cases:
+                rng = np.random.default_rng([int(seed), c, 1])
+                wv.append(rng.normal(0.0, std, len(T)))
+                wh.append(rng.normal(0.0, std, len(T)))
+            U["w_V"], U["w_h"] = np.array(wv), np.array(wh)
+        if setup.fault is not None:
+            from .faults import fault_inputs
+            per = [fault_inputs(setup.fault, T, np.random.default_rng(
+                [int(seed), c, 2])) for c in cases]
+            for name in per[0]:
+                U[name] = np.array([p[name] for p in per])
+        return U
+
+    def case_params(self, setup, draws):
+        return {"ahv": {"ahv": setup.base.with_uncertainty_batch(draws)}}
+
+    def evaluate(self, setup, resp, extra):
+        metrics, within = _case_metrics(resp, setup.settings)
+        metrics.update(extra)
+        status, reason = "ok", ""
+        if metrics["V_err_max_last"] > 100 or \
+                metrics["h_err_max_last"] > 1000:
+            status = "diverged"
+            reason = (f"lost track: last-30-s max |dV| "
+                      f"{metrics['V_err_max_last']:.3g} ft/s, |dh| "
+                      f"{metrics['h_err_max_last']:.3g} ft")
+        elif not within:
+            status, reason = "limit violated", "an actuator left its limits"
+        return metrics, status, reason
+
+
 def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
               law="ii-sigma", start="truth-trim", design="default",
               backend="numpy", threads=None):
@@ -255,310 +383,22 @@ def run_chunk(scenario, seed, cases, horizon=150.0, spread=0.4, dt=0.01,
     if start not in study.STARTS:
         raise ValueError(f"start must be one of {study.STARTS}, got "
                          f"{start!r}")
-    s, sys_, cs, x0, T, (noise, fault), base = _setup(scenario, horizon,
-                                                      law, design, backend)
-    t0 = time.perf_counter()
-    rows_infeasible = []
-    keep, draws, X0 = [], [], []
-    for c in [int(c) for c in cases]:
-        d = case_draw(scenario, seed, c, spread)
-        p = base.with_uncertainty(d)
-        feas = study.ahv_feasibility(p, s)
-        if not feas["feasible"]:
-            rows_infeasible.append(dict(
-                case=c, draw=d, status="infeasible", reason=feas["reason"],
-                metrics={"feasible": 0.0, "trim_start": feas["start"],
-                         "trim_end": feas["end"]}))
-            continue
-        keep.append(c)
-        draws.append(d)
-        X0.append(_start_state(sys_, study.ahv_start_values(
-            s, p, trim_result=feas["trims"]["start"])[0])
-                  if start == "truth-trim" else x0)
-    rows = _run_feasible(s, cs, T, noise, fault, base, seed, keep, draws,
-                         np.array(X0), dt, threads) if keep else []
-    rows = sorted(rows + rows_infeasible, key=lambda r: r["case"])
-    per = (time.perf_counter() - t0) / max(len(rows), 1)
-    for r in rows:
-        r["elapsed"] = per
-    return rows
+    return AHVCampaign(scenario, horizon, spread, dt, law, start,
+                       design).run_cases(seed, cases, backend, threads)
 
 
-def _run_feasible(s, cs, T, noise, fault, base, seed, cases, draws, X0, dt,
-                  threads=None):
-    """Simulate the feasible cases of a chunk in one batch; rows without
-    ``elapsed``."""
-    from ..backends.compiled import simulate_batch
-    U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
-    if noise:
-        std = math.sqrt(s.noise_variance)
-        wv, wh = [], []
-        for c in cases:
-            rng = np.random.default_rng([int(seed), c, 1])
-            wv.append(rng.normal(0.0, std, len(T)))
-            wh.append(rng.normal(0.0, std, len(T)))
-        U["w_V"], U["w_h"] = np.array(wv), np.array(wh)
-    if fault is not None:
-        from .faults import fault_inputs
-        per = [fault_inputs(fault, T, np.random.default_rng(
-            [int(seed), c, 2])) for c in cases]
-        for name in per[0]:
-            U[name] = np.array([p[name] for p in per])
-    res = simulate_batch(cs, T, U, X0, n=len(cases), dt=dt,
-                         record_states=False, outputs=_RECORDED, params={
-                             "ahv": {"ahv": base.with_uncertainty_batch(
-                                 draws)}}, threads=threads)
-    rows = []
-    for k, c in enumerate(cases):
-        if res.status[k] != "ok":
-            exc = res.errors[k]
-            # the time of the failure is kept (the case re-simulates
-            # bit-identically from its draw for the trajectory itself)
-            rows.append(dict(case=c, draw=draws[k], status="diverged",
-                             reason=f"{type(exc).__name__}: {exc}",
-                             metrics={"t_fail": float(res.failed_at[k]),
-                                      "feasible": 1.0}))
-            continue
-        metrics, within = _case_metrics(res.response(k), s)
-        metrics["feasible"] = 1.0
-        status, reason = "ok", ""
-        if metrics["V_err_max_last"] > 100 or \
-                metrics["h_err_max_last"] > 1000:
-            status = "diverged"
-            reason = (f"lost track: last-30-s max |dV| "
-                      f"{metrics['V_err_max_last']:.3g} ft/s, |dh| "
-                      f"{metrics['h_err_max_last']:.3g} ft")
-        elif not within:
-            status, reason = "limit violated", "an actuator left its limits"
-        rows.append(dict(case=c, draw=draws[k], status=status, reason=reason,
-                         metrics=metrics))
-    return rows
-
-
-class Progress:
-    """Progress of a campaign, reported as its chunks are stored.
-
-    On a terminal, a bar with the rate and the time left: tqdm's when tqdm
-    is installed (optional extra ``iictrl[progress]``), else a plain one.
-    Elsewhere (a log file, CI, a notebook), one line ``done/total cases,
-    rate, ETA`` on the ``iictrl`` logger every `every` seconds and at the
-    end. The unit of progress is the chunk (the cases of a chunk finish
-    together in one worker).
-
-    Parameters
-    ----------
-    total : int
-        Cases to run.
-    mode : {'bar', 'log', None}
-        None reports nothing.
-    every : float, optional
-        Seconds between log lines (default 10).
-    stream : file, optional
-        Where the bar goes (default sys.stderr).
-    """
-
-    def __init__(self, total, mode, every=10.0, stream=None):
-        self.total, self.mode, self.every = int(total), mode, float(every)
-        self.stream = sys.stderr if stream is None else stream
-        self.t0 = self.last = time.perf_counter()
-        self.done = 0
-        self._bar = None
-        if mode == "bar":
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                pass
-            else:
-                self._bar = tqdm(total=self.total, unit="case",
-                                 file=self.stream, dynamic_ncols=True)
-
-    def line(self):
-        """``'done/total cases, rate/s, ETA s'`` now."""
-        rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
-        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
-        return (f"{self.done}/{self.total} cases, {rate:.2f}/s, ETA "
-                f"{eta:.0f} s")
-
-    def update(self, done):
-        """`done` cases are finished (stored or recorded as failed)."""
-        step, self.done = done - self.done, done
-        now = time.perf_counter()
-        if self.mode == "log":
-            if now - self.last >= self.every or done >= self.total:
-                _LOG.info("campaign: %s", self.line())
-                self.last = now
-        elif self._bar is not None:
-            self._bar.update(step)
-        elif self.mode == "bar":
-            width = 30
-            fill = int(width * done / max(self.total, 1))
-            self.stream.write(f"\r[{'#' * fill}{' ' * (width - fill)}] "
-                              f"{self.line()} ")
-            self.stream.flush()
-
-    def close(self):
-        if self._bar is not None:
-            self._bar.close()
-        elif self.mode == "bar" and self.done:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _progress_mode(progress):
-    """'bar' on a terminal, 'log' elsewhere (progress None), 'bar' for
-    True, None for False."""
-    if progress is None:
-        return "bar" if sys.stderr.isatty() else "log"
-    return "bar" if progress else None
-
-
-class CampaignInterrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM stopped a campaign; every finished chunk is stored.
-
-    Attributes
-    ----------
-    stored : int
-        Cases in the store (``failed`` ones excluded: resume retries them).
-    n : int
-        Cases of the campaign.
-    signum : int
-        The signal (``signal.SIGINT`` or ``signal.SIGTERM``).
-    """
-
-    def __init__(self, stored, n, signum):
-        super().__init__(f"interrupted: {stored} of {n} cases stored; resume "
-                         f"with --resume")
-        self.stored, self.n, self.signum = stored, n, signum
-
-
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, raised in the main thread like SIGINT's KeyboardInterrupt."""
-
-    signum = signal.SIGTERM
-
-
-def _on_sigterm(signum, frame):
-    raise _Terminated()
-
-
-def _watch_parent(parent):
-    """Worker initializer: leave SIGINT to the parent (it stops the pool)
-    and exit within 0.5 s once the parent process is gone (killed,
-    SIGKILL or the OOM killer included), instead of lingering re-parented
-    to init."""
-    import threading
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # a forked worker inherits the parent's SIGTERM handler: the pool's
-    # terminate() must end it
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    # forked with the stop signals blocked (_ForkGuard): deliver them now
-    if hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
-    ppid = os.getppid()
-
-    def watch():
-        while True:
-            try:
-                os.kill(parent, 0)
-                alive = os.getppid() == ppid
-            except ProcessLookupError:
-                alive = False
-            except PermissionError:         # exists, owned by someone else
-                alive = os.getppid() == ppid
-            if not alive:
-                os._exit(1)
-            time.sleep(0.5)
-    threading.Thread(target=watch, name="iictrl-parent-watch",
-                     daemon=True).start()
-
-
-def _pool(workers):
-    return cf.ProcessPoolExecutor(workers, initializer=_watch_parent,
-                                  initargs=(os.getpid(),))
-
-
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-class _ForkGuard:
-    """Block SIGINT and SIGTERM in the main thread while the pool forks.
-
-    The pool forks its workers inside ``submit``. A stop signal handled
-    around that moment was measured to reach a worker before it had reset
-    the inherited handlers (2 of 3 signal tests of one suite run: the
-    campaign ran to its end, or hung on a worker that ignored
-    ``terminate()``). With the signals blocked, a signal stays pending for
-    the campaign's process and is handled there right after the fork; the
-    workers start with the signals blocked and unblock them in
-    :func:`_watch_parent`, after resetting the handlers. Outside the main
-    thread (no handlers there) it does nothing.
-    """
-
-    def __init__(self, active):
-        self.active = active and hasattr(signal, "pthread_sigmask")
-
-    def __enter__(self):
-        if self.active:
-            signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
-
-    def __exit__(self, *exc):
-        if self.active:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
-        return False
-
-
-def _terminate(ex):
-    """Stop the worker processes of a ProcessPoolExecutor at once."""
-    for proc in list(getattr(ex, "_processes", {}).values()):
-        proc.terminate()
-    for proc in list(getattr(ex, "_processes", {}).values()):
-        proc.join(5)
-    ex.shutdown(wait=False, cancel_futures=True)
-
-
-#: Bytes a case takes in the store (1000 Fig. 5 cases: 1.14 MB measured,
-#: pages included; rounded up).
-STORE_BYTES_PER_CASE = 2048
-#: Bytes a case of a chunk needs while it runs (the 150 s run records
-#: 13 outputs at 0.05 s: about 0.4 MB, plus the solver's state arrays).
-RUN_BYTES_PER_CASE = 1 << 20
-
-
-def _check_sizes(store, n_todo, chunk, window, horizon, dt, own):
-    """Refuse a campaign that cannot fit before anything is allocated."""
-    import shutil
-    from .._limits import available_memory, format_bytes
-    folder = os.path.dirname(os.path.abspath(store))
-    need = n_todo * STORE_BYTES_PER_CASE
-    try:
-        free = shutil.disk_usage(folder).free
-    except OSError:
-        free = None
-    if free is not None and need > free:
-        raise ValueError(f"n: {n_todo} cases need about {format_bytes(need)} "
-                         f"in the store, and the disk holding {folder!r} has "
-                         f"{format_bytes(free)} free; run fewer cases")
-    mem = available_memory()
-    # the case list of this process, and the chunks in flight locally
-    steps = horizon / dt
-    per_case = RUN_BYTES_PER_CASE * max(steps / 15000.0, 1.0)
-    need = 64 * n_todo + (chunk * window * per_case if own else 0)
-    if mem is not None and need > mem:
-        raise ValueError(f"the campaign needs about {format_bytes(need)} of "
-                         f"memory ({n_todo} cases, {window} chunk(s) of "
-                         f"{chunk} in flight), {format_bytes(mem)} is "
-                         f"available; lower n, chunk or workers")
+_AHV_ONLY = ("horizon", "spread", "dt", "law", "start", "design")
 
 
 def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
-                 executor=None, chunk=None, resume=False, horizon=150.0,
-                 spread=0.4, dt=0.01, progress=None, law="ii-sigma",
-                 timeout=None, oversubscribe=False, start="truth-trim",
-                 design="default", backend="auto"):
+                 executor=None, chunk=None, resume=False, horizon=None,
+                 spread=None, dt=None, progress=None, law=None,
+                 timeout=None, oversubscribe=False, start=None,
+                 design=None, backend="auto"):
     """Run (or resume) a Monte Carlo campaign into an SQLite store.
 
     The store has one writer at a time
-    (:class:`~iictrl.studies.store.CampaignStore` holds its lock for the whole
+    (:class:`~iictrl.store.CampaignStore` holds its lock for the whole
     run); every argument is checked, and the store opened for writing, before
     anything is computed or written.
 
@@ -566,8 +406,12 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     ----------
     store : str
         SQLite file.
-    scenario : str
-        A name of :data:`SCENARIOS`.
+    scenario : str or Campaign
+        A name of :data:`SCENARIOS`, or a
+        :class:`~iictrl.montecarlo.Campaign` of any loop (then the
+        arguments of the AHV scenarios, `horizon`, `spread`, `dt`, `law`,
+        `start` and `design`, are the campaign's and must be left out:
+        :func:`iictrl.montecarlo.run_campaign`).
     n : int or None
         Number of cases (>= 1; the store must fit on its disk). For
         ``ahv-corners``, None (or the number of :func:`corner_draws`).
@@ -593,8 +437,8 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         with it, a store that does not exist is an error (nothing to
         resume). A finished store is only read (it may be read-only).
     horizon, spread, dt : float
-        Simulated time [s] (> 60), ΔC half-width [-] (in [0, 1)), RK4 step
-        [s] (in (0, 0.05]).
+        Simulated time [s] (> 60, default 150), ΔC half-width [-] (in
+        [0, 1), default 0.4), RK4 step [s] (in (0, 0.05], default 0.01).
     progress : bool, optional
         True: a progress bar on stderr (tqdm's with ``iictrl[progress]``);
         False: none; default None: the bar on a terminal, else a line
@@ -616,14 +460,14 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     oversubscribe : bool
         Allow more local workers than CPUs.
     start : {'truth-trim', 'nominal-trim'}
-        Each case starts trimmed for its own ΔC (plant, filters,
-        actuators; the estimates at nominal), or every case at the nominal
-        trim (the paper's study). Part of the campaign's identity
-        (recorded when not 'nominal-trim', so stores made before the
-        option stay valid).
+        Default 'truth-trim': each case starts trimmed for its own ΔC
+        (plant, filters, actuators; the estimates at nominal), or every
+        case at the nominal trim (the paper's study). Part of the
+        campaign's identity (recorded when not 'nominal-trim', so stores
+        made before the option stay valid).
     design : str
-        One of :data:`iictrl.studies.ahv.DESIGNS`, the AHV design
-        (:func:`iictrl.studies.ahv.design_settings`); part
+        Default 'default'; one of :data:`iictrl.studies.ahv.DESIGNS`, the
+        AHV design (:func:`iictrl.studies.ahv.design_settings`); part
         of the campaign's identity, always recorded: a store of the
         earlier default design (now 'uniform-kappa'), which recorded no
         design, is refused rather than resumed with the new default.
@@ -651,52 +495,44 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
     ValueError
         A bad argument, or a campaign that would not fit in memory or on
         disk (nothing is written).
-    iictrl.studies.store.StoreError
+    iictrl.store.StoreError
         The store is another campaign's, not a store, read-only, full, or
-        (:class:`~iictrl.studies.store.StoreLockedError`) in use by another
+        (:class:`~iictrl.store.StoreLockedError`) in use by another
         run.
     CampaignInterrupted
         SIGINT or SIGTERM (in the main thread): the pool is stopped, every
         finished chunk is kept; its message says how many and how to
         resume.
     """
+    if isinstance(scenario, Campaign) and not isinstance(scenario,
+                                                         AHVCampaign):
+        given = [k for k, v in zip(_AHV_ONLY, (horizon, spread, dt, law,
+                                               start, design))
+                 if v is not None]
+        if given:
+            raise ValueError(f"{given}: a Campaign has its own horizon and "
+                             f"step; leave the AHV scenarios' arguments out")
+        from ..montecarlo import run_campaign as generic
+        return generic(store, scenario, n, seed, workers=workers,
+                       executor=executor, chunk=chunk, resume=resume,
+                       progress=progress, timeout=timeout,
+                       oversubscribe=oversubscribe, backend=backend)
+    horizon = 150.0 if horizon is None else horizon
+    spread = 0.4 if spread is None else spread
+    dt = 0.01 if dt is None else dt
+    law = "ii-sigma" if law is None else law
+    start = "truth-trim" if start is None else start
+    design = "default" if design is None else design
     n, horizon, spread, dt, workers = _check_campaign(
         scenario, n, seed, workers, executor, chunk, horizon, spread, dt,
         law, timeout, oversubscribe, start, design, backend)
     _check_resume(store, resume)
     backend = _campaign_backend(backend, store, scenario, horizon, law,
                                 design)
-    meta = _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
-                          design, backend)
-    t0 = time.perf_counter()
-    n_todo, out = _stored_state(store, meta, n, resume)
-    if out is not None:                 # finished: nothing to run
-        out["wall_time"] = time.perf_counter() - t0
-        out["ran"] = 0
-        return out
-    window = max(1, int(workers))
-    if chunk is None:
-        # large batches amortize numpy's per-operation overhead (a
-        # right-hand side costs 1.2 ms for 256 cases, 1.9 ms for 1000)
-        chunk = int(min(512, max(8, math.ceil(n_todo / workers))))
-    _check_sizes(store, n_todo, min(chunk, n_todo), window, horizon, dt,
-                 executor is None)
-    # a step the loop's fastest linear block makes unstable would report
-    # every case as diverged: refuse it before the store is touched
-    from ..backends.compiled import _check_rk4_step
-    _check_rk4_step(_setup(scenario, horizon, law, design, backend)[2], dt)
-    with CampaignStore(store, meta, rules=store_rules) as st:
-        done = st.done()
-        # infrastructure failures are retried on resume
-        done = done - st.failed() if resume else done
-        todo = [c for c in range(n) if c not in done]
-        chunks = [todo[i:i + chunk] for i in range(0, len(todo), chunk)]
-        ran = _run_chunks(st, chunks, meta, law, start, design, executor,
-                          workers, window, timeout, progress, n, backend)
-        out = summarize(st)
-    out["wall_time"] = time.perf_counter() - t0
-    out["ran"] = ran
-    return out
+    campaign = AHVCampaign(scenario, horizon, spread, dt, law, start, design)
+    return execute(store, campaign, campaign.meta(n, seed, backend), n,
+                   seed, workers, executor, chunk, resume, progress,
+                   timeout, backend)
 
 
 def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
@@ -722,15 +558,11 @@ def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
                              f"(leave it out)")
     if law not in LAWS:
         raise ValueError(f"law must be one of {LAWS}, got {law!r}")
-    if timeout is not None and not timeout > 0:
-        raise ValueError(f"timeout must be > 0 [s] or None, got {timeout!r}")
     if scenario not in SCENARIOS:
         raise ValueError(f"scenario must be one of {sorted(SCENARIOS)}, got "
                          f"{scenario!r}")
     if not (isinstance(n, (int, np.integer)) and n >= 1):
         raise ValueError(f"n must be an integer >= 1, got {n!r}")
-    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     horizon = real_scalar(horizon, "horizon [s]")
     if not horizon > 60:
         raise ValueError(f"horizon must be > 60 s (the metrics use the last "
@@ -741,30 +573,9 @@ def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
     # outputs on the scenario's grid, and its RK4 steps
     grid_size(horizon, SCENARIOS[scenario][1], len(_RECORDED) + 1)
     rk4_steps(np.array([0.0, horizon]), dt)
-    ncpu = os.cpu_count() or 1
-    workers = ncpu if workers is None else workers
-    if not (isinstance(workers, (int, np.integer)) and workers >= 1):
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-    if executor is None and workers > ncpu and not oversubscribe:
-        raise ValueError(f"workers must be <= the CPU count ({ncpu}) for "
-                         f"local processes, got {workers}; pass "
-                         f"oversubscribe=True (--oversubscribe) to allow "
-                         f"more")
-    if chunk is not None and not (isinstance(chunk, (int, np.integer))
-                                  and chunk >= 1):
-        raise ValueError(f"chunk must be an integer >= 1, got {chunk!r}")
-    if backend not in CAMPAIGN_BACKENDS:
-        raise ValueError(f"backend must be one of {CAMPAIGN_BACKENDS}, got "
-                         f"{backend!r}")
+    workers = check_execution(seed, workers, executor, chunk, timeout,
+                              oversubscribe, backend)
     return n, horizon, spread, dt, workers
-
-
-def _check_resume(store, resume):
-    """Refuse to resume a store that does not exist."""
-    if resume and not os.path.exists(store):
-        raise ValueError(f"store {store!r} does not exist: nothing to "
-                         f"resume (check the path, or drop --resume to "
-                         f"start the campaign)")
 
 
 def _campaign_backend(backend, store, scenario, horizon, law, design):
@@ -773,11 +584,10 @@ def _campaign_backend(backend, store, scenario, horizon, law, design):
     compiles on it, else 'numpy'."""
     if backend != "auto":
         return backend
-    if os.path.exists(store) and os.path.getsize(store) > 0:
-        # a campaign goes on as it began (a file that is not a store
-        # raises StoreError here, before any loop is built)
-        with CampaignStore(store, None, mode="r", rules=store_rules) as st:
-            return st.meta.get("backend", "numpy")
+    if store is not None and os.path.exists(store) and \
+            os.path.getsize(store) > 0:
+        # a campaign goes on as it began
+        return stored_backend(store, store_rules)
     from ..backends.fused import numba_available
     if not numba_available():
         _LOG.info("backend='auto': numba is not installed; the campaign "
@@ -811,124 +621,12 @@ def _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
     return meta
 
 
-def _stored_state(store, meta, n, resume):
-    """Cases still to run in an existing store (all n for a new one), and
-    the summary when it is already finished (else None)."""
-    if not os.path.exists(store):
-        return n, None
-    # read first: a finished store needs no lock and no write access
-    with CampaignStore(store, meta, mode="r", rules=store_rules) as st:
-        done = st.done()
-        failed = st.failed()
-        if done and not resume:
-            raise ValueError(f"store {store!r} already holds "
-                             f"{len(done)} cases of this campaign; pass "
-                             f"resume=True (--resume) to continue it")
-        if not set(range(n)) - (done - failed):
-            return 0, summarize(st)
-    return n - len(done - failed), None
-
-
-def _run_chunks(st, chunks, meta, law, start, design, executor, workers,
-                window, timeout, progress, n, backend="numpy"):
-    """Run `chunks` through the executor into the store `st`; returns the
-    number of cases run."""
-    scenario, seed, spread = meta["scenario"], meta["seed"], meta["spread"]
-    horizon, dt = meta["horizon"], meta["dt"]
-    total = sum(len(c) for c in chunks)
-    report = Progress(total, _progress_mode(progress))
-    own = executor is None
-    # numba batches: the CPUs shared among the chunks in flight (fewer
-    # chunks than the window share them among themselves: one chunk of 8
-    # cases with 2 workers runs on both CPUs, not on one)
-    threads = max(1, (os.cpu_count() or 1) // max(1, min(window,
-                                                          len(chunks))))
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
-    ex = None
-    count = 0
-    pending = list(chunks)
-    inflight = {}                 # future -> (chunk, submitted at)
-
-    def record_failure(c, why):
-        st.write([dict(case=k, draw=case_draw(scenario, seed, k, spread),
-                       status="failed", reason=why, metrics={},
-                       elapsed=0.0) for k in c])
-    try:
-        ex = _pool(min(workers, len(chunks) or 1)) if own else (
-            executor.get_executor() if hasattr(executor, "get_executor")
-            else executor)
-        while pending or inflight:
-            while pending and len(inflight) < window:
-                c = pending.pop(0)
-                with _ForkGuard(main and own):   # submit forks workers
-                    fut = ex.submit(run_chunk, scenario, seed, c, horizon,
-                                    spread, dt, law, start, design, backend,
-                                    threads)
-                inflight[fut] = (c, time.perf_counter())
-            finished, _ = cf.wait(list(inflight), timeout=0.2,
-                                  return_when=cf.FIRST_COMPLETED)
-            # in submission order (cf.wait returns a set): chunks done
-            # together are stored in the same order on every run
-            for fut in [f for f in inflight if f in finished]:
-                c, _ = inflight.pop(fut)
-                try:
-                    rows = fut.result()
-                except Exception as exc:   # the worker, not the case
-                    record_failure(c, f"worker error: "
-                                      f"{type(exc).__name__}: {exc}")
-                else:
-                    st.write(rows)
-                count += len(c)
-                report.update(count)
-            now = time.perf_counter()
-            late = [f for f, (_, t_sub) in inflight.items()
-                    if timeout is not None and now - t_sub > timeout]
-            for fut in late:
-                c, _ = inflight.pop(fut)
-                fut.cancel()
-                record_failure(c, f"timeout: the chunk of {len(c)} "
-                                  f"case(s) did not finish within "
-                                  f"{timeout:g} s")
-                count += len(c)
-                report.update(count)
-            if late and own:
-                # a hung worker cannot be cancelled: stop the pool's
-                # processes and start a new pool for the rest; the
-                # other chunks in flight are submitted again
-                _terminate(ex)
-                ex = _pool(workers)
-                pending = [c for c, _ in inflight.values()] + pending
-                inflight = {}
-    except StoreError as exc:
-        # a write failed (disk full, ...): stop computing cases that could
-        # not be stored; every earlier chunk is in the store
-        if own and ex is not None:
-            _terminate(ex)
-        stored = len(st.done() - st.failed())
-        raise StoreError(f"{exc}; {stored} of {n} cases are stored: fix "
-                         f"the cause, then resume with --resume") from None
-    except KeyboardInterrupt as exc:
-        if own and ex is not None:
-            _terminate(ex)
-        else:
-            for fut in inflight:
-                fut.cancel()
-        report.close()
-        stored = len(st.done() - st.failed())
-        raise CampaignInterrupted(stored, n, getattr(
-            exc, "signum", signal.SIGINT)) from None
-    finally:
-        if main:
-            signal.signal(signal.SIGTERM, previous)
-        if own and ex is not None:
-            ex.shutdown(cancel_futures=True)
-    report.close()
-    return count
-
-
 def summarize(store, worst=5):
     """Success rate, metric percentiles and the worst cases of a store.
+
+    A store of a :class:`~iictrl.montecarlo.Campaign` of any loop gets
+    :func:`iictrl.montecarlo.summarize`; an AHV scenario's store this
+    summary:
 
     Parameters
     ----------
@@ -950,6 +648,12 @@ def summarize(store, worst=5):
         reasons).
     """
     own = isinstance(store, (str, os.PathLike))
+    meta = store.meta if not own else None
+    if own:
+        with CampaignStore(store, mode="r") as probe:
+            meta = probe.meta
+    if meta.get("kind") == "loop":          # a Campaign of any loop
+        return _generic_summary(store, worst)
     # a path is opened read-only: no lock, and a store on a read-only
     # medium (or one another run is writing) can be summarized
     st = CampaignStore(store, mode="r", rules=store_rules) if own \
