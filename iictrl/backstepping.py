@@ -56,19 +56,24 @@ class StrictFeedbackStep:
     theta1 : sequence of str, optional
         Names of the entries of θ_i1 (drift parameters); may be empty.
     phi1 : callable, optional
-        ``phi1(s) -> array_like`` of length ``len(theta1)``, where `s` maps
-        signal names to their current values. None means a vector of ones.
+        The regressor φ_i1, of length ``len(theta1)``: one made by
+        :func:`~iictrl.fastsys.regressor` (the form for every backend,
+        written once: "Regressors" in the own-plant tutorial), or a plain
+        ``phi1(s)`` with `s` a mapping of signal names to values (the
+        python and numpy paths; the numba backend needs a kernel, which
+        the regressor form has). None means a vector of ones.
     theta2 : sequence of str
         Names of the entries of θ_i2 (control-effectiveness parameters);
         at least one, since g_i ≠ 0 (Assumption 2).
     phi2 : callable, optional
-        ``phi2(s) -> array_like`` of length ``len(theta2)``; None means ones.
+        The regressor φ_i2, of length ``len(theta2)``, in the form of
+        `phi1`; None means ones.
     known : mapping, optional
         ``{name: value}`` for entries of θ_i1/θ_i2 that are known: they are
         used at that value and not adapted.
     drift : callable, optional
-        ``drift(s) -> float``, the known part f0_i of ẋ_i (for example
-        −g sin γ in the AHV velocity loop). None means 0.
+        The known part f0_i of ẋ_i (for example −g sin γ in the AHV
+        velocity loop), a float, in the form of `phi1`. None means 0.
     signals : sequence of str, optional
         Further measured signals the callables read from `s` (the states of
         all steps and the applied input are always there).
@@ -114,6 +119,33 @@ class StrictFeedbackStep:
                                 f"got {fun!r}")
         object.__setattr__(self, "signals",
                            v.signal_names(self.signals, f"{label}: signals"))
+
+    @classmethod
+    def integrator(cls, state: str, gain: float = 1.0,
+                   name: str | None = None) -> "StrictFeedbackStep":
+        """A step ẋ_i = g·x_{i+1} with a known gain g and no drift.
+
+        The kinematic steps of a mechanical plant (an angle whose rate is
+        the next state, q̇ = w) have this form: nothing is estimated.
+
+        Parameters
+        ----------
+        state : str
+            Name of the measured signal x_i.
+        gain : float, optional
+            The known g (default 1; its unit is x_i's per x_{i+1}'s per
+            second).
+        name : str, optional
+            Name of the gain parameter (default ``'g_<state>'``).
+
+        Examples
+        --------
+        >>> step = StrictFeedbackStep.integrator("q")
+        >>> step.theta2, step.known
+        (('g_q',), {'g_q': 1.0})
+        """
+        p = f"g_{state}" if name is None else name
+        return cls(state, theta2=(p,), known={p: gain})
 
     @property
     def parameters(self):

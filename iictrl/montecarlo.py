@@ -42,8 +42,8 @@ import json
 import logging
 import math
 import os
+import pickle
 import signal
-import sys
 import threading
 import time
 from collections.abc import Mapping
@@ -51,6 +51,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from ._limits import grid_size, rk4_steps, run_signals, time_grid
+from ._progress import Progress, progress_mode as _progress_mode
 from .store import CampaignStore, RowRules, StoreError
 
 _LOG = logging.getLogger("iictrl")
@@ -473,7 +474,7 @@ class Campaign:
                 setup.compiled, setup.T, self.case_inputs(setup, seed, keep),
                 np.array(X0), n=len(keep), dt=self.dt, record_states=False,
                 outputs=setup.outputs, params=self.case_params(setup, draws),
-                threads=threads)
+                threads=threads, progress=False)   # the campaign reports
             for k, c in enumerate(keep):
                 if res.status[k] != "ok":
                     exc = res.errors[k]
@@ -543,7 +544,9 @@ def run_campaign(store: str | os.PathLike, campaign: "Campaign", n: int,
         Where chunks run (default a local ProcessPoolExecutor, whose
         workers exit when this process dies). The campaign is sent to
         the workers by pickle: its loop (or the function that builds
-        it), inputs and metrics must pickle.
+        it), inputs and metrics must pickle (checked before the store
+        is written, for the local pool, a ProcessPoolExecutor and dask;
+        a TypeError says what did not pickle).
     chunk : int, optional
         Cases per chunk (default n / workers, 8..512).
     resume : bool
@@ -576,6 +579,9 @@ def run_campaign(store: str | os.PathLike, campaign: "Campaign", n: int,
     ValueError
         A bad argument, or a campaign that would not fit in memory or on
         disk (nothing is written).
+    TypeError
+        `campaign` is not a :class:`Campaign`, or does not pickle for
+        worker processes (nothing is written).
     iictrl.store.StoreError
         The store is another campaign's, not a store, read-only, full, or
         in use by another run.
@@ -657,6 +663,9 @@ def execute(store, campaign, meta, n, seed, workers, executor, chunk,
     _check_sizes(store, n_todo, min(chunk, n_todo), window,
                  campaign.horizon, campaign.dt, executor is None)
     campaign.check_step(backend)
+    if executor is None or isinstance(executor, cf.ProcessPoolExecutor) \
+            or hasattr(executor, "get_executor"):     # processes, dask
+        _check_picklable(campaign)
     with CampaignStore(store, meta, rules=campaign.rules) as st:
         done = st.done()
         # infrastructure failures are retried on resume
@@ -669,6 +678,22 @@ def execute(store, campaign, meta, n, seed, workers, executor, chunk,
     out["wall_time"] = time.perf_counter() - t0
     out["ran"] = ran
     return out
+
+
+def _check_picklable(campaign):
+    """Every chunk reaches its worker by pickle: a campaign that does not
+    pickle is refused before the store is written (each case would
+    otherwise be recorded as a worker error)."""
+    try:
+        pickle.dumps(campaign)
+    except Exception as exc:
+        raise TypeError(
+            f"campaign must pickle to reach the worker processes, but "
+            f"{type(exc).__name__}: {exc}. Define the loop (or the "
+            f"function that builds it), the input functions and the "
+            f"metric functions at the top level of a module the workers "
+            f"can import (a .py file, or the script run as __main__), not "
+            f"as lambdas or in code run by exec") from None
 
 
 def summarize(store, worst=5):
@@ -752,83 +777,6 @@ def _summary_rules(meta):
     """Rules of a store summarize opens: a Campaign store's, else none
     (the message then says whose store it is)."""
     return generic_rules(meta) if meta.get("kind") == "loop" else None
-
-
-class Progress:
-    """Progress of a campaign, reported as its chunks are stored.
-
-    On a terminal, a bar with the rate and the time left: tqdm's when tqdm
-    is installed (optional extra ``iictrl[progress]``), else a plain one.
-    Elsewhere (a log file, CI, a notebook), one line ``done/total cases,
-    rate, ETA`` on the ``iictrl`` logger every `every` seconds and at the
-    end. The unit of progress is the chunk (the cases of a chunk finish
-    together in one worker).
-
-    Parameters
-    ----------
-    total : int
-        Cases to run.
-    mode : {'bar', 'log', None}
-        None reports nothing.
-    every : float, optional
-        Seconds between log lines (default 10).
-    stream : file, optional
-        Where the bar goes (default sys.stderr).
-    """
-
-    def __init__(self, total, mode, every=10.0, stream=None):
-        self.total, self.mode, self.every = int(total), mode, float(every)
-        self.stream = sys.stderr if stream is None else stream
-        self.t0 = self.last = time.perf_counter()
-        self.done = 0
-        self._bar = None
-        if mode == "bar":
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                pass
-            else:
-                self._bar = tqdm(total=self.total, unit="case",
-                                 file=self.stream, dynamic_ncols=True)
-
-    def line(self):
-        """``'done/total cases, rate/s, ETA s'`` now."""
-        rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
-        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
-        return (f"{self.done}/{self.total} cases, {rate:.2f}/s, ETA "
-                f"{eta:.0f} s")
-
-    def update(self, done):
-        """`done` cases are finished (stored or recorded as failed)."""
-        step, self.done = done - self.done, done
-        now = time.perf_counter()
-        if self.mode == "log":
-            if now - self.last >= self.every or done >= self.total:
-                _LOG.info("campaign: %s", self.line())
-                self.last = now
-        elif self._bar is not None:
-            self._bar.update(step)
-        elif self.mode == "bar":
-            width = 30
-            fill = int(width * done / max(self.total, 1))
-            self.stream.write(f"\r[{'#' * fill}{' ' * (width - fill)}] "
-                              f"{self.line()} ")
-            self.stream.flush()
-
-    def close(self):
-        if self._bar is not None:
-            self._bar.close()
-        elif self.mode == "bar" and self.done:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _progress_mode(progress):
-    """'bar' on a terminal, 'log' elsewhere (progress None), 'bar' for
-    True, None for False."""
-    if progress is None:
-        return "bar" if sys.stderr.isatty() else "log"
-    return "bar" if progress else None
 
 
 class CampaignInterrupted(KeyboardInterrupt):

@@ -317,3 +317,38 @@ def test_one_case_is_a_batch_of_one(rng, modification, estimator):
                                       dX[:, k])
         np.testing.assert_array_equal(ctrl.output(0.4, X[:, k], U[:, k]),
                                       Y[:, k])
+
+
+def test_an_integrator_step_is_a_known_gain_and_nothing_else(rng):
+    """StrictFeedbackStep.integrator(x, g) is the step ẋ = g·x_next with
+    nothing estimated: the controller equals the one written with the
+    known gain spelled out, for any g."""
+    g = float(rng.uniform(0.5, 3.0))
+    step = StrictFeedbackStep.integrator("a", gain=g)
+    assert (step.theta1, step.theta2, step.known) == ((), ("g_a",),
+                                                      {"g_a": g})
+    assert StrictFeedbackStep.integrator("a", name="kq").known == {"kq": 1.0}
+    last = StrictFeedbackStep("b", theta2=("q",))
+    spelled = StrictFeedbackStep("a", theta2=("G",), known={"G": g})
+    gains = [StepGains(k=2.0), StepGains(k=3.0, r=[0.5], sigma=[0.1],
+                                         theta_c=[1.0])]
+    ours, hand = (iictrl.ii_controller(StrictFeedbackModel(
+        steps=(first, last), input="w"), gains, reference=("a_d", "a_d_dot"))
+        for first in (step, spelled))
+    assert ours.state_labels == hand.state_labels
+    for _ in range(5):
+        x = np.r_[rng.uniform(0.5, 2.0), rng.normal(size=2)]   # θ̂_q, ξ
+        u = rng.normal(size=ours.ninputs)
+        np.testing.assert_array_equal(ours.output(0.0, x, u),
+                                      hand.output(0.0, x, u))
+        np.testing.assert_array_equal(ours.dynamics(0.0, x, u),
+                                      hand.dynamics(0.0, x, u))
+    # and the first virtual control is the hand formula
+    # x_b,cd = (−k1 x̄_a + ẋ_a,d) / g  (no drift, nothing estimated)
+    sig = dict(zip(ours.input_labels, rng.normal(size=ours.ninputs)))
+    x = np.r_[1.0, 0.0, 0.0]
+    y = dict(zip(ours.output_labels, ours.output(
+        0.0, x, [sig[n] for n in ours.input_labels])))
+    xbar_a = sig["a"] - sig["a_d"]
+    assert y["b_cd"] == pytest.approx((-2.0 * xbar_a + sig["a_d_dot"]) / g,
+                                      rel=1e-12)

@@ -3,6 +3,8 @@ in one namespace) and show what they say."""
 
 import pathlib
 import re
+import sys
+import types
 
 import numpy as np
 import pytest
@@ -16,9 +18,13 @@ def _blocks(name):
 
 
 @pytest.mark.slow
-def test_the_own_plant_tutorial_runs_on_every_backend(capsys):
+def test_the_own_plant_tutorial_runs_on_every_backend(capsys, monkeypatch):
+    """The blocks run as one script would: in a module the campaign's
+    (forked) workers can import, so its functions pickle by name."""
     pytest.importorskip("numba")
-    ns = {}
+    script = types.ModuleType("own_plant_tutorial")
+    monkeypatch.setitem(sys.modules, script.__name__, script)
+    ns = script.__dict__
     for block in _blocks("tutorial-own-plant.md"):
         exec(compile(block, "tutorial-own-plant.md", "exec"), ns)
     assert abs(ns["resp"].outputs["v"][-1] - 1.5) < 1e-2
@@ -29,6 +35,17 @@ def test_the_own_plant_tutorial_runs_on_every_backend(capsys):
     lin = ns["lin"]
     assert lin.A[0, 0] == pytest.approx(2 * -0.2 - 1.5 * np.sin(1.0) * 0.5,
                                         rel=1e-6)
+    # the three-step arm: every campaign case ran and tracked, and the
+    # margins at the plant input are finite with a stable closed loop
+    out = ns["out"]
+    assert out["status"] == {"ok": 16}
+    # what the text says: σ-modification leaves a draw-dependent bias,
+    # most (not all) cases end within 10 mrad, the worst within 20 mrad
+    assert 0.6 <= out["tracking"]["q:x_d"]["share"] < 1.0
+    assert out["percentiles"]["q_err_max_last"]["max"] < 0.02
+    row = ns["table"][0]
+    assert 0 < row["gain_margin_dB"] < np.inf
+    assert 0 < row["phase_margin"] < 180 and row["closed_loop_stable"]
 
 
 def test_the_tutorial_uses_public_names_only():

@@ -238,6 +238,28 @@ def test_a_campaign_pickles_and_names_bad_input():
         run_campaign("x.sqlite", "ahv-fig5", 3)
 
 
+def test_a_campaign_that_cannot_reach_the_workers_is_refused(tmp_path):
+    """A builder the worker processes cannot unpickle (a lambda here, a
+    function defined in exec'd code in the tutorial's first draft) made
+    every case a 'worker error' row: now it is refused up front, naming
+    the cause, and nothing is written."""
+    path = tmp_path / "p.sqlite"
+    camp = Campaign(lambda: arm_loop.loop(), uncertainty=BOX,
+                    inputs={"r": 0.8}, metrics=[Peak("q")], **FAST)
+    with pytest.raises(TypeError, match=r"campaign must pickle.*lambda"):
+        run_campaign(str(path), camp, 2, workers=1, progress=False,
+                     backend="numpy")
+    assert not path.exists() or path.stat().st_size == 0
+    with cf.ProcessPoolExecutor(1) as ex, \
+            pytest.raises(TypeError, match="campaign must pickle"):
+        run_campaign(str(path), camp, 2, executor=ex, progress=False,
+                     backend="numpy")
+    # an in-process executor needs no pickling: the same campaign runs
+    out = run_campaign(str(path), camp, 2, executor=Serial(),
+                       progress=False, backend="numpy")
+    assert out["status"] == {"ok": 2}
+
+
 def test_a_store_of_another_loop_or_of_the_ahv_is_refused(tmp_path):
     path = str(tmp_path / "e.sqlite")
     run_campaign(path, _campaign(metrics=[Peak("q")]), 2,
@@ -329,3 +351,41 @@ def test_loop_options_need_a_loop(tmp_path, capsys):
     assert main(["montecarlo", "--box", "arm.a1=1:2", "--n", "2",
                  "--store", str(tmp_path / "s.sqlite")]) == 2
     assert "need --loop" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_long_batch_reports_its_progress(caplog, backend):
+    """simulate_batch(progress=True) draws a bar; the default logs a line
+    only for a long call (here every 0 s, so each step shows)."""
+    import io
+    import logging
+    from iictrl import _progress
+    loop = iictrl.compile_system(arm_loop.loop(), backend=backend)
+    T = np.linspace(0, 0.5, 11)
+    stream = io.StringIO()
+    real = _progress.Progress.__init__
+
+    def fast(self, *args, **kwargs):
+        real(self, *args, **kwargs)
+        self.every, self.stream = 0.0, stream
+        self._bar = None                 # the plain bar, into `stream`
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_progress.Progress, "__init__", fast)
+        with caplog.at_level(logging.INFO, logger="iictrl"):
+            iictrl.simulate_batch(loop, T, {"r": 0.8}, n=3, dt=0.005,
+                                  threads=1)
+        unit = "cases" if backend == "numba" else "samples"
+        total = 3 if backend == "numba" else 10
+        lines = [m for m in caplog.messages
+                 if m.startswith("simulate_batch:")]
+        assert lines and lines[-1].startswith(
+            f"simulate_batch: {total}/{total} {unit}")
+        caplog.clear()
+        iictrl.simulate_batch(loop, T, {"r": 0.8}, n=3, dt=0.005,
+                              threads=1, progress=True)
+        assert f"{total}/{total} {unit}" in stream.getvalue()
+        iictrl.simulate_batch(loop, T, {"r": 0.8}, n=3, dt=0.005,
+                              threads=1, progress=False)
+    assert not [m for m in caplog.messages if m.startswith("simulate_batch")]
+    with pytest.raises(ValueError, match="progress must be None, True or"):
+        iictrl.simulate_batch(loop, T, {"r": 0.8}, n=3, progress="yes")

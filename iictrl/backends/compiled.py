@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike
 
 from .core import _CASE_ERRORS, CompiledSystem, _slice_param
 from .._limits import check_batch_memory, rk4_steps
+from .._progress import Progress, progress_mode
 from ..errors import NonFiniteSignalError, SlowPathWarning
 from .fused import FusedSystem, numba_available
 
@@ -273,7 +274,8 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
                    dt: float | None = None, record_states: bool = True,
                    outputs: Sequence[str] | None = None,
                    threads: int | None = None,
-                   lockstep: bool | None = None) -> BatchResult:
+                   lockstep: bool | None = None,
+                   progress: bool | None = None) -> BatchResult:
     """Simulate N cases of one system together (fixed-step RK4, ZOH inputs).
 
     Parameters
@@ -333,6 +335,12 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         with an empty cache on a 2-core machine, 2026-12-18: 23 s for
         the AHV loop) and cached like the single-case one. Ignored on the numpy
         backend, which always evaluates the cases together.
+    progress : bool, optional
+        Report progress: ``True`` a bar on stderr (tqdm's when installed,
+        else a plain one); ``False`` nothing; ``None`` (default) a line
+        on the ``iictrl`` logger every 10 s, so that only a long call
+        says anything. The numpy path counts output samples, the numba
+        path finished cases (a thread's slice at a time).
 
     Returns
     -------
@@ -437,6 +445,13 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         rows = np.array([cs.output_labels.index(o) for o in outputs], int)
     check_batch_memory(N, nt, len(rows) + (cs.nstates if record_states
                                            else 0))
+    if progress not in (None, True, False):
+        raise ValueError(f"progress must be None, True or False, got "
+                         f"{progress!r}")
+    report = Progress(N if isinstance(cs, FusedSystem) else nt - 1,
+                      "log" if progress is None else progress_mode(progress),
+                      unit="case" if isinstance(cs, FusedSystem)
+                      else "sample", label="simulate_batch", final=False)
     saved = cs._params
     # (the fused form keeps its build; the batch's values, per case or
     # shared, go into each case's parameter vector)
@@ -449,14 +464,15 @@ def simulate_batch(sys: ct.InterconnectedSystem | CompiledSystem,
         if isinstance(cs, FusedSystem):
             Xs, Ys, status, errors, failed_at = cs._simulate_batch(
                 T, Uarr, X, N, steps, record_states, batch_params, rows,
-                threads, lockstep)
+                threads, lockstep, report)
             return BatchResult(cs, T, Xs, Ys, np.asarray(Uarr), status,
                                errors, failed_at, time.perf_counter() - t0,
                                [cs.output_labels[r] for r in rows])
         return _simulate_batch(cs, T, Uarr, X, N, steps, record_states,
-                               batch_params, t0, rows)
+                               batch_params, t0, rows, report)
     finally:
         cs._params = saved
+        report.close()
 
 
 def _per_case_list(value, n):
@@ -471,13 +487,14 @@ def _per_case_list(value, n):
 
 
 def _simulate_batch(cs, T, Uarr, X, N, steps, record_states, batch_params,
-                    t0, rows):
+                    t0, rows, report=None):
     """The numpy batch path of :func:`simulate_batch` (a
-    :class:`_BatchRun`; `steps`: RK4 steps per output interval)."""
+    :class:`_BatchRun`; `steps`: RK4 steps per output interval; `report`
+    a Progress counting output samples)."""
     run = _BatchRun(cs, T, Uarr, N, record_states, batch_params, rows)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         # overflow and NaN are caught per case by the guards
-        run.march(X, steps)
+        run.march(X, steps, report)
     Xs = run.Xs if run.Xs is not None else np.full((N, cs.nstates, 1),
                                                    np.nan)
     return BatchResult(cs, T, Xs, run.Ys, np.asarray(Uarr), run.status,
@@ -593,9 +610,9 @@ class _BatchRun:
         return Xa, idx
 
     # -- the time loop
-    def march(self, X, steps):
+    def march(self, X, steps, report=None):
         """March the live cases through T, `steps` RK4 steps per output
-        interval."""
+        interval (each interval reported to `report`, a Progress)."""
         T = self.T
         Xa, alive = self.record(0, T[0], X, np.arange(self.N))
         for i in range(len(T) - 1):
@@ -610,6 +627,8 @@ class _BatchRun:
                     break
             if len(alive):
                 Xa, alive = self.record(i + 1, T[i + 1], Xa, alive)
+            if report is not None:
+                report.update(i + 1)
         return Xa, alive
 
     def _step(self, t, h, i, Xa, alive):

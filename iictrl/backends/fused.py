@@ -1314,7 +1314,8 @@ class FusedSystem(CompiledSystem):
             f"floating-point numbers", t=float(t), block=self.name)
 
     def _simulate_batch(self, T, Uarr, X, N, msub, record_states,
-                        batch_params, rows, threads=None, lockstep=None):
+                        batch_params, rows, threads=None, lockstep=None,
+                        report=None):
         """:func:`~iictrl.backends.compiled.simulate_batch` in compiled code:
         the fixed-step RK4 of :func:`iictrl.backends.integrators.rk4_batch`
         (each case alone) or :func:`~iictrl.backends.integrators.
@@ -1379,16 +1380,24 @@ class FusedSystem(CompiledSystem):
         nslices = together_slices if together else nthreads
         bounds = np.linspace(0, N, nslices + 1).round().astype(int)
         with np.errstate(all="ignore"):
+            done = 0
             if nthreads == 1:
                 for a, b in zip(bounds[:-1], bounds[1:]):
                     run(int(a), int(b), *args)
+                    done += int(b - a)
+                    if report is not None:
+                        report.update(done)
             else:
                 # the compiled function releases the GIL
                 with cf.ThreadPoolExecutor(nthreads) as pool:
-                    jobs = [pool.submit(run, int(a), int(b), *args)
-                            for a, b in zip(bounds[:-1], bounds[1:])]
-                    for job in jobs:
+                    jobs = {pool.submit(run, int(a), int(b), *args):
+                            int(b - a)
+                            for a, b in zip(bounds[:-1], bounds[1:])}
+                    for job in cf.as_completed(jobs):
                         job.result()
+                        done += jobs[job]
+                        if report is not None:
+                            report.update(done)
         status = ["ok" if k == _integrators.FINISHED else "failed"
                   for k in code]
         errors = [None] * N
