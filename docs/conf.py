@@ -1,7 +1,7 @@
 """Sphinx configuration of iictrl's documentation.
 
-Build: ``python -m sphinx -W -b html docs docs/_build/html`` (extra
-``iictrl[docs]``).
+Build: ``python -m sphinx -n -W -b html docs docs/_build/html`` (extra
+``iictrl[docs]``): nitpicky, so every cross reference must resolve.
 """
 
 import pathlib
@@ -20,6 +20,7 @@ extensions = [
     "numpydoc",
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
+    "sphinx.ext.intersphinx",
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb",
                  ".ipynb": "myst-nb"}
@@ -41,6 +42,247 @@ myst_heading_anchors = 3
 autosummary_generate = True
 numpydoc_show_class_members = False
 numpydoc_validation_checks = set()
-autodoc_default_options = {"members": False}
+# parameter types link: iictrl's public names, python-control's systems
+# and numpy's arrays by alias; every other word stays text
+numpydoc_xref_param_type = True
+numpydoc_xref_ignore = "all"
+numpydoc_xref_aliases = {
+    **{name: f"iictrl.{name}" for name in iictrl.__all__
+       if isinstance(getattr(iictrl, name), type)},
+    "ndarray": "numpy.ndarray",
+    "Generator": "numpy.random.Generator",
+    "DataFrame": "pandas.DataFrame",
+    "NonlinearIOSystem": "control.NonlinearIOSystem",
+    "InterconnectedSystem": "control.InterconnectedSystem",
+    "StateSpace": "control.StateSpace",
+    "TransferFunction": "control.TransferFunction",
+    "TimeResponseData": "control.TimeResponseData",
+    "InputOutputSystem": "control.InputOutputSystem",
+    "OperatingPoint": "control.OperatingPoint",
+    "Executor": "concurrent.futures.Executor",
+}
+autodoc_default_options = {}
+templates_path = ["_templates"]
+# the types are in the numpydoc Parameters sections; signatures without
+# annotations (numpy's own style) keep numpy's private typing aliases out
+autodoc_typehints = "none"
+nitpicky = True
 suppress_warnings = ["myst.header"]
-html_theme = "alabaster"
+html_theme = "pydata_sphinx_theme"
+html_title = f"iictrl {release}"
+html_static_path = ["_static"]
+html_css_files = ["iictrl.css"]
+html_theme_options = {
+    "navigation_with_keys": False,
+    "header_links_before_dropdown": 4,
+    "show_toc_level": 2,
+    "secondary_sidebar_items": ["page-toc"],
+    "footer_start": ["copyright"],
+    "footer_end": [],
+}
+# the landing page and the section pages need no section sidebar
+html_sidebars = {"index": [], "user-guide": [], "studies": [],
+                 "notebooks": [], "reference": []}
+
+# -- links to other projects (intersphinx) ------------------------------
+# The build has no network (nor have CI machines): the inventories are
+# small files in docs/_inventories/, written by its build.py for the
+# names these pages use (each checked against the installed package).
+_inv = _here / "_inventories"
+
+
+def _inventory_version(name):
+    for line in (_inv / f"{name}.inv").read_bytes().split(b"\n")[:4]:
+        if line.startswith(b"# Version: "):
+            return line[len(b"# Version: "):].decode()
+    return ""
+
+
+intersphinx_mapping = {
+    "python": ("https://docs.python.org/3/", str(_inv / "python.inv")),
+    "numpy": ("https://numpy.org/doc/stable/", str(_inv / "numpy.inv")),
+    "scipy": ("https://docs.scipy.org/doc/scipy/", str(_inv / "scipy.inv")),
+    "pandas": ("https://pandas.pydata.org/docs/", str(_inv / "pandas.inv")),
+    "control": (f"https://python-control.readthedocs.io/en/"
+                f"{_inventory_version('control')}/",
+                str(_inv / "control.inv")),
+}
+intersphinx_disabled_reftypes = []
+
+
+# -- cross references to iictrl names -----------------------------------
+# The reference documents each public name once, at the top level
+# (``iictrl.closed_loop``, :doc:`api`), and the modules with their
+# lower-level names (:doc:`modules`). Docstrings often name a public
+# object where it is defined (``iictrl.wiring.closed_loop``) or a name
+# of their own module unqualified (``crossovers`` in iictrl.margins): such
+# a reference resolves to the page of the same object.
+
+import importlib  # noqa: E402
+import re  # noqa: E402
+
+from docutils import nodes  # noqa: E402
+from sphinx import addnodes  # noqa: E402
+from sphinx.transforms.post_transforms import SphinxPostTransform  # noqa
+
+
+def _lookup(target):
+    """The object a dotted name names, or None."""
+    parts = target.split(".")
+    for cut in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:cut]))
+        except ImportError:
+            continue
+        try:
+            for attr in parts[cut:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            return None
+        return obj
+    return None
+
+
+def _public_name(obj):
+    for name in iictrl.__all__:
+        if getattr(iictrl, name) is obj:
+            return f"iictrl.{name}"
+    return None
+
+
+def _candidates(node):
+    """Full names a reference may mean: as written, then relative to the
+    module (and class) whose docstring holds it."""
+    target = node.get("reftarget", "").lstrip("~.")
+    yield target
+    where = re.search(r"docstring of ([\w.]+)", node.source or "")
+    if where:
+        parts = where.group(1).split(".")
+        for cut in range(len(parts), 0, -1):      # (a module's own)
+            yield ".".join(parts[:cut] + [target])
+
+
+def _resolve_alias(app, env, node, contnode):
+    if node.get("refdomain") != "py":
+        return None
+    domain = env.get_domain("py")
+    for name in _candidates(node):
+        if not name.startswith("iictrl."):
+            continue
+        public = home = None
+        obj = _lookup(name)
+        if obj is not None and not isinstance(obj, (str, int, float,
+                                                      tuple, dict)):
+            public = _public_name(obj)
+            if hasattr(obj, "__qualname__") and hasattr(obj, "__module__"):
+                home = f"{obj.__module__}.{obj.__qualname__}"
+        for full in dict.fromkeys(n for n in (name, public, home) if n):
+            found = domain.resolve_any_xref(env, node["refdoc"], app.builder,
+                                            full, node, contnode)
+            if found:
+                return found[0][1]
+        if obj is not None:
+            # the same object documented under another module (a constant
+            # imported from where it is defined)
+            last = "." + name.rsplit(".", 1)[-1]
+            for full in domain.objects:
+                if full.endswith(last) and _lookup(full) is obj:
+                    found = domain.resolve_any_xref(
+                        env, node["refdoc"], app.builder, full, node,
+                        contnode)
+                    if found:
+                        return found[0][1]
+    return None
+
+
+class AutoLinkNames(SphinxPostTransform):
+    """Inline code in the markdown pages that names a documented object
+    (``iictrl.closed_loop``, ``closed_loop``, ``control.interconnect``,
+    ``ct.interconnect``, with or without ``()``) becomes a link to it.
+    Only names that resolve are linked; other code stays code."""
+
+    default_priority = 5            # before the references are resolved
+    _name = re.compile(r"^(?:iictrl|control|ct|np|numpy|scipy|pandas)"
+                       r"(?:\.\w+)+$|^[A-Za-z_]\w*$")
+
+    def run(self):
+        if not self.env.doc2path(self.env.docname).suffix == ".md":
+            return
+        for lit in list(self.document.findall(nodes.literal)):
+            if isinstance(lit.parent, (nodes.reference,
+                                       addnodes.pending_xref,
+                                       nodes.literal_block)):
+                continue
+            text = lit.astext().strip()
+            text = text[:-2] if text.endswith("()") else text
+            if not self._name.match(text):
+                continue
+            target = self._target(text)
+            if target is None:
+                continue
+            ref = addnodes.pending_xref(
+                "", refdomain="py", reftype="obj", reftarget=target,
+                refdoc=self.env.docname, refexplicit=True, refwarn=False)
+            lit.parent.replace(lit, ref)
+            ref += lit
+            lit["classes"] += ["xref", "py", "py-obj"]
+
+    def _target(self, text):
+        for prefix, full in (("ct.", "control."), ("np.", "numpy.")):
+            if text.startswith(prefix):
+                text = full + text[len(prefix):]
+        if "." not in text:
+            # a bare name: iictrl's public one, else python-control's
+            text = f"iictrl.{text}" if text in iictrl.__all__ \
+                else f"control.{text}"
+        if text.startswith("iictrl."):
+            obj = _lookup(text)
+            if obj is None:
+                return None
+            py = self.env.get_domain("py")
+            for name in (text, _public_name(obj)):
+                if name and name in py.objects:
+                    return name
+            return None
+        inventory = getattr(self.env, "intersphinx_inventory", {})
+        for kind, names in inventory.items():
+            if kind.startswith("py:") and text in names:
+                return text
+        return None
+
+
+def _skip_public(app, what, name, obj, skip, options):
+    """On the modules page, a module's member that is a top-level public
+    name is not documented again: references to it go to its API page."""
+    if what != "module":
+        return None
+    if _public_name(obj) is not None or getattr(
+            obj, "__module__", "").startswith("iictrl._"):
+        return True     # (a name re-exported from a private module)
+    return None
+
+
+# |x| in a docstring is an absolute value or a norm (|V − V_ref|,
+# |ĝ_i|), never a reStructuredText substitution: the bars are escaped
+# outside inline code so that docutils shows them as written.
+_ABS = re.compile(r"(?<![\\|\w])\|(?=[^\s|])([^|`]*?[^\s|\\])\|(?!\|)")
+_CODE = re.compile(r"(``.*?``)")
+
+
+def _escape_bars(app, what, name, obj, options, lines):
+    for k, line in enumerate(lines):
+        bare = line.strip()
+        if bare.startswith(("| ", "+-", "+=")) or (   # line blocks, tables
+                len(bare) > 1 and bare[0] == bare[-1] == "|"
+                and " | " in bare):
+            continue
+        parts = _CODE.split(line)
+        lines[k] = "".join(p if p.startswith("``") else
+                           _ABS.sub(r"\\|\1\\|", p) for p in parts)
+
+
+def setup(app):
+    app.connect("autodoc-process-docstring", _escape_bars)
+    app.connect("missing-reference", _resolve_alias)
+    app.connect("autodoc-skip-member", _skip_public)
+    app.add_post_transform(AutoLinkNames)

@@ -21,8 +21,9 @@ x̄_0 = x̄_{n+1} = ξ_{n+1} = 0, ĝ_0 = 0)::
 
 with ĝ_i = (θ̂_i2 + β_i2)ᵀ φ_i2. Known entries of θ_i are used at their
 value and get no state. The desired commands x_{i+1,cd} (and u_cd) leave
-the block; constrained command filters (:func:`~iictrl.filters.
-command_filter`) return x_{i+1,c}, ẋ_{i+1,c} (and u_c) to it.
+the block; constrained command filters
+(:func:`~iictrl.filters.command_filter`) return x_{i+1,c}, ẋ_{i+1,c} (and
+u_c) to it.
 """
 
 from __future__ import annotations
@@ -616,9 +617,9 @@ def ii_law(t, x, u, p, lay, phi1, phi2, drift, trace, out_dx=None,
     phi1, phi2, drift : ndarray
         φ_i1, φ_i2 of every step (stacked) and f0_i per step.
     trace : ndarray
-        Rows for the intermediate quantities of :meth:`IIController.
-        evaluate` (per step x̃, f̂, coupling; then per step Φ (all
-        entries), β, θ (all entries)), or zero rows for none.
+        Rows for the intermediate quantities of
+        :meth:`IIController.evaluate` (per step x̃, f̂, coupling; then per
+        step Φ (all entries), β, θ (all entries)), or zero rows for none.
     out_dx, out_y : ndarray, optional
         Buffers for the results (new arrays when None).
     work : ndarray, optional

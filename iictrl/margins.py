@@ -777,8 +777,8 @@ def margins_table(margins: Mapping[str, dict], **labels) -> MarginsTable:
         when there is none or the loop is MIMO), the open-loop unstable
         pole count, the largest real part of the closed-loop poles [1/s]
         and ``closed_loop_stable`` (see :func:`loop_margins`). A
-        :class:`MarginsTable`, a list whose :meth:`~MarginsTable.
-        to_dataframe` gives a `pandas.DataFrame`.
+        :class:`MarginsTable`, a list whose
+        :meth:`~MarginsTable.to_dataframe` gives a `pandas.DataFrame`.
     """
     rows = MarginsTable()
     for name, m in margins.items():

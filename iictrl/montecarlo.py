@@ -360,7 +360,7 @@ class Campaign:
         return "numba"
 
     def setup(self, backend):
-        """The per-process :class:`_Setup` (built at the first use)."""
+        """The per-process ``_Setup`` (built at the first use)."""
         key = (self.token, backend)
         if key not in _SETUPS:
             _SETUPS.clear()
@@ -557,7 +557,7 @@ def run_campaign(store: str | os.PathLike, campaign: "Campaign", n: int,
     progress : bool, optional
         True: a progress bar on stderr (tqdm's when installed); False:
         none; default None: the bar on a terminal, else a line on the
-        ``iictrl`` logger every 10 s (:class:`Progress`).
+        ``iictrl`` logger every 10 s (``iictrl._progress.Progress``).
     timeout : float, optional
         Wall-clock limit per chunk [s]; a chunk over it has its cases
         recorded as ``failed`` and the campaign goes on.

@@ -134,7 +134,7 @@ def cached(text, nbuf):
 
 def build(text, nbuf, module):
     """Compile the module of `text` (its loaded module `module`, from
-    :func:`iictrl.backends.fused._load`), keep it in the cache folder
+    ``iictrl.backends.fused._load``), keep it in the cache folder
     (when there is one) and import it.
 
     Raises

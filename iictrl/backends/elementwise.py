@@ -104,7 +104,7 @@ class SignalFunctions:
     as ``f(s, p)``: a subclass gives :meth:`kernel_of` and a
     :class:`Record` ``record`` of its constants. The builder calls the
     methods with its mapping of measured signals; the numba backend asks
-    :meth:`_iictrl_kernel` for the function to compile."""
+    ``_iictrl_kernel`` for the function to compile."""
 
     record = None
 

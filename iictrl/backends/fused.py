@@ -17,7 +17,7 @@ interconnection's own maps and from each block's declared functions
 regressors get theirs from :func:`iictrl.fast_nlsys` and
 :func:`iictrl.regressor`). Kernels are function objects, set in the
 generated module's namespace; the source names each with a digest of its
-code (:func:`_fingerprint`), so a changed kernel is a new source. The
+code (``_fingerprint``), so a changed kernel is a new source. The
 integrators of :mod:`iictrl.backends.integrators` call it, through its C
 wrapper ``evaluate_c``, for whole single runs (``method='RK45'``) and
 batches case by case. A second module, generated at the first lockstep
@@ -97,7 +97,7 @@ LOCKSTEP_MIN_CASES = 16
 #: takes them in slices of this size, whose working set stays in the
 #: cache (measured on the AHV loop, 2026-12-18: 0.66 µs a case and
 #: right-hand side for 64 cases, 0.98 µs for 256). A lockstep function is
-#: generated for one slice width (:func:`_slice_width`; a shorter slice
+#: generated for one slice width (``_slice_width``; a shorter slice
 #: padded with copies of its first case): this one for a full slice.
 #: User-mode cycles of 128 AHV cases for 59.5 s
 #: (``perf stat``, 2026-12-21; instructions in brackets): width 8
@@ -465,8 +465,8 @@ class _Source:
         """Source of ``evaluate_c``: ``evaluate`` behind the C signature
         :data:`iictrl.backends.integrators.EVALUATE` (sizes fixed here;
         the caller's buffers are written in place), or for the batch
-        source, ``evaluate_batch_c`` (:data:`~iictrl.backends.
-        integrators.EVALUATE_BATCH`)."""
+        source, ``evaluate_batch_c``
+        (:data:`~iictrl.backends.integrators.EVALUATE_BATCH`)."""
         nx, nu, nz = self.sizes
         W = self.width
         return "\n".join([
@@ -1318,12 +1318,12 @@ class FusedSystem(CompiledSystem):
                         report=None):
         """:func:`~iictrl.backends.compiled.simulate_batch` in compiled code:
         the fixed-step RK4 of :func:`iictrl.backends.integrators.rk4_batch`
-        (each case alone) or :func:`~iictrl.backends.integrators.
-        rk4_lockstep` (the cases of a slice together; `lockstep` as
-        simulate_batch documents it), slices of the cases on `threads`
-        threads (default one per CPU), with the numpy path's stages, hold
-        and failure rules; `msub` the RK4 steps of each output interval
-        (:func:`iictrl._limits.rk4_steps`).
+        (each case alone) or
+        :func:`~iictrl.backends.integrators.rk4_lockstep` (the cases of a
+        slice together; `lockstep` as simulate_batch documents it),
+        slices of the cases on `threads` threads (default one per CPU),
+        with the numpy path's stages, hold and failure rules; `msub` the
+        RK4 steps of each output interval (``iictrl._limits.rk4_steps``).
 
         Returns
         -------

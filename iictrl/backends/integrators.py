@@ -20,7 +20,7 @@ first step. These are the choices of `scipy.integrate.RK45`, so a run
 here takes the steps :func:`iictrl.simulate` takes with scipy's solver
 (``tests/test_integrators.py`` and ``tests/test_fused.py`` compare the
 two), and the guards behave as in
-:func:`iictrl.simulation._integrate`: a guard that trips inside a trial
+``iictrl.simulation._integrate``: a guard that trips inside a trial
 stage makes the step fail its error test (the stage's derivative is NaN);
 after a trip the steps are bounded to a quarter of the way to it, and the
 trip is the solution's when that bound reaches the spacing of

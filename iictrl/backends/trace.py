@@ -17,8 +17,8 @@ at a time, no temporary rows).
 
 The recorded code performs the kernel's operations, with the same
 operands in the same order and the same numpy functions, so it computes
-the same bits as the kernel compiled as it is. Tracing fails (:class:`
-NotTraceable`) where the kernel's course depends on a value (a branch,
+the same bits as the kernel compiled as it is. Tracing fails
+(:class:`NotTraceable`) where the kernel's course depends on a value (a branch,
 ``int()`` or an index taken from a float): the caller then calls the
 kernel as before. Internal.
 """

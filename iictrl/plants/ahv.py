@@ -159,12 +159,16 @@ def ahv_flexible_output(t, x, u, c, out=None):
 #: order: constants, coefficients (uncertainty applied), flexible data.
 KERNEL_CONSTANTS = ("rho0", "h0", "hs", "S", "cbar", "m", "g", "Iyy", "zT",
                     "k_ec")
+#: The aerodynamic and thrust coefficients, after the constants (ΔC
+#: applies to these).
 KERNEL_COEFFICIENTS = (
     "CL_alpha", "CL_de", "CL_dc", "CL_0",
     "CD_alpha2", "CD_alpha", "CD_de2", "CD_dc2", "CD_de", "CD_dc", "CD_0",
     "CT_phi_a3", "CT_phi_a2", "CT_phi_a1", "CT_phi",
     "CT_3", "CT_2", "CT_1", "CT_0",
     "CM_alpha2", "CM_alpha", "CM_0", "CM_de", "CM_dc")
+#: The flexible-mode data (REPRESENTATIVE values, see the model card),
+#: after the coefficients; then ``n_eta`` (3x3).
 KERNEL_FLEXIBLE = ("CL_eta", "CD_eta", "CT_eta", "CM_eta", "omega", "zeta",
                    "n_alpha2", "n_alpha", "n_0", "n_de")    # then n_eta (3x3)
 #: (name, shape[, 'tuple']) of every entry, the fields of the record `c`
@@ -334,7 +338,8 @@ def kernel_parameters(p):
     Parameters
     ----------
     p : AHVParameters
-        Scalar parameters (not a batch of :meth:`with_uncertainty_batch`).
+        Scalar parameters (not a batch of
+        :meth:`~iictrl.plants.ahv_params.AHVParameters.with_uncertainty_batch`).
 
     Returns
     -------

@@ -66,7 +66,7 @@ SCENARIOS = {"ahv-fig5": (False, 0.05, None), "ahv-fig6": (True, 0.01, None),
                           "input-delay", "sensor-noise", "thrust-loss",
                           "elevator-stuck")}}
 
-#: Flat metrics stored per case (units in :func:`_case_metrics`).
+#: Flat metrics stored per case (units in ``_case_metrics``).
 METRICS = ("V_err_rms", "V_err_max_last", "h_err_rms", "h_err_max_last",
            "alpha_max_deg", "alpha_min_deg", "delta_e_peak_rate_deg_s",
            "phi_peak_rate", "delta_e_time_saturated", "delta_e_late_pp_deg",
@@ -251,7 +251,7 @@ class AHVCampaign(Campaign):
     (:func:`~iictrl.studies.ahv.ahv_feasibility`), start from their own
     trim or the nominal one (`start`), fly the Fig. 5 commands (with the
     scenario's noise or fault inputs) and record :data:`METRICS`; the
-    store's identity is the scenario's (:func:`_campaign_meta`), so stores
+    store's identity is the scenario's (``_campaign_meta``), so stores
     made before the generic campaign existed resume unchanged.
 
     Parameters
@@ -443,7 +443,7 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         True: a progress bar on stderr (tqdm's with ``iictrl[progress]``);
         False: none; default None: the bar on a terminal, else a line
         (done/total, rate, ETA) on the ``iictrl`` logger every 10 s
-        (:class:`Progress`).
+        (``iictrl._progress.Progress``).
     timeout : float, optional
         Wall-clock limit per chunk [s], counted from its submission (at
         most `workers` chunks are in flight). A chunk that exceeds it has

@@ -1,9 +1,10 @@
 """Comparison of adaptive laws on the mass-damper-spring study (issue 7).
 
-Every law is the same controller (:func:`~iictrl.studies.mds.
-mds_closed_loop`) with another option of the one adaptive law
-(:class:`~iictrl.adaptive.StepGains` ``modification``/``estimator``); σ,
-r, θ0 and θ̂(0) are the study's (docs/method.md). The laws, in :data:`LAWS`:
+Every law is the same controller
+(:func:`~iictrl.studies.mds.mds_closed_loop`) with another option of the
+one adaptive law (:class:`~iictrl.adaptive.StepGains`
+``modification``/``estimator``); σ, r, θ0 and θ̂(0) are the study's
+(docs/method.md). The laws, in :data:`LAWS`:
 
 ======================  ====================================================
 ``ii-sigma``            the paper: I&I with σ-modification
