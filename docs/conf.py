@@ -118,29 +118,15 @@ intersphinx_disabled_reftypes = []
 # of their own module unqualified (``crossovers`` in iictrl.margins): such
 # a reference resolves to the page of the same object.
 
-import importlib  # noqa: E402
 import re  # noqa: E402
+import sys  # noqa: E402
 
 from docutils import nodes  # noqa: E402
 from sphinx import addnodes  # noqa: E402
 from sphinx.transforms.post_transforms import SphinxPostTransform  # noqa
 
-
-def _lookup(target):
-    """The object a dotted name names, or None."""
-    parts = target.split(".")
-    for cut in range(len(parts), 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:cut]))
-        except ImportError:
-            continue
-        try:
-            for attr in parts[cut:]:
-                obj = getattr(obj, attr)
-        except AttributeError:
-            return None
-        return obj
-    return None
+sys.path.insert(0, str(_here))
+from _inventories.build import lookup as _lookup  # noqa: E402
 
 
 def _public_name(obj):

@@ -82,22 +82,18 @@ def test_the_link_inventories_name_what_the_installed_packages_have():
     download: each Python name in it exists in the installed package (a
     python-control upgrade that drops a name fails here, not as a dead
     link; docs/_inventories/build.py writes them again)."""
-    import importlib
+    import importlib.util
     import zlib
 
     inv = ROOT / "docs" / "_inventories"
+    spec = importlib.util.spec_from_file_location("build", inv / "build.py")
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
     for name in ("control", "numpy", "scipy"):
         raw = (inv / f"{name}.inv").read_bytes()
         rows = zlib.decompress(raw.split(b"zlib.\n", 1)[1]).decode()
         names = [r.split()[0] for r in rows.splitlines()
                  if r.split()[1].startswith("py:")]
         assert names, name
-        for full in names:
-            parts = full.split(".")
-            obj = importlib.import_module(parts[0])
-            for k, part in enumerate(parts[1:], 1):
-                try:
-                    obj = importlib.import_module(".".join(parts[:k + 1]))
-                except ImportError:
-                    assert hasattr(obj, part), f"{full} is not in {name}"
-                    obj = getattr(obj, part)
+        missing = [full for full in names if build.lookup(full) is None]
+        assert not missing, f"not in the installed {name}: {missing}"

@@ -125,10 +125,9 @@ PROJECTS = {
 }
 
 
-def _exists(name, package):
-    """The name is importable (a module, or an attribute path of one)."""
-    if package is None:
-        return True
+def lookup(name):
+    """The object a dotted name names (a module, or an attribute path of
+    one, submodules imported on the way), or None."""
     parts = name.split(".")
     for cut in range(len(parts), 0, -1):
         try:
@@ -139,9 +138,14 @@ def _exists(name, package):
             for attr in parts[cut:]:
                 obj = getattr(obj, attr)
         except AttributeError:
-            return False
-        return True
-    return False
+            return None
+        return obj
+    return None
+
+
+def _exists(name, package):
+    """The name is in the installed package (always true without one)."""
+    return package is None or lookup(name) is not None
 
 
 def build(key):
