@@ -74,6 +74,10 @@ try:
                           transient_metrics)
     from .uncertainty import Normal, Uncertainty, Uniform
     from .montecarlo import Campaign, run_campaign
+    from .fault_injection import (Delay, LossOfEffectiveness, Noise,
+                                  RateLimit, Stuck, WhiteNoise,
+                                  fault_inputs, inject_faults)
+    from .law_comparison import compare_laws, law_gains
     from .store import CampaignStore, StoreError
 except KeyboardInterrupt:
     _interrupted_while_importing()
@@ -115,4 +119,7 @@ __all__ = [
     "Campaign", "run_campaign", "Uncertainty", "Uniform", "Normal",
     "Tracking", "Peak", "TimeAtLimits", "Metric", "CampaignStore",
     "StoreError",
+    "inject_faults", "fault_inputs", "Stuck", "LossOfEffectiveness",
+    "Delay", "Noise", "RateLimit", "WhiteNoise",
+    "law_gains", "compare_laws",
 ]

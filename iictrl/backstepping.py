@@ -283,6 +283,14 @@ class IIController:
     Built by :func:`ii_controller`; the `NonlinearIOSystem` it returns
     calls :meth:`update` and :meth:`output`. :meth:`evaluate` gives every
     intermediate quantity, for analysis and tests.
+
+    Attributes
+    ----------
+    model : StrictFeedbackModel
+        The plant description it was built from.
+    gains : tuple of StepGains
+        Its design, one per step, as given (for example to derive another
+        law's gains with :func:`~iictrl.law_comparison.law_gains`).
     """
 
     def __init__(self, model, gains, reference, name):
@@ -297,6 +305,7 @@ class IIController:
             if not isinstance(g, StepGains):
                 raise TypeError(f"gains[{j}] must be a StepGains, got "
                                 f"{type(g).__name__}")
+        self.gains = tuple(gains)
         self.steps = [_Step(i, st, g, self.signal_map[i])
                       for i, (st, g) in enumerate(zip(steps, gains))]
 

@@ -45,15 +45,9 @@ def _drift_i(s, p):
     return -p.c * s[0]
 
 
-def loop(k=(4.0, 6.0, 10.0), sigma=0.05):
-    """The arm's closed loop: reference r [rad] -> q."""
-    plant = iictrl.fast_nlsys(arm_update, None, states=["q", "w", "i"],
-                              inputs=["v"], name="arm",
-                              params={**TRUE, "c": C})
-    act = iictrl.fast_nlsys(actuator_update, None, states=["v_act"],
-                            inputs=["u_c"], name="motor",
-                            params={"tau": 0.01})
-    model = StrictFeedbackModel(steps=[
+def model():
+    """The arm's strict-feedback description (three steps)."""
+    return StrictFeedbackModel(steps=[
         StrictFeedbackStep("q", theta2=("g_q",), known={"g_q": 1.0}),
         StrictFeedbackStep("w", theta1=("a1", "a2"),
                            phi1=iictrl.regressor(_phi_w, ["q", "w"]),
@@ -64,12 +58,26 @@ def loop(k=(4.0, 6.0, 10.0), sigma=0.05):
                            drift=iictrl.regressor(_drift_i, ["i"],
                                                   params={"c": C}))],
         input="u")
-    gains = [StepGains(k=k[0]),
-             StepGains(k=k[1], r=[1.0, 1.0, 0.5], sigma=sigma,
-                       theta_c=[3.0, 0.4, 1.5], theta_hat0=[3.0, 0.4, 1.5]),
-             StepGains(k=k[2], r=[0.5], sigma=sigma, theta_c=[4.0],
-                       theta_hat0=[4.0])]
-    ctrl = iictrl.ii_controller(model, gains)
+
+
+def design(k=(4.0, 6.0, 10.0), sigma=0.05):
+    """The arm's gains, one StepGains per step."""
+    return [StepGains(k=k[0]),
+            StepGains(k=k[1], r=[1.0, 1.0, 0.5], sigma=sigma,
+                      theta_c=[3.0, 0.4, 1.5], theta_hat0=[3.0, 0.4, 1.5]),
+            StepGains(k=k[2], r=[0.5], sigma=sigma, theta_c=[4.0],
+                      theta_hat0=[4.0])]
+
+
+def loop_with_gains(gains):
+    """The arm's closed loop with these gains: reference r [rad] -> q."""
+    plant = iictrl.fast_nlsys(arm_update, None, states=["q", "w", "i"],
+                              inputs=["v"], name="arm",
+                              params={**TRUE, "c": C})
+    act = iictrl.fast_nlsys(actuator_update, None, states=["v_act"],
+                            inputs=["u_c"], name="motor",
+                            params={"tau": 0.01})
+    ctrl = iictrl.ii_controller(model(), gains)
     return iictrl.closed_loop(
         [iictrl.reference_prefilter(2.0), ctrl,
          iictrl.command_filter("w_cd", 40, 1, -3.0, 3.0, 30.0),
@@ -77,3 +85,8 @@ def loop(k=(4.0, 6.0, 10.0), sigma=0.05):
          iictrl.command_filter("u_cd", 80, 1, -12.0, 12.0, 600.0),
          act, plant],
         aliases={"arm.v": "v_act"}, inputs=["r"])
+
+
+def loop(k=(4.0, 6.0, 10.0), sigma=0.05):
+    """The arm's closed loop: reference r [rad] -> q."""
+    return loop_with_gains(design(k, sigma))

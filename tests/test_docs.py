@@ -46,6 +46,13 @@ def test_the_own_plant_tutorial_runs_on_every_backend(capsys, monkeypatch):
     row = ns["table"][0]
     assert 0 < row["gain_margin_dB"] < np.inf
     assert 0 < row["phase_margin"] < 180 and row["closed_loop_stable"]
+    # the fault: the plant sees 60 % of the motor's voltage from 3 s on,
+    # and the adaptive loop still ends on the reference
+    hurt = ns["hurt"]
+    late = hurt.time >= 3.0
+    np.testing.assert_array_equal(hurt.outputs["v_act_scaled"][late],
+                                  hurt.outputs["v_act"][late] * 0.6)
+    assert abs(hurt.outputs["q"][-1] - 0.8) < 0.02
 
 
 def test_the_tutorial_uses_public_names_only():

@@ -100,7 +100,8 @@ def test_the_top_level_holds_the_toolbox():
     top = sorted(p.stem for p in PACKAGE.glob("*.py")
                  if not p.stem.startswith("_"))
     assert top == ["adaptive", "backstepping", "cli", "errors", "fastsys",
-                   "filters", "frames", "margins", "metrics", "montecarlo",
+                   "fault_injection", "filters", "frames",
+                   "law_comparison", "margins", "metrics", "montecarlo",
                    "plotting", "simulation", "store", "uncertainty",
                    "wiring"]
     assert sorted(p.name for p in PACKAGE.iterdir() if p.is_dir()

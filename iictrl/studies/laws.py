@@ -12,6 +12,7 @@ the one adaptive law (:class:`~iictrl.adaptive.StepGains`
 import numpy as np
 
 from ..adaptive import DeadZone, EModification, Projection, SwitchingSigma
+from ..law_comparison import LAWS as _REGISTRY
 from .mds import MDSSettings, mds_closed_loop
 
 __all__ = ["LAWS", "mds_law_loop", "ahv_law_loop"]
@@ -31,8 +32,9 @@ def _laws():
     }
 
 
-#: Names of the laws (the table in :mod:`iictrl.studies.compare`).
-LAWS = tuple(_laws())
+#: Names of the laws: the registry's (:data:`iictrl.law_comparison.LAWS`,
+#: the table in :mod:`iictrl.studies.compare` for the MDS study's sizes).
+LAWS = _REGISTRY
 
 
 class _AHVModification:
