@@ -359,3 +359,36 @@ def test_compare_ahv_runs_each_law_on_the_same_draws(tmp_path):
     assert draws[0] == draws[1] and json.loads(draws[0][0][0])
     text = "\n".join(format_comparison({"montecarlo": out}))
     assert "ii-projection" in text and "AHV, ahv-fig5" in text
+
+
+@pytest.mark.slow
+def test_compare_mds_is_a_campaign_with_the_direct_numbers(tmp_path):
+    """compare_mds runs on the campaign machinery (an MDSNoiseCampaign per
+    law, its store kept with store_dir): its numbers are those of one
+    direct simulate_batch of the seeds' noise, metrics written out here,
+    bit for bit; a kept store is read again, not rerun."""
+    from iictrl.studies.compare import ESTIMATES, compare_mds, mds_law_loop
+    from iictrl.studies.mds import MDSSettings, mds_noise
+    s = MDSSettings()
+    out = compare_mds(laws=("ii-sigma",), seeds=2, horizon=10.5,
+                      store_dir=tmp_path)["laws"]["ii-sigma"]
+    T, _ = mds_noise(0, s, horizon=10.5)
+    noise = np.array([mds_noise(k, s, horizon=10.5)[1] for k in range(2)])
+    rec = ["x1", "x_d", "u_c"] + list(ESTIMATES)
+    res = iictrl.simulate_batch(mds_law_loop("ii-sigma", s), T,
+                                {"r": s.reference, "Delta": noise}, dt=1e-3,
+                                record_states=False, outputs=rec)
+    rms, finals = [], []
+    for k in range(2):
+        y = dict(zip(rec, res.outputs[k]))
+        e = (y["x1"] - y["x_d"])[T >= 5.0]
+        rms.append(float(np.sqrt(np.mean(e ** 2))))
+        finals.append([y[p][-1] for p in ESTIMATES])
+    assert out["rms_error"]["median"] == float(np.median(rms))
+    assert out["final_spread"] == float(np.max(np.std(finals, axis=0)))
+    assert out["lost"] == []
+    store = tmp_path / "mds-noise-ii-sigma.sqlite"
+    before = store.stat().st_mtime_ns
+    again = compare_mds(laws=("ii-sigma",), seeds=2, horizon=10.5,
+                        store_dir=tmp_path)["laws"]["ii-sigma"]
+    assert again == out and store.stat().st_mtime_ns == before

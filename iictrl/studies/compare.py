@@ -23,16 +23,21 @@ The runs are batched over the noise seeds (RK4 at 1 ms, the noise sample
 time; 2.9e-5 of range from the adaptive solver on a 5 s Fig. 3 run).
 """
 
+import functools
+
 import numpy as np
 
 from .._limits import run_signals, time_grid
-from ..backends.compiled import for_backend, simulate_batch
+from ..backends.compiled import for_backend
+from ..metrics import Metric
+from ..montecarlo import Campaign, run_campaign
 # the law registry (re-exported: iictrl.studies.compare.LAWS and the loops
 # stay)
 from .laws import LAWS, ahv_law_loop, mds_law_loop
 from .mds import ESTIMATES, MDSSettings, mds_closed_loop, mds_noise
 
 __all__ = ["LAWS", "mds_law_loop", "ahv_law_loop", "compare_mds",
+           "MDSNoiseCampaign",
            "disturbance_mds", "compare_mds_disturbance", "compare_ahv",
            "format_comparison", "theorem1_mds"]
 
@@ -41,9 +46,84 @@ def _tv(y):
     return float(np.sum(np.abs(np.diff(y))))
 
 
+class _NoiseMetrics:
+    """The per-seed metrics of :func:`compare_mds` (a campaign metric:
+    module level, so it pickles; its repr is its identity in a store)."""
+
+    def __init__(self, t_settle):
+        self.t_settle = float(t_settle)
+
+    def __repr__(self):
+        return f"_NoiseMetrics(t_settle={self.t_settle!r})"
+
+    def __call__(self, resp):
+        T = resp.time
+        y = {n: np.asarray(resp.outputs[n]) for n in _NOISE_SIGNALS}
+        after = T >= self.t_settle
+        half = T >= T[-1] / 2
+        e = (y["x1"] - y["x_d"])[after]
+        mid = int(np.argmax(half))
+        out = {"rms_error": float(np.sqrt(np.mean(e ** 2))),
+               "max_error": float(np.max(np.abs(e))),
+               "tv_u_c": _tv(y["u_c"]),
+               "tv_estimates": sum(_tv(y[p]) for p in ESTIMATES),
+               "drift": max(float(np.max(np.abs(y[p][half] - y[p][mid])))
+                            for p in ESTIMATES)}
+        out.update({f"final_{p}": float(y[p][-1]) for p in ESTIMATES})
+        return out
+
+
+_NOISE_SIGNALS = ("x1", "x_d", "u_c") + tuple(ESTIMATES)
+_NOISE_METRICS = ("rms_error", "max_error", "tv_u_c", "tv_estimates",
+                  "drift")
+
+
+class MDSNoiseCampaign(Campaign):
+    """The Fig. 3 noise runs of one law as a campaign: case k is noise
+    seed k, Δ = :func:`~iictrl.studies.mds.mds_noise` (k) × `noise_scale`
+    [N], the reference step of the study; RK4 at `dt` [s] on the noise's
+    grid (``settings.noise_dt``). Metrics per case: ``rms_error``,
+    ``max_error`` [m] (x1 − x_d for t >= `t_settle`), ``tv_u_c`` [N],
+    ``tv_estimates``, ``drift`` and ``final_<estimate>``
+    (:func:`compare_mds`)."""
+
+    def __init__(self, law, settings=MDSSettings(), horizon=30.0, dt=1e-3,
+                 noise_scale=1.0, t_settle=5.0):
+        self.settings = settings
+        self.noise_scale = float(noise_scale)
+        super().__init__(
+            functools.partial(mds_law_loop, law, settings),
+            inputs={"r": settings.reference}, horizon=horizon, dt=dt,
+            grid=settings.noise_dt,
+            metrics=[Metric(_NoiseMetrics(t_settle),
+                            names=_NOISE_METRICS + tuple(
+                                f"final_{p}" for p in ESTIMATES),
+                            signals=_NOISE_SIGNALS)],
+            name=f"mds-noise-{law}")
+
+    def case_inputs(self, setup, seed, cases):
+        U = super().case_inputs(setup, seed, cases)
+        U["Delta"] = np.array([mds_noise(int(c), self.settings,
+                                         horizon=self.horizon)[1]
+                               for c in cases]) * self.noise_scale
+        return U
+
+    def meta(self, n, seed, backend):
+        out = super().meta(n, seed, backend)
+        out["noise"] = {"scale": self.noise_scale,
+                        "variance": self.settings.noise_variance,
+                        "dt": self.settings.noise_dt}
+        return out
+
+
 def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
-                noise_scale=1.0, dt=1e-3, t_settle=5.0, backend="numpy"):
+                noise_scale=1.0, dt=1e-3, t_settle=5.0, backend="numpy",
+                store_dir=None):
     """Fig. 3 noise runs of every law over the same seeds.
+
+    Each law is an :class:`MDSNoiseCampaign` of `seeds` cases, run in
+    this process on the campaign machinery (:func:`iictrl.run_campaign`)
+    into a store per law.
 
     Parameters
     ----------
@@ -63,6 +143,10 @@ def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
         Path of the batch (:func:`~iictrl.backends.compiled.for_backend`;
         'auto': numba when installed). Every path gives a seed the same
         run to rounding.
+    store_dir : path, optional
+        Keep the stores there, ``mds-noise-<law>.sqlite`` (default: a
+        temporary folder, removed); a store already there is read (and
+        continued if it was interrupted) instead of run again.
 
     Returns
     -------
@@ -75,49 +159,52 @@ def compare_mds(laws=LAWS, seeds=20, horizon=30.0, settings=MDSSettings(),
         ``final_spread`` (max over estimates of the standard deviation of
         the final estimate across seeds).
     """
+    import concurrent.futures as cf
+    import os
+    import shutil
+    import tempfile
+    from ..store import CampaignStore
     if not (isinstance(seeds, int) and seeds >= 2):
         raise ValueError(f"seeds must be an integer >= 2, got {seeds!r}")
     if not horizon > 2 * t_settle:
         raise ValueError(f"horizon must be > {2 * t_settle:g} s, got "
                          f"{horizon!r}")
-    # every seed's run at once (simulate_batch): seeds x signals per sample
+    # every seed's run at once: seeds x signals per sample
     loop = mds_closed_loop("sigma", settings)
     time_grid(horizon, settings.noise_dt, seeds * run_signals(loop))
-    T, _ = mds_noise(0, settings, horizon=horizon)
-    noise = np.array([mds_noise(k, settings, horizon=horizon)[1]
-                      for k in range(seeds)]) * noise_scale
     out = {"seeds": seeds, "horizon": horizon, "noise_scale": noise_scale,
            "laws": {}}
-    for name in laws:
-        loop = mds_law_loop(name, settings)
-        rec = ["x1", "x_d", "u_c"] + list(ESTIMATES)
-        res = simulate_batch(for_backend(loop, backend),
-                             T, {"r": settings.reference, "Delta": noise},
-                             dt=dt, record_states=False, outputs=rec)
-        ok = [k for k in range(seeds) if res.status[k] == "ok"]
-        after = T >= t_settle
-        half = T >= T[-1] / 2
-        per = {m: [] for m in ("rms_error", "max_error", "tv_u_c",
-                               "tv_estimates", "drift")}
-        finals = []
-        for k in ok:
-            y = dict(zip(rec, res.outputs[k]))
-            e = (y["x1"] - y["x_d"])[after]
-            per["rms_error"].append(float(np.sqrt(np.mean(e ** 2))))
-            per["max_error"].append(float(np.max(np.abs(e))))
-            per["tv_u_c"].append(_tv(y["u_c"]))
-            per["tv_estimates"].append(sum(_tv(y[p]) for p in ESTIMATES))
-            mid = int(np.argmax(half))
-            per["drift"].append(max(float(np.max(np.abs(
-                y[p][half] - y[p][mid]))) for p in ESTIMATES))
-            finals.append([y[p][-1] for p in ESTIMATES])
-        summary = {m: {"median": float(np.median(v)),
-                       "p90": float(np.percentile(v, 90))}
-                   for m, v in per.items() if v}
-        summary["final_spread"] = float(np.max(np.std(finals, axis=0))) \
-            if len(finals) > 1 else float("nan")
-        summary["lost"] = [k for k in range(seeds) if k not in ok]
-        out["laws"][name] = summary
+    folder = tempfile.mkdtemp(prefix="iictrl-mds-") if store_dir is None \
+        else os.fspath(store_dir)
+    try:
+        for name in laws:
+            camp = MDSNoiseCampaign(name, settings, horizon, dt,
+                                    noise_scale, t_settle)
+            path = os.path.join(folder, f"mds-noise-{name}.sqlite")
+            # one chunk of every seed, in this process (a thread)
+            with cf.ThreadPoolExecutor(1) as ex:
+                run_campaign(path, camp, seeds, seed=0, executor=ex,
+                             workers=1, chunk=seeds, progress=False,
+                             resume=os.path.exists(path),
+                             backend="numba" if backend == "numba" else
+                             "numpy" if backend == "numpy" else "auto")
+            with CampaignStore(path, mode="r") as st:
+                rows = sorted(st.rows(), key=lambda r: r["case"])
+            ok = [r for r in rows if r["status"] == "ok"]
+            per = {m: [r["metrics"][m] for r in ok] for m in _NOISE_METRICS}
+            summary = {m: {"median": float(np.median(v)),
+                           "p90": float(np.percentile(v, 90))}
+                       for m, v in per.items() if v}
+            finals = [[r["metrics"][f"final_{p}"] for p in ESTIMATES]
+                      for r in ok]
+            summary["final_spread"] = float(np.max(np.std(
+                finals, axis=0))) if len(finals) > 1 else float("nan")
+            summary["lost"] = [r["case"] for r in rows
+                               if r["status"] != "ok"]
+            out["laws"][name] = summary
+    finally:
+        if store_dir is None:
+            shutil.rmtree(folder, ignore_errors=True)
     return out
 
 
