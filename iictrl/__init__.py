@@ -78,6 +78,7 @@ try:
                                   RateLimit, Stuck, WhiteNoise,
                                   fault_inputs, inject_faults)
     from .law_comparison import compare_laws, law_gains
+    from .design import Design
     from .store import CampaignStore, StoreError
 except KeyboardInterrupt:
     _interrupted_while_importing()
@@ -121,5 +122,5 @@ __all__ = [
     "StoreError",
     "inject_faults", "fault_inputs", "Stuck", "LossOfEffectiveness",
     "Delay", "Noise", "RateLimit", "WhiteNoise",
-    "law_gains", "compare_laws",
+    "law_gains", "compare_laws", "Design",
 ]

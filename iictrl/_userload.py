@@ -1,69 +1,35 @@
 """A user's loop on the command line: loading its building function
-(``--loop FILE.py:FUNCTION`` or ``--loop package.module:FUNCTION``), its
-held inputs (``--input``) and operating point (``--at``).
+(``--loop FILE.py:FUNCTION`` or ``--loop package.module:FUNCTION``) or
+its design file (``--loop FILE.toml``), its held inputs (``--input``)
+and operating point (``--at``).
 
 Loading runs the user's code: the command line says so in its help, and
 takes only a path the user names (no search of the working folder, no
 file found by a pattern).
 """
 
-import importlib
-import importlib.util
 import os
-import stat
+
+from ._usercode import load_function
 
 __all__ = []
 
 
-def load_function(spec, option="--loop"):
-    """The function named by `spec`, ``FILE.py:FUNCTION`` or
-    ``package.module:FUNCTION``.
-
-    Raises
-    ------
-    ValueError
-        Naming `option` and why: no ``:``, a file that is not a regular
-        ``.py`` file, a module that cannot be imported, no such function.
-    """
-    if not isinstance(spec, str) or spec.count(":") != 1 or \
-            not all(spec.split(":")):
-        raise ValueError(f"{option} must be FILE.py:FUNCTION or "
-                         f"package.module:FUNCTION, got {spec!r}")
-    where, name = spec.split(":")
-    if where.endswith(".py") or os.sep in where:
-        try:
-            st = os.stat(where)
-        except OSError as exc:
-            raise ValueError(f"{option} {where!r} cannot be read "
-                             f"({exc.strerror})") from None
-        if not stat.S_ISREG(st.st_mode) or not where.endswith(".py"):
-            raise ValueError(f"{option} {where!r} is not a regular .py "
-                             f"file")
-        modname = "iictrl_user_" + os.path.splitext(
-            os.path.basename(where))[0].replace("-", "_")
-        spec_ = importlib.util.spec_from_file_location(modname, where)
-        module = importlib.util.module_from_spec(spec_)
-        try:
-            spec_.loader.exec_module(module)
-        except Exception as exc:
-            raise ValueError(f"{option} {where!r} failed to load: "
-                             f"{type(exc).__name__}: {exc}") from exc
-    else:
-        try:
-            module = importlib.import_module(where)
-        except Exception as exc:
-            raise ValueError(f"{option}: module {where!r} cannot be "
-                             f"imported ({type(exc).__name__}: {exc})"
-                             ) from exc
-    fun = getattr(module, name, None)
-    if not callable(fun):
-        raise ValueError(f"{option}: {where!r} has no function {name!r}")
-    return fun
+def _design_file(spec):
+    return isinstance(spec, str) and spec.endswith(".toml") and \
+        ":" not in os.path.basename(spec)
 
 
 def build_loop(spec, option="--loop"):
     """The loop the function of `spec` returns (one of
-    :func:`iictrl.closed_loop`, checked)."""
+    :func:`iictrl.closed_loop`, checked), or the loop of a design file
+    ``FILE.toml`` (:class:`iictrl.design.Design`)."""
+    if _design_file(spec):
+        from .design import Design
+        try:
+            return Design.load(spec).loop()
+        except (ValueError, TypeError, ImportError) as exc:
+            raise ValueError(f"{option} {spec!r}: {exc}") from exc
     fun = load_function(spec, option)
     try:
         loop = fun()
@@ -82,6 +48,14 @@ class UserLoop:
     function (a file's path is made absolute where the spec is read)."""
 
     def __init__(self, spec, option="--loop"):
+        if _design_file(spec):
+            from .design import Design
+            try:
+                Design.load(spec)              # checked here, at once
+            except (ValueError, TypeError, ImportError) as exc:
+                raise ValueError(f"{option} {spec!r}: {exc}") from exc
+            self.spec, self.option = os.path.abspath(spec), option
+            return
         load_function(spec, option)            # checked here, at once
         where, name = spec.split(":")
         if where.endswith(".py") or os.sep in where:

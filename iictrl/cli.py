@@ -191,11 +191,12 @@ def _add_loop_options(parser, instead, where):
     """``--loop`` and ``--input`` of a command that takes a user's loop
     `instead` of one of the paper's."""
     parser.add_argument(
-        "--loop", default=None, metavar="FILE.py:FUNCTION",
+        "--loop", default=None, metavar="FILE.py:FUNCTION|FILE.toml",
         help=f"your own loop instead of {instead}: FUNCTION() in FILE.py "
-             f"(or package.module:FUNCTION) returns an iictrl.closed_loop. "
-             f"THIS RUNS THAT FILE'S CODE{where}; only the path you name "
-             f"is loaded")
+             f"(or package.module:FUNCTION) returns an iictrl.closed_loop; "
+             f"or a design file FILE.toml (iictrl.Design: gains, settings "
+             f"and the function that builds the loop from them). THIS RUNS "
+             f"THAT FILE'S CODE{where}; only the path you name is loaded")
     parser.add_argument(
         "--input", action="append", default=None, metavar="NAME=VALUE",
         help="with --loop: a loop input held at VALUE (its unit); inputs "

@@ -99,8 +99,8 @@ def test_the_top_level_holds_the_toolbox():
     studies in packages named for them."""
     top = sorted(p.stem for p in PACKAGE.glob("*.py")
                  if not p.stem.startswith("_"))
-    assert top == ["adaptive", "backstepping", "cli", "errors", "fastsys",
-                   "fault_injection", "filters", "frames",
+    assert top == ["adaptive", "backstepping", "cli", "design", "errors",
+                   "fastsys", "fault_injection", "filters", "frames",
                    "law_comparison", "margins", "metrics", "montecarlo",
                    "plotting", "simulation", "store", "uncertainty",
                    "wiring"]
