@@ -79,6 +79,7 @@ try:
                                   fault_inputs, inject_faults)
     from .law_comparison import compare_laws, law_gains
     from .design import Design
+    from .worstcase import Margin, worst_case
     from .store import CampaignStore, StoreError
 except KeyboardInterrupt:
     _interrupted_while_importing()
@@ -122,5 +123,5 @@ __all__ = [
     "StoreError",
     "inject_faults", "fault_inputs", "Stuck", "LossOfEffectiveness",
     "Delay", "Noise", "RateLimit", "WhiteNoise",
-    "law_gains", "compare_laws", "Design",
+    "law_gains", "compare_laws", "Design", "worst_case", "Margin",
 ]

@@ -95,7 +95,7 @@ def build_parser():
                              "(results and errors are still printed)")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_reproduce, _add_trim, _add_margins, _add_montecarlo,
-                _add_compare, _add_faults):
+                _add_compare, _add_faults, _add_worstcase):
         add(sub)
     return parser
 
@@ -837,6 +837,97 @@ def _setup_logging(quiet):
     log.propagate = False
 
 
+def _add_worstcase(sub):
+    """The ``iictrl worstcase`` sub-parser."""
+    from .montecarlo import CAMPAIGN_BACKENDS
+    wc = sub.add_parser(
+        "worstcase", help="search the parameter box of your own loop for "
+                          "its worst case (vertices and single-parameter "
+                          "extremes, then differential evolution, one "
+                          "batch per generation), every evaluation in an "
+                          "SQLite store, resumable",
+        epilog="the objective is the robustness margin TOL minus the "
+               "final-window max |OUTPUT - REFERENCE| of --track (negative: "
+               "violated; -1000: the loop lost). exit codes: 0 no violation "
+               "found; 1 a case below the bound (or lost) was found; 2 bad "
+               "input")
+    _add_loop_options(wc, "the paper's (required here)",
+                      " (in every evaluation)")
+    wc.add_argument("--box", action="append", default=None,
+                    metavar="BLOCK.PARAM=LO:HI", required=True,
+                    help="a block parameter searched in [LO, HI] "
+                         "(repeatable)")
+    wc.add_argument("--track", required=True, metavar="OUTPUT:REFERENCE",
+                    help="the tracking pair of the objective")
+    wc.add_argument("--tol", type=_positive_float, required=True,
+                    help="the bound on its final-window max |error| [the "
+                         "output's unit]")
+    wc.add_argument("--budget", type=_int_at_least(1), required=True,
+                    help="evaluations in all")
+    wc.add_argument("--seed", type=_int_at_least(0), default=0)
+    wc.add_argument("--horizon", type=_positive_float, default=10.0,
+                    help="simulated time per evaluation [s] (default 10)")
+    wc.add_argument("--dt", type=_positive_float, default=0.01,
+                    help="RK4 step [s] (default 0.01)")
+    wc.add_argument("--popsize", type=_int_at_least(5), default=None,
+                    help="population of a generation (default 15 per "
+                         "parameter)")
+    wc.add_argument("--store", required=True, help="SQLite file")
+    wc.add_argument("--resume", action="store_true",
+                    help="continue the search of --store")
+    wc.add_argument("--backend", choices=list(CAMPAIGN_BACKENDS),
+                    default="auto", help="the batch path of the "
+                                         "evaluations (default auto)")
+    wc.add_argument("--json", action="store_true")
+    wc.add_argument("--plot", default=None, metavar="FILE.png",
+                    help="the search's progress (objective per evaluation "
+                         "and the running worst)")
+
+
+def _worstcase(args):
+    import json
+    from ._userload import UserLoop, held_inputs, parse_box
+    from .margins import jsonable
+    from .metrics import Tracking
+    from .montecarlo import Campaign
+    from .worstcase import Margin, worst_case
+    if args.loop is None:
+        raise ValueError("--loop is required")
+    out, sep, ref = args.track.partition(":")
+    if not sep or not out or not ref or ":" in ref:
+        raise ValueError(f"--track must be OUTPUT:REFERENCE, got "
+                         f"{args.track!r}")
+    build = UserLoop(args.loop)
+    loop = build()
+    u = held_inputs(loop, args.input)
+    given = {item.partition("=")[0] for item in args.input or []}
+    track = Tracking(out, ref, tol=args.tol)
+    campaign = Campaign(
+        build, parse_box(args.box),
+        inputs={n: float(v) for n, v in zip(loop.input_labels, u)
+                if n in given},
+        horizon=args.horizon, dt=args.dt, metrics=[track],
+        name=args.loop.rpartition(":")[2])
+    res = worst_case(args.store, campaign,
+                     Margin(f"{out}_err_max_last", args.tol), args.budget,
+                     args.seed, popsize=args.popsize, resume=args.resume,
+                     backend=args.backend,
+                     progress=False if args.quiet else None)
+    if args.plot:
+        from .plotting import plot_worst_case
+        fig = plot_worst_case(res)
+        fig.savefig(args.plot, dpi=120)
+    if args.json:
+        print(json.dumps(jsonable(res), indent=1))
+    else:
+        w = res["worst"][0]
+        print(f"{res['evaluations']} evaluations ({res['phases']}); "
+              f"{res['lost']} lost, {res['infeasible']} infeasible")
+        print(f"worst margin {w['objective']:.6g} ({w['status']}) at "
+              f"{w['draw']}")
+    return 1 if res["worst"][0]["objective"] < 0 else 0
+
+
 def main(argv=None):
     """Entry point of the ``iictrl`` console script.
 
@@ -870,7 +961,8 @@ def _main(argv):
     _setup_logging(args.quiet)
     run = {"reproduce": _reproduce, "margins": _margins_report,
            "compare": _compare, "montecarlo": _montecarlo,
-           "trim": _trim_report, "faults": _faults}[args.command]
+           "trim": _trim_report, "faults": _faults,
+           "worstcase": _worstcase}[args.command]
     import warnings
     from .adaptive import TheoremAssumptionWarning
     try:

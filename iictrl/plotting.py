@@ -10,7 +10,7 @@ import numpy as np
 
 __all__ = ["plot_mds_figure", "plot_ahv_figure", "plot_loop_margins",
            "plot_margin_sweep", "plot_disturbance_estimates",
-           "plot_law_montecarlo"]
+           "plot_law_montecarlo", "plot_worst_case"]
 
 def _new_figure(fig, figsize):
     """`fig`, cleared, or a new pyplot figure of `figsize` [in], with the
@@ -480,4 +480,52 @@ def plot_law_montecarlo(result, fig=None):
     fig.suptitle(f"AHV, {result['scenario']}, {result['n']} ΔC draws (±40 "
                  f"%) per law, the same draws and noise for every law; "
                  f"flexible data ILLUSTRATIVE")
+    return fig
+
+
+def plot_worst_case(result, fig=None):
+    """The progress of a worst-case search.
+
+    Parameters
+    ----------
+    result : dict
+        From :func:`~iictrl.worstcase.worst_case`.
+    fig : matplotlib.figure.Figure, optional
+        Figure to draw into (cleared); default a new pyplot figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The objective of every evaluation (by phase: vertices, extremes,
+        the optimizer; lost cases at the bottom, marked) and the running
+        worst, against the evaluation number; the zero line is the bound.
+    """
+    fig = _new_figure(fig, (8, 4.5))
+    ax = fig.subplots()
+    h = np.asarray(result["history"], float)
+    k = np.arange(1, len(h) + 1)
+    ph = result["phases"]
+    cuts = np.cumsum([ph["vertices"], ph["extremes"], ph["optimizer"]])
+    lost = np.array([st in ("diverged", "failed")
+                     for st in result["status"]], bool)
+    for (a, b), (label, c) in zip(
+            [(0, cuts[0]), (cuts[0], cuts[1]), (cuts[1], cuts[2])],
+            [("vertices", "C0"), ("extremes", "C1"), ("optimizer", "C2")]):
+        sel = slice(int(a), int(b))
+        ax.plot(k[sel], h[sel], ".", color=c, label=label, ms=4)
+    if lost.any():
+        ax.plot(k[lost], h[lost], "x", color="C3", label="lost")
+    ax.step(k, np.minimum.accumulate(h) if len(h) else h, where="post",
+            color="k", lw=1.2, label="worst so far")
+    ax.axhline(0.0, color="C3", lw=0.8, ls="--", label="bound")
+    if lost.any():             # lost cases sit far below the others
+        ax.set_yscale("symlog", linthresh=1e-3)
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("robustness margin (< 0: violated)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    w = result["worst"][0] if result["worst"] else None
+    fig.suptitle("worst-case search" + (
+        f": worst {w['objective']:.3g} at {w['draw']}" if w else ""),
+        fontsize=9)
     return fig

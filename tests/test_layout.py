@@ -103,7 +103,7 @@ def test_the_top_level_holds_the_toolbox():
                    "fastsys", "fault_injection", "filters", "frames",
                    "law_comparison", "margins", "metrics", "montecarlo",
                    "plotting", "simulation", "store", "uncertainty",
-                   "wiring"]
+                   "wiring", "worstcase"]
     assert sorted(p.name for p in PACKAGE.iterdir() if p.is_dir()
                   and (p / "__init__.py").exists()) == [
         "backends", "plants", "studies"]

@@ -1,0 +1,312 @@
+"""Worst-case search over a campaign's parameter box.
+
+A random campaign estimates how often a design holds; it can miss the
+adverse corners of the box. :func:`worst_case` searches the box of a
+:class:`~iictrl.montecarlo.Campaign` (every uncertain parameter a
+:class:`~iictrl.uncertainty.Uniform` range) for the case that minimizes
+an objective, a robustness margin (:class:`Margin`: a bound minus a
+metric, negative when the bound is violated, `lost` when the loop is
+lost):
+
+1. the vertices of the box (every one when there are at most
+   `vertices`, else that many, drawn from the seed) and the
+   single-parameter extremes (each parameter at either bound, the others
+   at the centre; those that are vertices are not run twice);
+2. scipy's differential evolution (``vectorized=True``, deferred
+   updating) on the rest of the budget: each generation is one batch of
+   the campaign machinery (a lockstep batch on the numba backend).
+
+Falsification tools for cyber-physical systems (S-TaLiRo, Ψ-TaLiRo)
+simulate one candidate at a time; here a generation is one batch. Every
+evaluation is a row of an SQLite store like a campaign's
+(:class:`~iictrl.store.CampaignStore`): the search is deterministic for
+its seed, so ``resume=True`` replays it, taking the stored evaluations
+instead of simulating them again, and goes on where it stopped.
+"""
+
+import copy
+import math
+import os
+
+import numpy as np
+
+__all__ = ["Margin", "worst_case"]
+
+
+class Margin:
+    """A robustness margin from campaign metrics: ``bound − metrics[name]``
+    [the metric's unit]; negative when the bound is violated.
+
+    Parameters
+    ----------
+    name : str
+        A metric of the campaign (for example ``'q_err_max_last'`` of
+        ``Tracking('q', 'x_d')``).
+    bound : float
+        Its bound, finite.
+    """
+
+    def __init__(self, name, bound):
+        if not isinstance(name, str) or not name:
+            raise TypeError(f"name must be a metric name, got {name!r}")
+        bound = float(bound)
+        if not math.isfinite(bound):
+            raise ValueError(f"bound must be finite, got {bound!r}")
+        self.name, self.bound = name, bound
+
+    def __call__(self, metrics):
+        return self.bound - float(metrics[self.name])
+
+    def __repr__(self):
+        return f"Margin({self.name!r}, {self.bound!r})"
+
+
+def _box(campaign):
+    from .uncertainty import Uniform
+    spec = campaign.uncertainty.spec
+    if not spec:
+        raise ValueError("campaign: the search needs an uncertainty box "
+                         "(its uncertainty is empty)")
+    bad = [n for n, d in spec.items() if not isinstance(d, Uniform)]
+    if bad:
+        raise ValueError(f"campaign: every uncertain parameter must be a "
+                         f"Uniform range for a box search, not {bad}")
+    names = list(spec)
+    lo = np.array([spec[n].low for n in names], float)
+    hi = np.array([spec[n].high for n in names], float)
+    return names, lo, hi
+
+
+def _first_points(lo, hi, vertices, rng):
+    """The vertices (all, or `vertices` of them drawn) and the
+    single-parameter extremes, in a fixed order."""
+    d = len(lo)
+    mid = (lo + hi) / 2
+    if 2 ** d <= vertices:
+        corners = [[(hi if (k >> j) & 1 else lo)[j] for j in range(d)]
+                   for k in range(2 ** d)]
+    else:
+        bits = rng.integers(0, 2, size=(vertices, d))
+        corners = [np.where(b == 1, hi, lo).tolist() for b in bits]
+    extremes = []
+    for j in range(d):
+        for end in (lo, hi):
+            p = mid.copy()
+            p[j] = end[j]
+            extremes.append(p.tolist())
+    corners = [list(map(float, c)) for c in corners]
+    # (in one dimension the extremes are the vertices)
+    return corners, [e for e in extremes if e not in corners]
+
+
+class _Evaluator:
+    """Runs points as campaign cases into the store (or takes them from
+    it on a resume) and gives their objective values."""
+
+    def __init__(self, st, campaign, names, objective, lost, infeasible,
+                 seed, backend, threads, budget, report):
+        self.st, self.campaign, self.names = st, campaign, names
+        self.objective, self.lost, self.infeasible = (objective, lost,
+                                                      infeasible)
+        self.seed, self.backend, self.threads = seed, backend, threads
+        self.budget, self.report = budget, report
+        self.stored = {r["case"]: r for r in st.rows()}
+        self.rows = []                          # in evaluation order
+
+    def value(self, row):
+        if row["status"] == "ok":
+            v = float(self.objective(row["metrics"]))
+            return v if math.isfinite(v) else self.lost
+        if row["status"] == "infeasible":
+            return self.infeasible
+        return self.lost                     # diverged (or failed)
+
+    def __call__(self, points):
+        points = [list(map(float, p)) for p in points]
+        first = len(self.rows)
+        cases = list(range(first, first + len(points)))
+        if cases and cases[-1] >= self.budget:
+            raise RuntimeError("the search asked for more evaluations than "
+                               "its budget")
+        draws = {c: dict(zip(self.names, p)) for c, p in zip(cases, points)}
+        todo = []
+        for c in cases:
+            old = self.stored.get(c)
+            if old is None or old["status"] == "failed":
+                todo.append(c)
+            elif old["draw"] != draws[c]:
+                from .store import StoreError
+                raise StoreError(f"the store's case {c} was the draw "
+                                 f"{old['draw']}, the search now asks for "
+                                 f"{draws[c]}: it is another search")
+        if todo:
+            runner = copy.copy(self.campaign)
+            runner.draw = lambda seed, case: draws[case]
+            new = runner.run_cases(self.seed, todo, self.backend,
+                                   self.threads)
+            self.st.write(new)
+            self.stored.update({r["case"]: r for r in new})
+        rows = [self.stored[c] for c in cases]
+        self.rows += rows
+        self.report.update(len(self.rows))
+        return np.array([self.value(r) for r in rows])
+
+
+def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
+               seed: int = 0, *, vertices: int = 64,
+               popsize: int | None = None, resume: bool = False,
+               lost: float = -1e3, infeasible: float = 1e3,
+               backend: str = "auto", threads: int | None = None,
+               progress: bool | None = None, keep: int = 10) -> dict:
+    """Search a campaign's box for its worst case.
+
+    Parameters
+    ----------
+    store : str
+        SQLite file of the evaluations (a campaign store).
+    campaign : Campaign
+        Its uncertainty is the box (Uniform ranges); its loop, inputs,
+        horizon, step, metrics and feasibility test are those of every
+        evaluation.
+    objective : Margin or callable
+        ``objective(metrics) -> float`` of an evaluation's metrics, to be
+        minimized: negative means the bound is violated.
+    budget : int
+        Evaluations in all (>= the first points; vertices and extremes
+        come first, the optimizer has the rest).
+    seed : int, optional
+        Seed of the vertex draw (when there are more than `vertices`) and
+        of the optimizer.
+    vertices : int, optional
+        At most this many vertices (default 64: every vertex of a box of
+        up to 6 parameters).
+    popsize : int, optional
+        Population of a generation (default 15 per parameter, at least
+        10, at most the rest of the budget; rounded down to a multiple of
+        the number of parameters, as scipy makes it). Below 5 there is no
+        optimizer phase.
+    resume : bool, optional
+        Continue the search of an existing store (the same campaign,
+        seed and options): stored evaluations are taken, not run again.
+    lost : float, optional
+        Objective of a lost case (a guard stopped it or a metric's verdict
+        lost it), default -1000 [the objective's unit].
+    infeasible : float, optional
+        Objective of an infeasible case (default +1000: never the worst).
+    backend : {'auto', 'numpy', 'numba'}, optional
+        The batch path of the evaluations.
+    threads : int, optional
+        Threads of a numba batch.
+    progress : bool, optional
+        As :func:`~iictrl.montecarlo.run_campaign`.
+    keep : int, optional
+        How many of the worst cases to return (default 10).
+
+    Returns
+    -------
+    dict
+        ``worst``: the `keep` lowest objective values, each with its
+        ``case``, ``draw``, ``status``, ``reason``, ``objective`` and
+        ``metrics``; ``history``: the objective of every evaluation in
+        order, ``status`` of each, ``best``: the running minimum;
+        ``evaluations`` and
+        ``phases`` (``vertices``, ``extremes``, ``optimizer``
+        evaluations); ``lost`` and ``infeasible`` counts; ``box``
+        ``{name: [low, high]}``.
+
+    Raises
+    ------
+    ValueError
+        A bad argument (named), or a campaign without a Uniform box.
+    iictrl.store.StoreError
+        The store holds another search, or is not a store.
+    """
+    from scipy.optimize import differential_evolution
+
+    from ._progress import Progress, progress_mode
+    from .montecarlo import (Campaign, _check_resume, _stored_state,
+                             check_execution)
+    from .store import CampaignStore
+    if not isinstance(campaign, Campaign):
+        raise TypeError(f"campaign must be an iictrl.Campaign, got "
+                        f"{type(campaign).__name__}")
+    if not callable(objective):
+        raise TypeError(f"objective must be a Margin or a function of the "
+                        f"metrics, got {objective!r}")
+    names, lo, hi = _box(campaign)
+    check_execution(seed, 1, None, None, None, False, backend)
+    for label, v in (("vertices", vertices), ("keep", keep)):
+        if isinstance(v, bool) or not (isinstance(v, (int, np.integer))
+                                       and v >= 1):
+            raise ValueError(f"{label} must be an integer >= 1, got {v!r}")
+    if not (math.isfinite(lost) and math.isfinite(infeasible)
+            and lost < infeasible):
+        raise ValueError(f"lost and infeasible must be finite with lost < "
+                         f"infeasible, got {lost!r}, {infeasible!r}")
+    rng = np.random.default_rng([int(seed), 7])
+    corners, extremes = _first_points(lo, hi, int(vertices), rng)
+    first = len(corners) + len(extremes)
+    if isinstance(budget, bool) or not (isinstance(budget, (int, np.integer))
+                                        and budget >= first):
+        raise ValueError(f"budget must be an integer >= {first} (the "
+                         f"{len(corners)} vertices and {len(extremes)} "
+                         f"extremes come first), got {budget!r}")
+    d = len(names)
+    rest = int(budget) - first
+    pop = popsize if popsize is not None else max(10, 15 * d)
+    if isinstance(pop, bool) or not (isinstance(pop, (int, np.integer))
+                                     and pop >= 5):
+        raise ValueError(f"popsize must be an integer >= 5, got {popsize!r}")
+    # scipy's population is a multiple of the dimension
+    per = max(1, min(int(pop), rest) // d)
+    pop = per * d
+    generations = rest // pop if pop >= 5 else 0
+    _check_resume(store, resume)
+    backend = campaign.pick_backend(backend)
+    meta = campaign.meta(int(budget), int(seed), backend)
+    meta["search"] = {"objective": repr(objective), "vertices": int(vertices),
+                      "popsize": pop, "lost": lost, "infeasible": infeasible,
+                      "method": "vertices, extremes, differential evolution"}
+    # a non-empty store needs resume; another search's is refused here
+    _stored_state(store, meta, int(budget), resume, campaign.rules)
+    campaign.check_step(backend)
+    report = Progress(first + pop * generations, progress_mode(progress),
+                      unit="case", label="worst case")
+    with CampaignStore(store, meta, rules=campaign.rules) as st:
+        ev = _Evaluator(st, campaign, names, objective, lost, infeasible,
+                        int(seed), backend, threads, int(budget), report)
+        try:
+            ev(corners)
+            ev(extremes)
+            if generations:
+                # one call per generation: the (d, S) population at once;
+                # maxiter counts the generations after the first
+                differential_evolution(
+                    lambda X: ev(np.atleast_2d(X).T.tolist()
+                                 if np.ndim(X) == 2 else [X]),
+                    list(zip(lo, hi)), maxiter=generations - 1,
+                    popsize=per, init="latinhypercube",
+                    seed=np.random.default_rng([int(seed), 8]),
+                    vectorized=True, updating="deferred", polish=False,
+                    tol=0.0, atol=0.0)
+        finally:
+            report.close()
+        rows = ev.rows
+    values = np.array([ev.value(r) for r in rows])
+    order = np.argsort(values, kind="stable")[:int(keep)]
+    worst = [dict(case=rows[k]["case"], draw=rows[k]["draw"],
+                  status=rows[k]["status"], reason=rows[k]["reason"],
+                  objective=float(values[k]), metrics=rows[k]["metrics"])
+             for k in order]
+    return {"worst": worst, "history": values.tolist(),
+            "status": [r["status"] for r in rows],
+            "best": np.minimum.accumulate(values).tolist(),
+            "evaluations": len(rows),
+            "phases": {"vertices": len(corners), "extremes": len(extremes),
+                       "optimizer": len(rows) - first},
+            "lost": int(sum(r["status"] in ("diverged", "failed")
+                            for r in rows)),
+            "infeasible": int(sum(r["status"] == "infeasible"
+                                  for r in rows)),
+            "box": {n: [float(a), float(b)] for n, a, b in zip(names, lo,
+                                                               hi)}}
