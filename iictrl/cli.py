@@ -10,6 +10,23 @@ from ._files import make_folder, output_folder, replacing, save_figure
 __all__ = ["main"]
 
 
+def _along(text):
+    """argparse type of ``--along T0:T1:DT`` (0 <= T0 < T1, DT > 0 [s])
+    or ``fig5`` (the AHV manoeuvre, every 0.5 s)."""
+    if text == "fig5":
+        return text
+    parts = text.split(":")
+    try:
+        t0, t1, dt = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be T0:T1:DT (numbers, s) or fig5, got {text!r}") from None
+    if not (0 <= t0 < t1 < float("inf") and 0 < dt <= t1 - t0):
+        raise argparse.ArgumentTypeError(
+            f"needs 0 <= T0 < T1 and 0 < DT <= T1 - T0, got {text!r}")
+    return t0, t1, dt
+
+
 def _positive_float(text):
     try:
         val = float(text)
@@ -182,6 +199,14 @@ def _add_margins(sub):
                     help=DESIGN_HELP)
     mg.add_argument("--json", action="store_true",
                     help="print JSON (infinite margins as \"inf\")")
+    mg.add_argument("--along", type=_along, default=None,
+                    metavar="T0:T1:DT|fig5",
+                    help="the margins frozen at instants of a run, with "
+                         "the worst of each and when (instead of --at). "
+                         "--loop: every DT [s] from T0 to T1 of a run from "
+                         "the initial state (inputs held); --system ahv: "
+                         "fig5 (every 0.5 s of the Fig. 5 manoeuvre and "
+                         "its end) or T0:T1:DT within it")
     mg.add_argument("--plot", default=None, metavar="DIR",
                     help="save Bode and Nyquist plots with margins marked "
                          "(MIMO: μ and σ̄ of ½(S − T) with the disk margin)")
@@ -241,8 +266,8 @@ def _add_montecarlo(sub):
                     help="adaptive law of both AHV controllers (default "
                          "ii-sigma, the paper's)")
     mc.add_argument("--n", type=_count, default=None,
-                    help="cases (required, except for ahv-corners, whose "
-                         "cases are fixed)")
+                    help="cases (required, except for ahv-corners and "
+                         "ahv-vertices, whose cases are fixed)")
     mc.add_argument("--start", choices=["truth-trim", "nominal-trim"],
                     default=None,
                     help="AHV: truth-trim (default): each case starts "
@@ -525,7 +550,7 @@ def _ahv_campaign(args):
     design = args.design or "default"
     horizon = 150.0 if args.horizon is None else args.horizon
     args.scenario, args.start, args.design = scenario, start, design
-    if args.n is None and scenario != "ahv-corners":
+    if args.n is None and scenario not in ("ahv-corners", "ahv-vertices"):
         raise ValueError(f"--n is required for --scenario {scenario}")
 
     def check(executor):
@@ -644,6 +669,8 @@ def _user_margins(args):
     if not args.cut:
         raise ValueError("--loop needs at least one --cut BLOCK.INPUT")
     loop = build_loop(args.loop)
+    if args.along is not None:
+        return _user_margins_along(args, loop)
     x_op, u_op, res, point = operating_point(
         loop, held_inputs(loop, args.input), args.at)
     loops = cut_loop_transfers(loop, args.cut, x_op, u_op, args.freeze)
@@ -666,6 +693,98 @@ def _user_margins(args):
               f"{m['phase_margin']:.3g} deg, DM {m['delay_margin']:.3g} s, "
               f"disk α {m['disk_margin']:.3g}; closed loop "
               f"{'stable' if m['closed_loop_stable'] else 'UNSTABLE'}")
+    return 0
+
+
+def _ahv_margins_along(args):
+    """``iictrl margins --system ahv --along fig5|T0:T1:DT``."""
+    import dataclasses
+    import json
+
+    import numpy as np
+    from .margins import jsonable
+    from .studies import ahv as study
+    if args.system != "ahv":
+        raise ValueError("--along needs --system ahv or --loop")
+    if args.at is not None:
+        raise ValueError("--along and --at exclude each other")
+    s = dataclasses.replace(study.design_settings(args.design),
+                            uncertainty={} if args.case == "nominal"
+                            else "paper")
+    if args.along == "fig5":
+        times, horizon = None, None
+    else:
+        t0, t1, dt = args.along
+        times, horizon = list(np.arange(t0, t1 + dt / 2, dt)), t1
+    out = study.ahv_margins_along(args.law, s, args.freeze, times=times,
+                                  horizon=horizon, plant=args.plant)
+    report = {"system": "ahv", "case": args.case, "design": args.design,
+              **out}
+    if args.plot:
+        import matplotlib
+        matplotlib.use("Agg")
+        from .plotting import plot_margins_along
+        make_folder(args.plot, "--plot")
+        save_figure(plot_margins_along(out, title=(
+            f"AHV Fig. 5 manoeuvre, case {args.case}, design {args.design}, "
+            f"{args.freeze} frozen; ILLUSTRATIVE flexible data")),
+            os.path.join(args.plot, "margins_along.png"), dpi=100)
+    if args.json:
+        print(json.dumps(jsonable(report), indent=2, allow_nan=False))
+        return 0
+    _print_along(f"ahv (case {args.case}, design {args.design})", args,
+                 out)
+    return 0
+
+
+def _print_along(what, args, out):
+    """The worst of each loop of a :func:`margins_along` result."""
+    print(f"{what}: frozen-loop margins ({args.freeze} frozen) at "
+          f"{len(out['times'])} instants"
+          + (f", {len(out['skipped'])} loop-instants skipped (no linear "
+             f"loop there: a limit active)" if out["skipped"] else ""))
+    for name, w in out["worst"].items():
+        cells = [f"{k} {v['value']:.4g} at {v['t']:g} s"
+                 for k, v in w.items() if k != "closed_loop_stable"]
+        st = w["closed_loop_stable"]
+        print(f"  {name}: worst " + ", ".join(cells) + "; frozen closed "
+              "loop " + ("stable throughout" if st["value"] else
+                         f"UNSTABLE at {st['t']:g} s"))
+
+
+def _user_margins_along(args, loop):
+    """``iictrl margins --loop --along T0:T1:DT``."""
+    import json
+
+    import numpy as np
+    from ._userload import held_inputs
+    from .margins import cut_loop_transfers, jsonable, margins_along
+    from .simulation import simulate
+    from .wiring import initial_state
+    if args.at is not None:
+        raise ValueError("--along and --at exclude each other")
+    t0, t1, dt = args.along
+    u = held_inputs(loop, args.input)
+    T = np.linspace(0.0, t1, max(2, int(round(t1 / min(dt, 0.01))) + 1))
+    resp = simulate(loop, T, dict(zip(loop.input_labels, u)),
+                    initial_state(loop))
+    times = np.arange(t0, t1 + dt / 2, dt)
+    out = margins_along(resp, times, lambda x, u_: cut_loop_transfers(
+        loop, args.cut, x, u_, args.freeze))
+    report = {"loop": args.loop, "freeze": args.freeze,
+              "along": {"from": t0, "to": t1, "every": dt}, **out}
+    if args.plot:
+        import matplotlib
+        matplotlib.use("Agg")
+        from .plotting import plot_margins_along
+        make_folder(args.plot, "--plot")
+        save_figure(plot_margins_along(out, title=f"{args.loop}, "
+                                                  f"{args.freeze} frozen"),
+                    os.path.join(args.plot, "margins_along.png"), dpi=100)
+    if args.json:
+        print(json.dumps(jsonable(report), indent=2, allow_nan=False))
+        return 0
+    _print_along(f"{args.loop} from {t0:g} to {t1:g} s", args, out)
     return 0
 
 
@@ -696,6 +815,8 @@ def _margins_report(args):
         return _user_margins(args)
     if args.cut or args.input:
         raise ValueError("--cut and --input need --loop")
+    if args.along is not None:
+        return _ahv_margins_along(args)
     if args.at is None:
         args.at = "settled"
     if args.at not in ("settled", "trim"):

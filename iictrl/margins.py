@@ -42,7 +42,7 @@ __all__ = ["freeze_at", "frozen_loop", "loop_transfer", "loop_margins",
            "disk_margin", "balanced_sensitivity", "crossovers",
            "margins_table", "jsonable", "state_at", "cut_loop_transfers",
            "refine_equilibrium", "sweep_configurations", "sweep_rows",
-           "FREEZINGS", "MarginsTable",
+           "FREEZINGS", "MarginsTable", "margins_along", "ALONG_WORST",
            "LINEARIZATIONS"]
 
 #: The two freezings of the adaptation (see the module docstring).
@@ -643,6 +643,122 @@ def state_at(resp, t):
     x = np.array([np.interp(t, T, row) for row in X])
     u = np.array([np.interp(t, T, row) for row in U])
     return x, u
+
+
+#: How :func:`margins_along` ranks each metric: 'min' (smaller is worse),
+#: 'max' (larger is worse: a lower gain margin in dB, negative, is worse
+#: the closer it is to 0; so is a closed-loop pole further right).
+ALONG_WORST = {"gain_margin_lower_dB": "max", "gain_margin_upper_dB": "min",
+               "phase_margin": "min", "delay_margin": "min",
+               "disk_margin": "min", "disk_gain_margin_dB": "min",
+               "disk_phase_margin": "min", "disk_margin_full": "min",
+               "closed_loop_max_real_pole": "max"}
+
+
+def margins_along(resp, times, transfers, omega=None, limits=None):
+    """Frozen-loop margins at instants of a run, and the worst of each.
+
+    The margins of a settled point say nothing about the manoeuvre that
+    led there: with the estimates moving and the commands changing, the
+    frozen loop at an instant of the transient can have less margin, or
+    be unstable. This freezes the loop at each instant of `times`
+    (:func:`state_at`) and takes its margins (:func:`loop_margins`).
+
+    Parameters
+    ----------
+    resp : TimeResponseData
+        A run of the loop, with its states and inputs.
+    times : sequence of float
+        Instants [s] within the run.
+    transfers : callable or mapping
+        ``transfers(x_op, u_op) -> {name: L(s)}``, the loop transfers at a
+        point (for example ``lambda x, u: cut_loop_transfers(loop,
+        ['plant.u'], x, u)``): an instant where it raises ValueError (a
+        command filter at a limit, :func:`loop_transfer`) is skipped as a
+        whole. Or ``{name: f(x_op, u_op) -> L(s)}``: each loop on its own,
+        skipped alone.
+    omega : array_like, optional
+        Frequencies of the disk margins [rad/s] (default
+        :func:`loop_margins`'s).
+    limits : callable, optional
+        ``limits(x_op, u_op) -> list`` of the limits active at a point
+        (for example ``lambda x, u: active_limits(loop, x, u)``, see
+        :func:`~iictrl.filters.active_limits`), recorded per instant.
+
+    Returns
+    -------
+    dict
+        ``times`` (the instants given); ``loops``: ``{name: {'t': [...],
+        metric: [value per instant it was evaluated]}}`` for the metrics
+        of :data:`ALONG_WORST` and ``closed_loop_stable``; ``worst``:
+        ``{name: {metric: {'value', 't'}}}`` (ranked as
+        :data:`ALONG_WORST` says) and ``closed_loop_stable`` {'value':
+        all stable, 't': the first unstable instant or None};
+        ``skipped``: ``[{'t', 'loop', 'reason'}]`` (``loop`` None: the
+        whole instant); ``limits``: ``[{'t', 'active'}]`` when `limits`
+        is given.
+    """
+    times = [float(t) for t in times]
+    if not times:
+        raise ValueError("times must hold at least one instant [s]")
+    per_loop = isinstance(transfers, Mapping)
+    if not (per_loop or callable(transfers)):
+        raise TypeError(f"transfers must be a function (x_op, u_op) -> "
+                        f"{{name: L}} or {{name: f(x_op, u_op)}}, got "
+                        f"{transfers!r}")
+    loops, skipped, active = {}, [], []
+    for t in times:
+        x_op, u_op = state_at(resp, t)
+        if limits is not None:
+            active.append({"t": t, "active": list(limits(x_op, u_op))})
+        if per_loop:
+            Ls = {}
+            for name, f in transfers.items():
+                try:
+                    Ls[name] = f(x_op, u_op)
+                except ValueError as exc:
+                    skipped.append({"t": t, "loop": name,
+                                    "reason": str(exc)})
+        else:
+            try:
+                Ls = transfers(x_op, u_op)
+            except ValueError as exc:
+                skipped.append({"t": t, "loop": None, "reason": str(exc)})
+                continue
+        for name, L in Ls.items():
+            try:
+                m = loop_margins(L, omega)
+            except ValueError as exc:             # an identically zero L
+                skipped.append({"t": t, "loop": name, "reason": str(exc)})
+                continue
+            if "gain_margin_lower" in m:                # SISO
+                m["gain_margin_lower_dB"] = _db(m["gain_margin_lower"])
+                m["gain_margin_upper_dB"] = _db(m["gain_margin_upper"])
+            rows = loops.setdefault(name, {k: [] for k in (
+                "t", *ALONG_WORST, "closed_loop_stable")})
+            rows["t"].append(t)
+            for k in rows:
+                if k != "t":
+                    rows[k].append(m.get(k, float("nan")))
+    worst = {}
+    for name, rows in loops.items():
+        w = {}
+        for k, how in ALONG_WORST.items():
+            v = np.asarray(rows[k], float)
+            if not np.isfinite(v).any():
+                continue
+            j = int(np.nanargmin(v) if how == "min" else np.nanargmax(v))
+            w[k] = {"value": float(v[j]), "t": rows["t"][j]}
+        stable = [bool(b) for b in rows["closed_loop_stable"]]
+        w["closed_loop_stable"] = {
+            "value": all(stable),
+            "t": None if all(stable) else rows["t"][stable.index(False)]}
+        worst[name] = w
+    out = {"times": times, "loops": loops, "worst": worst,
+           "skipped": skipped}
+    if limits is not None:
+        out["limits"] = active
+    return out
 
 
 def refine_equilibrium(sys, x_guess, u_op, tol=1e-8, passes=4):

@@ -10,7 +10,8 @@ import numpy as np
 
 __all__ = ["plot_mds_figure", "plot_ahv_figure", "plot_loop_margins",
            "plot_margin_sweep", "plot_disturbance_estimates",
-           "plot_law_montecarlo", "plot_worst_case"]
+           "plot_law_montecarlo", "plot_worst_case",
+           "plot_margins_along"]
 
 def _new_figure(fig, figsize):
     """`fig`, cleared, or a new pyplot figure of `figsize` [in], with the
@@ -528,4 +529,51 @@ def plot_worst_case(result, fig=None):
     fig.suptitle("worst-case search" + (
         f": worst {w['objective']:.3g} at {w['draw']}" if w else ""),
         fontsize=9)
+    return fig
+
+
+def plot_margins_along(result, title="", fig=None):
+    """Frozen-loop margins against time along a run.
+
+    Parameters
+    ----------
+    result : dict
+        From :func:`~iictrl.margins.margins_along`.
+    title : str, optional
+    fig : matplotlib.figure.Figure, optional
+        Figure to draw into (cleared); default a new pyplot figure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Four panels against t [s]: the lower and upper gain margins [dB],
+        the phase margin [deg], the delay margin [s] and the disk margin
+        α [-]; a line per loop, the worst of each marked; skipped
+        instants (no loop there: a limit active) as grey ticks.
+    """
+    fig = _new_figure(fig, (9, 8))
+    axes = fig.subplots(4, 1, sharex=True)
+    panels = [(("gain_margin_lower_dB", "gain_margin_upper_dB"),
+               "GM [dB]"), (("phase_margin",), "PM [deg]"),
+              (("delay_margin",), "DM [s]"), (("disk_margin",), "disk α")]
+    for j, (name, rows) in enumerate(result["loops"].items()):
+        c = f"C{j % 10}"
+        t = np.asarray(rows["t"], float)
+        for ax, (keys, label) in zip(axes, panels):
+            for k, key in enumerate(keys):
+                v = np.asarray(rows[key], float)
+                ax.plot(t, v, color=c, ls="-" if k == 0 else "--",
+                        label=f"{name}" if k == 0 else None, lw=1.0)
+                w = result["worst"][name].get(key)
+                if w is not None:
+                    ax.plot([w["t"]], [w["value"]], "o", color=c, ms=4)
+            ax.set_ylabel(label)
+            ax.grid(True, alpha=0.3)
+    for s in result["skipped"]:
+        for ax in axes:
+            ax.axvline(s["t"], color="0.8", lw=0.5)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle((title + ": " if title else "") + "frozen-loop margins "
+                 "along the run (dots: the worst)", fontsize=9)
     return fig

@@ -194,3 +194,41 @@ def test_pitch_recovery_bound_full_throttle_takes_away_the_authority():
         study.ahv_pitch_recovery(p, reaction=2.0, horizon=1.0)
     with pytest.raises(ValueError, match=r"phi must be within .*1\.2"):
         study.ahv_pitch_recovery(p, phi=1.5)
+
+
+def test_the_vertex_scenario_crosses_moment_signs_with_family_levels(
+        tmp_path):
+    """ahv-vertices (issue 35): each pitching-moment coefficient at ±0.4
+    on its own, crossed with the lift, drag and thrust families at −0.4,
+    0, +0.4: 432 fixed cases, among them the pure moment vertex (a weak
+    elevator with a destabilizing moment, everything else nominal) that
+    ahv-corners never flies."""
+    import itertools
+    from iictrl.plants.ahv_params import COEFFICIENT_FAMILIES
+    from iictrl.studies.campaign import (FIXED_CASES, case_draw,
+                                         vertex_draws)
+    draws = vertex_draws()
+    assert len(draws) == 432 and FIXED_CASES["ahv-vertices"] is vertex_draws
+    moment = ("CM_alpha2", "CM_alpha", "CM_0", "CM_de")
+    fams = {f: [n for n in COEFFICIENT_FAMILIES[f] if n in draws[0]]
+            for f in "LDT"}
+    seen = set()
+    for d in draws:
+        key = tuple(d[n] for n in moment)
+        assert set(key) <= {-0.4, 0.4}
+        levels = []
+        for f, names in fams.items():
+            vals = {d[n] for n in names}
+            assert len(vals) == 1 and vals <= {-0.4, 0.0, 0.4}
+            levels.append(vals.pop())
+        seen.add(key + tuple(levels))
+    assert seen == set(itertools.product(
+        (-0.4, 0.4), (-0.4, 0.4), (-0.4, 0.4), (-0.4, 0.4),
+        (-0.4, 0.0, 0.4), (-0.4, 0.0, 0.4), (-0.4, 0.0, 0.4)))
+    pure = {"CM_de": -0.4, "CM_alpha": 0.4, "CM_0": 0.4}
+    assert any(all(d[n] == v for n, v in pure.items())
+               and all(d[n] == 0.0 for f in "LDT" for n in fams[f])
+               for d in draws)
+    assert case_draw("ahv-vertices", 123, 7) == draws[7]   # seed unused
+    with pytest.raises(ValueError, match="ahv-vertices has 432 cases"):
+        run_campaign(str(tmp_path / "v.sqlite"), "ahv-vertices", n=3)

@@ -39,6 +39,7 @@ paper"):
 :meth:`AHVSettings.previous` keeps the earlier design for comparison.
 """
 
+import functools
 import warnings
 from dataclasses import dataclass, field
 
@@ -68,6 +69,7 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_initial_state", "ahv_start_values", "ahv_feasibility",
            "STARTS",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
+           "ahv_margins_along",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
            "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
@@ -954,6 +956,78 @@ def ahv_margins(law="sigma", settings=AHVSettings(), freeze="integrators",
     for name, L in ahv_loop_transfers(sys, x_op, u_op, freeze).items():
         out[name] = loop_margins(L)
     return out
+
+
+def ahv_margins_along(law="sigma", settings=AHVSettings(),
+                      freeze="integrators", times=None, every=0.5,
+                      horizon=None, plant="flexible", backend="auto"):
+    """Frozen-loop margins at instants of the Fig. 5 manoeuvre.
+
+    The margins at a settled point miss the transient: with the
+    estimates moving and φ, δe away from trim, the frozen loop can have
+    less margin during the climb than after it. This flies the Fig. 5
+    manoeuvre (:func:`run_ahv`, the case of ``settings.uncertainty``)
+    and freezes the loop every `every` s (and at the end), with
+    :func:`~iictrl.margins.margins_along` at each break of
+    :data:`AHV_BREAKS`. During the climb the throttle command sits at its
+    limit φ = 1.2: the δe loop is then taken as it is (φ constant), the
+    φ loop has no linear loop there and is skipped at those instants
+    with the reason; ``limits`` lists the active limits per instant.
+
+    Parameters
+    ----------
+    law : {'sigma', 'pure'}
+    settings : AHVSettings
+    freeze : {'integrators', 'estimates', 'none'}
+    times : sequence of float, optional
+        The instants [s] (default every `every` s from `every` to the
+        horizon, and the horizon).
+    every : float
+        Spacing of the default instants [s], > 0.
+    horizon : float, optional
+        Override of the horizon [s].
+    plant : {'flexible', 'rigid'}
+    backend : str, optional
+        Backend of the run (default 'auto': numba when installed).
+
+    Returns
+    -------
+    dict
+        :func:`~iictrl.margins.margins_along`'s, with ``law``,
+        ``freeze`` and ``horizon``.
+    """
+    from ..margins import margins_along
+    if not every > 0:
+        raise ValueError(f"every must be > 0 [s], got {every!r}")
+    s = settings
+    horizon = s.horizon if horizon is None else float(horizon)
+    resp = run_ahv("fig5", law, settings=s, horizon=horizon, plant=plant,
+                   backend=backend)
+    if times is None:
+        times = list(np.arange(every, horizon, every)) + [horizon]
+    sys = ahv_closed_loop(law, s, plant)
+    loops = {name: functools.partial(_ahv_break, sys, name, freeze)
+             for name in AHV_BREAKS}
+    out = margins_along(resp, times, loops,
+                        limits=functools.partial(_limit_names, sys))
+    return {"law": law, "freeze": freeze, "horizon": horizon, **out}
+
+
+def _ahv_break(sys, name, freeze, x_op, u_op):
+    """The frozen loop of one break of :data:`AHV_BREAKS` at a point; a
+    saturated command filter elsewhere is allowed (its channel is then
+    constant: the loop as it is there), one in the break's own path
+    gives an identically zero loop, which margins_along skips."""
+    from ..margins import frozen_loop, loop_transfer
+    cut, inject, returned = AHV_BREAKS[name]
+    fr, xo, uo = frozen_loop(sys, x_op, u_op, freeze, cut=cut)
+    return loop_transfer(fr, xo, uo, inject, returned, allow_saturated=True)
+
+
+def _limit_names(sys, x_op, u_op):
+    from ..filters import active_limits
+    return [f"{a['filter']} {a['channel']} at its {a['limit']} limit "
+            f"{a['bound']:g}" for a in active_limits(sys, x_op, u_op)]
 
 
 def ahv_loop_transfers(sys, x_op, u_op, freeze="integrators"):

@@ -5,8 +5,9 @@ process noise) for N cases. Case k draws every aerodynamic and thrust
 coefficient's ΔC_j independently and uniformly in ±`spread` (default ±40 %, the
 paper's robustness claim; the thrust β_j through C_T = β/(q̄0 S)), from its own
 generator ``default_rng([seed, k])``, so a case's draw and result do not depend
-on how cases are chunked or which worker runs them; ``ahv-corners`` flies fixed
-cases instead (:func:`corner_draws`). Each case starts at its own vehicle's
+on how cases are chunked or which worker runs them; ``ahv-corners`` and
+``ahv-vertices`` fly fixed cases instead (:func:`corner_draws`,
+:func:`vertex_draws`). Each case starts at its own vehicle's
 trim (``start='truth-trim'``, the default: the estimates at nominal) or at the
 nominal trim (``'nominal-trim'``, the paper's study). Cases run in chunks
 through :func:`~iictrl.backends.compiled.simulate_batch` (fixed-step RK4, 0.01
@@ -56,10 +57,12 @@ __all__ = ["SCENARIOS", "draw_uncertainty", "run_chunk", "CampaignStore",
 #: Scenarios: name -> (process noise on, output grid [s], fault or None): the
 #: Fig. 5 manoeuvre, with the Fig. 6 noise, and each fault of
 #: :data:`iictrl.studies.faults.FAULTS` as ``ahv-<fault>``; ``ahv-corners``
-#: flies the Fig. 5 manoeuvre over the deterministic cases of
-#: :func:`corner_draws` instead of random draws.
+#: and ``ahv-vertices`` fly the Fig. 5 manoeuvre over the deterministic
+#: cases of :func:`corner_draws` and :func:`vertex_draws` instead of random
+#: draws.
 SCENARIOS = {"ahv-fig5": (False, 0.05, None), "ahv-fig6": (True, 0.01, None),
              "ahv-corners": (False, 0.05, None),
+             "ahv-vertices": (False, 0.05, None),
              **{f"ahv-{f}": (False, 0.01 if f == "sensor-noise" else 0.05,
                              f)
                 for f in ("elevator-loss", "actuator-rate-half",
@@ -144,6 +147,42 @@ def corner_draws(spread=0.4):
     return out
 
 
+def vertex_draws(spread=0.4):
+    """The deterministic cases of ``ahv-vertices``, as ΔC draws.
+
+    The pitching-moment coefficients (C_M^α², C_M^α, C_M^0, C_M^δe; the
+    canard's left out) each at ±`spread` independently — a weak elevator
+    with a destabilizing moment among them, which ``ahv-corners``, moving
+    a family together, never flies — crossed with the lift, drag and
+    thrust families each at −`spread`, 0 and +`spread` (every coefficient
+    of a family alike): 16 × 27 = 432 cases, the moment signs varying
+    slowest.
+
+    Returns
+    -------
+    list of dict
+        ``{coefficient: ΔC}`` per case, in case order.
+    """
+    import itertools
+    from ..plants.ahv_params import COEFFICIENT_FAMILIES
+    names = _coefficients()
+    moment = [n for n in COEFFICIENT_FAMILIES["M"] if n in names]
+    out = []
+    for signs in itertools.product((-1.0, 1.0), repeat=len(moment)):
+        for levels in itertools.product((-1.0, 0.0, 1.0), repeat=3):
+            draw = dict(zip(moment, (sg * spread for sg in signs)))
+            for fam, lv in zip("LDT", levels):
+                for n in COEFFICIENT_FAMILIES[fam]:
+                    if n in names:
+                        draw[n] = lv * spread
+            out.append({n: draw[n] for n in names})
+    return out
+
+
+#: The scenarios of fixed cases, and their draws.
+FIXED_CASES = {"ahv-corners": corner_draws, "ahv-vertices": vertex_draws}
+
+
 def _coefficients():
     """The coefficients a campaign draws: all but the canard's (0
     nominally)."""
@@ -153,14 +192,15 @@ def _coefficients():
 
 
 def case_draw(scenario, seed, case, spread=0.4):
-    """The ΔC of case `case` of a campaign: :func:`corner_draws` for
-    ``ahv-corners``, else :func:`draw_uncertainty`."""
-    if scenario == "ahv-corners":
-        corners = corner_draws(spread)
-        if not 0 <= int(case) < len(corners):
-            raise ValueError(f"case must be in [0, {len(corners)}) for "
-                             f"ahv-corners, got {case!r}")
-        return corners[int(case)]
+    """The ΔC of case `case` of a campaign: the fixed cases of
+    ``ahv-corners`` and ``ahv-vertices`` (:data:`FIXED_CASES`), else
+    :func:`draw_uncertainty`."""
+    if scenario in FIXED_CASES:
+        cases = FIXED_CASES[scenario](spread)
+        if not 0 <= int(case) < len(cases):
+            raise ValueError(f"case must be in [0, {len(cases)}) for "
+                             f"{scenario}, got {case!r}")
+        return cases[int(case)]
     return draw_uncertainty(seed, case, spread)
 
 
@@ -414,7 +454,8 @@ def run_campaign(store, scenario="ahv-fig5", n=1000, seed=0, workers=None,
         :func:`iictrl.montecarlo.run_campaign`).
     n : int or None
         Number of cases (>= 1; the store must fit on its disk). For
-        ``ahv-corners``, None (or the number of :func:`corner_draws`).
+        ``ahv-corners`` and ``ahv-vertices``, None (or the number of their
+        fixed cases, :data:`FIXED_CASES`).
     seed : int
         Campaign seed (>= 0).
     workers : int, optional
@@ -549,12 +590,12 @@ def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
     if design not in DESIGNS:
         raise ValueError(f"design must be one of {DESIGNS}, got "
                          f"{design!r}")
-    if scenario == "ahv-corners":
-        m = len(corner_draws())     # the same count for any spread
+    if scenario in FIXED_CASES:
+        m = len(FIXED_CASES[scenario]())   # the same count for any spread
         if n is None:
             n = m
         elif n != m:
-            raise ValueError(f"n: ahv-corners has {m} cases, got n = {n!r} "
+            raise ValueError(f"n: {scenario} has {m} cases, got n = {n!r} "
                              f"(leave it out)")
     if law not in LAWS:
         raise ValueError(f"law must be one of {LAWS}, got {law!r}")
