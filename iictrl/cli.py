@@ -972,24 +972,44 @@ def _add_worstcase(sub):
                "violated; -1000: the loop lost). exit codes: 0 no violation "
                "found; 1 a case below the bound (or lost) was found; 2 bad "
                "input")
-    _add_loop_options(wc, "the paper's (required here)",
-                      " (in every evaluation)")
+    from .studies.ahv import DESIGNS
+    from .studies.campaign import FIXED_CASES, SCENARIOS
+    from .studies.laws import LAWS
+    _add_loop_options(wc, "an AHV scenario", " (in every evaluation)")
+    wc.add_argument("--scenario", default=None,
+                    choices=[s for s in SCENARIOS if s not in FIXED_CASES],
+                    help="an AHV scenario instead of --loop: the ΔC box "
+                         "±--spread over every coefficient, the objective "
+                         "the smallest relative margin to the Fig. 5 "
+                         "bounds over the last 30 s (|V - V_ref| <= 1 "
+                         "ft/s, |h - h_ref| <= 10 ft)")
+    wc.add_argument("--spread", type=_positive_float, default=0.4,
+                    help="AHV: the ΔC half-width [-] (default 0.4)")
+    wc.add_argument("--law", choices=list(LAWS), default="ii-sigma")
+    wc.add_argument("--start", choices=["truth-trim", "nominal-trim"],
+                    default="truth-trim")
+    wc.add_argument("--design", choices=list(DESIGNS), default="default")
     wc.add_argument("--box", action="append", default=None,
-                    metavar="BLOCK.PARAM=LO:HI", required=True,
-                    help="a block parameter searched in [LO, HI] "
-                         "(repeatable)")
-    wc.add_argument("--track", required=True, metavar="OUTPUT:REFERENCE",
-                    help="the tracking pair of the objective")
-    wc.add_argument("--tol", type=_positive_float, required=True,
-                    help="the bound on its final-window max |error| [the "
-                         "output's unit]")
+                    metavar="BLOCK.PARAM=LO:HI",
+                    help="with --loop: a block parameter searched in "
+                         "[LO, HI] (repeatable)")
+    wc.add_argument("--track", default=None, metavar="OUTPUT:REFERENCE",
+                    help="with --loop: the tracking pair of the objective")
+    wc.add_argument("--tol", type=_positive_float, default=None,
+                    help="with --loop: the bound on its final-window max "
+                         "|error| [the output's unit]")
     wc.add_argument("--budget", type=_int_at_least(1), required=True,
                     help="evaluations in all")
     wc.add_argument("--seed", type=_int_at_least(0), default=0)
-    wc.add_argument("--horizon", type=_positive_float, default=10.0,
-                    help="simulated time per evaluation [s] (default 10)")
+    wc.add_argument("--horizon", type=_positive_float, default=None,
+                    help="simulated time per evaluation [s] (default 10; "
+                         "AHV 150)")
     wc.add_argument("--dt", type=_positive_float, default=0.01,
                     help="RK4 step [s] (default 0.01)")
+    wc.add_argument("--vertices", type=_int_at_least(1), default=64,
+                    help="at most this many vertices of the box first "
+                         "(default 64: all of up to 6 parameters, else "
+                         "drawn from the seed)")
     wc.add_argument("--popsize", type=_int_at_least(5), default=None,
                     help="population of a generation (default 15 per "
                          "parameter)")
@@ -1006,14 +1026,16 @@ def _add_worstcase(sub):
 
 
 def _worstcase(args):
-    import json
     from ._userload import UserLoop, held_inputs, parse_box
-    from .margins import jsonable
     from .metrics import Tracking
     from .montecarlo import Campaign
-    from .worstcase import Margin, worst_case
-    if args.loop is None:
-        raise ValueError("--loop is required")
+    from .worstcase import Margin
+    if (args.loop is None) == (args.scenario is None):
+        raise ValueError("give one of --loop and --scenario")
+    if args.scenario is not None:
+        return _ahv_worstcase(args)
+    if not (args.box and args.track and args.tol):
+        raise ValueError("--loop needs --box, --track and --tol")
     out, sep, ref = args.track.partition(":")
     if not sep or not out or not ref or ":" in ref:
         raise ValueError(f"--track must be OUTPUT:REFERENCE, got "
@@ -1027,17 +1049,40 @@ def _worstcase(args):
         build, parse_box(args.box),
         inputs={n: float(v) for n, v in zip(loop.input_labels, u)
                 if n in given},
-        horizon=args.horizon, dt=args.dt, metrics=[track],
-        name=args.loop.rpartition(":")[2])
-    res = worst_case(args.store, campaign,
-                     Margin(f"{out}_err_max_last", args.tol), args.budget,
-                     args.seed, popsize=args.popsize, resume=args.resume,
+        horizon=10.0 if args.horizon is None else args.horizon,
+        dt=args.dt, metrics=[track], name=args.loop.rpartition(":")[2])
+    return _run_worstcase(args, campaign,
+                          Margin(f"{out}_err_max_last", args.tol))
+
+
+def _ahv_worstcase(args):
+    """``iictrl worstcase --scenario ahv-*``."""
+    from .studies.campaign import AHVCampaign, _check_campaign
+    from .worstcase import Margin
+    horizon = 150.0 if args.horizon is None else args.horizon
+    _check_campaign(args.scenario, args.budget, args.seed, 1, None, None,
+                    horizon, args.spread, 0.01, args.law, None, False,
+                    args.start, args.design, args.backend)
+    campaign = AHVCampaign(args.scenario, horizon, args.spread, 0.01,
+                           args.law, args.start, args.design)
+    return _run_worstcase(args, campaign, Margin(
+        {"V_err_max_last": 1.0, "h_err_max_last": 10.0}))
+
+
+def _run_worstcase(args, campaign, objective):
+    import json
+    from .margins import jsonable
+    from .worstcase import worst_case
+    res = worst_case(args.store, campaign, objective, args.budget,
+                     args.seed, vertices=args.vertices,
+                     popsize=args.popsize, resume=args.resume,
                      backend=args.backend,
                      progress=False if args.quiet else None)
     if args.plot:
+        import matplotlib
+        matplotlib.use("Agg")
         from .plotting import plot_worst_case
-        fig = plot_worst_case(res)
-        fig.savefig(args.plot, dpi=120)
+        save_figure(plot_worst_case(res), args.plot, dpi=120)
     if args.json:
         print(json.dumps(jsonable(res), indent=1))
     else:

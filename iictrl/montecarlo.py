@@ -333,6 +333,24 @@ class Campaign:
         """:func:`summarize` of a store of this campaign."""
         return summarize(store, worst)
 
+    def box(self):
+        """The campaign's box for a worst-case search
+        (:func:`~iictrl.worstcase.worst_case`): ``(names, low, high)``, one
+        entry per uncertain parameter; every one must be a Uniform range
+        (ValueError otherwise)."""
+        from .uncertainty import Uniform
+        spec = self.uncertainty.spec
+        if not spec:
+            raise ValueError("campaign: the search needs an uncertainty box "
+                             "(its uncertainty is empty)")
+        bad = [n for n, d in spec.items() if not isinstance(d, Uniform)]
+        if bad:
+            raise ValueError(f"campaign: every uncertain parameter must be "
+                             f"a Uniform range for a box search, not {bad}")
+        names = list(spec)
+        return (names, np.array([spec[n].low for n in names], float),
+                np.array([spec[n].high for n in names], float))
+
     def check_args(self, n):
         """`n` as used (ValueError naming it)."""
         if isinstance(n, bool) or not (isinstance(n, (int, np.integer))

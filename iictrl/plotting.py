@@ -507,7 +507,7 @@ def plot_worst_case(result, fig=None):
     k = np.arange(1, len(h) + 1)
     ph = result["phases"]
     cuts = np.cumsum([ph["vertices"], ph["extremes"], ph["optimizer"]])
-    lost = np.array([st in ("diverged", "failed")
+    lost = np.array([st not in ("ok", "infeasible")
                      for st in result["status"]], bool)
     for (a, b), (label, c) in zip(
             [(0, cuts[0]), (cuts[0], cuts[1]), (cuts[1], cuts[2])],

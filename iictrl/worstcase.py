@@ -34,47 +34,54 @@ __all__ = ["Margin", "worst_case"]
 
 
 class Margin:
-    """A robustness margin from campaign metrics: ``bound − metrics[name]``
-    [the metric's unit]; negative when the bound is violated.
+    """A robustness margin from campaign metrics; negative when a bound is
+    violated.
+
+    ``Margin(name, bound)``: ``bound − metrics[name]`` [the metric's
+    unit]. ``Margin({name: bound, ...})``: the smallest relative margin
+    ``(bound − metrics[name]) / bound`` [-] over the pairs (every bound
+    > 0), so that bounds in different units weigh alike.
 
     Parameters
     ----------
-    name : str
+    name : str or mapping
         A metric of the campaign (for example ``'q_err_max_last'`` of
-        ``Tracking('q', 'x_d')``).
-    bound : float
-        Its bound, finite.
+        ``Tracking('q', 'x_d')``), or ``{metric: bound}``.
+    bound : float, optional
+        Its bound, finite (with a name).
     """
 
-    def __init__(self, name, bound):
+    def __init__(self, name, bound=None):
+        if isinstance(name, dict):
+            if bound is not None or not name:
+                raise ValueError("give Margin({metric: bound, ...}) or "
+                                 "Margin(metric, bound)")
+            pairs = {str(k): float(v) for k, v in name.items()}
+            bad = {k: v for k, v in pairs.items()
+                   if not (math.isfinite(v) and v > 0)}
+            if bad:
+                raise ValueError(f"bounds must be finite and > 0 for a "
+                                 f"relative margin, got {bad}")
+            self.pairs, self.relative = pairs, True
+            return
         if not isinstance(name, str) or not name:
             raise TypeError(f"name must be a metric name, got {name!r}")
-        bound = float(bound)
+        bound = float(bound) if bound is not None else math.nan
         if not math.isfinite(bound):
             raise ValueError(f"bound must be finite, got {bound!r}")
-        self.name, self.bound = name, bound
+        self.pairs, self.relative = {name: bound}, False
 
     def __call__(self, metrics):
-        return self.bound - float(metrics[self.name])
+        if not self.relative:
+            (name, bound), = self.pairs.items()
+            return bound - float(metrics[name])
+        return min((b - float(metrics[n])) / b for n, b in self.pairs.items())
 
     def __repr__(self):
-        return f"Margin({self.name!r}, {self.bound!r})"
-
-
-def _box(campaign):
-    from .uncertainty import Uniform
-    spec = campaign.uncertainty.spec
-    if not spec:
-        raise ValueError("campaign: the search needs an uncertainty box "
-                         "(its uncertainty is empty)")
-    bad = [n for n, d in spec.items() if not isinstance(d, Uniform)]
-    if bad:
-        raise ValueError(f"campaign: every uncertain parameter must be a "
-                         f"Uniform range for a box search, not {bad}")
-    names = list(spec)
-    lo = np.array([spec[n].low for n in names], float)
-    hi = np.array([spec[n].high for n in names], float)
-    return names, lo, hi
+        if not self.relative:
+            (name, bound), = self.pairs.items()
+            return f"Margin({name!r}, {bound!r})"
+        return f"Margin({self.pairs!r})"
 
 
 def _first_points(lo, hi, vertices, rng):
@@ -165,9 +172,10 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
     store : str
         SQLite file of the evaluations (a campaign store).
     campaign : Campaign
-        Its uncertainty is the box (Uniform ranges); its loop, inputs,
-        horizon, step, metrics and feasibility test are those of every
-        evaluation.
+        Its box (:meth:`~iictrl.montecarlo.Campaign.box`: the Uniform
+        ranges of its uncertainty; an AHV scenario's ΔC box) is searched;
+        its loop, inputs, horizon, step, metrics and feasibility test are
+        those of every evaluation.
     objective : Margin or callable
         ``objective(metrics) -> float`` of an evaluation's metrics, to be
         minimized: negative means the bound is violated.
@@ -189,8 +197,9 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
         Continue the search of an existing store (the same campaign,
         seed and options): stored evaluations are taken, not run again.
     lost : float, optional
-        Objective of a lost case (a guard stopped it or a metric's verdict
-        lost it), default -1000 [the objective's unit].
+        Objective of a case that is neither ``ok`` nor ``infeasible`` (a
+        guard stopped it, a metric's verdict lost it, an actuator left its
+        limits), default -1000 [the objective's unit].
     infeasible : float, optional
         Objective of an infeasible case (default +1000: never the worst).
     backend : {'auto', 'numpy', 'numba'}, optional
@@ -211,7 +220,8 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
         order, ``status`` of each, ``best``: the running minimum;
         ``evaluations`` and
         ``phases`` (``vertices``, ``extremes``, ``optimizer``
-        evaluations); ``lost`` and ``infeasible`` counts; ``box``
+        evaluations); ``lost`` (neither ok nor infeasible) and
+        ``infeasible`` counts; ``box``
         ``{name: [low, high]}``.
 
     Raises
@@ -233,7 +243,7 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
     if not callable(objective):
         raise TypeError(f"objective must be a Margin or a function of the "
                         f"metrics, got {objective!r}")
-    names, lo, hi = _box(campaign)
+    names, lo, hi = campaign.box()
     check_execution(seed, 1, None, None, None, False, backend)
     for label, v in (("vertices", vertices), ("keep", keep)):
         if isinstance(v, bool) or not (isinstance(v, (int, np.integer))
@@ -304,7 +314,7 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
             "evaluations": len(rows),
             "phases": {"vertices": len(corners), "extremes": len(extremes),
                        "optimizer": len(rows) - first},
-            "lost": int(sum(r["status"] in ("diverged", "failed")
+            "lost": int(sum(r["status"] not in ("ok", "infeasible")
                             for r in rows)),
             "infeasible": int(sum(r["status"] == "infeasible"
                                   for r in rows)),

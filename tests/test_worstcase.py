@@ -177,3 +177,28 @@ def test_the_command_line_searches_a_users_loop(tmp_path, capsys):
     assert main(args + ["--resume"]) == 1
     assert f"worst margin {worst['objective']:.6g}" in \
         capsys.readouterr().out
+
+
+def test_a_margin_of_several_bounds_is_the_smallest_relative_one():
+    m = Margin({"V_err_max_last": 1.0, "h_err_max_last": 10.0})
+    assert m({"V_err_max_last": 0.5, "h_err_max_last": 9.0}) == \
+        pytest.approx(min(0.5 / 1.0, 1.0 / 10.0))
+    assert m({"V_err_max_last": 2.0, "h_err_max_last": 1.0}) == -1.0
+    assert repr(m) == ("Margin({'V_err_max_last': 1.0, "
+                       "'h_err_max_last': 10.0})")
+    assert Margin("q", 0.5)({"q": 0.2}) == 0.3
+    with pytest.raises(ValueError, match="finite and > 0"):
+        Margin({"q": 0.0})
+    with pytest.raises(ValueError, match="give Margin"):
+        Margin({"q": 1.0}, 2.0)
+
+
+def test_the_ahv_scenario_box_is_every_drawn_coefficient():
+    """An AHV scenario is searched over its ΔC box: every coefficient a
+    campaign draws, in ±spread (the canard's left out)."""
+    from iictrl.studies.campaign import AHVCampaign, _coefficients
+    names, lo, hi = AHVCampaign("ahv-fig5", spread=0.3).box()
+    assert names == _coefficients() and len(names) == 20
+    assert not any(n.endswith(("_dc", "_dc2")) for n in names)
+    np.testing.assert_array_equal(lo, -0.3)
+    np.testing.assert_array_equal(hi, 0.3)

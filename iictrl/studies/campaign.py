@@ -337,6 +337,12 @@ class AHVCampaign(Campaign):
         return _AHVSetup(self.scenario, self.horizon, self.law, self.design,
                          backend)
 
+    def box(self):
+        """The ΔC box: every drawn coefficient in ±`spread`."""
+        names = _coefficients()
+        return (names, np.full(len(names), -self.spread),
+                np.full(len(names), self.spread))
+
     # -- one case ---------------------------------------------------------
     def draw(self, seed, case):
         return case_draw(self.scenario, seed, case, self.spread)
