@@ -99,15 +99,19 @@ _DEG = 180 / np.pi
 
 
 def plot_ahv_figure(responses, settings, title="", fig=None):
-    """Figs. 5/6 of the paper, both laws overlaid, in eleven panels.
+    """Figs. 5/6 of the paper, both laws overlaid, in thirteen panels.
 
-    (a) velocity V and (b) altitude h with their references; (c) γ, (d) α,
-    (e) Q with their commands; (f) throttle φ and (g) elevator δe with
-    their limits; (h) the flexible modes η (ILLUSTRATIVE data); (i)–(k)
-    the adaptive terms of the velocity, flight-path and pitch loops as
-    relative deviations (θ̂ + β − θ0)/|θ0| from the nominal values,
-    summarised per law by the band over the loop's entries and the entry
-    that ends farthest from its nominal value.
+    (a) velocity V and (b) altitude h with their references and commands;
+    (c) V − V_ref and (d) h − h_ref, the tracking errors against the
+    filtered references (the ±1 ft/s and ±10 ft acceptance bands
+    dotted), with the error against the command at the end in the
+    legend; (e) γ, (f) α, (g) Q with their commands; (h) throttle φ and
+    (i) elevator δe with their limits; (j) the flexible modes η
+    (ILLUSTRATIVE data); (k)–(m) the adaptive terms of the velocity,
+    flight-path and pitch loops as relative deviations (θ̂ + β − θ0)/|θ0|
+    from the nominal values, summarised per law by a shaded band (the
+    range over the loop's entries) and the entry that ends farthest from
+    its nominal value.
 
     Parameters
     ----------
@@ -127,10 +131,15 @@ def plot_ahv_figure(responses, settings, title="", fig=None):
     from .plants.ahv import ACTUATOR_LIMITS, calibrate_flexible
 
     nominal = R.true_theta(calibrate_flexible())
-    fig = _new_figure(fig, (13, 12))
-    ax = fig.subplots(4, 3, sharex=True)
-    legend_ax = ax[0, 2]
+    fig = _new_figure(fig, (13, 14))
+    grid = fig.subplots(5, 3, sharex=True)
+    legend_ax = grid[0, 2]
     legend_ax.axis("off")
+    grid[1, 2].axis("off")
+    err = grid[1, :2]
+    ax = np.vstack([grid[:1], grid[2:]])     # the panels of before
+    V_cmd = settings.V0 + settings.dV
+    h_cmd = settings.h0 + settings.dh
     for law, resp in responses.items():
         st = _LAW_STYLE[law]
         kw = {k: v for k, v in st.items() if k != "label"}
@@ -139,6 +148,12 @@ def plot_ahv_figure(responses, settings, title="", fig=None):
         t, y = resp.time, resp.outputs
         ax[0, 0].plot(t, y["V"], **kw)
         ax[0, 1].plot(t, y["h"], **kw)
+        err[0].plot(t, y["V"] - y["V_ref"], **kw,
+                    label=f"{st['label']}: end V − V_cmd "
+                          f"{y['V'][-1] - V_cmd:+.3g} ft/s")
+        err[1].plot(t, y["h"] - y["h_ref"], **kw,
+                    label=f"{st['label']}: end h − h_cmd "
+                          f"{y['h'][-1] - h_cmd:+.3g} ft")
         for j, (sig, cmd) in enumerate((("gamma", "gamma_c"),
                                         ("alpha", "alpha_c"),
                                         ("Q", "Q_c"))):
@@ -164,6 +179,12 @@ def plot_ahv_figure(responses, settings, title="", fig=None):
     t0 = next(iter(responses.values()))
     ax[0, 0].plot(t0.time, t0.outputs["V_ref"], "k:", lw=1)
     ax[0, 1].plot(t0.time, t0.outputs["h_ref"], "k:", lw=1)
+    ax[0, 0].axhline(V_cmd, color="gray", ls="--", lw=0.8)
+    ax[0, 1].axhline(h_cmd, color="gray", ls="--", lw=0.8)
+    for a, band in ((err[0], 1.0), (err[1], 10.0)):
+        for v in (-band, band):
+            a.axhline(v, color="gray", ls=":", lw=0.8)
+        a.legend(fontsize=8, loc="best")
     for j, name in ((0, "phi"), (1, "delta_e")):
         lim = ACTUATOR_LIMITS[name]
         scale = 1.0 if name == "phi" else _DEG
@@ -172,16 +193,18 @@ def plot_ahv_figure(responses, settings, title="", fig=None):
     panels = [
         (ax[0, 0], "(a) velocity", "V [ft/s]"),
         (ax[0, 1], "(b) altitude", "h [ft]"),
-        (ax[1, 0], "(c) flight-path angle", "γ [deg]"),
-        (ax[1, 1], "(d) angle of attack", "α [deg]"),
-        (ax[1, 2], "(e) pitch rate", "Q [deg/s]"),
-        (ax[2, 0], "(f) fuel equivalence ratio", "φ [-]"),
-        (ax[2, 1], "(g) elevator", "δe [deg]"),
-        (ax[2, 2], "(h) flexible modes (ILLUSTRATIVE data)", "η [-]"),
-        (ax[3, 0], "(i) adaptive terms, velocity loop θ_V",
+        (err[0], "(c) velocity error against V_ref", "V − V_ref [ft/s]"),
+        (err[1], "(d) altitude error against h_ref", "h − h_ref [ft]"),
+        (ax[1, 0], "(e) flight-path angle", "γ [deg]"),
+        (ax[1, 1], "(f) angle of attack", "α [deg]"),
+        (ax[1, 2], "(g) pitch rate", "Q [deg/s]"),
+        (ax[2, 0], "(h) fuel equivalence ratio", "φ [-]"),
+        (ax[2, 1], "(i) elevator", "δe [deg]"),
+        (ax[2, 2], "(j) flexible modes (ILLUSTRATIVE data)", "η [-]"),
+        (ax[3, 0], "(k) adaptive terms, velocity loop θ_V",
          "(θ̂ + β − θ0)/|θ0| [-]"),
-        (ax[3, 1], "(j) adaptive terms, flight-path loop θ_γ", ""),
-        (ax[3, 2], "(k) adaptive terms, pitch loop θ_Q", "")]
+        (ax[3, 1], "(l) adaptive terms, flight-path loop θ_γ", ""),
+        (ax[3, 2], "(m) adaptive terms, pitch loop θ_Q", "")]
     for a, head, ylabel in panels:
         a.set_title(head, fontsize=10, loc="left")
         a.set_ylabel(ylabel)
@@ -193,17 +216,24 @@ def plot_ahv_figure(responses, settings, title="", fig=None):
     handles = [Line2D([], [], **{k: v for k, v in st.items()
                                  if k != "label"}, label=st["label"])
                for law, st in _LAW_STYLE.items() if law in responses]
-    handles += [Line2D([], [], color="k", ls=":", label="reference (a, b)"),
+    handles += [Line2D([], [], color="k", ls=":",
+                       label="filtered reference (a, b)"),
+                Line2D([], [], color="gray", ls="--",
+                       label=f"command: +{settings.dV:g} ft/s, "
+                             f"+{settings.dh:g} ft (a, b)"),
+                Line2D([], [], color="gray", ls=":",
+                       label="acceptance ±1 ft/s, ±10 ft (c, d)"),
                 Line2D([], [], color="C2", lw=0.8,
-                       label="command (c–e), σ-modification"),
+                       label="command (e–g), σ-modification"),
                 Line2D([], [], color="gray", ls="-.",
-                       label="actuator limits (f, g)")]
+                       label="actuator limits (h, i)")]
     if "pure" in responses:
         handles.insert(-1, Line2D([], [], color="C3", lw=0.8, ls="--",
-                                  label="command (c–e), pure I&I"))
-    legend_ax.legend(handles=handles, loc="center", fontsize=10,
-                     title="bands (i–k): range over the loop's entries",
-                     title_fontsize=9)
+                                  label="command (e–g), pure I&I"))
+    legend_ax.legend(handles=handles, loc="center", fontsize=9,
+                     title="shaded (k–m): the range over the loop's "
+                           "adaptive entries",
+                     title_fontsize=8)
     if title:
         fig.suptitle(title)
     return fig

@@ -8,10 +8,11 @@ Findings that shaped the design (docs/ahv-study.md, "Deviations from the
 paper"):
 
 * with the paper's φ_γ1, which contains the instantaneous δe, the
-  γ → α → Q → δe chain inverts the non-minimum-phase zero of γ/δe (+3.56 1/s)
-  and has a fast unstable real pole (+16 to +19 1/s for every gain set tried,
-  measured with `control.linearize` at the nominal trim, exact parameters,
-  adaptation off); the elevator-lift entry is therefore evaluated at the
+  γ → α → Q → δe chain inverts the non-minimum-phase zero of γ/δe (+3.56 1/s);
+  with the gains of the earlier designs the loop linearized at the nominal
+  trim had a fast unstable real pole (+16 to +19 1/s), with today's it has
+  none (largest real part of the non-zero modes −0.047 1/s, as with the
+  low-pass; docs/ahv-study.md); the elevator-lift entry is evaluated at the
   measured δe through a 0.5 rad/s low-pass
   (:func:`~iictrl.studies.ahv_control.elevator_lowpass`; the previous design
   froze it at the nominal trim deflection);
@@ -752,7 +753,9 @@ def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
     -------
     dict
         ``V_error``/``h_error``: ``{'rms', 'max', 'rms_last', 'max_last'}``
-        [ft/s], [ft] over the whole run and over the last `last` seconds;
+        [ft/s], [ft] over the whole run and over the last `last` seconds
+        against the filtered reference, and ``end_vs_command``, the
+        error at the end against the commanded V0 + dV, h0 + dh;
         ``alpha_peak`` [rad] (with the α command limits);
         ``actuators``: per φ and δe, ``min``, ``max``, ``peak_rate`` beside
         the limits, and ``time_saturated`` [s] (at a magnitude limit or at
@@ -778,6 +781,9 @@ def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
             "max_last": float(np.max(np.abs(e[tail])))}
         final = (settings.V0 + settings.dV if sig == "V" else
                  settings.h0 + settings.dh)
+        # against the command too: the filtered reference may not have
+        # reached it by the end of the run
+        out[f"{sig}_error"]["end_vs_command"] = float(y[sig][-1] - final)
         out["transient"][sig] = transient_metrics(
             t, y[sig], y[sig + "_ref"], final, start=y[sig][0])
     w, lo, hi, rate = settings.filters["alpha"][:4]

@@ -111,9 +111,10 @@ def altitude_model(params, delta_e_ref=None):
         Where the elevator lift C_L^δe δe of φ_γ1 takes its deflection.
         None uses the measured δe, as in the paper's (44); then the chain
         γ → α → Q → δe inverts the non-minimum-phase zero of γ/δe (lift
-        from δe acts on γ̇ directly) and the loop has a fast unstable real
-        pole (measured +16 to +19 1/s for every gain set tried, exact
-        parameters, adaptation off). A float [rad] freezes the entry at
+        from δe acts on γ̇ directly): with the gains of the earlier
+        designs the loop had a fast unstable real pole (+16 to +19 1/s,
+        exact parameters, adaptation off), with today's it has none
+        (docs/ahv-study.md, deviation 1). A float [rad] freezes the entry at
         that deflection (the trim δe); a str names a measured signal, for
         example ``'delta_e_lp'``, the elevator seen through the low-pass
         :func:`elevator_lowpass`, whose bandwidth is kept below the zero.
