@@ -763,6 +763,9 @@ def _user_margins_along(args, loop):
     from .wiring import initial_state
     if args.at is not None:
         raise ValueError("--along and --at exclude each other")
+    if args.along == "fig5":
+        raise ValueError("--along fig5 is the AHV manoeuvre (--system "
+                         "ahv); with --loop give T0:T1:DT")
     t0, t1, dt = args.along
     u = held_inputs(loop, args.input)
     T = np.linspace(0.0, t1, max(2, int(round(t1 / min(dt, 0.01))) + 1))
@@ -962,16 +965,18 @@ def _add_worstcase(sub):
     """The ``iictrl worstcase`` sub-parser."""
     from .montecarlo import CAMPAIGN_BACKENDS
     wc = sub.add_parser(
-        "worstcase", help="search the parameter box of your own loop for "
-                          "its worst case (vertices and single-parameter "
+        "worstcase", help="search the parameter box of your own loop "
+                          "(--loop) or an AHV scenario's ΔC box (--scenario) "
+                          "for its worst case (vertices and single-parameter "
                           "extremes, then differential evolution, one "
                           "batch per generation), every evaluation in an "
                           "SQLite store, resumable",
-        epilog="the objective is the robustness margin TOL minus the "
-               "final-window max |OUTPUT - REFERENCE| of --track (negative: "
-               "violated; -1000: the loop lost). exit codes: 0 no violation "
-               "found; 1 a case below the bound (or lost) was found; 2 bad "
-               "input")
+        epilog="the objective (negative: violated; -1000: the loop lost) is, "
+               "with --loop, TOL minus the final-window max |OUTPUT - "
+               "REFERENCE| of --track; with --scenario, the smaller of "
+               "(1 - max|V - V_ref|)/1 and (10 - max|h - h_ref|)/10 over "
+               "the last 30 s. exit codes: 0 no violation found; 1 a case "
+               "below the bound (or lost) was found; 2 bad input")
     from .studies.ahv import DESIGNS
     from .studies.campaign import FIXED_CASES, SCENARIOS
     from .studies.laws import LAWS
