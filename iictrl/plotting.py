@@ -539,11 +539,18 @@ def plot_worst_case(result, fig=None):
     cuts = np.cumsum([ph["vertices"], ph["extremes"], ph["optimizer"]])
     lost = np.array([st not in ("ok", "infeasible")
                      for st in result["status"]], bool)
+    infeasible = np.array([st == "infeasible" for st in result["status"]],
+                          bool)
     for (a, b), (label, c) in zip(
             [(0, cuts[0]), (cuts[0], cuts[1]), (cuts[1], cuts[2])],
             [("vertices", "C0"), ("extremes", "C1"), ("optimizer", "C2")]):
-        sel = slice(int(a), int(b))
+        sel = np.zeros(len(h), bool)
+        sel[int(a):int(b)] = True
+        sel &= ~infeasible
         ax.plot(k[sel], h[sel], ".", color=c, label=label, ms=4)
+    if infeasible.any():
+        ax.plot(k[infeasible], h[infeasible], "|", color="0.6", ms=5,
+                label="infeasible (never the worst)")
     if lost.any():
         ax.plot(k[lost], h[lost], "x", color="C3", label="lost")
     ax.step(k, np.minimum.accumulate(h) if len(h) else h, where="post",
@@ -556,9 +563,14 @@ def plot_worst_case(result, fig=None):
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     w = result["worst"][0] if result["worst"] else None
+    where = ""
+    if w is not None:
+        where = (f" at {w['draw']}" if len(w["draw"]) <= 4 else
+                 f" (evaluation {w['case'] + 1} of {len(h)}, "
+                 f"{len(w['draw'])} parameters)")
     fig.suptitle("worst-case search" + (
-        f": worst {w['objective']:.3g} at {w['draw']}" if w else ""),
-        fontsize=9)
+        f": worst {w['objective']:.3g}{where}, {result['lost']} lost"
+        if w else ""), fontsize=9)
     return fig
 
 
