@@ -356,3 +356,37 @@ def test_kappa_entries_set_single_adaptation_gains():
                                          "parameter named"):
         study.ahv_closed_loop("sigma", dataclasses.replace(
             base, kappa_entries={"q_CT_9": 0.001}), "rigid")
+
+
+def test_the_papers_elevator_lift_in_phi_gamma1_is_selectable():
+    """delta_e_lowpass=math.inf: φ_γ1 reads the measured δe itself, as the
+    paper's (44), without a low-pass block (issue 35). With today's gains
+    the frozen loop at the nominal trim is then stable (it had a +16 to
+    +19 1/s pole with the earlier designs' gains): its largest real part
+    over the non-zero modes equals the low-passed design's."""
+    import math
+
+    from iictrl.margins import frozen_loop
+    worst = {}
+    for lp in (math.inf, 0.5):
+        s = dataclasses.replace(study.AHVSettings(), uncertainty={},
+                                delta_e_lowpass=lp)
+        sys = study.ahv_closed_loop("sigma", s, plant="rigid")
+        names = [b.name for b in sys.syslist]
+        h = next(b for b in sys.syslist if b.name == "hctrl")
+        if lp == math.inf:
+            assert "elevator_lowpass" not in names
+            assert "delta_e" in h.input_labels
+            assert "delta_e_lp" not in h.input_labels
+        else:
+            assert "elevator_lowpass" in names
+            assert "delta_e_lp" in h.input_labels
+        x0, _ = study.ahv_initial_state(sys, s)
+        u0 = np.zeros(sys.ninputs)
+        u0[sys.input_labels.index("V_r")] = s.V0
+        u0[sys.input_labels.index("h_r")] = s.h0
+        fr, xo, uo = frozen_loop(sys, x0, u0, "integrators")
+        ev = np.linalg.eigvals(np.asarray(fr.linearize(xo, uo).A))
+        worst[lp] = float(ev[np.abs(ev) > 1e-7].real.max())
+    assert worst[math.inf] < 0
+    assert worst[math.inf] == pytest.approx(worst[0.5], rel=1e-3)

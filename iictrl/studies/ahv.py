@@ -41,6 +41,7 @@ paper"):
 """
 
 import functools
+import math
 import warnings
 from dataclasses import dataclass, field
 
@@ -223,8 +224,10 @@ class AHVSettings:
     delta_e_lowpass : float or None
         Bandwidth [rad/s] of
         :func:`~iictrl.studies.ahv_control.elevator_lowpass`, the measured
-        elevator at which the γ step evaluates the elevator lift of φ_γ1; None
-        freezes that entry at the nominal trim δe.
+        elevator at which the γ step evaluates the elevator lift of φ_γ1;
+        ``math.inf`` reads the measured δe itself, as the paper's (44)
+        (no low-pass block); None freezes that entry at the nominal trim
+        δe.
     alpha_protection : tuple or None
         ``(slope [rad/rad], δe_upper [rad], δe_lower [rad])`` of
         :func:`~iictrl.studies.ahv_control.alpha_protection` between the γ step
@@ -466,9 +469,13 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
     v_ctrl = ii_controller(velocity_model(nominal), vel_gains,
                            reference=("V_refi" if s.k_Vi else "V_ref",
                                       "V_ref_dot"), name="vctrl")
-    lowpass = s.delta_e_lowpass is not None
+    # where φ_γ1 reads δe: the low-passed deflection, the paper's measured
+    # one (an infinite bandwidth), or frozen at the nominal trim (None)
+    paper_lift = s.delta_e_lowpass == math.inf
+    lowpass = s.delta_e_lowpass is not None and not paper_lift
     h_ctrl = ii_controller(altitude_model(
-        nominal, "delta_e_lp" if lowpass else nominal_trim.inputs["delta_e"]),
+        nominal, "delta_e_lp" if lowpass else None if paper_lift
+        else nominal_trim.inputs["delta_e"]),
                            alt_gains,
                            reference=("gamma_c", "gamma_c_dot"),
                            name="hctrl")
@@ -594,7 +601,7 @@ def ahv_start_values(settings=AHVSettings(), params=None, body=None,
                  "delta_e_filter.delta_e_c": res.inputs["delta_e"],
                  "actuators.phi": res.inputs["phi"],
                  "actuators.delta_e": res.inputs["delta_e"]})
-    if s.delta_e_lowpass is not None:
+    if s.delta_e_lowpass is not None and s.delta_e_lowpass != math.inf:
         vals["elevator_lowpass.delta_e_lp"] = res.inputs["delta_e"]
     if s.k_Vi:
         vals["speed_integral.V_refi"] = s.V0
