@@ -54,3 +54,13 @@ def load_function(spec, option="--loop"):
     if not callable(fun):
         raise ValueError(f"{option}: {where!r} has no function {name!r}")
     return fun
+
+
+def checked_loop(loop, what):
+    """`loop` if it is a loop of :func:`iictrl.closed_loop`; else
+    ValueError saying that `what` (the function's name in the message)
+    must return one."""
+    if getattr(loop, "wiring", None) is None:
+        raise ValueError(f"{what} must return a loop made by "
+                         f"iictrl.closed_loop, got {type(loop).__name__}")
+    return loop

@@ -10,7 +10,7 @@ file found by a pattern).
 
 import os
 
-from ._usercode import load_function
+from ._usercode import checked_loop, load_function
 
 __all__ = []
 
@@ -36,10 +36,7 @@ def build_loop(spec, option="--loop"):
     except Exception as exc:
         raise ValueError(f"{option} {spec!r} raised {type(exc).__name__}: "
                          f"{exc}") from exc
-    if getattr(loop, "wiring", None) is None:
-        raise ValueError(f"{option} {spec!r} must return a loop made by "
-                         f"iictrl.closed_loop, got {type(loop).__name__}")
-    return loop
+    return checked_loop(loop, f"{option} {spec!r}")
 
 
 class UserLoop:

@@ -571,33 +571,45 @@ def _ahv_campaign(args):
     return run, check
 
 
-def _user_campaign(args):
-    """``montecarlo --loop``: the campaign, its run and its check."""
+def _tracking(item, tol):
+    """A ``--track OUTPUT:REFERENCE`` item as a Tracking metric."""
+    from .metrics import Tracking
+    out, sep, ref = item.partition(":")
+    if not sep or not out or not ref or ":" in ref:
+        raise ValueError(f"--track must be OUTPUT:REFERENCE, got {item!r}")
+    return Tracking(out, ref, tol=tol)
+
+
+def _loop_campaign(args, metrics):
+    """The campaign of ``--loop`` (its builder, ``--box``, the ``--input``
+    values given, ``--horizon`` (default 10 s), ``--dt``) with `metrics`
+    (``montecarlo`` and ``worstcase``)."""
     from ._userload import UserLoop, held_inputs, parse_box
-    from .metrics import TimeAtLimits, Tracking
-    from .montecarlo import Campaign, check_execution, run_campaign
-    if args.n is None:
-        raise ValueError("--n is required with --loop")
-    if args.tol is not None and not args.track:
-        raise ValueError("--tol needs at least one --track OUTPUT:REFERENCE")
+    from .montecarlo import Campaign
     build = UserLoop(args.loop)
     loop = build()
     u = held_inputs(loop, args.input)
     given = {item.partition("=")[0] for item in args.input or []}
-    tracks = []
-    for item in args.track or []:
-        out, sep, ref = item.partition(":")
-        if not sep or not out or not ref or ":" in ref:
-            raise ValueError(f"--track must be OUTPUT:REFERENCE, got "
-                             f"{item!r}")
-        tracks.append(Tracking(out, ref, tol=args.tol))
-    campaign = Campaign(
+    return Campaign(
         build, parse_box(args.box),
         inputs={n: float(v) for n, v in zip(loop.input_labels, u)
                 if n in given},
         horizon=10.0 if args.horizon is None else args.horizon,
-        dt=args.dt, metrics=[*tracks, TimeAtLimits()],
+        dt=args.dt, metrics=list(metrics),
         name=args.loop.rpartition(":")[2])
+
+
+def _user_campaign(args):
+    """``montecarlo --loop``: the campaign, its run and its check."""
+    from .metrics import TimeAtLimits
+    from .montecarlo import check_execution, run_campaign
+    if args.n is None:
+        raise ValueError("--n is required with --loop")
+    if args.tol is not None and not args.track:
+        raise ValueError("--tol needs at least one --track OUTPUT:REFERENCE")
+    campaign = _loop_campaign(args, [*(_tracking(item, args.tol)
+                                       for item in args.track or []),
+                                     TimeAtLimits()])
     args.campaign = campaign
 
     def check(executor):
@@ -699,10 +711,8 @@ def _user_margins(args):
 def _ahv_margins_along(args):
     """``iictrl margins --system ahv --along fig5|T0:T1:DT``."""
     import dataclasses
-    import json
 
     import numpy as np
-    from .margins import jsonable
     from .studies import ahv as study
     if args.system != "ahv":
         raise ValueError("--along needs --system ahv or --loop")
@@ -718,27 +728,31 @@ def _ahv_margins_along(args):
         times, horizon = list(np.arange(t0, t1 + dt / 2, dt)), t1
     out = study.ahv_margins_along(args.law, s, args.freeze, times=times,
                                   horizon=horizon, plant=args.plant)
-    report = {"system": "ahv", "case": args.case, "design": args.design,
-              **out}
+    return _report_along(
+        args, out, {"system": "ahv", "case": args.case,
+                    "design": args.design},
+        f"AHV Fig. 5 manoeuvre, case {args.case}, design {args.design}, "
+        f"{args.freeze} frozen; ILLUSTRATIVE flexible data",
+        f"ahv (case {args.case}, design {args.design})")
+
+
+def _report_along(args, out, head, title, what):
+    """A :func:`margins_along` result as ``--plot`` (margins_along.png in
+    the folder), ``--json`` (`head` and the result) or the worst of each
+    loop on stdout (`what` names the run)."""
+    import json
+    from .margins import jsonable
     if args.plot:
         import matplotlib
         matplotlib.use("Agg")
         from .plotting import plot_margins_along
         make_folder(args.plot, "--plot")
-        save_figure(plot_margins_along(out, title=(
-            f"AHV Fig. 5 manoeuvre, case {args.case}, design {args.design}, "
-            f"{args.freeze} frozen; ILLUSTRATIVE flexible data")),
-            os.path.join(args.plot, "margins_along.png"), dpi=100)
+        save_figure(plot_margins_along(out, title=title),
+                    os.path.join(args.plot, "margins_along.png"), dpi=100)
     if args.json:
-        print(json.dumps(jsonable(report), indent=2, allow_nan=False))
+        print(json.dumps(jsonable({**head, **out}), indent=2,
+                         allow_nan=False))
         return 0
-    _print_along(f"ahv (case {args.case}, design {args.design})", args,
-                 out)
-    return 0
-
-
-def _print_along(what, args, out):
-    """The worst of each loop of a :func:`margins_along` result."""
     print(f"{what}: frozen-loop margins ({args.freeze} frozen) at "
           f"{len(out['times'])} instants"
           + (f", {len(out['skipped'])} loop-instants skipped (no linear "
@@ -750,15 +764,15 @@ def _print_along(what, args, out):
         print(f"  {name}: worst " + ", ".join(cells) + "; frozen closed "
               "loop " + ("stable throughout" if st["value"] else
                          f"UNSTABLE at {st['t']:g} s"))
+    return 0
 
 
 def _user_margins_along(args, loop):
     """``iictrl margins --loop --along T0:T1:DT``."""
-    import json
 
     import numpy as np
     from ._userload import held_inputs
-    from .margins import cut_loop_transfers, jsonable, margins_along
+    from .margins import cut_loop_transfers, margins_along
     from .simulation import simulate
     from .wiring import initial_state
     if args.at is not None:
@@ -774,21 +788,11 @@ def _user_margins_along(args, loop):
     times = np.arange(t0, t1 + dt / 2, dt)
     out = margins_along(resp, times, lambda x, u_: cut_loop_transfers(
         loop, args.cut, x, u_, args.freeze))
-    report = {"loop": args.loop, "freeze": args.freeze,
-              "along": {"from": t0, "to": t1, "every": dt}, **out}
-    if args.plot:
-        import matplotlib
-        matplotlib.use("Agg")
-        from .plotting import plot_margins_along
-        make_folder(args.plot, "--plot")
-        save_figure(plot_margins_along(out, title=f"{args.loop}, "
-                                                  f"{args.freeze} frozen"),
-                    os.path.join(args.plot, "margins_along.png"), dpi=100)
-    if args.json:
-        print(json.dumps(jsonable(report), indent=2, allow_nan=False))
-        return 0
-    _print_along(f"{args.loop} from {t0:g} to {t1:g} s", args, out)
-    return 0
+    return _report_along(
+        args, out, {"loop": args.loop, "freeze": args.freeze,
+                    "along": {"from": t0, "to": t1, "every": dt}},
+        f"{args.loop}, {args.freeze} frozen",
+        f"{args.loop} from {t0:g} to {t1:g} s")
 
 
 def _save_margin_plots(folder, loops, margins, title, note=""):
@@ -1031,9 +1035,6 @@ def _add_worstcase(sub):
 
 
 def _worstcase(args):
-    from ._userload import UserLoop, held_inputs, parse_box
-    from .metrics import Tracking
-    from .montecarlo import Campaign
     from .worstcase import Margin
     if (args.loop is None) == (args.scenario is None):
         raise ValueError("give one of --loop and --scenario")
@@ -1041,23 +1042,9 @@ def _worstcase(args):
         return _ahv_worstcase(args)
     if not (args.box and args.track and args.tol):
         raise ValueError("--loop needs --box, --track and --tol")
-    out, sep, ref = args.track.partition(":")
-    if not sep or not out or not ref or ":" in ref:
-        raise ValueError(f"--track must be OUTPUT:REFERENCE, got "
-                         f"{args.track!r}")
-    build = UserLoop(args.loop)
-    loop = build()
-    u = held_inputs(loop, args.input)
-    given = {item.partition("=")[0] for item in args.input or []}
-    track = Tracking(out, ref, tol=args.tol)
-    campaign = Campaign(
-        build, parse_box(args.box),
-        inputs={n: float(v) for n, v in zip(loop.input_labels, u)
-                if n in given},
-        horizon=10.0 if args.horizon is None else args.horizon,
-        dt=args.dt, metrics=[track], name=args.loop.rpartition(":")[2])
-    return _run_worstcase(args, campaign,
-                          Margin(f"{out}_err_max_last", args.tol))
+    track = _tracking(args.track, args.tol)
+    return _run_worstcase(args, _loop_campaign(args, [track]),
+                          Margin(f"{track.output}_err_max_last", args.tol))
 
 
 def _ahv_worstcase(args):

@@ -282,17 +282,13 @@ class Design:
     def loop(self):
         """The loop: ``build(gains, **settings)`` (loading the build
         function runs its code)."""
-        from ._usercode import load_function
+        from ._usercode import checked_loop, load_function
         if not self.build:
             raise ValueError("the design names no build function "
                              "([design] build = 'FILE.py:FUNCTION')")
         fun = load_function(self.build, "design build")
         loop = fun(self.gains, **self.settings)
-        if getattr(loop, "wiring", None) is None:
-            raise ValueError(f"design build {self.build!r} must return a "
-                             f"loop made by iictrl.closed_loop, got "
-                             f"{type(loop).__name__}")
-        return loop
+        return checked_loop(loop, f"design build {self.build!r}")
 
     @classmethod
     def of_loop(cls, loop, settings=None, build=None, name=None):

@@ -496,8 +496,9 @@ def inject_faults(loop: ct.InterconnectedSystem, *faults: Fault,
     for f in faults:
         blocks = list(out.syslist)
         if isinstance(f, RateLimit):
-            filters = {c["filter"] for c in filter_channels(out)}
-            owner = {c["output"]: c["filter"] for c in filter_channels(out)}
+            channels = filter_channels(out)
+            filters = {c["filter"] for c in channels}
+            owner = {c["output"]: c["filter"] for c in channels}
             fname = f.target if f.target in filters else owner.get(f.target)
             if fname is None:
                 raise ValueError(f"RateLimit target {f.target!r} is neither "

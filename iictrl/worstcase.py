@@ -118,7 +118,7 @@ class _Evaluator:
         self.seed, self.backend, self.threads = seed, backend, threads
         self.budget, self.report = budget, report
         self.stored = {r["case"]: r for r in st.rows()}
-        self.rows = []                          # in evaluation order
+        self.rows, self.values = [], []         # in evaluation order
 
     def value(self, row):
         if row["status"] == "ok":
@@ -154,9 +154,11 @@ class _Evaluator:
             self.st.write(new)
             self.stored.update({r["case"]: r for r in new})
         rows = [self.stored[c] for c in cases]
+        values = [self.value(r) for r in rows]
         self.rows += rows
+        self.values += values
         self.report.update(len(self.rows))
-        return np.array([self.value(r) for r in rows])
+        return np.array(values)
 
 
 def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
@@ -302,7 +304,7 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
         finally:
             report.close()
         rows = ev.rows
-    values = np.array([ev.value(r) for r in rows])
+    values = np.array(ev.values)
     order = np.argsort(values, kind="stable")[:int(keep)]
     worst = [dict(case=rows[k]["case"], draw=rows[k]["draw"],
                   status=rows[k]["status"], reason=rows[k]["reason"],
