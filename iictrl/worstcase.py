@@ -247,46 +247,33 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
                         f"metrics, got {objective!r}")
     names, lo, hi = campaign.box()
     check_execution(seed, 1, None, None, None, False, backend)
-    for label, v in (("vertices", vertices), ("keep", keep)):
-        if isinstance(v, bool) or not (isinstance(v, (int, np.integer))
-                                       and v >= 1):
-            raise ValueError(f"{label} must be an integer >= 1, got {v!r}")
+    vertices, keep = _integer(vertices, "vertices", 1), _integer(keep,
+                                                                 "keep", 1)
     if not (math.isfinite(lost) and math.isfinite(infeasible)
             and lost < infeasible):
         raise ValueError(f"lost and infeasible must be finite with lost < "
                          f"infeasible, got {lost!r}, {infeasible!r}")
     rng = np.random.default_rng([int(seed), 7])
-    corners, extremes = _first_points(lo, hi, int(vertices), rng)
+    corners, extremes = _first_points(lo, hi, vertices, rng)
     first = len(corners) + len(extremes)
-    if isinstance(budget, bool) or not (isinstance(budget, (int, np.integer))
-                                        and budget >= first):
-        raise ValueError(f"budget must be an integer >= {first} (the "
-                         f"{len(corners)} vertices and {len(extremes)} "
-                         f"extremes come first), got {budget!r}")
-    d = len(names)
-    rest = int(budget) - first
-    pop = popsize if popsize is not None else max(10, 15 * d)
-    if isinstance(pop, bool) or not (isinstance(pop, (int, np.integer))
-                                     and pop >= 5):
-        raise ValueError(f"popsize must be an integer >= 5, got {popsize!r}")
-    # scipy's population is a multiple of the dimension
-    per = max(1, min(int(pop), rest) // d)
-    pop = per * d
-    generations = rest // pop if pop >= 5 else 0
+    budget = _integer(budget, "budget", first,
+                      f" (the {len(corners)} vertices and {len(extremes)} "
+                      f"extremes come first)")
+    per, pop, generations = _population(popsize, len(names), budget - first)
     _check_resume(store, resume)
     backend = campaign.pick_backend(backend)
-    meta = campaign.meta(int(budget), int(seed), backend)
-    meta["search"] = {"objective": repr(objective), "vertices": int(vertices),
+    meta = campaign.meta(budget, int(seed), backend)
+    meta["search"] = {"objective": repr(objective), "vertices": vertices,
                       "popsize": pop, "lost": lost, "infeasible": infeasible,
                       "method": "vertices, extremes, differential evolution"}
     # a non-empty store needs resume; another search's is refused here
-    _stored_state(store, meta, int(budget), resume, campaign.rules)
+    _stored_state(store, meta, budget, resume, campaign.rules)
     campaign.check_step(backend)
     report = Progress(first + pop * generations, progress_mode(progress),
                       unit="case", label="worst case")
     with CampaignStore(store, meta, rules=campaign.rules) as st:
         ev = _Evaluator(st, campaign, names, objective, lost, infeasible,
-                        int(seed), backend, threads, int(budget), report)
+                        int(seed), backend, threads, budget, report)
         try:
             ev(corners)
             ev(extremes)
@@ -303,9 +290,34 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
                     tol=0.0, atol=0.0)
         finally:
             report.close()
-        rows = ev.rows
-    values = np.array(ev.values)
-    order = np.argsort(values, kind="stable")[:int(keep)]
+    return _result(ev.rows, np.array(ev.values), names, lo, hi,
+                   len(corners), len(extremes), keep)
+
+
+def _integer(value, label, low, why=""):
+    """`value` as an int >= `low` (ValueError naming `label` otherwise)."""
+    if isinstance(value, bool) or not (isinstance(value, (int, np.integer))
+                                       and value >= low):
+        raise ValueError(f"{label} must be an integer >= {low}{why}, got "
+                         f"{value!r}")
+    return int(value)
+
+
+def _population(popsize, d, rest):
+    """``(per, pop, generations)`` of the optimizer phase: scipy's
+    population is `per` times the dimension `d` (`pop` evaluations a
+    generation), as many generations as the `rest` of the budget holds
+    (none below a population of 5)."""
+    pop = _integer(max(10, 15 * d) if popsize is None else popsize,
+                   "popsize", 5)
+    per = max(1, min(pop, rest) // d)
+    pop = per * d
+    return per, pop, (rest // pop if pop >= 5 else 0)
+
+
+def _result(rows, values, names, lo, hi, n_corners, n_extremes, keep):
+    """The dict :func:`worst_case` returns, from its evaluations."""
+    order = np.argsort(values, kind="stable")[:keep]
     worst = [dict(case=rows[k]["case"], draw=rows[k]["draw"],
                   status=rows[k]["status"], reason=rows[k]["reason"],
                   objective=float(values[k]), metrics=rows[k]["metrics"])
@@ -314,8 +326,8 @@ def worst_case(store: str | os.PathLike, campaign, objective, budget: int,
             "status": [r["status"] for r in rows],
             "best": np.minimum.accumulate(values).tolist(),
             "evaluations": len(rows),
-            "phases": {"vertices": len(corners), "extremes": len(extremes),
-                       "optimizer": len(rows) - first},
+            "phases": {"vertices": n_corners, "extremes": n_extremes,
+                       "optimizer": len(rows) - n_corners - n_extremes},
             "lost": int(sum(r["status"] not in ("ok", "infeasible")
                             for r in rows)),
             "infeasible": int(sum(r["status"] == "infeasible"
