@@ -148,12 +148,6 @@ def plot_ahv_figure(responses, settings, title="", fig=None):
         t, y = resp.time, resp.outputs
         ax[0, 0].plot(t, y["V"], **kw)
         ax[0, 1].plot(t, y["h"], **kw)
-        err[0].plot(t, y["V"] - y["V_ref"], **kw,
-                    label=f"{st['label']}: end V − V_cmd "
-                          f"{y['V'][-1] - V_cmd:+.3g} ft/s")
-        err[1].plot(t, y["h"] - y["h_ref"], **kw,
-                    label=f"{st['label']}: end h − h_cmd "
-                          f"{y['h'][-1] - h_cmd:+.3g} ft")
         for j, (sig, cmd) in enumerate((("gamma", "gamma_c"),
                                         ("alpha", "alpha_c"),
                                         ("Q", "Q_c"))):
@@ -181,10 +175,7 @@ def plot_ahv_figure(responses, settings, title="", fig=None):
     ax[0, 1].plot(t0.time, t0.outputs["h_ref"], "k:", lw=1)
     ax[0, 0].axhline(V_cmd, color="gray", ls="--", lw=0.8)
     ax[0, 1].axhline(h_cmd, color="gray", ls="--", lw=0.8)
-    for a, band in ((err[0], 1.0), (err[1], 10.0)):
-        for v in (-band, band):
-            a.axhline(v, color="gray", ls=":", lw=0.8)
-        a.legend(fontsize=8, loc="best")
+    _tracking_error_panels(err, responses, {"V": V_cmd, "h": h_cmd})
     for j, name in ((0, "phi"), (1, "delta_e")):
         lim = ACTUATOR_LIMITS[name]
         scale = 1.0 if name == "phi" else _DEG
@@ -237,6 +228,25 @@ def plot_ahv_figure(responses, settings, title="", fig=None):
     if title:
         fig.suptitle(title)
     return fig
+
+
+def _tracking_error_panels(axes, responses, commands):
+    """Panels (c), (d) of :func:`plot_ahv_figure`: V − V_ref [ft/s] and
+    h − h_ref [ft] per law, the acceptance bands ±1 ft/s and ±10 ft
+    dotted, the error at the end against `commands` ({'V', 'h'}) in the
+    legend."""
+    for a, (sig, unit, band) in zip(axes, (("V", "ft/s", 1.0),
+                                           ("h", "ft", 10.0))):
+        for law, resp in responses.items():
+            st = _LAW_STYLE[law]
+            y = resp.outputs
+            a.plot(resp.time, y[sig] - y[f"{sig}_ref"],
+                   **{k: v for k, v in st.items() if k != "label"},
+                   label=f"{st['label']}: end {sig} − {sig}_cmd "
+                         f"{y[sig][-1] - commands[sig]:+.3g} {unit}")
+        for v in (-band, band):
+            a.axhline(v, color="gray", ls=":", lw=0.8)
+        a.legend(fontsize=8, loc="best")
 
 
 def _balanced_disk(alpha):
