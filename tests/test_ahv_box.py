@@ -1,5 +1,6 @@
 """The ±40 % box (issue 14): starts, feasibility, the corner scenario."""
 
+import dataclasses
 
 import numpy as np
 import pytest
@@ -61,8 +62,48 @@ def test_feasibility_is_decided_by_trim_within_the_actuator_limits():
     assert abs(weak["start"]["delta_e"]) < np.deg2rad(30.0)
     assert not weak["feasible"]
     assert weak["start"]["phi"] > 1.2
-    assert "phi =" in weak["reason"] and "outside [0.05, 1.2]" in \
-        weak["reason"]
+    assert "phi =" in weak["reason"] and \
+        "outside the actuator's range [0.05, 1.2]" in weak["reason"]
+
+
+def test_feasibility_is_decided_against_the_designs_authority():
+    """One authority: a trim beyond the protections' elevator caps is
+    infeasible for the design that has them (the actuator's ±30° for a
+    design without), and so is a vehicle whose full throttle cannot gain
+    dV before the acceptance window (time by hand from the two
+    accelerations it reports)."""
+    from iictrl.studies.campaign import vertex_draws
+    base = calibrate_flexible()
+    s = study.AHVSettings()
+    lo, hi = study.elevator_authority(s)
+    assert np.rad2deg([lo, hi]) == pytest.approx([-25.0, 28.0])
+    bare = dataclasses.replace(s, alpha_protection=None,
+                               throttle_protection=None)
+    assert study.elevator_authority(bare) == (
+        ACTUATOR_LIMITS["delta_e"]["lower"],
+        ACTUATOR_LIMITS["delta_e"]["upper"])
+    draws = vertex_draws()
+    # vertex 162 trims at 28.6 deg (start) and 28.9 deg (end)
+    strong = base.with_uncertainty(draws[162])
+    f = study.ahv_feasibility(strong, s)
+    assert np.rad2deg(f["start"]["delta_e"]) > 28.0
+    assert not f["feasible"]
+    assert "elevator authority" in f["reason"] and "28]" in f["reason"]
+    assert study.ahv_feasibility(strong, bare)["feasible"]
+    # vertex 6 (every family adverse) trims at phi 1.15 and 1.18: full
+    # throttle adds 0.75 and 0.26 ft/s^2 only
+    slow = study.ahv_feasibility(base.with_uncertainty(draws[6]), s)
+    a0, a1 = slow["start"]["acceleration"], slow["end"]["acceleration"]
+    assert 0.0 < a1 < a0 < 1.0
+    need = s.dV * np.log(a0 / a1) / (a0 - a1)
+    assert slow["authority"]["time_to_speed"] == pytest.approx(need,
+                                                               rel=1e-12)
+    assert need > s.horizon - study.ACCEPTANCE_WINDOW
+    assert not slow["feasible"] and "full throttle gains" in slow["reason"]
+    # the nominal vehicle: full throttle adds over 20 ft/s^2
+    nominal = study.ahv_feasibility(base, s)
+    assert nominal["start"]["acceleration"] > 20.0
+    assert nominal["authority"]["time_to_speed"] < 5.0
 
 
 def test_truth_trim_start_is_an_equilibrium_of_the_vehicle():

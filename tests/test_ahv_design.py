@@ -254,8 +254,20 @@ def test_named_designs():
                                  "g_CL_alpha": 0.0015}
     assert (uni.k_Vi, uni.k_Q, uni.kappa_entries) == (0.0, 9.5, {})
     assert uni.kappa == {"V": 0.005, "gamma": 0.005, "Q": 0.005}
-    assert dataclasses.replace(uni, k_Vi=0.1, k_Q=8.0, kappa=new.kappa,
-                               kappa_entries=new.kappa_entries) == new
+    # uniform-kappa keeps the caps it was measured with (24 and 26 deg);
+    # the default's protections cap the elevator at 28 deg (one authority
+    # with ahv_feasibility)
+    assert np.rad2deg([uni.alpha_protection[1],
+                       uni.throttle_protection[1]]).tolist() == \
+        pytest.approx([24.0, 26.0])
+    assert np.rad2deg([new.alpha_protection[1],
+                       new.throttle_protection[1]]).tolist() == \
+        pytest.approx([28.0, 28.0])
+    assert dataclasses.replace(
+        uni, k_Vi=0.1, k_Q=8.0, kappa=new.kappa,
+        kappa_entries=new.kappa_entries,
+        alpha_protection=new.alpha_protection,
+        throttle_protection=new.throttle_protection) == new
     # a settings object never shares the module's dicts
     assert new.kappa_entries is not study.DEFAULT_KAPPA_ENTRIES
     slow = study.design_settings("slow-gamma")

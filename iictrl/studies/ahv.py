@@ -69,6 +69,7 @@ from ..wiring import closed_loop, initial_state, rebuild, rest_state
 
 __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_initial_state", "ahv_start_values", "ahv_feasibility",
+           "elevator_authority", "ACCEPTANCE_WINDOW",
            "STARTS",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
            "ahv_margins_along",
@@ -104,6 +105,8 @@ DEFAULT_KAPPA_ENTRIES = {**dict.fromkeys(_THRUST_ENTRIES, 0.001),
 #: :meth:`AHVSettings.uniform_kappa`.
 UNIFORM_KAPPA_DESIGN = dict(
     k_Q=9.5, k_Vi=0.0,
+    alpha_protection=(6.0, np.deg2rad(24.0), np.deg2rad(-25.0)),
+    throttle_protection=(0.25, np.deg2rad(26.0), np.deg2rad(-25.0)),
     kappa={"V": 0.005, "gamma": 0.005, "Q": 0.005}, kappa_entries={})
 
 
@@ -274,8 +277,8 @@ class AHVSettings:
     k_alpha: float = 1.4
     k_Q: float = 8.0
     delta_e_lowpass: object = 0.5
-    alpha_protection: object = (6.0, np.deg2rad(24.0), np.deg2rad(-25.0))
-    throttle_protection: object = (0.25, np.deg2rad(26.0), np.deg2rad(-25.0))
+    alpha_protection: object = (6.0, np.deg2rad(28.0), np.deg2rad(-25.0))
+    throttle_protection: object = (0.25, np.deg2rad(28.0), np.deg2rad(-25.0))
     gamma_max: float = np.deg2rad(3.0)
     kappa: dict = field(default_factory=lambda: {"V": 0.002,
                                                  "gamma": 0.005,
@@ -643,27 +646,108 @@ def ahv_initial_state(sys, settings=AHVSettings(), start="nominal-trim",
     return initial_state(sys, vals), res
 
 
-def ahv_feasibility(params, settings=AHVSettings()):
-    """Whether a vehicle can fly the manoeuvre within the actuator limits.
+def elevator_authority(settings=AHVSettings()):
+    """The elevator range the design leaves for trim [rad].
 
-    Decided by trim alone (never by a controller): the flexible truth
+    The actuator's range (±30°, :data:`~iictrl.plants.ahv.ACTUATOR_LIMITS`)
+    narrowed to the caps of the α and throttle protections, where the
+    design has them (they pull the α and throttle commands back once the
+    measured δe passes their caps, so a vehicle whose trim needs more
+    cannot be flown by this design). :func:`ahv_feasibility` decides
+    against this range: the one authority of the design.
+
+    Returns
+    -------
+    lower, upper : float
+        [rad].
+    """
+    lim = ACTUATOR_LIMITS["delta_e"]
+    lower, upper = float(lim["lower"]), float(lim["upper"])
+    for prot in (settings.alpha_protection, settings.throttle_protection):
+        if prot is not None:
+            _, up, low = prot
+            lower, upper = max(lower, float(low)), min(upper, float(up))
+    return lower, upper
+
+
+def _full_throttle_acceleration(params, res):
+    """V̇ [ft/s²] at a trim with the throttle at its upper limit, the
+    elevator and every state held (what the engine can add)."""
+    from ..plants.ahv import rigid_rates
+    st = res.states
+    eta = [st.get(f"eta{i}", 0.0) for i in (1, 2, 3)]
+    x = [st[k] for k in ("V", "h", "gamma", "alpha", "Q")]
+    rates, _ = rigid_rates(x, float(ACTUATOR_LIMITS["phi"]["upper"]),
+                           res.inputs["delta_e"], params, eta)
+    return float(rates[0])
+
+
+#: The acceptance window [s]: the Fig. 5 bounds are checked over the
+#: last 30 s of the run (:func:`ahv_metrics`, the campaigns' statuses);
+#: :func:`ahv_feasibility` asks that full throttle can reach the
+#: commanded speed before it starts.
+ACCEPTANCE_WINDOW = 30.0
+
+
+def _time_to_speed(dV, a0, a1):
+    """Time [s] to gain `dV` [ft/s] with an acceleration linear in speed
+    from `a0` to `a1` [ft/s²]: dV / (logarithmic mean of a0, a1); inf
+    when either is <= 0."""
+    if a0 <= 0.0 or a1 <= 0.0:
+        return math.inf
+    if math.isclose(a0, a1, rel_tol=1e-9):
+        return dV / a0
+    return dV * math.log(a0 / a1) / (a0 - a1)
+
+
+def ahv_feasibility(params, settings=AHVSettings()):
+    """Whether the design can fly a vehicle through the manoeuvre.
+
+    Decided by trim alone (never by a simulation): the flexible truth
     model `params` must trim in level flight at the start (V0, h0) and at
-    the end (V0 + dV, h0 + dh) of the manoeuvre with |δe| <= 30 deg and
-    0.05 <= φ <= 1.2 (:data:`~iictrl.plants.ahv.ACTUATOR_LIMITS`).
+    the end (V0 + dV, h0 + dh) of the manoeuvre
+
+    - with 0.05 <= φ <= 1.2 and δe inside the design's elevator authority
+      (:func:`elevator_authority`: the actuator's ±30° narrowed to the
+      caps of the α and throttle protections, −25°…28° in the default
+      design), and
+    - with the thrust to gain dV before the acceptance window: with
+      a_start, a_end the accelerations full throttle gives at the two
+      trims (elevator and states held), and the acceleration taken linear
+      in speed between them, the time to gain dV, dV·ln(a_start/a_end)
+      / (a_start − a_end), must not exceed horizon − 30 s
+      (:data:`ACCEPTANCE_WINDOW`).
+
+    A vehicle outside either is one no controller of this design flies
+    within the actuator: its elevator would sit on a protection cap, or
+    its speed could not reach the command in time however the loop is
+    tuned.
 
     Returns
     -------
     dict
         ``feasible`` (bool), ``reason`` ('' when feasible), and per end
-        ``start``/``end``: ``{'alpha', 'delta_e' [rad], 'phi' [-]}``
-        (None where the trim failed); ``trims``: ``{'start': TrimResult,
-        'end': TrimResult}`` (None where the trim failed), the trims
-        themselves (:func:`ahv_start_values` takes the start's).
+        ``start``/``end``: ``{'alpha', 'delta_e' [rad], 'phi' [-],
+        'acceleration' [ft/s²]}`` (None where the trim failed;
+        acceleration: at full throttle); ``authority``: ``{'delta_e':
+        (lower, upper) [rad], 'time_to_speed' [s], 'time_allowed' [s]}``
+        (time_to_speed inf where full throttle cannot gain dV, None
+        where a trim failed);
+        ``trims``: ``{'start': TrimResult, 'end': TrimResult}`` (None
+        where the trim failed), the trims themselves
+        (:func:`ahv_start_values` takes the start's).
     """
     from ..plants.ahv_trim import TrimError
     s = settings
     body = ahv_flexible(params)
-    out = {"feasible": True, "reason": "", "trims": {}}
+    de_range = elevator_authority(s)
+    allowed = s.horizon - ACCEPTANCE_WINDOW
+    out = {"feasible": True, "reason": "", "trims": {},
+           "authority": {"delta_e": de_range, "time_to_speed": None,
+                         "time_allowed": allowed}}
+    limits = {"phi": (float(ACTUATOR_LIMITS["phi"]["lower"]),
+                      float(ACTUATOR_LIMITS["phi"]["upper"])),
+              "delta_e": de_range}
     why = []
     for key, V, h in (("start", s.V0, s.h0),
                       ("end", s.V0 + s.dV, s.h0 + s.dh)):
@@ -676,17 +760,30 @@ def ahv_feasibility(params, settings=AHVSettings()):
             continue
         vals = {"alpha": float(res.states["alpha"]),
                 "delta_e": float(res.inputs["delta_e"]),
-                "phi": float(res.inputs["phi"])}
+                "phi": float(res.inputs["phi"]),
+                "acceleration": _full_throttle_acceleration(params, res)}
         out[key], out["trims"][key] = vals, res
-        for name in ("phi", "delta_e"):
-            lim = ACTUATOR_LIMITS[name]
-            if not lim["lower"] <= vals[name] <= lim["upper"]:
+        for name, (lo, hi) in limits.items():
+            if not lo <= vals[name] <= hi:
                 unit = 1.0 if name == "phi" else 180.0 / np.pi
+                what = ("the actuator's range" if name == "phi" else
+                        "the design's elevator authority "
+                        "(elevator_authority)")
                 why.append(f"the {key} trim needs {name} = "
                            f"{vals[name] * unit:.4g}"
                            f"{'' if name == 'phi' else ' deg'}, outside "
-                           f"[{lim['lower'] * unit:.4g}, "
-                           f"{lim['upper'] * unit:.4g}]")
+                           f"{what} [{lo * unit:.4g}, {hi * unit:.4g}]")
+    if out["start"] is not None and out["end"] is not None:
+        need = _time_to_speed(s.dV, out["start"]["acceleration"],
+                              out["end"]["acceleration"])
+        out["authority"]["time_to_speed"] = need
+        if need > allowed:
+            why.append(f"full throttle gains dV = {s.dV:g} ft/s in "
+                       f"{need:.4g} s (accelerations "
+                       f"{out['start']['acceleration']:.3g} and "
+                       f"{out['end']['acceleration']:.3g} ft/s^2 at the "
+                       f"start and end trims), after the {allowed:g} s "
+                       f"before the acceptance window")
     if why:
         out["feasible"], out["reason"] = False, "; ".join(why)
     return out
@@ -753,7 +850,7 @@ def _limits(settings):
                     rate=float(v["rate"])) for k, v in lim.items()}
 
 
-def ahv_metrics(resp, settings=AHVSettings(), last=30.0):
+def ahv_metrics(resp, settings=AHVSettings(), last=ACCEPTANCE_WINDOW):
     """Metrics of one AHV run.
 
     Returns
