@@ -83,19 +83,30 @@ _count = _int_at_least(1)
 
 
 #: Help of ``--design`` (``iictrl.studies.ahv.DESIGNS``).
-DESIGN_HELP = ("AHV design: default (AHVSettings(): the speed integral, "
-               "slow thrust and C_L^alpha entries), uniform-kappa "
-               "(AHVSettings.uniform_kappa(), the default before the speed "
-               "integral: one kappa 0.005 for every entry), previous "
-               "(AHVSettings.previous(), the first releases), margins "
-               "(AHVSettings.margin_design(), shaped for the frozen-loop "
-               "margins), slow-gamma (AHVSettings.slow_gamma(), a ten "
-               "times slower gamma-step adaptation), slow-lift-slope "
-               "(AHVSettings.slow_lift_slope(), the gamma step's C_L^alpha "
-               "estimate 3.3 times slower, k_Q 8) or slow-thrust "
-               "(AHVSettings.slow_thrust(), the gamma and Q steps' thrust "
-               "entries 5 times slower, the V step's kappa 0.003); the "
-               "last four are changes to uniform-kappa")
+DESIGN_HELP = ("AHV design: default (AHVSettings(): the redesign, with "
+               "the speed and converter integrals, the alpha and "
+               "throttle protections and per-entry adaptation) or paper "
+               "(AHVSettings.paper(): the paper's structure as written, "
+               "the gains the paper does not state taken from the "
+               "default). The history designs (uniform-kappa, previous, "
+               "margins, slow-gamma, slow-lift-slope, slow-thrust) are "
+               "still accepted, with a warning, until 0.3")
+
+
+def _design_name(text):
+    """``--design``: a name of DESIGNS, or of HISTORY_DESIGNS with a
+    warning on stderr."""
+    from .studies.ahv import DESIGNS, HISTORY_DESIGNS
+    if text in DESIGNS:
+        return text
+    if text in HISTORY_DESIGNS:
+        print(f"iictrl: warning: --design {text} is kept as history and "
+              f"leaves the option list in 0.3 (AHVSettings methods stay)",
+              file=sys.stderr)
+        return text
+    raise argparse.ArgumentTypeError(
+        f"invalid choice: {text!r} (choose from "
+        f"{', '.join(map(repr, DESIGNS))})")
 
 
 def build_parser():
@@ -140,6 +151,11 @@ def _add_reproduce(sub):
                           "installed, iictrl[fast]; else numpy), numba, "
                           "numpy (compiled), interconnect (python-control's "
                           "system)")
+    rep.add_argument("--design", type=_design_name, default="default",
+                     metavar="{default,paper}",
+                     help=DESIGN_HELP + ". AHV figures only; a design "
+                          "other than the default writes fig5_<design>.* "
+                          "(fig5_paper.png, ...)")
 
 
 def _add_trim(sub):
@@ -166,7 +182,6 @@ def _add_trim(sub):
 
 def _add_margins(sub):
     """The ``iictrl margins`` sub-parser."""
-    from .studies.ahv import DESIGNS
     mg = sub.add_parser(
         "margins", help="frozen-parameter loop margins at the actuator "
                         "inputs (gain, phase, delay, disk; MIMO disk)")
@@ -195,8 +210,8 @@ def _add_margins(sub):
     mg.add_argument("--plant", choices=["flexible", "rigid"],
                     default="flexible",
                     help="AHV truth model (flexible data ILLUSTRATIVE)")
-    mg.add_argument("--design", choices=list(DESIGNS), default="default",
-                    help=DESIGN_HELP)
+    mg.add_argument("--design", type=_design_name, default="default",
+                    metavar="{default,paper}", help=DESIGN_HELP)
     mg.add_argument("--json", action="store_true",
                     help="print JSON (infinite margins as \"inf\")")
     mg.add_argument("--along", type=_along, default=None,
@@ -230,7 +245,6 @@ def _add_loop_options(parser, instead, where):
 
 def _add_montecarlo(sub):
     """The ``iictrl montecarlo`` sub-parser."""
-    from .studies.ahv import DESIGNS
     from .studies.campaign import SCENARIOS
     from .studies.laws import LAWS
     mc = sub.add_parser(
@@ -274,8 +288,8 @@ def _add_montecarlo(sub):
                          "trimmed for its own ΔC, the estimates at nominal; "
                          "nominal-trim: every case at the nominal trim "
                          "(the paper's study)")
-    mc.add_argument("--design", choices=list(DESIGNS), default=None,
-                    help=DESIGN_HELP)
+    mc.add_argument("--design", type=_design_name, default=None,
+                    metavar="{default,paper}", help=DESIGN_HELP)
     mc.add_argument("--backend", choices=["auto", "numpy", "numba"],
                     default="auto",
                     help="batch path: numba (compiled code, the cases of a "
@@ -944,9 +958,13 @@ def _reproduce(args):
     output_folder(args.out, "--out")
     figs = FIGURES if args.figure == "all" else (args.figure,)
     for fig in figs:
-        run = reproduce_mds if fig in ("fig2", "fig3") else reproduce_ahv
-        run(fig, args.out, seed=args.seed, horizon=args.horizon,
-            backend=args.backend)
+        if fig in ("fig2", "fig3"):
+            reproduce_mds(fig, args.out, seed=args.seed,
+                          horizon=args.horizon, backend=args.backend)
+        else:
+            reproduce_ahv(fig, args.out, seed=args.seed,
+                          horizon=args.horizon, backend=args.backend,
+                          design=args.design)
     print(f"wrote {', '.join(figs)} to {args.out}")
 
 
@@ -981,7 +999,6 @@ def _add_worstcase(sub):
                "(1 - max|V - V_ref|)/1 and (10 - max|h - h_ref|)/10 over "
                "the last 30 s. exit codes: 0 no violation found; 1 a case "
                "below the bound (or lost) was found; 2 bad input")
-    from .studies.ahv import DESIGNS
     from .studies.campaign import FIXED_CASES, SCENARIOS
     from .studies.laws import LAWS
     _add_loop_options(wc, "an AHV scenario", " (in every evaluation)")
@@ -997,7 +1014,8 @@ def _add_worstcase(sub):
     wc.add_argument("--law", choices=list(LAWS), default="ii-sigma")
     wc.add_argument("--start", choices=["truth-trim", "nominal-trim"],
                     default="truth-trim")
-    wc.add_argument("--design", choices=list(DESIGNS), default="default")
+    wc.add_argument("--design", type=_design_name, default="default",
+                    metavar="{default,paper}", help=DESIGN_HELP)
     wc.add_argument("--box", action="append", default=None,
                     metavar="BLOCK.PARAM=LO:HI",
                     help="with --loop: a block parameter searched in "
@@ -1128,6 +1146,9 @@ def _main(argv):
             # the pure laws the commands compare have σ = 0 on purpose
             # (docs/adaptive-laws.md); the warning is for users' own designs
             warnings.simplefilter("ignore", TheoremAssumptionWarning)
+            # --design warned about a history design already
+            warnings.filterwarnings("ignore", "design .* is kept as history",
+                                    FutureWarning)
             return run(args) or 0
     except CampaignInterrupted as exc:
         print(f"iictrl {args.command}: {exc}", file=sys.stderr)

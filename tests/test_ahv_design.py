@@ -225,9 +225,9 @@ def test_default_removes_corner_5s_limit_cycle():
     the last 60 s, README), the default, with C_L^α adapting at
     κ 0.0015/s, does not and meets the Fig. 5 bounds."""
     pp = {}
-    for name in ("default", "uniform-kappa"):
-        s = dataclasses.replace(study.design_settings(name),
-                                uncertainty=corner_draws()[5])
+    for name, make in (("default", study.AHVSettings),
+                       ("uniform-kappa", study.AHVSettings.uniform_kappa)):
+        s = dataclasses.replace(make(), uncertainty=corner_draws()[5])
         r = study.run_ahv("fig5", "sigma", settings=s, dt=0.05,
                           backend="auto", start="truth-trim")
         m = study.ahv_metrics(r, s)
@@ -240,12 +240,14 @@ def test_default_removes_corner_5s_limit_cycle():
 
 def test_named_designs():
     assert study.design_settings() == study.AHVSettings()
-    assert study.design_settings("previous") == study.AHVSettings.previous()
+    with pytest.warns(FutureWarning):
+        assert study.design_settings("previous") == \
+            study.AHVSettings.previous()
     from iictrl.plants import ahv_regressors as R
     ct_names = [n for n in R.THETA_G1 + R.THETA_Q1 if "_CT_" in n]
     assert len(ct_names) == 16
     new = study.AHVSettings()
-    uni = study.design_settings("uniform-kappa")
+    uni = study.AHVSettings.uniform_kappa()
     # the default: uniform-kappa with the speed integral, κ_V 0.002, the
     # 16 thrust entries at 0.001, C_L^α at 0.0015 and k_Q = 8
     assert (new.k_Vi, new.k_Q, new.kappa) == \
@@ -270,7 +272,7 @@ def test_named_designs():
         throttle_protection=new.throttle_protection) == new
     # a settings object never shares the module's dicts
     assert new.kappa_entries is not study.DEFAULT_KAPPA_ENTRIES
-    slow = study.design_settings("slow-gamma")
+    slow = study.AHVSettings.slow_gamma()
     # uniform-kappa with the γ step adapting ten times slower
     assert (slow.kappa["gamma"], uni.kappa["gamma"]) == (0.0005, 0.005)
     assert (slow.k_alpha, slow.k_Q) == (1.5, 9.0)
@@ -278,11 +280,11 @@ def test_named_designs():
         slow.kappa["Q"] == uni.kappa["Q"]
     assert dataclasses.replace(slow, k_alpha=uni.k_alpha, k_Q=uni.k_Q,
                                kappa=uni.kappa) == uni
-    lift = study.design_settings("slow-lift-slope")
+    lift = study.AHVSettings.slow_lift_slope()
     # uniform-kappa with the γ step's ĝ entry (C_L^α) adapting 3.3x slower
     assert lift.kappa_entries == {"g_CL_alpha": 0.0015} and lift.k_Q == 8.0
     assert dataclasses.replace(lift, k_Q=uni.k_Q, kappa_entries={}) == uni
-    thrust = study.design_settings("slow-thrust")
+    thrust = study.AHVSettings.slow_thrust()
     # uniform-kappa with the γ and Q steps' 8 + 8 thrust entries at κ
     # 0.001 and the V step at κ 0.003
     assert thrust.kappa_entries == dict.fromkeys(ct_names, 0.001)
@@ -290,9 +292,9 @@ def test_named_designs():
     assert dataclasses.replace(thrust, kappa=uni.kappa,
                                kappa_entries={}) == uni
     assert study.AHVSettings.slow_thrust(k_V=1.6).k_V == 1.6
-    prev = study.design_settings("previous")
+    prev = study.AHVSettings.previous()
     assert (prev.k_Vi, prev.kappa_entries) == (0.0, {})
-    m = study.design_settings("margins")
+    m = study.AHVSettings.margin_design()
     assert (m.k_alpha, m.k_Q, m.kappa["Q"], m.filters["alpha"][0]) == \
         (2.0, 8.0, 0.001, 3.0)
     # everything else is uniform-kappa's

@@ -76,7 +76,8 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_margins", "ahv_loop_transfers", "ahv_operating_point",
            "ahv_delayed_loop", "ahv_delay_margin_by_simulation",
            "AHV_BREAKS", "scaled_adaptation", "ahv_margin_sweep",
-           "DESIGNS", "design_settings", "MARGIN_DESIGN", "SLOW_GAMMA_DESIGN",
+           "DESIGNS", "HISTORY_DESIGNS", "design_settings", "PAPER_DESIGN",
+           "STRUCTURE_OPTIONS", "MARGIN_DESIGN", "SLOW_GAMMA_DESIGN",
            "SLOW_LIFT_SLOPE_DESIGN", "SLOW_THRUST_DESIGN",
            "UNIFORM_KAPPA_DESIGN", "DEFAULT_KAPPA_ENTRIES",
            "ahv_pitch_recovery"]
@@ -104,7 +105,7 @@ DEFAULT_KAPPA_ENTRIES = {**dict.fromkeys(_THRUST_ENTRIES, 0.001),
 #: that name it as their base are changes to it:
 #: :meth:`AHVSettings.uniform_kappa`.
 UNIFORM_KAPPA_DESIGN = dict(
-    k_Q=9.5, k_Vi=0.0,
+    k_Q=9.5, k_Vi=0.0, h_omega=0.047,
     alpha_protection=(6.0, np.deg2rad(24.0), np.deg2rad(-25.0)),
     throttle_protection=(0.25, np.deg2rad(26.0), np.deg2rad(-25.0)),
     kappa={"V": 0.005, "gamma": 0.005, "Q": 0.005}, kappa_entries={})
@@ -169,6 +170,36 @@ MARGIN_DESIGN = dict(
     kappa={"V": 0.005, "gamma": 0.001, "Q": 0.001},
     filters={"alpha": (3.0, -np.deg2rad(5.0), np.deg2rad(10.0),
                        np.deg2rad(11.0))})
+
+
+def _actuator_filters():
+    """The φ and δe filters of the paper's design: the actuator model
+    (:data:`~iictrl.plants.ahv.ACTUATOR_LIMITS`), in the filter tuple
+    form."""
+    out = {}
+    for key in ("phi", "delta_e"):
+        a = ACTUATOR_LIMITS[key]
+        out[key] = (float(a["omega_n"]), float(a["lower"]),
+                    float(a["upper"]), float(a["rate"]), float(a["zeta"]))
+    return out
+
+
+#: The paper's design as written (``design='paper'``): φ_γ1 reads the
+#: measured δe (no low-pass), one r per block and one σ per loop, no speed
+#: or converter integral, no α or throttle protection, and the φ and δe
+#: command filters are the actuators (no separate servo). The paper
+#: states no gains, filter or prefilter settings: those are the default
+#: design's (k_j, κ per loop, τ, the γ, α, Q filters, the prefilters), so
+#: that the two differ by the paper's structure alone. One deviation
+#: stays: the σ-centre is the nominal θ, not the paper's 0; with 0
+#: (``sigma_centre='zero'``) the V step's ĝ leaks to its guard and the
+#: hard case stops at 67.3 s (docs/ahv-study.md): :meth:`AHVSettings.paper`.
+PAPER_DESIGN = dict(
+    k_Vi=0.0, k_hi=0.0, delta_e_lowpass=math.inf, alpha_protection=None,
+    throttle_protection=None, kappa={"V": 0.002, "gamma": 0.005,
+                                     "Q": 0.005},
+    kappa_entries={}, adaptation="block", sigma_centre="nominal",
+    actuators="command-filters")
 
 
 def _filters():
@@ -252,6 +283,24 @@ class AHVSettings:
         Command filters: ``{name: (omega_n [rad/s], lower, upper, rate[,
         zeta])}`` for gamma, alpha, Q, phi, delta_e (units of the signal;
         damping ratio ζ [-], default 1).
+    adaptation : {'per-entry', 'block'}
+        'per-entry' (default): r_j and σ_j per estimated parameter from
+        κ_j (:func:`~iictrl.studies.ahv_control.gains_from_scales`).
+        'block': the paper's (40), (48), (59), one r per block (θ_i1,
+        θ_i2), r_b = κ‖θ_b‖/(‖Φ_b‖ k e_ref) with norms over the block's
+        nominal θ and |Φ| (a held e_ref moves θ̂_b by the fraction κ of
+        ‖θ_b‖ per second), and one σ per loop, 1/(τ max_b r_b) (no block
+        leaks faster than τ); `kappa_entries` must then be empty.
+    sigma_centre : {'nominal', 'zero'}
+        σ-centre θ0: the nominal θ (default) or 0, the paper's
+        σ(θ̂ + β).
+    actuators : {'separate', 'command-filters'}
+        'separate' (default): the φ and δe command filters feed the
+        actuator model (:func:`~iictrl.plants.ahv.ahv_actuators`).
+        'command-filters': as the paper, the φ and δe command filters are
+        the actuators (φ = φ_c, δe = δe_c); `filters` then holds the
+        actuator data for them and the ``actuators`` block passes the
+        commands through (no states).
     uncertainty : dict or str
         ΔC of the truth model (default the paper's hard case).
     noise_variance : float
@@ -267,7 +316,7 @@ class AHVSettings:
     dV: float = 100.0
     dh: float = 1000.0
     V_omega: float = 0.1
-    h_omega: float = 0.047
+    h_omega: float = 0.065
     horizon: float = 150.0
     k_V: float = 2.0
     k_h: float = 0.39
@@ -290,11 +339,24 @@ class AHVSettings:
     kappa_entries: dict = field(
         default_factory=lambda: dict(DEFAULT_KAPPA_ENTRIES))
     filters: dict = field(default_factory=_filters)
+    adaptation: str = "per-entry"
+    sigma_centre: str = "nominal"
+    actuators: str = "separate"
     uncertainty: object = "paper"
     noise_variance: float = 100.0
     noise_dt: float = 0.01
     rtol: float = 1e-7
     atol: float = 1e-9
+
+    @classmethod
+    def paper(cls, **changes):
+        """The paper's design as written (:data:`PAPER_DESIGN`): the
+        measured δe in φ_γ1, block-uniform r and one σ per loop, no added
+        integrators or protections, the φ and δe command filters as the
+        actuators; the gains the paper does not state are the default's,
+        and the σ-centre stays the nominal θ. `changes` on top."""
+        return cls(**_design(PAPER_DESIGN, {
+            "filters": {**_filters(), **_actuator_filters()}, **changes}))
 
     @classmethod
     def previous(cls, **changes):
@@ -365,12 +427,18 @@ def _loop_gains(s, law, nominal, point, modification=None,
         raise ValueError(f"settings.kappa_entries: no estimated parameter "
                          f"named {unknown}; the names are {tuple(theta0)}")
 
-    def step(loop, names, k):
+    def step(loop, blocks, k):
+        names = [n for b in blocks for n in b]
         tau = None if law == "pure" else s.tau[loop]
-        kappa = [s.kappa_entries.get(n, s.kappa[loop]) for n in names]
-        r, sigma = gains_from_scales(names, theta0, scale, k, kappa,
-                                     s.e_ref[loop], tau)
+        if s.adaptation == "block":
+            r, sigma = _block_gains(blocks, theta0, scale, k, s.kappa[loop],
+                                    s.e_ref[loop], tau)
+        else:
+            kappa = [s.kappa_entries.get(n, s.kappa[loop]) for n in names]
+            r, sigma = gains_from_scales(names, theta0, scale, k, kappa,
+                                         s.e_ref[loop], tau)
         th = [theta0[n] for n in names]
+        centre = th if s.sigma_centre == "nominal" else [0.0] * len(th)
         mod = None
         if modification is not None:
             mod, sigma_factor = modification(loop, names, np.array(th),
@@ -384,15 +452,48 @@ def _loop_gains(s, law, nominal, point, modification=None,
         with warnings.catch_warnings():
             # law='pure' asks for σ = 0 (outside Theorem 1, on purpose)
             warnings.simplefilter("ignore", TheoremAssumptionWarning)
-            return StepGains(k=k, r=r, sigma=sigma, theta_c=th,
+            return StepGains(k=k, r=r, sigma=sigma, theta_c=centre,
                              theta_hat0=th, g_min=g_min, modification=mod,
                              estimator=estimator)
 
-    vel = [step("V", R.THETA_V1 + R.THETA_V2, s.k_V)]
-    alt = [step("gamma", R.THETA_G1 + R.THETA_G2, s.k_gamma),
+    vel = [step("V", (R.THETA_V1, R.THETA_V2), s.k_V)]
+    alt = [step("gamma", (R.THETA_G1, R.THETA_G2), s.k_gamma),
            StepGains(k=s.k_alpha),
-           step("Q", R.THETA_Q1 + R.THETA_Q2, s.k_Q)]
+           step("Q", (R.THETA_Q1, R.THETA_Q2), s.k_Q)]
     return vel, alt
+
+
+def _block_gains(blocks, theta0, scale, k, kappa, e_ref, tau):
+    """r and σ of the paper's block-uniform adaptation
+    (``AHVSettings.adaptation='block'``): per block b (θ_i1, θ_i2)
+    r_b = κ‖θ_b‖/(‖Φ_b‖ k e_ref), one σ = 1/(τ max_b r_b) for the loop
+    (0 for tau None); returned per entry, in block order."""
+    r, per_block = [], []
+    for names in blocks:
+        th = np.linalg.norm([theta0[n] for n in names])
+        phi = np.linalg.norm([scale[n] for n in names])
+        rb = kappa * th / (phi * k * e_ref)
+        per_block.append(rb)
+        r.extend([rb] * len(names))
+    sigma = 0.0 if tau is None else 1.0 / (tau * max(per_block))
+    return np.array(r), np.full(len(r), sigma)
+
+
+#: The structural options of :class:`AHVSettings`, by field.
+STRUCTURE_OPTIONS = {"adaptation": ("per-entry", "block"),
+                     "sigma_centre": ("nominal", "zero"),
+                     "actuators": ("separate", "command-filters")}
+
+
+def _check_structure(s):
+    for name, allowed in STRUCTURE_OPTIONS.items():
+        if getattr(s, name) not in allowed:
+            raise ValueError(f"settings.{name} must be one of {allowed}, "
+                             f"got {getattr(s, name)!r}")
+    if s.adaptation == "block" and s.kappa_entries:
+        raise ValueError("settings.kappa_entries must be empty with "
+                         "adaptation='block' (one r per block), got "
+                         f"{sorted(s.kappa_entries)}")
 
 
 def _truth_parameters(s):
@@ -463,6 +564,7 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
         raise ValueError(f"plant must be 'flexible' or 'rigid', got "
                          f"{plant!r}")
     s = settings
+    _check_structure(s)
     nominal, truth = _truth_parameters(s)
     nominal_trim = trim(ahv_rigid(nominal), s.V0, s.h0)
     point = {**nominal_trim.states, **nominal_trim.inputs,
@@ -511,7 +613,8 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
         *([throttle_protection(*s.throttle_protection)] if throttle
           else []),
         *([elevator_lowpass(s.delta_e_lowpass)] if lowpass else []),
-        ahv_actuators(), body]
+        ahv_actuators() if s.actuators == "separate" else
+        _actuators_as_filters(), body]
     noise = ["w_V", "w_h"] if plant == "flexible" else []
     # the process noise of Fig. 6 is 0 unless given
     return closed_loop(blocks, inputs=["V_r", "h_r"] + noise,
@@ -519,13 +622,29 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
                        name=f"ahv_{law}_{plant}")
 
 
-#: Named designs (``iictrl montecarlo|margins --design``): the default
-#: :class:`AHVSettings`, :meth:`AHVSettings.uniform_kappa`,
-#: :meth:`AHVSettings.previous`,
-#: :meth:`AHVSettings.margin_design`, :meth:`AHVSettings.slow_gamma`,
-#: :meth:`AHVSettings.slow_lift_slope` and :meth:`AHVSettings.slow_thrust`.
-DESIGNS = ("default", "uniform-kappa", "previous", "margins", "slow-gamma",
-           "slow-lift-slope", "slow-thrust")
+def _actuators_as_filters():
+    """The ``actuators`` block of ``actuators='command-filters'``: φ = φ_c,
+    δe = δe_c and their rates, passed through (no states), so that the
+    loop keeps its signal names and break points."""
+    names = ("phi", "phi_dot", "delta_e", "delta_e_dot")
+    ins = ("phi_c", "phi_c_dot", "delta_e_c", "delta_e_c_dot")
+    return ct.ss(np.zeros((0, 0)), np.zeros((0, 4)), np.zeros((4, 0)),
+                 np.eye(4), inputs=list(ins), outputs=list(names),
+                 name="actuators")
+
+
+#: Named designs (the ``--design`` option of ``iictrl reproduce``,
+#: ``montecarlo``, ``margins`` and ``worstcase``): the default
+#: :class:`AHVSettings` and the paper's design as written,
+#: :meth:`AHVSettings.paper`.
+DESIGNS = ("default", "paper")
+
+#: Designs kept as history (docs/ahv-study.md measures them against the
+#: default): still accepted by :func:`design_settings` and ``--design``,
+#: with a FutureWarning, and leaving the option lists in 0.3; their
+#: :class:`AHVSettings` class methods stay.
+HISTORY_DESIGNS = ("uniform-kappa", "previous", "margins", "slow-gamma",
+                   "slow-lift-slope", "slow-thrust")
 
 
 def design_settings(design="default"):
@@ -533,22 +652,30 @@ def design_settings(design="default"):
 
     Parameters
     ----------
-    design : {'default', 'uniform-kappa', 'previous', 'margins', \
-'slow-gamma', 'slow-lift-slope', 'slow-thrust'}
+    design : {'default', 'paper'}
+        A name of :data:`DESIGNS`; the names of :data:`HISTORY_DESIGNS`
+        still work, with a FutureWarning (use their class methods, e.g.
+        :meth:`AHVSettings.uniform_kappa`).
 
     Returns
     -------
     AHVSettings
     """
-    if design not in DESIGNS:
+    makers = {"default": AHVSettings, "paper": AHVSettings.paper,
+              "uniform-kappa": AHVSettings.uniform_kappa,
+              "previous": AHVSettings.previous,
+              "margins": AHVSettings.margin_design,
+              "slow-gamma": AHVSettings.slow_gamma,
+              "slow-lift-slope": AHVSettings.slow_lift_slope,
+              "slow-thrust": AHVSettings.slow_thrust}
+    if design not in makers:
         raise ValueError(f"design must be one of {DESIGNS}, got {design!r}")
-    return {"default": AHVSettings,
-            "uniform-kappa": AHVSettings.uniform_kappa,
-            "previous": AHVSettings.previous,
-            "margins": AHVSettings.margin_design,
-            "slow-gamma": AHVSettings.slow_gamma,
-            "slow-lift-slope": AHVSettings.slow_lift_slope,
-            "slow-thrust": AHVSettings.slow_thrust}[design]()
+    if design in HISTORY_DESIGNS:
+        warnings.warn(
+            f"design {design!r} is kept as history and leaves the option "
+            f"lists in 0.3; use AHVSettings.{makers[design].__name__}()",
+            FutureWarning, stacklevel=2)
+    return makers[design]()
 
 
 #: Campaign and study starts: the nominal vehicle's trim (what the
@@ -601,9 +728,10 @@ def ahv_start_values(settings=AHVSettings(), params=None, body=None,
     vals.update({"V_pre.V_ref": s.V0, "h_pre.h_ref": s.h0,
                  "alpha_filter.alpha_c": res.states["alpha"],
                  "phi_filter.phi_c": res.inputs["phi"],
-                 "delta_e_filter.delta_e_c": res.inputs["delta_e"],
-                 "actuators.phi": res.inputs["phi"],
-                 "actuators.delta_e": res.inputs["delta_e"]})
+                 "delta_e_filter.delta_e_c": res.inputs["delta_e"]})
+    if s.actuators == "separate":
+        vals.update({"actuators.phi": res.inputs["phi"],
+                     "actuators.delta_e": res.inputs["delta_e"]})
     if s.delta_e_lowpass is not None and s.delta_e_lowpass != math.inf:
         vals["elevator_lowpass.delta_e_lp"] = res.inputs["delta_e"]
     if s.k_Vi:

@@ -230,19 +230,24 @@ def _setup(scenario, horizon, law="ii-sigma", design="default",
         from ..backends.compiled import compile_system
         from ..plants.ahv import calibrate_flexible
         from . import ahv as study
-        warnings.simplefilter("ignore", TheoremAssumptionWarning)
-        s = study.design_settings(design)
-        noise, grid, fault = SCENARIOS[scenario]
-        if fault is None:
-            sys_ = ahv_law_loop(law, s)
-            x0, _ = study.ahv_initial_state(sys_, s)
-        else:
-            from .faults import fault_loop
-            sys_, x0 = fault_loop(fault, law, s)
+        with warnings.catch_warnings():
+            # σ = 0 of the pure law, outside Theorem 1 on purpose; a
+            # history design was warned about when the campaign started
+            warnings.simplefilter("ignore", TheoremAssumptionWarning)
+            warnings.simplefilter("ignore", FutureWarning)
+            s = study.design_settings(design)
+            noise, grid, fault = SCENARIOS[scenario]
+            if fault is None:
+                sys_ = ahv_law_loop(law, s)
+                x0, _ = study.ahv_initial_state(sys_, s)
+            else:
+                from .faults import fault_loop
+                sys_, x0 = fault_loop(fault, law, s)
+            compiled = compile_system(sys_, backend=backend)
         T = time_grid(horizon, grid, run_signals(sys_))
         _CACHE.clear()
-        _CACHE[key] = (s, sys_, compile_system(sys_, backend=backend), x0,
-                       T, (noise, fault), calibrate_flexible())
+        _CACHE[key] = (s, sys_, compiled, x0, T, (noise, fault),
+                       calibrate_flexible())
     return _CACHE[key]
 
 
@@ -590,12 +595,15 @@ def _check_campaign(scenario, n, seed, workers, executor, chunk, horizon,
     workers as used."""
     from .._validate import real_scalar
     from .laws import LAWS
-    from .ahv import DESIGNS, STARTS
+    from .ahv import DESIGNS, HISTORY_DESIGNS, STARTS
     if start not in STARTS:
         raise ValueError(f"start must be one of {STARTS}, got {start!r}")
-    if design not in DESIGNS:
+    if design not in DESIGNS + HISTORY_DESIGNS:
         raise ValueError(f"design must be one of {DESIGNS}, got "
                          f"{design!r}")
+    if design in HISTORY_DESIGNS:
+        from .ahv import design_settings
+        design_settings(design)          # its FutureWarning, once
     if scenario in FIXED_CASES:
         m = len(FIXED_CASES[scenario]())   # the same count for any spread
         if n is None:

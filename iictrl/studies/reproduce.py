@@ -134,14 +134,30 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None,
     return report
 
 
+def _plain(value):
+    """Settings for JSON: arrays as lists, non-finite floats as the
+    strings 'inf', '-inf', 'nan' (math.inf is a setting: the paper's φ_γ1
+    entry)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (float, np.floating)) and not np.isfinite(value):
+        return str(float(value))
+    return value.item() if isinstance(value, np.generic) else value
+
+
 def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
-                  hold_check=True, backend="auto"):
+                  hold_check=True, backend="auto", design=None):
     """Run one AHV figure (fig5, fig6) for both laws and write its files.
 
-    Writes ``<fig>.png``, ``<fig>_sigma.csv``, ``<fig>_pure.csv`` (every
-    50 ms, or every noise sample in fig6 thinned to 50 ms) and
-    ``<fig>_metrics.json`` (metrics per law; for fig5 also the estimate
-    drift over a 600 s hold at the final condition).
+    Writes ``<stem>.png``, ``<stem>_sigma.csv``, ``<stem>_pure.csv``
+    (every 50 ms, or every noise sample in fig6 thinned to 50 ms) and
+    ``<stem>_metrics.json`` (metrics per law; for fig5 also the estimate
+    drift over a 600 s hold at the final condition), with `stem` the
+    figure (``fig5``) for the default design and ``<fig>_<design>``
+    (``fig5_paper``) for another named design. The JSON's ``design`` and
+    the figure's title name the design.
 
     Parameters
     ----------
@@ -150,6 +166,11 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
     seed : int, optional
         Noise seed (fig6).
     settings : AHVSettings, optional
+        The design's settings (default: those of `design`); with
+        `settings` given, `design` only names them (default 'custom').
+    design : str, optional
+        A name of :data:`iictrl.studies.ahv.DESIGNS` ('default' unless
+        `settings` is given).
     horizon : float, optional
         Shorter horizon [s] (not the study's; for quick looks).
     hold_check : bool, optional
@@ -166,14 +187,17 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
     import warnings
     from ..adaptive import TheoremAssumptionWarning
     from . import ahv as study
-    settings = settings or study.AHVSettings()
+    if settings is None:
+        design = "default" if design is None else design
+        settings = study.design_settings(design)
+    elif design is None:
+        design = "custom"
+    stem = fig if design == "default" else f"{fig}_{design}"
     output_folder(out)
-    report = {"figure": fig, "seed": seed,
+    report = {"figure": fig, "design": design, "seed": seed,
               "case": {"fig5": "paper hard case, no noise",
                        "fig6": "paper hard case + process noise"}[fig],
-              "settings": {k: (v if not isinstance(v, (np.ndarray,))
-                               else v.tolist()) for k, v in
-                           dataclasses.asdict(settings).items()},
+              "settings": _plain(dataclasses.asdict(settings)),
               "flexible_data": "illustrative",
               "backend": _backend_name(backend), "laws": {}}
     responses = {}
@@ -197,9 +221,9 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
             report["laws"][law] = m
             make_folder(out)
             every = max(1, int(round(0.05 / (resp.time[1] - resp.time[0]))))
-            write_csv(os.path.join(out, f"{fig}_{law}.csv"), resp,
+            write_csv(os.path.join(out, f"{stem}_{law}.csv"), resp,
                       every=every)
-            _log(f"{fig} {law}: RMS |V - V_ref| = "
+            _log(f"{stem} {law}: RMS |V - V_ref| = "
                  f"{m['V_error']['rms']:.4g} ft/s, RMS |h - h_ref| = "
                  f"{m['h_error']['rms']:.4g} ft, last "
                  f"{min(m['last_s'], float(resp.time[-1])):g} s max "
@@ -216,10 +240,11 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
             f"same ΔC + process noise on V̇, ḣ (variance "
             f"{settings.noise_variance:g}, held {settings.noise_dt:g} s, "
             f"seed {seed})")
-    fg = plot_ahv_figure(responses, settings, title=f"AHV, {fig}: {what}; "
-                         f"flexible data ILLUSTRATIVE")
-    save_figure(fg, os.path.join(out, f"{fig}.png"), dpi=100)
+    fg = plot_ahv_figure(responses, settings,
+                         title=f"AHV, {fig}, {design} design: {what}; "
+                               f"flexible data ILLUSTRATIVE")
+    save_figure(fg, os.path.join(out, f"{stem}.png"), dpi=100)
     plt.close(fg)
-    with replacing(os.path.join(out, f"{fig}_metrics.json")) as fh:
+    with replacing(os.path.join(out, f"{stem}_metrics.json")) as fh:
         json.dump(report, fh, indent=2)
     return report
