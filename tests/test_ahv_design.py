@@ -256,9 +256,12 @@ def test_named_designs():
                                  "g_CL_alpha": 0.0015}
     assert (uni.k_Vi, uni.k_Q, uni.kappa_entries) == (0.0, 9.5, {})
     assert uni.kappa == {"V": 0.005, "gamma": 0.005, "Q": 0.005}
-    # uniform-kappa keeps the caps it was measured with (24 and 26 deg);
-    # the default's protections cap the elevator at 28 deg (one authority
-    # with ahv_feasibility)
+    # uniform-kappa keeps the caps and the altitude prefilter it was
+    # measured with (24 and 26 deg, 0.047 rad/s); the default's
+    # protections cap the elevator at 28 deg (one authority with
+    # ahv_feasibility) and its prefilter is 0.065 rad/s (the command is
+    # reached within 1 ft at 150 s)
+    assert (uni.h_omega, new.h_omega) == (0.047, 0.065)
     assert np.rad2deg([uni.alpha_protection[1],
                        uni.throttle_protection[1]]).tolist() == \
         pytest.approx([24.0, 26.0])
@@ -269,7 +272,8 @@ def test_named_designs():
         uni, k_Vi=0.1, k_Q=8.0, kappa=new.kappa,
         kappa_entries=new.kappa_entries,
         alpha_protection=new.alpha_protection,
-        throttle_protection=new.throttle_protection) == new
+        throttle_protection=new.throttle_protection,
+        h_omega=new.h_omega) == new
     # a settings object never shares the module's dicts
     assert new.kappa_entries is not study.DEFAULT_KAPPA_ENTRIES
     slow = study.AHVSettings.slow_gamma()
