@@ -417,6 +417,17 @@ class Campaign:
             return x, None, {}
         return self._fixed_x0(setup.loop), None, {}
 
+    def unrecoverable(self, setup, seed, case, draw):
+        """Why a lost case was beyond any controller, or None.
+
+        Called only for cases the loop lost (status ``diverged``); a
+        reason turns the case ``infeasible``. The test must not depend on
+        the controller (a bound on what any controller could do), so that
+        testing only the lost cases is the same as testing every case: a
+        case it refuses cannot have been kept. The generic campaign has
+        none (None)."""
+        return None
+
     def case_inputs(self, setup, seed, cases):
         """The inputs of `cases` for :func:`simulate_batch`: fixed values
         shared, functions of (T, rng) called per case with
@@ -508,6 +519,14 @@ class Campaign:
                     setup, res.response(k), extras[k])
                 rows.append(dict(case=c, draw=draws[k], status=status,
                                  reason=reason, metrics=metrics))
+        for r in rows:
+            if r["status"] == "diverged":
+                why = self.unrecoverable(setup, seed, r["case"], r["draw"])
+                if why:
+                    r["status"] = "infeasible"
+                    r["reason"] = f"{why} (the loop lost it: {r['reason']})"
+                    if "feasible" in r["metrics"]:
+                        r["metrics"]["feasible"] = 0.0
         rows.sort(key=lambda r: r["case"])
         per = (time.perf_counter() - t0) / max(len(rows), 1)
         for r in rows:

@@ -273,3 +273,44 @@ def test_the_vertex_scenario_crosses_moment_signs_with_family_levels(
     assert case_draw("ahv-vertices", 123, 7) == draws[7]   # seed unused
     with pytest.raises(ValueError, match="ahv-vertices has 432 cases"):
         run_campaign(str(tmp_path / "v.sqlite"), "ahv-vertices", n=3)
+
+
+def test_unrecoverable_from_the_nominal_trim():
+    """A vehicle whose pitch-up full nose-down elevator and minimum
+    throttle at t = 0 cannot arrest (the bound on any controller) is
+    infeasible from the nominal trim: ahv_unrecoverable says why, and a
+    campaign that loses it from that start counts it infeasible with the
+    loss kept in the reason. From its own trim the same vehicle is flown."""
+    from iictrl.studies.campaign import vertex_draws
+    base = calibrate_flexible()
+    s = study.AHVSettings()
+    assert study.ahv_unrecoverable(base.with_uncertainty({}), s) is None
+    moment = base.with_uncertainty(vertex_draws()[175])   # C_M adverse
+    why = study.ahv_unrecoverable(moment, s)
+    assert why is not None and "no controller" in why
+    best = study.ahv_pitch_recovery(moment, s, reaction=0.0,
+                                    phi=ACTUATOR_LIMITS["phi"]["lower"])
+    assert not best["arrested"] and best["alpha_peak"] > np.deg2rad(10.0)
+    (row,) = run_chunk("ahv-vertices", 0, [175], horizon=10.0,
+                       start="nominal-trim")
+    assert row["status"] == "infeasible", row["reason"]
+    assert "no controller" in row["reason"] and "the loop lost it" in \
+        row["reason"]
+    assert row["metrics"]["feasible"] == 0.0
+    (own,) = run_chunk("ahv-vertices", 0, [175], horizon=10.0,
+                       start="truth-trim")
+    assert own["status"] == "ok", own["reason"]
+
+
+def test_throttle_protection_reads_the_desired_deflection():
+    s = study.AHVSettings()
+    names = {b.name: b for b in study.ahv_closed_loop("sigma", s).syslist}
+    assert names["throttle_protection"].input_labels == [
+        "phi_cd", "phi", "delta_e_cd"]
+    old = dataclasses.replace(s, throttle_reads="delta_e")
+    names = {b.name: b for b in study.ahv_closed_loop("sigma", old).syslist}
+    assert names["throttle_protection"].input_labels == [
+        "phi_cd", "phi", "delta_e"]
+    with pytest.raises(ValueError, match="settings.throttle_reads"):
+        study.ahv_closed_loop("sigma", dataclasses.replace(
+            s, throttle_reads="delta_e_c"))

@@ -163,11 +163,12 @@ def test_default_and_previous_designs():
     assert not added & set(names(study.ahv_closed_loop("sigma", old,
                                                         "rigid")))
     # the φ filter reads the protected command, the protection the speed
-    # step's command and the actuator's throttle and elevator
+    # step's command, the actuator's throttle and the Q step's desired
+    # elevator
     filt = next(b for b in loop.syslist if b.name == "phi_filter")
     prot = next(b for b in loop.syslist if b.name == "throttle_protection")
     assert filt.input_labels == ["phi_cdp"]
-    assert prot.input_labels == ["phi_cd", "phi", "delta_e"]
+    assert prot.input_labels == ["phi_cd", "phi", "delta_e_cd"]
 
 
 def test_command_filter_damping_from_the_settings():
@@ -273,7 +274,7 @@ def test_named_designs():
         kappa_entries=new.kappa_entries,
         alpha_protection=new.alpha_protection,
         throttle_protection=new.throttle_protection,
-        h_omega=new.h_omega) == new
+        throttle_reads=new.throttle_reads, h_omega=new.h_omega) == new
     # a settings object never shares the module's dicts
     assert new.kappa_entries is not study.DEFAULT_KAPPA_ENTRIES
     slow = study.AHVSettings.slow_gamma()

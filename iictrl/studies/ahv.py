@@ -80,7 +80,7 @@ __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "STRUCTURE_OPTIONS", "MARGIN_DESIGN", "SLOW_GAMMA_DESIGN",
            "SLOW_LIFT_SLOPE_DESIGN", "SLOW_THRUST_DESIGN",
            "UNIFORM_KAPPA_DESIGN", "DEFAULT_KAPPA_ENTRIES",
-           "ahv_pitch_recovery"]
+           "ahv_pitch_recovery", "ahv_unrecoverable"]
 
 LAWS = ("sigma", "pure")
 CASES = ("fig5", "fig6")
@@ -108,6 +108,7 @@ UNIFORM_KAPPA_DESIGN = dict(
     k_Q=9.5, k_Vi=0.0, h_omega=0.047,
     alpha_protection=(6.0, np.deg2rad(24.0), np.deg2rad(-25.0)),
     throttle_protection=(0.25, np.deg2rad(26.0), np.deg2rad(-25.0)),
+    throttle_reads="delta_e",
     kappa={"V": 0.005, "gamma": 0.005, "Q": 0.005}, kappa_entries={})
 
 
@@ -267,6 +268,16 @@ class AHVSettings:
         :func:`~iictrl.studies.ahv_control.alpha_protection` between the γ step
         and the α command filter, reading the measured δe; None: no limit
         beyond the α filter's.
+    throttle_protection : tuple or None
+        ``(slope [rad per unit φ], δe_upper [rad], δe_lower [rad])`` of
+        :func:`~iictrl.studies.ahv_control.throttle_protection` between
+        the speed step and the φ command filter; None: no limit beyond
+        the φ filter's.
+    throttle_reads : {'delta_e_cd', 'delta_e'}
+        The deflection the throttle protection reads: the Q step's
+        desired elevator ``delta_e_cd`` (default: it pulls the throttle
+        back as soon as the pitch loop asks for more than the cap, before
+        the actuator gets there) or the measured ``delta_e``.
     gamma_max : float
         Limit of the flight-path-angle command [rad].
     kappa, e_ref, tau : dict
@@ -328,6 +339,7 @@ class AHVSettings:
     delta_e_lowpass: object = 0.5
     alpha_protection: object = (6.0, np.deg2rad(28.0), np.deg2rad(-25.0))
     throttle_protection: object = (0.25, np.deg2rad(28.0), np.deg2rad(-25.0))
+    throttle_reads: str = "delta_e_cd"
     gamma_max: float = np.deg2rad(3.0)
     kappa: dict = field(default_factory=lambda: {"V": 0.002,
                                                  "gamma": 0.005,
@@ -481,6 +493,7 @@ def _block_gains(blocks, theta0, scale, k, kappa, e_ref, tau):
 
 #: The structural options of :class:`AHVSettings`, by field.
 STRUCTURE_OPTIONS = {"adaptation": ("per-entry", "block"),
+                     "throttle_reads": ("delta_e_cd", "delta_e"),
                      "sigma_centre": ("nominal", "zero"),
                      "actuators": ("separate", "command-filters")}
 
@@ -519,7 +532,8 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
            -delta_e-> [AHV plant]
         [actuators] -delta_e-> [elevator low-pass] -delta_e_lp->
            [altitude ctrl]
-        [actuators] -phi, delta_e-> [throttle protection], [alpha protection]
+        [actuators] -phi-> [throttle protection] <-delta_e_cd- [altitude ctrl]
+        [actuators] -delta_e-> [alpha protection]
         [AHV plant] -> V, h, gamma, alpha, Q, gamma_dot, qbar (, eta)
            -> controllers
         w_V, w_h (process noise) -> [AHV plant]   (truth model only)
@@ -610,7 +624,8 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
         h_ctrl,
         *filt.values(),
         *([alpha_protection(*s.alpha_protection)] if protect else []),
-        *([throttle_protection(*s.throttle_protection)] if throttle
+        *([throttle_protection(*s.throttle_protection,
+                               deflection=s.throttle_reads)] if throttle
           else []),
         *([elevator_lowpass(s.delta_e_lowpass)] if lowpass else []),
         ahv_actuators() if s.actuators == "separate" else
@@ -1453,7 +1468,9 @@ def ahv_pitch_recovery(params, settings=AHVSettings(), reaction=0.0,
     dict
         ``arrested`` (bool), ``t_arrest`` [s] (None when not arrested),
         ``alpha_peak`` [rad] (up to the arrest, or over the run),
-        ``reaction`` [s] and ``phi`` [-].
+        ``reaction`` [s] and ``phi`` [-]; ``departed`` True when the
+        solver stopped on a departed vehicle (then judged on the first
+        half of the run, recursively).
     """
     reaction = float(nonnegative(reaction, "reaction [s]"))
     horizon = float(positive(horizon, "horizon [s]"))
@@ -1483,9 +1500,23 @@ def ahv_pitch_recovery(params, settings=AHVSettings(), reaction=0.0,
     up = ACTUATOR_LIMITS["delta_e"]["upper"]
     U = np.vstack([np.full_like(T, phi),
                    np.where(T < reaction, start.inputs["delta_e"], up)])
-    resp = ct.input_output_response(
-        ol, T, U, x0, solve_ivp_kwargs=dict(rtol=1e-8, atol=1e-10,
-                                            max_step=0.005))
+    try:
+        resp = ct.input_output_response(
+            ol, T, U, x0, solve_ivp_kwargs=dict(rtol=1e-8, atol=1e-10,
+                                                max_step=0.005))
+    except RuntimeError as exc:
+        # the solver stops once the open-loop vehicle has departed far
+        # beyond the α limit (α of 100s of degrees); the first half of
+        # the run tells whether the pitch-up was arrested before that
+        if horizon / 2.0 <= reaction + 0.05:
+            raise RuntimeError(f"ahv_pitch_recovery: the open-loop run "
+                               f"failed before the pitch-up could be "
+                               f"judged: {exc}") from exc
+        out = ahv_pitch_recovery(params, settings, reaction, phi,
+                                 horizon / 2.0, alpha_limit)
+        if not out["arrested"]:
+            out["departed"] = True
+        return out
     alpha, Q = resp.outputs
     down = np.flatnonzero((T > reaction) & (Q < 0.0))
     end = down[0] + 1 if len(down) else len(T)
@@ -1494,6 +1525,33 @@ def ahv_pitch_recovery(params, settings=AHVSettings(), reaction=0.0,
     return {"arrested": arrested,
             "t_arrest": float(T[down[0]]) if arrested else None,
             "alpha_peak": peak, "reaction": reaction, "phi": phi}
+
+
+def ahv_unrecoverable(params, settings=AHVSettings()):
+    """Why no controller with this actuator holds a vehicle started at
+    the nominal trim, or None.
+
+    :func:`ahv_pitch_recovery` with the best any controller could do:
+    the elevator command at its nose-down limit and the throttle command
+    at its minimum from t = 0 (through the actuators' dynamics and rate
+    limits). When even that does not arrest the pitch-up, the vehicle is
+    lost from this start whatever the loop.
+
+    Returns
+    -------
+    str or None
+        The reason (with the α peak reached), or None when the pitch-up
+        can be arrested.
+    """
+    lower = float(ACTUATOR_LIMITS["phi"]["lower"])
+    out = ahv_pitch_recovery(params, settings, reaction=0.0, phi=lower)
+    if out["arrested"]:
+        return None
+    return (f"from the nominal trim, full nose-down elevator and minimum "
+            f"throttle at t = 0 do not arrest the pitch-up (alpha reaches "
+            f"{np.rad2deg(out['alpha_peak']):.3g} deg"
+            f"{', the vehicle departs' if out.get('departed') else ''}): "
+            f"no controller with this actuator holds it")
 
 
 def ahv_delay_margin_by_simulation(law="sigma", settings=AHVSettings(),

@@ -367,6 +367,19 @@ class AHVCampaign(Campaign):
             x0 = setup.x0
         return x0, None, {"feasible": 1.0}
 
+    def unrecoverable(self, setup, seed, case, draw):
+        """From the nominal trim (``start='nominal-trim'``): a vehicle
+        whose pitch-up full nose-down elevator at t = 0, with the
+        throttle commanded to its minimum, does not arrest
+        (:func:`~iictrl.studies.ahv.ahv_pitch_recovery`, a bound on any
+        controller with this actuator) is infeasible from that start.
+        None from the vehicle's own trim (an equilibrium)."""
+        if self.start_mode != "nominal-trim" or setup.fault is not None:
+            return None
+        from . import ahv as study
+        return study.ahv_unrecoverable(
+            setup.base.with_uncertainty(draw), setup.settings)
+
     def case_inputs(self, setup, seed, cases):
         s, T = setup.settings, setup.T
         U = {"V_r": s.V0 + s.dV, "h_r": s.h0 + s.dh}
