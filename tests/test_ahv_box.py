@@ -69,9 +69,9 @@ def test_feasibility_is_decided_by_trim_within_the_actuator_limits():
 def test_feasibility_is_decided_against_the_designs_authority():
     """One authority: a trim beyond the protections' elevator caps is
     infeasible for the design that has them (the actuator's ±30° for a
-    design without), and so is a vehicle whose full throttle cannot gain
-    dV before the acceptance window (time by hand from the two
-    accelerations it reports)."""
+    design without), and so is a vehicle whose engine cannot reach the
+    commanded speed on the commanded climb before the acceptance window
+    (the speed bound checked by hand on a constant acceleration)."""
     from iictrl.studies.campaign import vertex_draws
     base = calibrate_flexible()
     s = study.AHVSettings()
@@ -91,19 +91,41 @@ def test_feasibility_is_decided_against_the_designs_authority():
     assert "elevator authority" in f["reason"] and "28]" in f["reason"]
     assert study.ahv_feasibility(strong, bare)["feasible"]
     # vertex 6 (every family adverse) trims at phi 1.15 and 1.18: full
-    # throttle adds 0.75 and 0.26 ft/s^2 only
+    # throttle adds 0.75 and 0.26 ft/s^2 only; at the commanded altitude
+    # less still, so the fastest speed on the commanded climb stays far
+    # short of V_ref at the acceptance window
     slow = study.ahv_feasibility(base.with_uncertainty(draws[6]), s)
     a0, a1 = slow["start"]["acceleration"], slow["end"]["acceleration"]
     assert 0.0 < a1 < a0 < 1.0
-    need = s.dV * np.log(a0 / a1) / (a0 - a1)
-    assert slow["authority"]["time_to_speed"] == pytest.approx(need,
-                                                               rel=1e-12)
-    assert need > s.horizon - study.ACCEPTANCE_WINDOW
-    assert not slow["feasible"] and "full throttle gains" in slow["reason"]
+    assert slow["authority"]["speed_short"] > study.ACCEPTANCE_BOUNDS["V"]
+    assert not slow["feasible"] and "full throttle reaches at most" in \
+        slow["reason"]
+    # the bound by hand for a constant acceleration a and no climb: V
+    # follows V_ref while V_ref's rate dV w^2 t e^(-w t) is below a, then
+    # gains a per second from the t* where the two are equal
+    from scipy.optimize import brentq
+    t_w = s.horizon - study.ACCEPTANCE_WINDOW
+    w = s.V_omega
+    level = dataclasses.replace(s, dh=1e-9)
+
+    def v_ref(t):
+        return s.V0 + s.dV * (1 - (1 + w * t) * np.exp(-w * t))
+
+    for a in (0.3, 50.0):
+        V, V_ref = study._speed_bound(level, lambda V, h: a, 32.17,
+                                      dt=0.001)
+        assert V_ref == pytest.approx(v_ref(t_w), rel=1e-12)
+        if a > s.dV * w / np.e:          # above the reference's peak rate
+            want = v_ref(t_w)
+        else:
+            t_star = brentq(lambda t: s.dV * w * w * t * np.exp(-w * t)
+                            - a, 0.0, 1.0 / w)
+            want = v_ref(t_star) + a * (t_w - t_star)
+        assert V == pytest.approx(want, abs=1e-3)
     # the nominal vehicle: full throttle adds over 20 ft/s^2
     nominal = study.ahv_feasibility(base, s)
     assert nominal["start"]["acceleration"] > 20.0
-    assert nominal["authority"]["time_to_speed"] < 5.0
+    assert nominal["authority"]["speed_short"] == 0.0
 
 
 def test_truth_trim_start_is_an_equilibrium_of_the_vehicle():

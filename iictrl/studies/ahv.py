@@ -69,7 +69,7 @@ from ..wiring import closed_loop, initial_state, rebuild, rest_state
 
 __all__ = ["AHVSettings", "PREVIOUS_DESIGN", "ahv_closed_loop", "run_ahv",
            "ahv_initial_state", "ahv_start_values", "ahv_feasibility",
-           "elevator_authority", "ACCEPTANCE_WINDOW",
+           "elevator_authority", "ACCEPTANCE_WINDOW", "ACCEPTANCE_BOUNDS",
            "STARTS",
            "ahv_metrics", "ahv_hold_check", "LAWS", "CASES",
            "ahv_margins_along",
@@ -832,15 +832,50 @@ def _full_throttle_acceleration(params, res):
 ACCEPTANCE_WINDOW = 30.0
 
 
-def _time_to_speed(dV, a0, a1):
-    """Time [s] to gain `dV` [ft/s] with an acceleration linear in speed
-    from `a0` to `a1` [ft/s²]: dV / (logarithmic mean of a0, a1); inf
-    when either is <= 0."""
-    if a0 <= 0.0 or a1 <= 0.0:
-        return math.inf
-    if math.isclose(a0, a1, rel_tol=1e-9):
-        return dV / a0
-    return dV * math.log(a0 / a1) / (a0 - a1)
+#: The Fig. 5 acceptance bounds over the acceptance window: |V − V_ref|
+#: [ft/s] and |h − h_ref| [ft].
+ACCEPTANCE_BOUNDS = {"V": 1.0, "h": 10.0}
+
+
+def _speed_bound(s, accel, g, dt=0.1):
+    """The fastest speed [ft/s] any controller that keeps h on h_ref can
+    reach by the acceptance window, and V_ref there.
+
+    Integrates V̇ = a(V, h_ref) − g ḣ_ref/V (full-throttle excess
+    acceleration, less the climb's share) from V0, with V held to V_ref
+    once it catches up (forward Euler, `dt` [s]); `accel(V, h)` [ft/s²].
+    The references are the prefilters' step responses (ζ = 1).
+    """
+    t_w = s.horizon - ACCEPTANCE_WINDOW
+    V = s.V0
+    for t in np.arange(0.0, t_w, dt):
+        wh = s.h_omega
+        h_ref = s.h0 + s.dh * (1.0 - (1.0 + wh * t) * math.exp(-wh * t))
+        h_dot = s.dh * wh * wh * t * math.exp(-wh * t)
+        V = V + dt * (accel(V, h_ref) - g * h_dot / V)
+        wv = s.V_omega
+        t1 = t + dt
+        V_ref = s.V0 + s.dV * (1.0 - (1.0 + wv * t1) * math.exp(-wv * t1))
+        V = min(V, V_ref)
+    wv = s.V_omega
+    V_ref = s.V0 + s.dV * (1.0 - (1.0 + wv * t_w) * math.exp(-wv * t_w))
+    return V, V_ref
+
+
+def _corner_accelerations(body, params, s):
+    """Full-throttle accelerations [ft/s²] at the level trims of the four
+    corners (V0 or V0 + dV) × (h0 or h0 + dh), or None where one does not
+    trim: ``{(i, j): a}`` with i, j in 0, 1."""
+    from ..plants.ahv_trim import TrimError
+    out = {}
+    for i, V in enumerate((s.V0, s.V0 + s.dV)):
+        for j, h in enumerate((s.h0, s.h0 + s.dh)):
+            try:
+                res = trim(body, V, h, params=params)
+            except TrimError:
+                return None
+            out[i, j] = _full_throttle_acceleration(params, res)
+    return out
 
 
 def ahv_feasibility(params, settings=AHVSettings()):
@@ -854,12 +889,16 @@ def ahv_feasibility(params, settings=AHVSettings()):
       (:func:`elevator_authority`: the actuator's ±30° narrowed to the
       caps of the α and throttle protections, −25°…28° in the default
       design), and
-    - with the thrust to gain dV before the acceptance window: with
-      a_start, a_end the accelerations full throttle gives at the two
-      trims (elevator and states held), and the acceleration taken linear
-      in speed between them, the time to gain dV, dV·ln(a_start/a_end)
-      / (a_start − a_end), must not exceed horizon − 30 s
-      (:data:`ACCEPTANCE_WINDOW`).
+    - with the thrust to reach the commanded speed before the
+      acceptance window: the fastest speed any controller that keeps h on
+      h_ref can reach, V̇ = a(V, h_ref) − g ḣ_ref/V from V0 with a the
+      excess acceleration at full throttle (elevator and states of the
+      level trims held, bilinear between the trims at the four corners
+      V0 or V0 + dV by h0 or h0 + dh), must be within 1 ft/s
+      (:data:`ACCEPTANCE_BOUNDS`) of V_ref at horizon − 30 s
+      (:data:`ACCEPTANCE_WINDOW`). The engine gives less at altitude, so a
+      weak engine that reaches the commanded altitude first cannot gain
+      the speed afterwards.
 
     A vehicle outside either is one no controller of this design flies
     within the actuator: its elevator would sit on a protection cap, or
@@ -873,9 +912,9 @@ def ahv_feasibility(params, settings=AHVSettings()):
         ``start``/``end``: ``{'alpha', 'delta_e' [rad], 'phi' [-],
         'acceleration' [ft/s²]}`` (None where the trim failed;
         acceleration: at full throttle); ``authority``: ``{'delta_e':
-        (lower, upper) [rad], 'time_to_speed' [s], 'time_allowed' [s]}``
-        (time_to_speed inf where full throttle cannot gain dV, None
-        where a trim failed);
+        (lower, upper) [rad], 'speed_short' [ft/s]}``, speed_short the
+        fastest speed's shortfall below V_ref at the acceptance window
+        (None where a trim failed);
         ``trims``: ``{'start': TrimResult, 'end': TrimResult}`` (None
         where the trim failed), the trims themselves
         (:func:`ahv_start_values` takes the start's).
@@ -884,10 +923,8 @@ def ahv_feasibility(params, settings=AHVSettings()):
     s = settings
     body = ahv_flexible(params)
     de_range = elevator_authority(s)
-    allowed = s.horizon - ACCEPTANCE_WINDOW
     out = {"feasible": True, "reason": "", "trims": {},
-           "authority": {"delta_e": de_range, "time_to_speed": None,
-                         "time_allowed": allowed}}
+           "authority": {"delta_e": de_range, "speed_short": None}}
     limits = {"phi": (float(ACTUATOR_LIMITS["phi"]["lower"]),
                       float(ACTUATOR_LIMITS["phi"]["upper"])),
               "delta_e": de_range}
@@ -916,17 +953,30 @@ def ahv_feasibility(params, settings=AHVSettings()):
                            f"{vals[name] * unit:.4g}"
                            f"{'' if name == 'phi' else ' deg'}, outside "
                            f"{what} [{lo * unit:.4g}, {hi * unit:.4g}]")
-    if out["start"] is not None and out["end"] is not None:
-        need = _time_to_speed(s.dV, out["start"]["acceleration"],
-                              out["end"]["acceleration"])
-        out["authority"]["time_to_speed"] = need
-        if need > allowed:
-            why.append(f"full throttle gains dV = {s.dV:g} ft/s in "
-                       f"{need:.4g} s (accelerations "
-                       f"{out['start']['acceleration']:.3g} and "
-                       f"{out['end']['acceleration']:.3g} ft/s^2 at the "
-                       f"start and end trims), after the {allowed:g} s "
-                       f"before the acceptance window")
+    corners = None if why else _corner_accelerations(body, params, s)
+    if corners is not None:
+        def accel(V, h):
+            x = (V - s.V0) / s.dV
+            y = (h - s.h0) / s.dh
+            return ((1 - x) * (1 - y) * corners[0, 0]
+                    + x * (1 - y) * corners[1, 0]
+                    + (1 - x) * y * corners[0, 1] + x * y * corners[1, 1])
+        V, V_ref = _speed_bound(s, accel, params.g)
+        short = V_ref - V
+        out["authority"]["speed_short"] = short
+        if short > ACCEPTANCE_BOUNDS["V"]:
+            t_w = s.horizon - ACCEPTANCE_WINDOW
+            why.append(
+                f"full throttle reaches at most {V:.6g} ft/s by t = "
+                f"{t_w:g} s on the commanded climb, {short:.3g} ft/s "
+                f"short of V_ref (full-throttle accelerations "
+                f"{corners[0, 0]:.3g}, {corners[1, 0]:.3g}, "
+                f"{corners[0, 1]:.3g}, {corners[1, 1]:.3g} ft/s^2 at "
+                f"(V0, h0), (V0 + dV, h0), (V0, h0 + dh), "
+                f"(V0 + dV, h0 + dh))")
+    elif not why:
+        why.append("no level trim at a corner of the manoeuvre's (V, h) "
+                   "box")
     if why:
         out["feasible"], out["reason"] = False, "; ".join(why)
     return out
