@@ -1076,10 +1076,14 @@ def _ahv_worstcase(args):
     campaign = AHVCampaign(args.scenario, horizon, args.spread, 0.01,
                            args.law, args.start, args.design)
     return _run_worstcase(args, campaign, Margin(
-        {"V_err_max_last": 1.0, "h_err_max_last": 10.0}))
+        {"V_err_max_last": 1.0, "h_err_max_last": 10.0}),
+        about={"scenario": args.scenario, "design": args.design,
+               "start": args.start, "law": args.law})
 
 
-def _run_worstcase(args, campaign, objective):
+def _run_worstcase(args, campaign, objective, about=None):
+    """Run the search; `about` (scenario, design, ...) goes into the JSON
+    and the plot's title."""
     import json
     from .margins import jsonable
     from .worstcase import worst_case
@@ -1088,11 +1092,15 @@ def _run_worstcase(args, campaign, objective):
                      popsize=args.popsize, resume=args.resume,
                      backend=args.backend,
                      progress=False if args.quiet else None)
+    res = {**(about or {}), **res}
     if args.plot:
         import matplotlib
         matplotlib.use("Agg")
         from .plotting import plot_worst_case
-        save_figure(plot_worst_case(res), args.plot, dpi=120)
+        title = ", ".join(f"{v} {k}" if k == "design" else str(v)
+                          for k, v in (about or {}).items()
+                          if k in ("scenario", "design", "start"))
+        save_figure(plot_worst_case(res, title=title), args.plot, dpi=120)
     if args.json:
         print(json.dumps(jsonable(res), indent=1))
     else:

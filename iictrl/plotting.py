@@ -524,13 +524,16 @@ def plot_law_montecarlo(result, fig=None):
     return fig
 
 
-def plot_worst_case(result, fig=None):
+def plot_worst_case(result, title="", fig=None):
     """The progress of a worst-case search.
 
     Parameters
     ----------
     result : dict
         From :func:`~iictrl.worstcase.worst_case`.
+    title : str, optional
+        What was searched (e.g. the scenario and the design), before the
+        title's summary.
     fig : matplotlib.figure.Figure, optional
         Figure to draw into (cleared); default a new pyplot figure.
 
@@ -578,7 +581,7 @@ def plot_worst_case(result, fig=None):
         where = (f" at {w['draw']}" if len(w["draw"]) <= 4 else
                  f" (evaluation {w['case'] + 1} of {len(h)}, "
                  f"{len(w['draw'])} parameters)")
-    fig.suptitle("worst-case search" + (
+    fig.suptitle((f"{title}: " if title else "") + "worst-case search" + (
         f": worst {w['objective']:.3g}{where}, {result['lost']} lost"
         if w else ""), fontsize=9)
     return fig

@@ -10,7 +10,7 @@ import pytest
 
 from iictrl.studies.campaign import (METRICS, CampaignStore, StoreError,
                                     draw_uncertainty, run_campaign,
-                                    summarize)
+                                    summarize, design_fingerprint)
 from iictrl.plants.ahv_params import AHVParameters
 
 HORIZON = 61.0          # the metrics need the last 60 s
@@ -70,7 +70,7 @@ def test_the_cpus_are_shared_among_the_chunks_in_flight(
 
 META = {"scenario": "ahv-fig5", "n": 3, "seed": 0, "spread": 0.4,
         "horizon": HORIZON, "dt": DT, "start": "truth-trim",
-        "design": "default"}
+        "design": "default", "settings": design_fingerprint("default")}
 
 
 #: The slow mechanics tests (resume, a killed command, a hanging worker,
@@ -194,9 +194,35 @@ def test_a_store_of_the_earlier_default_design_is_not_resumed(tmp_path):
             "horizon": HORIZON, "dt": DT, "start": "truth-trim"}
     path = tmp_path / "old.sqlite"
     CampaignStore(str(path), meta).close()
-    with pytest.raises(ValueError, match=r"another campaign .*\['design'\]"):
+    with pytest.raises(ValueError,
+                       match=r"another campaign .*\['design', 'settings'\]"):
         run_campaign(str(path), n=2, seed=0, horizon=HORIZON, dt=DT,
                      resume=True, workers=1)
+
+
+def test_a_store_of_a_changed_design_is_not_resumed(tmp_path):
+    """The store records the design's settings by fingerprint: a store of
+    the default made before 0.2's one-authority change (its 'settings'
+    missing, or another fingerprint) is refused, naming 'settings'; the
+    fingerprint follows every field of the settings."""
+    import dataclasses
+    import hashlib
+    import json
+    from iictrl.margins import jsonable
+    from iictrl.studies import ahv as study
+    meta = {"scenario": "ahv-fig5", "n": 2, "seed": 0, "spread": 0.4,
+            "horizon": HORIZON, "dt": DT, "start": "truth-trim",
+            "design": "default"}
+    path = tmp_path / "before.sqlite"
+    CampaignStore(str(path), meta).close()
+    with pytest.raises(ValueError, match=r"another campaign .*\['settings'\]"):
+        run_campaign(str(path), n=2, seed=0, horizon=HORIZON, dt=DT,
+                     resume=True, workers=1)
+    text = json.dumps(jsonable(dataclasses.asdict(study.AHVSettings())),
+                      sort_keys=True)
+    assert design_fingerprint("default") == \
+        hashlib.sha256(text.encode()).hexdigest()[:16]
+    assert design_fingerprint("paper") != design_fingerprint("default")
 
 
 def test_montecarlo_cli_refuses_to_overwrite(tmp_path, capsys):

@@ -15,6 +15,7 @@ import pytest
 
 import iictrl
 from iictrl.cli import main
+from iictrl.studies.campaign import design_fingerprint
 from iictrl.studies.mds import mds_closed_loop
 
 
@@ -109,7 +110,8 @@ def test_batch_outputs_too_large_are_refused_before_allocation(
 # -- crafted stores -----------------------------------------------------------
 STORE_META = {"scenario": "ahv-fig5", "n": 4, "seed": 0, "spread": 0.4,
               "horizon": 61.0, "dt": 0.01, "start": "truth-trim",
-              "design": "default"}
+              "design": "default",
+              "settings": design_fingerprint("default")}
 STORE_ARGS = ["montecarlo", "--n", "4", "--seed", "0", "--horizon", "61"]
 
 

@@ -14,14 +14,15 @@ import time
 
 import pytest
 
-from iictrl.studies.campaign import METRICS, case_draw, summarize
+from iictrl.studies.campaign import (METRICS, case_draw, design_fingerprint,
+                                     summarize)
 from iictrl.cli import main
 from iictrl.studies.store import CampaignStore, StoreError, StoreLockedError
 
 HORIZON = 61.0
 META = {"scenario": "ahv-fig5", "n": 2, "seed": 0, "spread": 0.4,
         "horizon": HORIZON, "dt": 0.01, "start": "truth-trim",
-        "design": "default"}
+        "design": "default", "settings": design_fingerprint("default")}
 ARGS = ["montecarlo", "--n", "2", "--seed", "0", "--horizon", str(HORIZON)]
 
 

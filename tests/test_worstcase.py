@@ -202,3 +202,49 @@ def test_the_ahv_scenario_box_is_every_drawn_coefficient():
     assert not any(n.endswith(("_dc", "_dc2")) for n in names)
     np.testing.assert_array_equal(lo, -0.3)
     np.testing.assert_array_equal(hi, 0.3)
+
+
+def test_the_ahv_search_names_its_design(tmp_path, capsys, monkeypatch):
+    """``iictrl worstcase --scenario`` writes the scenario, design, start
+    and law into its JSON and its plot's title (the search itself is
+    replaced by a recorded result: the plumbing is under test)."""
+    import json
+
+    import iictrl.worstcase
+    from iictrl.cli import main
+    seen = {}
+
+    def fake(store, campaign, objective, budget, seed, **kw):
+        seen["design"] = campaign.design
+        return {"worst": [{"case": 0, "draw": {"CM_de": -0.4},
+                           "status": "ok", "reason": "", "objective": 0.5,
+                           "metrics": {}}],
+                "history": [0.5], "status": ["ok"], "best": [0.5],
+                "evaluations": 1,
+                "phases": {"vertices": 1, "extremes": 0, "optimizer": 0},
+                "lost": 0, "infeasible": 0, "box": {}}
+
+    monkeypatch.setattr(iictrl.worstcase, "worst_case", fake)
+    png = tmp_path / "w.png"
+    assert main(["-q", "worstcase", "--scenario", "ahv-fig5", "--design",
+                 "paper", "--budget", "100", "--store",
+                 str(tmp_path / "w.sqlite"), "--json", "--plot",
+                 str(png)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert seen["design"] == "paper"
+    assert (out["scenario"], out["design"], out["start"], out["law"]) == \
+        ("ahv-fig5", "paper", "truth-trim", "ii-sigma")
+    assert png.stat().st_size > 10000
+
+
+def test_the_worst_case_plot_title_names_what_was_searched():
+    import matplotlib
+    matplotlib.use("Agg")
+    from iictrl.plotting import plot_worst_case
+    res = {"worst": [{"case": 0, "draw": {"a": 1.0}, "objective": -0.1}],
+           "history": [-0.1], "status": ["ok"],
+           "phases": {"vertices": 1, "extremes": 0, "optimizer": 0},
+           "lost": 0}
+    fig = plot_worst_case(res, title="ahv-fig5, paper design")
+    assert fig._suptitle.get_text().startswith(
+        "ahv-fig5, paper design: worst-case search: worst -0.1")

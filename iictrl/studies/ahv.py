@@ -230,12 +230,13 @@ def _design(design, changes):
 class AHVSettings:
     """Settings of the AHV study (US units; angles in rad).
 
-    The defaults are the design that holds over the ±40 % box from each
-    vehicle's own trim and meets the frozen-parameter margin targets
-    (docs/ahv-study.md, "Deviations from the paper" and "The integral-speed
-    default"); :meth:`uniform_kappa` gives the default before the speed
-    integral and :meth:`previous` the first releases' design, for
-    comparison.
+    The defaults are iictrl's design, the paper's structure with the
+    deviations that the campaigns, the worst-case search and the margins
+    measured over the ±40 % box (docs/ahv-study.md, "The paper's design
+    beside the default" and "Deviations from the paper").
+    :meth:`paper` gives the paper's structure as written;
+    :meth:`uniform_kappa`, :meth:`previous` and the others are earlier
+    designs, kept for comparison.
 
     Attributes
     ----------

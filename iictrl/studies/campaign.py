@@ -670,6 +670,23 @@ def _campaign_backend(backend, store, scenario, horizon, law, design):
     return "numba"
 
 
+def design_fingerprint(design):
+    """A short digest [hex] of a named design's settings (every field of
+    its :class:`~iictrl.studies.ahv.AHVSettings`): the same name with
+    other numbers gives another fingerprint."""
+    import dataclasses
+    import hashlib
+    import json
+    import warnings
+    from ..margins import jsonable
+    from . import ahv as study
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        fields = dataclasses.asdict(study.design_settings(design))
+    text = json.dumps(jsonable(fields), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
                    design, backend):
     """The campaign's identity, as its store records it."""
@@ -683,6 +700,9 @@ def _campaign_meta(scenario, n, seed, spread, horizon, dt, law, start,
     # (a store of the earlier default has no 'design' and is not resumed
     # with the new one; that design is now 'uniform-kappa')
     meta["design"] = design
+    # and the design's settings, by fingerprint: a store of a default
+    # that has changed since (0.2: one authority) is not resumed either
+    meta["settings"] = design_fingerprint(design)
     if backend != "numpy":
         # a store of the numpy path has no 'backend' (it was the only one)
         meta["backend"] = backend

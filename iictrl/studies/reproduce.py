@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from .._files import make_folder, output_folder, replacing, save_figure
+from ..margins import jsonable
 from . import mds as mds_study
 
 __all__ = ["reproduce_mds", "reproduce_ahv", "FIGURES", "write_csv"]
@@ -134,19 +135,6 @@ def reproduce_mds(fig, out, seed=0, settings=None, horizon=None,
     return report
 
 
-def _plain(value):
-    """Settings for JSON: arrays as lists, non-finite floats as the
-    strings 'inf', '-inf', 'nan' (math.inf is a setting: the paper's φ_γ1
-    entry)."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [_plain(v) for v in value]
-    if isinstance(value, (float, np.floating)) and not np.isfinite(value):
-        return str(float(value))
-    return value.item() if isinstance(value, np.generic) else value
-
-
 def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
                   hold_check=True, backend="auto", design=None):
     """Run one AHV figure (fig5, fig6) for both laws and write its files.
@@ -197,7 +185,7 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
     report = {"figure": fig, "design": design, "seed": seed,
               "case": {"fig5": "paper hard case, no noise",
                        "fig6": "paper hard case + process noise"}[fig],
-              "settings": _plain(dataclasses.asdict(settings)),
+              "settings": jsonable(dataclasses.asdict(settings)),
               "flexible_data": "illustrative",
               "backend": _backend_name(backend), "laws": {}}
     responses = {}
