@@ -872,12 +872,16 @@ def _margins_report(args):
     if args.plot:
         _save_margin_plots(args.plot, loops, margins, lambda name: (
             f"{args.system} loop broken at {name}, {args.freeze} frozen, "
-            f"law {args.law}, case {args.case}"), note=note)
+            f"law {args.law}, case {args.case}"
+            + (f", design {args.design}" if args.system == "ahv" else "")),
+            note=note)
     if args.json:
         print(json.dumps(jsonable(report), indent=2, allow_nan=False))
         return
+    design = f", design {args.design}" if args.system == "ahv" else ""
     print(f"{args.system} frozen-loop margins ({args.freeze} frozen, law "
-          f"{args.law}, case {args.case}); operating point: {point}")
+          f"{args.law}, case {args.case}{design}); operating point: "
+          f"{point}")
     keys = [("gain_margin_dB", "GM [dB]"), ("phase_margin", "PM [deg]"),
             ("delay_margin", "DM [s]"), ("disk_margin", "disk α"),
             ("disk_gain_margin_dB", "disk GM [dB]"),
