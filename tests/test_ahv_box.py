@@ -336,3 +336,16 @@ def test_throttle_protection_reads_the_desired_deflection():
     with pytest.raises(ValueError, match="settings.throttle_reads"):
         study.ahv_closed_loop("sigma", dataclasses.replace(
             s, throttle_reads="delta_e_c"))
+
+
+def test_the_recovery_bound_does_not_depend_on_the_design():
+    """ahv_pitch_recovery flies the physical actuators from the trim
+    deflections whatever the design models them as: the paper's design
+    (command filters as the actuators, no actuator states of its own)
+    gets the same bound as the default."""
+    from iictrl.studies.campaign import vertex_draws
+    p = calibrate_flexible().with_uncertainty(vertex_draws()[293])
+    lower = ACTUATOR_LIMITS["phi"]["lower"]
+    a = study.ahv_pitch_recovery(p, study.AHVSettings(), phi=lower)
+    b = study.ahv_pitch_recovery(p, study.AHVSettings.paper(), phi=lower)
+    assert a == b and a["arrested"]

@@ -1545,8 +1545,12 @@ def ahv_pitch_recovery(params, settings=AHVSettings(), reaction=0.0,
         connections=[["ahv.phi", "actuators.phi"],
                      ["ahv.delta_e", "actuators.delta_e"]],
         check_unused=False)
-    x0 = initial_state(ol, {k: v for k, v in vals.items()
-                            if k.split(".")[0] in ("ahv", "actuators")})
+    # the actuators at rest on the trim deflections, whatever the design
+    # models them as (the paper's design has no actuators block states)
+    x0 = initial_state(ol, {**{k: v for k, v in vals.items()
+                               if k.split(".")[0] == "ahv"},
+                            "actuators.phi": start.inputs["phi"],
+                            "actuators.delta_e": start.inputs["delta_e"]})
     T = np.linspace(0.0, horizon, int(round(horizon / 0.005)) + 1)
     up = ACTUATOR_LIMITS["delta_e"]["upper"]
     U = np.vstack([np.full_like(T, phi),
