@@ -161,3 +161,13 @@ def test_paper_design_flies_the_hard_case():
     assert m["h_error"]["max_last"] <= 1.0
     assert abs(m["h_error"]["end_vs_command"]) <= 1.0
     assert abs(m["V_error"]["end_vs_command"]) <= 0.5
+
+
+def test_reproduce_with_settings_of_your_own_keeps_the_plain_names(tmp_path):
+    from iictrl.studies.reproduce import reproduce_ahv
+    rep = reproduce_ahv("fig5", str(tmp_path),
+                        settings=study.AHVSettings(k_Q=7.5), horizon=1.0,
+                        hold_check=False, backend="numpy")
+    assert rep["design"] == "custom" and rep["settings"]["k_Q"] == 7.5
+    assert (tmp_path / "fig5.png").is_file()
+    assert (tmp_path / "fig5_metrics.json").is_file()

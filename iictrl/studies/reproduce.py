@@ -143,9 +143,9 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
     (every 50 ms, or every noise sample in fig6 thinned to 50 ms) and
     ``<stem>_metrics.json`` (metrics per law; for fig5 also the estimate
     drift over a 600 s hold at the final condition), with `stem` the
-    figure (``fig5``) for the default design and ``<fig>_<design>``
-    (``fig5_paper``) for another named design. The JSON's ``design`` and
-    the figure's title name the design.
+    figure (``fig5``) for the default design or settings of your own and
+    ``<fig>_<design>`` (``fig5_paper``) for another named design. The
+    JSON's ``design`` and the figure's title name the design.
 
     Parameters
     ----------
@@ -180,7 +180,8 @@ def reproduce_ahv(fig, out, seed=0, settings=None, horizon=None,
         settings = study.design_settings(design)
     elif design is None:
         design = "custom"
-    stem = fig if design == "default" else f"{fig}_{design}"
+    # settings of the caller's own keep the plain names, as before
+    stem = fig if design in ("default", "custom") else f"{fig}_{design}"
     output_folder(out)
     report = {"figure": fig, "design": design, "seed": seed,
               "case": {"fig5": "paper hard case, no noise",
