@@ -838,6 +838,15 @@ ACCEPTANCE_WINDOW = 30.0
 ACCEPTANCE_BOUNDS = {"V": 1.0, "h": 10.0}
 
 
+def _step_response(x0, dx, omega, t):
+    """Value and rate of a ζ = 1 prefilter's response to a step of `dx`
+    from rest at `x0` (:func:`~iictrl.filters.reference_prefilter`),
+    at time `t` [s]."""
+    e = math.exp(-omega * t)
+    return (x0 + dx * (1.0 - (1.0 + omega * t) * e),
+            dx * omega * omega * t * e)
+
+
 def _speed_bound(s, accel, g, dt=0.1):
     """The fastest speed [ft/s] any controller that keeps h on h_ref can
     reach by the acceptance window, and V_ref there.
@@ -850,27 +859,23 @@ def _speed_bound(s, accel, g, dt=0.1):
     t_w = s.horizon - ACCEPTANCE_WINDOW
     V = s.V0
     for t in np.arange(0.0, t_w, dt):
-        wh = s.h_omega
-        h_ref = s.h0 + s.dh * (1.0 - (1.0 + wh * t) * math.exp(-wh * t))
-        h_dot = s.dh * wh * wh * t * math.exp(-wh * t)
+        h_ref, h_dot = _step_response(s.h0, s.dh, s.h_omega, t)
         V = V + dt * (accel(V, h_ref) - g * h_dot / V)
-        wv = s.V_omega
-        t1 = t + dt
-        V_ref = s.V0 + s.dV * (1.0 - (1.0 + wv * t1) * math.exp(-wv * t1))
-        V = min(V, V_ref)
-    wv = s.V_omega
-    V_ref = s.V0 + s.dV * (1.0 - (1.0 + wv * t_w) * math.exp(-wv * t_w))
-    return V, V_ref
+        V = min(V, _step_response(s.V0, s.dV, s.V_omega, t + dt)[0])
+    return V, _step_response(s.V0, s.dV, s.V_omega, t_w)[0]
 
 
-def _corner_accelerations(body, params, s):
+def _corner_accelerations(body, params, s, known):
     """Full-throttle accelerations [ft/s²] at the level trims of the four
-    corners (V0 or V0 + dV) × (h0 or h0 + dh), or None where one does not
-    trim: ``{(i, j): a}`` with i, j in 0, 1."""
+    corners (V0 or V0 + dV) × (h0 or h0 + dh), ``{(i, j): a}`` with i, j
+    in 0, 1; `known` holds those already computed (the start and end
+    trims), the others are trimmed here; None where one does not trim."""
     from ..plants.ahv_trim import TrimError
-    out = {}
+    out = dict(known)
     for i, V in enumerate((s.V0, s.V0 + s.dV)):
         for j, h in enumerate((s.h0, s.h0 + s.dh)):
+            if (i, j) in out:
+                continue
             try:
                 res = trim(body, V, h, params=params)
             except TrimError:
@@ -954,7 +959,9 @@ def ahv_feasibility(params, settings=AHVSettings()):
                            f"{vals[name] * unit:.4g}"
                            f"{'' if name == 'phi' else ' deg'}, outside "
                            f"{what} [{lo * unit:.4g}, {hi * unit:.4g}]")
-    corners = None if why else _corner_accelerations(body, params, s)
+    corners = None if why else _corner_accelerations(
+        body, params, s, {(0, 0): out["start"]["acceleration"],
+                          (1, 1): out["end"]["acceleration"]})
     if corners is not None:
         def accel(V, h):
             x = (V - s.V0) / s.dV
