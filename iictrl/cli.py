@@ -558,13 +558,13 @@ def _montecarlo(args):
 
 def _ahv_campaign(args):
     """``montecarlo --scenario``: its run and its argument check."""
-    from .studies.campaign import _check_campaign, run_campaign
+    from .studies.campaign import FIXED_CASES, _check_campaign, run_campaign
     scenario = args.scenario or "ahv-fig5"
     law, start = args.law or "ii-sigma", args.start or "truth-trim"
     design = args.design or "default"
     horizon = 150.0 if args.horizon is None else args.horizon
     args.scenario, args.start, args.design = scenario, start, design
-    if args.n is None and scenario not in ("ahv-corners", "ahv-vertices"):
+    if args.n is None and scenario not in FIXED_CASES:
         raise ValueError(f"--n is required for --scenario {scenario}")
 
     def check(executor):
