@@ -60,7 +60,7 @@ try:
     from .plants.ahv import (ahv_actuators, ahv_flexible, ahv_forces,
                              ahv_rigid, calibrate_flexible)
     from .plants.ahv_params import AHVParameters, FlexibleParameters
-    from .plants.ahv_trim import TrimError, TrimResult, trim
+    from .plants.ahv_trim import TrimError, TrimResult, trim, trim_at_throttle
     from .simulation import simulate
     from .backends.compiled import compile_system, simulate_batch
     from .backends.ordered import Block, set_batch, set_feedthrough
@@ -114,7 +114,7 @@ __all__ = [
     "set_feedthrough", "fast_nlsys", "regressor",
     "ahv_actuators", "ahv_flexible", "ahv_forces", "ahv_rigid",
     "calibrate_flexible", "AHVParameters", "FlexibleParameters",
-    "TrimError", "TrimResult", "trim",
+    "TrimError", "TrimResult", "trim", "trim_at_throttle",
     "check_param_collisions", "closed_loop", "initial_state",
     "loop_margins", "loop_transfer", "frozen_loop", "disk_margin",
     "margins_table", "to_dataframe", "transient_metrics",

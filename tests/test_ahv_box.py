@@ -83,13 +83,21 @@ def test_feasibility_is_decided_against_the_designs_authority():
         ACTUATOR_LIMITS["delta_e"]["lower"],
         ACTUATOR_LIMITS["delta_e"]["upper"])
     draws = vertex_draws()
-    # vertex 162 trims at 28.6 deg (start) and 28.9 deg (end)
-    strong = base.with_uncertainty(draws[162])
-    f = study.ahv_feasibility(strong, s)
-    assert np.rad2deg(f["start"]["delta_e"]) > 28.0
-    assert not f["feasible"]
-    assert "elevator authority" in f["reason"] and "28]" in f["reason"]
+    # vertices 162 and 163 trim at 28.6 deg (start) and 28.9 deg (end),
+    # 163 at less throttle (phi 0.67 against 1.11)
+    for k in (162, 163):
+        strong = base.with_uncertainty(draws[k])
+        f = study.ahv_feasibility(strong, s)
+        assert np.rad2deg(f["start"]["delta_e"]) > 28.0
+        assert not f["feasible"]
+        assert "elevator authority" in f["reason"] and "28]" in f["reason"]
     assert study.ahv_feasibility(strong, bare)["feasible"]
+    # within ±30 deg, 162's engine is the limit: at full throttle the
+    # elevator must trim the thrust's nose-up moment too, and its drag
+    # leaves too little acceleration for the commanded climb
+    f = study.ahv_feasibility(base.with_uncertainty(draws[162]), bare)
+    assert not f["feasible"] and "full throttle reaches at most" in \
+        f["reason"]
     # vertex 6 (every family adverse) trims at phi 1.15 and 1.18: full
     # throttle adds 0.75 and 0.26 ft/s^2 only; at the commanded altitude
     # less still, so the fastest speed on the commanded climb stays far
@@ -122,9 +130,10 @@ def test_feasibility_is_decided_against_the_designs_authority():
                             - a, 0.0, 1.0 / w)
             want = v_ref(t_star) + a * (t_w - t_star)
         assert V == pytest.approx(want, abs=1e-3)
-    # the nominal vehicle: full throttle adds over 20 ft/s^2
+    # the nominal vehicle: full throttle, pitch-trimmed, adds over
+    # 19 ft/s^2 (19.26)
     nominal = study.ahv_feasibility(base, s)
-    assert nominal["start"]["acceleration"] > 20.0
+    assert nominal["start"]["acceleration"] > 19.0
     assert nominal["authority"]["speed_short"] == 0.0
 
 

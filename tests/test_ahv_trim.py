@@ -39,6 +39,63 @@ def _independent_rigid_trim(V, h):
     return so.fsolve(eqs, [0.02, 0.3, 0.2], xtol=1e-13)
 
 
+def _independent_rigid_forces(V, h, a, phi, de):
+    """L, D, T, M of (36a–e) from ahv-data.md's formulas, by hand."""
+    qbar0 = 0.5 * 6.7429e-5 * 7846.4 ** 2
+    b = [-3.7693e5, -3.7225e4, 2.6814e4, -1.7277e4, 3.5542e4, -2.4216e3,
+         6.3785e3, -1.0090e2]
+    rho = 6.7429e-5 * np.exp(-(h - 85000.0) / 21358.8)
+    qb = 0.5 * rho * V ** 2
+    L = qb * 17 * (4.6773 * a + 0.76224 * de - 0.018714)
+    D = qb * 17 * (5.8224 * a ** 2 - 0.045315 * a + 0.81993 * de ** 2
+                   + 2.7699e-4 * de + 0.010131)
+    T = qb / qbar0 * ((b[0] * phi + b[1]) * a ** 3
+                      + (b[2] * phi + b[3]) * a ** 2
+                      + (b[4] * phi + b[5]) * a + (b[6] * phi + b[7]))
+    M = 8.36 * T + qb * 17 * 17 * (6.2926 * a ** 2 + 2.1335 * a
+                                   + 0.18979 - 1.2897 * de)
+    return L, D, T, M
+
+
+def test_trim_at_throttle_is_the_pitch_trim_at_a_held_throttle():
+    """trim_at_throttle: γ̇ = Q̇ = 0 at the held φ (α, δe solved by hand
+    from (36b), (36e)), and its acceleration is (36a)'s V̇ = (T cos α −
+    D)/m there; at full throttle the elevator re-trims for the thrust's
+    nose-up moment, so it gives less than full throttle with the level
+    trim's α and δe held (the elevator's drag)."""
+    m, g = 300.0, 32.17
+
+    def eqs(z, phi):
+        a, de = z
+        L, D, T, M = _independent_rigid_forces(V0, H0, a, phi, de)
+        return [(L + T * np.sin(a)) / (m * V0) - g / V0, M / 5e5]
+
+    level = iictrl.trim(iictrl.ahv_rigid(), V0, H0)
+    for phi in (0.5, 1.2):
+        res = iictrl.trim_at_throttle(iictrl.ahv_rigid(), V0, H0, phi)
+        a, de = so.fsolve(eqs, [0.02, 0.2], args=(phi,), xtol=1e-13)
+        assert res.inputs["phi"] == phi
+        assert res.states["alpha"] == pytest.approx(a, rel=1e-8)
+        assert res.inputs["delta_e"] == pytest.approx(de, rel=1e-8)
+        L, D, T, M = _independent_rigid_forces(V0, H0, a, phi, de)
+        assert res.acceleration == pytest.approx(
+            (T * np.cos(a) - D) / m, rel=1e-7)
+        assert "V" not in res.residuals and res.residual < 1e-8
+    # the trim's own throttle gives V̇ = 0 and the trim's α and δe
+    same = iictrl.trim_at_throttle(iictrl.ahv_rigid(), V0, H0,
+                                   level.inputs["phi"])
+    assert same.acceleration == pytest.approx(0.0, abs=1e-9)
+    assert same.inputs["delta_e"] == pytest.approx(level.inputs["delta_e"],
+                                                   rel=1e-8)
+    a, de = level.states["alpha"], level.inputs["delta_e"]
+    L, D, T, M = _independent_rigid_forces(V0, H0, a, 1.2, de)
+    held = (T * np.cos(a) - D) / m
+    assert 0.0 < res.acceleration < held
+    assert res.inputs["delta_e"] > de      # nose-up thrust moment trimmed
+    with pytest.raises(ValueError, match="phi must be a finite number > 0"):
+        iictrl.trim_at_throttle(iictrl.ahv_rigid(), V0, H0, -0.1)
+
+
 def test_rigid_nominal_trim_agrees_with_independent_computation():
     res = iictrl.trim(iictrl.ahv_rigid(), V0, H0)
     alpha, phi, de = _independent_rigid_trim(V0, H0)

@@ -185,10 +185,31 @@ class _Known(SignalFunctions):
 
 
 class VelocityRegressors(_Known):
-    """φ_v1(s) and φ_v2(s) of eq. (37): ``phi1(s)``, ``phi2(s)``."""
+    """φ_v1(s) and φ_v2(s) of eq. (37): ``phi1(s)``, ``phi2(s)``.
+
+    Parameters
+    ----------
+    params : AHVParameters
+        Known constants.
+    delta_e_signal : str, optional
+        The measured signal [rad] at which the elevator-drag entries of
+        φ_v1 (−δe², −δe) take the deflection: ``'delta_e'`` (default,
+        the paper's (37)) or, for example, the low-passed elevator
+        ``'delta_e_lp'`` of
+        :func:`iictrl.studies.ahv_control.elevator_lowpass`. The
+        difference then acts as non-parametric uncertainty on V̇.
+    """
+
+    def __init__(self, params, delta_e_signal="delta_e"):
+        if not isinstance(delta_e_signal, str) or not delta_e_signal:
+            raise ValueError(f"delta_e_signal must be a signal name, got "
+                             f"{delta_e_signal!r}")
+        self.delta_e_signal = delta_e_signal
+        super().__init__(params)
 
     def kernel_of(self, name):
-        return {"phi1": (velocity_phi1, ("alpha", "delta_e", "qbar")),
+        return {"phi1": (velocity_phi1,
+                         ("alpha", self.delta_e_signal, "qbar")),
                 "phi2": (velocity_phi2, ("alpha", "qbar"))}[name]
 
 

@@ -5,6 +5,10 @@ fixed; α, φ, δe (and η) are solved so that V̇ = γ̇ = Q̇ = 0 (and η̈ = 
 α̇ = Q − γ̇ vanishes with γ̇, and ḣ = V sin γ with γ. To make the
 constraint count match the unknowns python-control expects, h is left
 free and pinned by the output constraint h = h_trim.
+
+:func:`trim_at_throttle` holds the throttle instead and leaves V̇ free:
+the vehicle in level, pitch-trimmed flight at a given φ, and the
+acceleration that throttle gives there.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ from ..errors import TrimError
 from .ahv import FLEX_STATES, trim_rigid_fixed_eta
 from .ahv_params import AHVParameters
 
-__all__ = ["trim", "TrimResult", "TrimError", "trim_rigid_fixed_eta"]
+__all__ = ["trim", "trim_at_throttle", "TrimResult", "TrimError",
+           "trim_rigid_fixed_eta"]
 
 
 @dataclass
@@ -46,6 +51,10 @@ class TrimResult:
     params : dict
         ``{'ahv': AHVParameters}`` the trim was computed with (pass it on
         to `linearize` or simulations).
+    acceleration : float
+        V̇ at the point [ft/s²]: 0 up to the residual for :func:`trim`,
+        the acceleration the held throttle gives for
+        :func:`trim_at_throttle`.
     """
 
     op: object
@@ -54,6 +63,7 @@ class TrimResult:
     residual: float
     residuals: dict
     params: dict
+    acceleration: float = 0.0
 
     def as_dict(self):
         """JSON-ready dict: states, inputs, residual (angles in rad)."""
@@ -121,6 +131,67 @@ def trim(sys: ct.NonlinearIOSystem, V: float, h: float,
     >>> round(res.residual, 12) <= 1e-8
     True
     """
+    return _solve(sys, V, h, params, None, alpha0, phi0, delta_e0, tol)
+
+
+def trim_at_throttle(sys: ct.NonlinearIOSystem, V: float, h: float,
+                     phi: float, params: Mapping | None = None,
+                     alpha0: float = 0.03, delta_e0: float = 0.2,
+                     tol: float = 1e-8) -> TrimResult:
+    """Level, pitch-trimmed flight at (V, h) with the throttle held at φ.
+
+    γ = 0, Q = 0 (and η̇ = 0) are fixed as in :func:`trim`, the throttle
+    is held at `phi`, and α, δe (and η) are solved so that γ̇ = Q̇ = 0
+    (and η̈ = 0); V̇ is left free and returned as ``acceleration``: what
+    that throttle adds at (V, h) once the elevator trims the thrust's
+    pitching moment (the elevator's drag included). At full throttle it
+    is the most the engine can accelerate the vehicle in level flight.
+
+    Parameters
+    ----------
+    sys : NonlinearIOSystem
+        :func:`~iictrl.ahv_rigid` or :func:`~iictrl.ahv_flexible`.
+    V : float
+        Airspeed [ft/s], > 0.
+    h : float
+        Altitude [ft], > 0.
+    phi : float
+        Throttle setting [-], finite and > 0.
+    params : AHVParameters, optional
+        Model parameters (uncertainty applied); default: the block's own.
+    alpha0, delta_e0 : float, optional
+        Initial guesses: α [rad], δe [rad] (for example a level trim's).
+    tol : float, optional
+        Largest accepted scaled residual of γ̇, Q̇ (and η̈) (default 1e-8).
+
+    Returns
+    -------
+    TrimResult
+        ``acceleration`` V̇ [ft/s²]; ``residuals`` without V.
+
+    Raises
+    ------
+    TrimError
+        If the solver fails or the scaled residual exceeds `tol`.
+
+    Examples
+    --------
+    >>> import iictrl
+    >>> res = iictrl.trim_at_throttle(iictrl.ahv_rigid(), V=7846.4,
+    ...                               h=85000.0, phi=1.2)
+    >>> res.acceleration > 0
+    True
+    """
+    if isinstance(phi, bool) or not isinstance(phi, (int, float)) or \
+            not np.isfinite(phi) or not phi > 0:
+        raise ValueError(f"phi must be a finite number > 0 [-], got "
+                         f"{phi!r}")
+    return _solve(sys, V, h, params, float(phi), alpha0, phi, delta_e0, tol)
+
+
+def _solve(sys, V, h, params, held_phi, alpha0, phi0, delta_e0, tol):
+    """:func:`trim` (`held_phi` None: φ free, V̇ = 0) or
+    :func:`trim_at_throttle` (φ held at `held_phi`, V̇ free)."""
     for name, val in (("V", V), ("h", h)):
         if isinstance(val, bool) or not isinstance(val, (int, float)) or \
                 not np.isfinite(val):
@@ -144,10 +215,10 @@ def trim(sys: ct.NonlinearIOSystem, V: float, h: float,
     u0[inputs.index("delta_e")] = delta_e0
     fixed_states = ["V", "gamma", "Q"] + (list(FLEX_STATES[1::2])
                                           if flexible else [])
-    constrained = ["V", "gamma", "Q"] + (list(FLEX_STATES[1::2])
-                                         if flexible else [])
-    fixed_inputs = [j for j, n in enumerate(inputs)
-                    if n not in ("phi", "delta_e")]
+    constrained = (["V"] if held_phi is None else []) + ["gamma", "Q"] + (
+        list(FLEX_STATES[1::2]) if flexible else [])
+    free_inputs = ("phi", "delta_e") if held_phi is None else ("delta_e",)
+    fixed_inputs = [j for j, n in enumerate(inputs) if n not in free_inputs]
     y0 = np.zeros(sys.noutputs)
     y0[sys.output_labels.index("h")] = h
     kwargs = dict(
@@ -169,8 +240,9 @@ def trim(sys: ct.NonlinearIOSystem, V: float, h: float,
         scaled = max(scaled, abs(x[ix_name["h"]] - h) / h)
     best = {**dict(zip(labels, x)), **dict(zip(inputs, u))}
     if not op.result.success or not scaled <= tol:
+        held = "" if held_phi is None else f" with phi held at {held_phi:g}"
         raise TrimError(
-            f"trim at V = {V} ft/s, h = {h} ft did not converge: scaled "
+            f"trim at V = {V} ft/s, h = {h} ft{held} did not converge: scaled "
             f"residual {scaled:.3g} (tolerance {tol:g}); solver: "
             f"{' '.join(str(op.result.message).split())}; best point: "
             + ", ".join(f"{k} = {v:.6g}" for k, v in best.items()),
@@ -179,4 +251,5 @@ def trim(sys: ct.NonlinearIOSystem, V: float, h: float,
                                      zip(labels, x)},
                       inputs={k: float(val) for k, val in zip(inputs, u)},
                       residual=float(scaled), residuals=residuals,
-                      params={"ahv": p})
+                      params={"ahv": p},
+                      acceleration=float(dx[ix_name["V"]]))

@@ -105,7 +105,8 @@ DEFAULT_KAPPA_ENTRIES = {**dict.fromkeys(_THRUST_ENTRIES, 0.001),
 #: that name it as their base are changes to it:
 #: :meth:`AHVSettings.uniform_kappa`.
 UNIFORM_KAPPA_DESIGN = dict(
-    k_Q=9.5, k_Vi=0.0, h_omega=0.047,
+    k_Q=9.5, k_Vi=0.0, h_omega=0.047, k_h=0.39, k_V=2.0,
+    delta_e_lowpass=0.5, drag_reads="delta_e",
     alpha_protection=(6.0, np.deg2rad(24.0), np.deg2rad(-25.0)),
     throttle_protection=(0.25, np.deg2rad(26.0), np.deg2rad(-25.0)),
     throttle_reads="delta_e",
@@ -173,6 +174,17 @@ MARGIN_DESIGN = dict(
                        np.deg2rad(11.0))})
 
 
+#: The default of 0.2 (docs/ahv-study.md, "Holding the adverse
+#: vertices"): the speed step reads the measured δe in its elevator-drag
+#: entries, with k_h = 0.39, k_V = 2, k_Vi = 0.1, k_Q = 8 and a 0.5 rad/s
+#: elevator low-pass; it met every settled-point margin target and
+#: left 43 of the 370 feasible ahv-vertices in sustained elevator limit
+#: cycles: :meth:`AHVSettings.coupled_throttle`.
+COUPLED_THROTTLE_DESIGN = dict(
+    k_h=0.39, k_V=2.0, k_Vi=0.1, k_Q=8.0, delta_e_lowpass=0.5,
+    drag_reads="delta_e")
+
+
 def _actuator_filters():
     """The φ and δe filters of the paper's design: the actuator model
     (:data:`~iictrl.plants.ahv.ACTUATOR_LIMITS`), in the filter tuple
@@ -200,7 +212,7 @@ PAPER_DESIGN = dict(
     throttle_protection=None, kappa={"V": 0.002, "gamma": 0.005,
                                      "Q": 0.005},
     kappa_entries={}, adaptation="block", sigma_centre="nominal",
-    actuators="command-filters")
+    actuators="command-filters", drag_reads="delta_e")
 
 
 def _filters():
@@ -279,6 +291,13 @@ class AHVSettings:
         desired elevator ``delta_e_cd`` (default: it pulls the throttle
         back as soon as the pitch loop asks for more than the cap, before
         the actuator gets there) or the measured ``delta_e``.
+    drag_reads : {'delta_e_lp', 'delta_e'}
+        The deflection at which the speed step evaluates the elevator
+        drag of φ_v1 (its −δe², −δe entries): the low-passed elevator
+        ``delta_e_lp`` of the ``delta_e_lowpass`` block (default; needs a
+        finite bandwidth there), so that the throttle does not answer the
+        elevator's drag within the short-period cycle, or the measured
+        ``delta_e`` (the paper's (37)).
     gamma_max : float
         Limit of the flight-path-angle command [rad].
     kappa, e_ref, tau : dict
@@ -330,17 +349,18 @@ class AHVSettings:
     V_omega: float = 0.1
     h_omega: float = 0.065
     horizon: float = 150.0
-    k_V: float = 2.0
-    k_h: float = 0.39
+    k_V: float = 0.5
+    k_h: float = 0.15
     k_hi: float = 0.032
-    k_Vi: float = 0.1
+    k_Vi: float = 0.025
     k_gamma: float = 0.11
     k_alpha: float = 1.4
-    k_Q: float = 8.0
-    delta_e_lowpass: object = 0.5
+    k_Q: float = 7.0
+    delta_e_lowpass: object = 0.2
     alpha_protection: object = (6.0, np.deg2rad(28.0), np.deg2rad(-25.0))
     throttle_protection: object = (0.25, np.deg2rad(28.0), np.deg2rad(-25.0))
     throttle_reads: str = "delta_e_cd"
+    drag_reads: str = "delta_e_lp"
     gamma_max: float = np.deg2rad(3.0)
     kappa: dict = field(default_factory=lambda: {"V": 0.002,
                                                  "gamma": 0.005,
@@ -377,6 +397,14 @@ class AHVSettings:
         command filters, h prefilter 0.1 rad/s, static converter, elevator
         lift frozen at the nominal trim δe), with `changes` on top."""
         return cls(**_design(PREVIOUS_DESIGN, changes))
+
+    @classmethod
+    def coupled_throttle(cls, **changes):
+        """The default of 0.2 (:data:`COUPLED_THROTTLE_DESIGN`: the speed
+        step's elevator drag at the measured δe, k_h = 0.39, k_V = 2,
+        k_Vi = 0.1, k_Q = 8, a 0.5 rad/s elevator low-pass), with
+        `changes` on top."""
+        return cls(**_design(COUPLED_THROTTLE_DESIGN, changes))
 
     @classmethod
     def uniform_kappa(cls, **changes):
@@ -495,6 +523,7 @@ def _block_gains(blocks, theta0, scale, k, kappa, e_ref, tau):
 #: The structural options of :class:`AHVSettings`, by field.
 STRUCTURE_OPTIONS = {"adaptation": ("per-entry", "block"),
                      "throttle_reads": ("delta_e_cd", "delta_e"),
+                     "drag_reads": ("delta_e_lp", "delta_e"),
                      "sigma_centre": ("nominal", "zero"),
                      "actuators": ("separate", "command-filters")}
 
@@ -504,6 +533,12 @@ def _check_structure(s):
         if getattr(s, name) not in allowed:
             raise ValueError(f"settings.{name} must be one of {allowed}, "
                              f"got {getattr(s, name)!r}")
+    if s.drag_reads == "delta_e_lp" and (
+            s.delta_e_lowpass is None or s.delta_e_lowpass == math.inf):
+        raise ValueError(
+            f"settings.drag_reads='delta_e_lp' needs the elevator low-pass "
+            f"(settings.delta_e_lowpass a finite bandwidth > 0 [rad/s]), "
+            f"got delta_e_lowpass={s.delta_e_lowpass!r}")
     if s.adaptation == "block" and s.kappa_entries:
         raise ValueError("settings.kappa_entries must be empty with "
                          "adaptation='block' (one r per block), got "
@@ -586,7 +621,7 @@ def ahv_closed_loop(law="sigma", settings=AHVSettings(), plant="flexible",
              "qbar": nominal.qbar_ref}
     vel_gains, alt_gains = _loop_gains(s, law, nominal, point, modification,
                                        estimator)
-    v_ctrl = ii_controller(velocity_model(nominal), vel_gains,
+    v_ctrl = ii_controller(velocity_model(nominal, s.drag_reads), vel_gains,
                            reference=("V_refi" if s.k_Vi else "V_ref",
                                       "V_ref_dot"), name="vctrl")
     # where φ_γ1 reads δe: the low-passed deflection, the paper's measured
@@ -659,8 +694,8 @@ DESIGNS = ("default", "paper")
 #: default): still accepted by :func:`design_settings` and ``--design``,
 #: with a FutureWarning, and leaving the option lists in 0.3; their
 #: :class:`AHVSettings` class methods stay.
-HISTORY_DESIGNS = ("uniform-kappa", "previous", "margins", "slow-gamma",
-                   "slow-lift-slope", "slow-thrust")
+HISTORY_DESIGNS = ("coupled-throttle", "uniform-kappa", "previous",
+                   "margins", "slow-gamma", "slow-lift-slope", "slow-thrust")
 
 
 def design_settings(design="default"):
@@ -678,6 +713,7 @@ def design_settings(design="default"):
     AHVSettings
     """
     makers = {"default": AHVSettings, "paper": AHVSettings.paper,
+              "coupled-throttle": AHVSettings.coupled_throttle,
               "uniform-kappa": AHVSettings.uniform_kappa,
               "previous": AHVSettings.previous,
               "margins": AHVSettings.margin_design,
@@ -814,16 +850,46 @@ def elevator_authority(settings=AHVSettings()):
     return lower, upper
 
 
-def _full_throttle_acceleration(params, res):
-    """V̇ [ft/s²] at a trim with the throttle at its upper limit, the
-    elevator and every state held (what the engine can add)."""
-    from ..plants.ahv import rigid_rates
-    st = res.states
-    eta = [st.get(f"eta{i}", 0.0) for i in (1, 2, 3)]
-    x = [st[k] for k in ("V", "h", "gamma", "alpha", "Q")]
-    rates, _ = rigid_rates(x, float(ACTUATOR_LIMITS["phi"]["upper"]),
-                           res.inputs["delta_e"], params, eta)
-    return float(rates[0])
+def _full_throttle_acceleration(body, params, res, authority):
+    """The most the engine can accelerate the vehicle in level flight at
+    the point of the level trim `res` [ft/s²].
+
+    The throttle at its upper limit and the elevator re-trimmed for the
+    thrust's nose-up moment (:func:`~iictrl.plants.ahv_trim.trim_at_throttle`:
+    γ̇ = Q̇ = η̈ = 0, the elevator's drag included). When that trim needs
+    more elevator than the design's `authority` (lower, upper) [rad]
+    leaves, the throttle is lowered until the elevator sits at the limit
+    (bisection, 1e-4 in φ): the throttle an elevator-limited pitch loop
+    can use. None where the level trim itself needs more elevator than
+    that, or no trim above its throttle exists.
+    """
+    from ..plants.ahv_trim import TrimError, trim_at_throttle
+    V, h = res.states["V"], res.states["h"]
+    guess = dict(alpha0=res.states["alpha"], delta_e0=res.inputs["delta_e"])
+
+    def at(phi):
+        try:
+            return trim_at_throttle(body, V, h, phi, params=params, **guess)
+        except TrimError:
+            return None
+
+    lo, hi = authority
+    if not lo <= res.inputs["delta_e"] <= hi:
+        return None
+    top = float(ACTUATOR_LIMITS["phi"]["upper"])
+    full = at(top)
+    if full is not None and lo <= full.inputs["delta_e"] <= hi:
+        return full.acceleration
+    # the elevator runs out first: the largest throttle it still trims
+    a, b, best = res.inputs["phi"], top, None
+    while b - a > 1e-4:
+        mid = 0.5 * (a + b)
+        r = at(mid)
+        if r is not None and lo <= r.inputs["delta_e"] <= hi:
+            a, best = mid, r
+        else:
+            b = mid
+    return None if best is None else best.acceleration
 
 
 #: The acceptance window [s]: the Fig. 5 bounds are checked over the
@@ -865,11 +931,13 @@ def _speed_bound(s, accel, g, dt=0.1):
     return V, _step_response(s.V0, s.dV, s.V_omega, t_w)[0]
 
 
-def _corner_accelerations(body, params, s, known):
-    """Full-throttle accelerations [ft/s²] at the level trims of the four
-    corners (V0 or V0 + dV) × (h0 or h0 + dh), ``{(i, j): a}`` with i, j
-    in 0, 1; `known` holds those already computed (the start and end
-    trims), the others are trimmed here; None where one does not trim."""
+def _corner_accelerations(body, params, s, known, authority):
+    """Full-throttle accelerations [ft/s²] at the four corners (V0 or
+    V0 + dV) × (h0 or h0 + dh) (:func:`_full_throttle_acceleration`),
+    ``{(i, j): a}`` with i, j in 0, 1; `known` holds those already
+    computed (the start and end trims), the others are trimmed here;
+    None where a corner has no level trim within the elevator
+    `authority` [rad]."""
     from ..plants.ahv_trim import TrimError
     out = dict(known)
     for i, V in enumerate((s.V0, s.V0 + s.dV)):
@@ -880,8 +948,9 @@ def _corner_accelerations(body, params, s, known):
                 res = trim(body, V, h, params=params)
             except TrimError:
                 return None
-            out[i, j] = _full_throttle_acceleration(params, res)
-    return out
+            out[i, j] = _full_throttle_acceleration(body, params, res,
+                                                    authority)
+    return None if any(a is None for a in out.values()) else out
 
 
 def ahv_feasibility(params, settings=AHVSettings()):
@@ -898,9 +967,12 @@ def ahv_feasibility(params, settings=AHVSettings()):
     - with the thrust to reach the commanded speed before the
       acceptance window: the fastest speed any controller that keeps h on
       h_ref can reach, V̇ = a(V, h_ref) − g ḣ_ref/V from V0 with a the
-      excess acceleration at full throttle (elevator and states of the
-      level trims held, bilinear between the trims at the four corners
-      V0 or V0 + dV by h0 or h0 + dh), must be within 1 ft/s
+      excess acceleration at full throttle in level, pitch-trimmed flight
+      (the elevator re-trimmed for the thrust's moment, its drag
+      included, within the elevator authority:
+      :func:`~iictrl.plants.ahv_trim.trim_at_throttle`; bilinear between
+      the four corners V0 or V0 + dV by h0 or h0 + dh), must be within
+      1 ft/s
       (:data:`ACCEPTANCE_BOUNDS`) of V_ref at horizon − 30 s
       (:data:`ACCEPTANCE_WINDOW`). The engine gives less at altitude, so a
       weak engine that reaches the commanded altitude first cannot gain
@@ -917,7 +989,8 @@ def ahv_feasibility(params, settings=AHVSettings()):
         ``feasible`` (bool), ``reason`` ('' when feasible), and per end
         ``start``/``end``: ``{'alpha', 'delta_e' [rad], 'phi' [-],
         'acceleration' [ft/s²]}`` (None where the trim failed;
-        acceleration: at full throttle); ``authority``: ``{'delta_e':
+        acceleration: at full throttle, pitch-trimmed within the
+        authority, None where the level trim is outside it); ``authority``: ``{'delta_e':
         (lower, upper) [rad], 'speed_short' [ft/s]}``, speed_short the
         fastest speed's shortfall below V_ref at the acceptance window
         (None where a trim failed);
@@ -947,7 +1020,8 @@ def ahv_feasibility(params, settings=AHVSettings()):
         vals = {"alpha": float(res.states["alpha"]),
                 "delta_e": float(res.inputs["delta_e"]),
                 "phi": float(res.inputs["phi"]),
-                "acceleration": _full_throttle_acceleration(params, res)}
+                "acceleration": _full_throttle_acceleration(
+                    body, params, res, de_range)}
         out[key], out["trims"][key] = vals, res
         for name, (lo, hi) in limits.items():
             if not lo <= vals[name] <= hi:
@@ -961,7 +1035,7 @@ def ahv_feasibility(params, settings=AHVSettings()):
                            f"{what} [{lo * unit:.4g}, {hi * unit:.4g}]")
     corners = None if why else _corner_accelerations(
         body, params, s, {(0, 0): out["start"]["acceleration"],
-                          (1, 1): out["end"]["acceleration"]})
+                          (1, 1): out["end"]["acceleration"]}, de_range)
     if corners is not None:
         def accel(V, h):
             x = (V - s.V0) / s.dV
@@ -983,8 +1057,9 @@ def ahv_feasibility(params, settings=AHVSettings()):
                 f"(V0, h0), (V0 + dV, h0), (V0, h0 + dh), "
                 f"(V0 + dV, h0 + dh))")
     elif not why:
-        why.append("no level trim at a corner of the manoeuvre's (V, h) "
-                   "box")
+        why.append("no level trim with a usable throttle above it inside "
+                   "the design's elevator authority at a corner of the "
+                   "manoeuvre's (V, h) box")
     if why:
         out["feasible"], out["reason"] = False, "; ".join(why)
     return out

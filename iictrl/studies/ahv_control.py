@@ -76,13 +76,19 @@ class _Drift(SignalFunctions):
         return self.call("angle_of_attack", s)
 
 
-def velocity_model(params):
+def velocity_model(params, delta_e_signal="delta_e"):
     """Strict-feedback description of the velocity subsystem (37).
 
     Parameters
     ----------
     params : AHVParameters
         Gives the known constants m, S, g (not the coefficients).
+    delta_e_signal : str, optional
+        Where the elevator-drag entries of φ_v1 take the deflection: the
+        measured ``'delta_e'`` (default, the paper's (37)) or another
+        measured signal [rad], for example ``'delta_e_lp'`` of
+        :func:`elevator_lowpass`; the remainder of the drag acts as
+        non-parametric uncertainty on V̇.
 
     Returns
     -------
@@ -90,12 +96,12 @@ def velocity_model(params):
         One step, state ``V`` [ft/s], input ``phi`` (desired ``phi_cd``,
         filtered ``phi_c``, applied ``phi`` = actuator output).
     """
-    reg = R.VelocityRegressors(params)
+    reg = R.VelocityRegressors(params, delta_e_signal)
     drift = _Drift(params.g)
     step = StrictFeedbackStep(
         state="V", theta1=R.THETA_V1, phi1=reg.phi1, theta2=R.THETA_V2,
         phi2=reg.phi2, drift=drift.velocity,
-        signals=("alpha", "delta_e", "qbar", "gamma"))
+        signals=("alpha", delta_e_signal, "qbar", "gamma"))
     return StrictFeedbackModel(steps=[step], input="phi", applied="phi",
                                vectorized=True)
 
