@@ -152,7 +152,8 @@ def test_default_and_previous_designs():
         (2.0, 2.0, 0.3, 0.6, 0.0)
     assert old.delta_e_lowpass is None and old.alpha_protection is None
     assert old.h_omega == 0.1 and old.filters["alpha"][0] == 20.0
-    assert new.delta_e_lowpass == 0.5 and new.alpha_protection is not None
+    assert new.delta_e_lowpass == 0.2 and new.alpha_protection is not None
+    assert (new.drag_reads, old.drag_reads) == ("delta_e_lp", "delta_e")
     assert study.AHVSettings.previous(k_Q=3.0).k_Q == 3.0
     names = lambda loop: [b.name for b in loop.syslist]   # noqa: E731
     assert old.throttle_protection is None
@@ -250,9 +251,11 @@ def test_named_designs():
     new = study.AHVSettings()
     uni = study.AHVSettings.uniform_kappa()
     # the default: uniform-kappa with the speed integral, κ_V 0.002, the
-    # 16 thrust entries at 0.001, C_L^α at 0.0015 and k_Q = 8
-    assert (new.k_Vi, new.k_Q, new.kappa) == \
-        (0.1, 8.0, {"V": 0.002, "gamma": 0.005, "Q": 0.005})
+    # 16 thrust entries at 0.001, C_L^α at 0.0015, and the gains and the
+    # elevator low-pass that hold the adverse vertices (k_V 0.7, k_Vi
+    # 0.035, k_h 0.15, k_Q 7, 0.2 rad/s, drag at δe_lp)
+    assert (new.k_V, new.k_Vi, new.k_h, new.k_Q, new.kappa) == \
+        (0.7, 0.035, 0.15, 7.0, {"V": 0.002, "gamma": 0.005, "Q": 0.005})
     assert new.kappa_entries == {**dict.fromkeys(ct_names, 0.001),
                                  "g_CL_alpha": 0.0015}
     assert (uni.k_Vi, uni.k_Q, uni.kappa_entries) == (0.0, 9.5, {})
@@ -269,12 +272,20 @@ def test_named_designs():
     assert np.rad2deg([new.alpha_protection[1],
                        new.throttle_protection[1]]).tolist() == \
         pytest.approx([28.0, 28.0])
+    coupled = study.AHVSettings.coupled_throttle()
     assert dataclasses.replace(
         uni, k_Vi=0.1, k_Q=8.0, kappa=new.kappa,
         kappa_entries=new.kappa_entries,
         alpha_protection=new.alpha_protection,
         throttle_protection=new.throttle_protection,
-        throttle_reads=new.throttle_reads, h_omega=new.h_omega) == new
+        throttle_reads=new.throttle_reads, h_omega=new.h_omega) == coupled
+    # coupled-throttle, the 0.2 default: the default with the speed
+    # step's drag at the measured δe and its gains and low-pass
+    assert dataclasses.replace(
+        coupled, k_V=0.7, k_Vi=0.035, k_h=0.15, k_Q=7.0,
+        delta_e_lowpass=0.2, drag_reads="delta_e_lp") == new
+    with pytest.warns(FutureWarning):
+        assert study.design_settings("coupled-throttle") == coupled
     # a settings object never shares the module's dicts
     assert new.kappa_entries is not study.DEFAULT_KAPPA_ENTRIES
     slow = study.AHVSettings.slow_gamma()
@@ -387,9 +398,11 @@ def test_the_papers_elevator_lift_in_phi_gamma1_is_selectable():
 
     from iictrl.margins import frozen_loop
     worst = {}
-    for lp in (math.inf, 0.5):
+    for lp in (math.inf, 0.2):
+        # the speed step reads the measured δe in both, the paper's (37)
+        # (drag_reads='delta_e_lp' needs the low-pass block)
         s = dataclasses.replace(study.AHVSettings(), uncertainty={},
-                                delta_e_lowpass=lp)
+                                delta_e_lowpass=lp, drag_reads="delta_e")
         sys = study.ahv_closed_loop("sigma", s, plant="rigid")
         names = [b.name for b in sys.syslist]
         h = next(b for b in sys.syslist if b.name == "hctrl")
@@ -408,4 +421,8 @@ def test_the_papers_elevator_lift_in_phi_gamma1_is_selectable():
         ev = np.linalg.eigvals(np.asarray(fr.linearize(xo, uo).A))
         worst[lp] = float(ev[np.abs(ev) > 1e-7].real.max())
     assert worst[math.inf] < 0
-    assert worst[math.inf] == pytest.approx(worst[0.5], rel=1e-3)
+    assert worst[math.inf] == pytest.approx(worst[0.2], rel=1e-3)
+    # without the low-pass block there is no δe_lp for the speed step
+    with pytest.raises(ValueError, match="drag_reads='delta_e_lp' needs"):
+        study.ahv_closed_loop("sigma", dataclasses.replace(
+            study.AHVSettings(), delta_e_lowpass=math.inf), plant="rigid")

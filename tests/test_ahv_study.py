@@ -23,8 +23,10 @@ def test_compensated_errors_satisfy_43_51_56_62_along_trajectory(design):
     u = u_c), and the flight-path step the non-parametric
     Δ_γ = C_L^δe q̄S/(mV)(δe − δe_ref) from the elevator-lift entry taken
     at δe_ref: the low-passed deflection δe_lp (default design) or the
-    nominal trim deflection (previous design); both are written out here.
-    The α protection of the default design sits before the α filter, so
+    nominal trim deflection (previous design); both are written out here,
+    and so is the speed step's Δ_V = (q̄S/m)(θ_CD_de2 (δe_lp² − δe²)
+    + θ_CD_de (δe_lp − δe)) from its elevator-drag entries taken at
+    δe_lp (the default's ``drag_reads``). The α protection of the default design sits before the α filter, so
     its limit enters like a filter error (through ξ_γ) and leaves the
     lines unchanged. The default's speed integral shifts the reference
     the speed step tracks (V_ref,i, with derivative V̇_ref passed): (43)
@@ -67,10 +69,17 @@ def test_compensated_errors_satisfy_43_51_56_62_along_trajectory(design):
         ref = y["delta_e_lp"] if s.delta_e_lowpass is not None else de_ref
         dgamma_lift = truth["g_CL_de"] * y["qbar"] * p.S / (p.m * y["V"]) \
             * (y["delta_e"] - ref)
+        # the speed step's elevator drag at δe_lp (drag_reads): the
+        # remainder of (37)'s −θ_CD_de2 δe² − θ_CD_de δe, by hand
+        de_v = y["delta_e_lp"] if s.drag_reads == "delta_e_lp" \
+            else y["delta_e"]
+        dV_drag = y["qbar"] * p.S / p.m * (
+            truth["v_CD_de2"] * (de_v ** 2 - y["delta_e"] ** 2)
+            + truth["v_CD_de"] * (de_v - y["delta_e"]))
         cases = {
             "(43) V": (d["ahv_V"] - d["V_pre_V_ref"] - d["vctrl_xi_V"],
                        -V["k"] * V["xbar"] - V["ttPhi"]
-                       + V["ghat"] * (y["phi"] - y["phi_c"]),
+                       + V["ghat"] * (y["phi"] - y["phi_c"]) + dV_drag,
                        abs(d["ahv_V"]) + abs(d["V_pre_V_ref"]) + 1e-3),
             "(51) gamma": (d["ahv_gamma"] - d["gamma_filter_gamma_c"]
                            - d["hctrl_xi_gamma"],

@@ -349,10 +349,10 @@ class AHVSettings:
     V_omega: float = 0.1
     h_omega: float = 0.065
     horizon: float = 150.0
-    k_V: float = 0.5
+    k_V: float = 0.7
     k_h: float = 0.15
     k_hi: float = 0.032
-    k_Vi: float = 0.025
+    k_Vi: float = 0.035
     k_gamma: float = 0.11
     k_alpha: float = 1.4
     k_Q: float = 7.0
