@@ -253,9 +253,10 @@ def test_named_designs():
     # the default: uniform-kappa with the speed integral, κ_V 0.002, the
     # 16 thrust entries at 0.001, C_L^α at 0.0015, and the gains and the
     # elevator low-pass that hold the adverse vertices (k_V 0.7, k_Vi
-    # 0.035, k_h 0.15, k_Q 7, 0.2 rad/s, drag at δe_lp)
-    assert (new.k_V, new.k_Vi, new.k_h, new.k_Q, new.kappa) == \
-        (0.7, 0.035, 0.15, 7.0, {"V": 0.002, "gamma": 0.005, "Q": 0.005})
+    # 0.035, k_h 0.15, k_hi 0.016, k_Q 7, 0.2 rad/s, drag at δe_lp)
+    assert (new.k_V, new.k_Vi, new.k_h, new.k_hi, new.k_Q, new.kappa) == \
+        (0.7, 0.035, 0.15, 0.016, 7.0,
+         {"V": 0.002, "gamma": 0.005, "Q": 0.005})
     assert new.kappa_entries == {**dict.fromkeys(ct_names, 0.001),
                                  "g_CL_alpha": 0.0015}
     assert (uni.k_Vi, uni.k_Q, uni.kappa_entries) == (0.0, 9.5, {})
@@ -282,7 +283,7 @@ def test_named_designs():
     # coupled-throttle, the 0.2 default: the default with the speed
     # step's drag at the measured δe and its gains and low-pass
     assert dataclasses.replace(
-        coupled, k_V=0.7, k_Vi=0.035, k_h=0.15, k_Q=7.0,
+        coupled, k_V=0.7, k_Vi=0.035, k_h=0.15, k_hi=0.016, k_Q=7.0,
         delta_e_lowpass=0.2, drag_reads="delta_e_lp") == new
     with pytest.warns(FutureWarning):
         assert study.design_settings("coupled-throttle") == coupled

@@ -105,7 +105,7 @@ DEFAULT_KAPPA_ENTRIES = {**dict.fromkeys(_THRUST_ENTRIES, 0.001),
 #: that name it as their base are changes to it:
 #: :meth:`AHVSettings.uniform_kappa`.
 UNIFORM_KAPPA_DESIGN = dict(
-    k_Q=9.5, k_Vi=0.0, h_omega=0.047, k_h=0.39, k_V=2.0,
+    k_Q=9.5, k_Vi=0.0, h_omega=0.047, k_h=0.39, k_hi=0.032, k_V=2.0,
     delta_e_lowpass=0.5, drag_reads="delta_e",
     alpha_protection=(6.0, np.deg2rad(24.0), np.deg2rad(-25.0)),
     throttle_protection=(0.25, np.deg2rad(26.0), np.deg2rad(-25.0)),
@@ -176,12 +176,12 @@ MARGIN_DESIGN = dict(
 
 #: The default of 0.2 (docs/ahv-study.md, "Holding the adverse
 #: vertices"): the speed step reads the measured δe in its elevator-drag
-#: entries, with k_h = 0.39, k_V = 2, k_Vi = 0.1, k_Q = 8 and a 0.5 rad/s
-#: elevator low-pass; it met every settled-point margin target and
-#: left 43 of the 370 feasible ahv-vertices in sustained elevator limit
-#: cycles: :meth:`AHVSettings.coupled_throttle`.
+#: entries, with k_h = 0.39, k_hi = 0.032, k_V = 2, k_Vi = 0.1, k_Q = 8
+#: and a 0.5 rad/s elevator low-pass; it met every settled-point margin
+#: target and left 43 of the 370 feasible ahv-vertices in sustained
+#: elevator limit cycles: :meth:`AHVSettings.coupled_throttle`.
 COUPLED_THROTTLE_DESIGN = dict(
-    k_h=0.39, k_V=2.0, k_Vi=0.1, k_Q=8.0, delta_e_lowpass=0.5,
+    k_h=0.39, k_hi=0.032, k_V=2.0, k_Vi=0.1, k_Q=8.0, delta_e_lowpass=0.5,
     drag_reads="delta_e")
 
 
@@ -351,7 +351,7 @@ class AHVSettings:
     horizon: float = 150.0
     k_V: float = 0.7
     k_h: float = 0.15
-    k_hi: float = 0.032
+    k_hi: float = 0.016
     k_Vi: float = 0.035
     k_gamma: float = 0.11
     k_alpha: float = 1.4
@@ -401,8 +401,8 @@ class AHVSettings:
     @classmethod
     def coupled_throttle(cls, **changes):
         """The default of 0.2 (:data:`COUPLED_THROTTLE_DESIGN`: the speed
-        step's elevator drag at the measured δe, k_h = 0.39, k_V = 2,
-        k_Vi = 0.1, k_Q = 8, a 0.5 rad/s elevator low-pass), with
+        step's elevator drag at the measured δe, k_h = 0.39, k_hi = 0.032,
+        k_V = 2, k_Vi = 0.1, k_Q = 8, a 0.5 rad/s elevator low-pass), with
         `changes` on top."""
         return cls(**_design(COUPLED_THROTTLE_DESIGN, changes))
 
