@@ -88,9 +88,10 @@ DESIGN_HELP = ("AHV design: default (AHVSettings(): the redesign, with "
                "throttle protections and per-entry adaptation) or paper "
                "(AHVSettings.paper(): the paper's structure as written, "
                "the gains the paper does not state taken from the "
-               "default). The history designs (uniform-kappa, previous, "
-               "margins, slow-gamma, slow-lift-slope, slow-thrust) are "
-               "still accepted, with a warning, until 0.3")
+               "default). The history designs (coupled-throttle, "
+               "uniform-kappa, previous, margins, slow-gamma, "
+               "slow-lift-slope, slow-thrust) are still accepted, with a "
+               "warning, until 0.3")
 
 
 def _design_name(text):

@@ -280,7 +280,7 @@ def test_named_designs():
         alpha_protection=new.alpha_protection,
         throttle_protection=new.throttle_protection,
         throttle_reads=new.throttle_reads, h_omega=new.h_omega) == coupled
-    # coupled-throttle, the 0.2 default: the default with the speed
+    # coupled-throttle, the earlier default: the default with the speed
     # step's drag at the measured δe and its gains and low-pass
     assert dataclasses.replace(
         coupled, k_V=0.7, k_Vi=0.035, k_h=0.15, k_hi=0.016, k_Q=7.0,

@@ -26,10 +26,10 @@ def test_compensated_errors_satisfy_43_51_56_62_along_trajectory(design):
     nominal trim deflection (previous design); both are written out here,
     and so is the speed step's Δ_V = (q̄S/m)(θ_CD_de2 (δe_lp² − δe²)
     + θ_CD_de (δe_lp − δe)) from its elevator-drag entries taken at
-    δe_lp (the default's ``drag_reads``). The α protection of the default design sits before the α filter, so
-    its limit enters like a filter error (through ξ_γ) and leaves the
-    lines unchanged. The default's speed integral shifts the reference
-    the speed step tracks (V_ref,i, with derivative V̇_ref passed): (43)
+    δe_lp (the default's ``drag_reads``). The α protection of the default
+    design sits before the α filter, so its limit enters like a filter
+    error (through ξ_γ) and leaves the lines unchanged. The default's
+    speed integral shifts the reference the speed step tracks (V_ref,i, with derivative V̇_ref passed): (43)
     holds for x̄_V = V − V_ref,i − ξ_V with V̇_ref, and V̇_ref,i is checked
     against its own equation. Derivatives come from the closed loop's own
     right-hand side; tolerance: rounding.

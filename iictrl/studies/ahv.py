@@ -13,9 +13,12 @@ paper"):
   trim had a fast unstable real pole (+16 to +19 1/s), with today's it has
   none (largest real part of the non-zero modes −0.047 1/s, as with the
   low-pass; docs/ahv-study.md); the elevator-lift entry is evaluated at the
-  measured δe through a 0.5 rad/s low-pass
+  measured δe through a 0.2 rad/s low-pass
   (:func:`~iictrl.studies.ahv_control.elevator_lowpass`; the previous design
-  froze it at the nominal trim deflection);
+  froze it at the nominal trim deflection), and so are the speed step's
+  elevator-drag entries (``AHVSettings.drag_reads``): with a weak
+  elevator, the throttle answering the elevator's drag and the thrust's
+  pitching moment needing elevator closed a sustained cycle;
 * flown from each vehicle's own trim, a vehicle is lost when the α command
   asks for more trim elevator than the actuator has (the airframe is
   statically unstable): :func:`~iictrl.studies.ahv_control.alpha_protection`
@@ -28,8 +31,10 @@ paper"):
   move only as far as the elevator authority left can trim it (pitch priority);
 * gains and command filters come from a search over truth-trim starts of
   the hard cases, checked on the 1000-case campaign: k_γ = 0.11,
-  k_α = 1.4, k_Q = 9.5, a 2.2 rad/s α command filter, integral action in
-  the altitude converter;
+  k_α = 1.4, a 2.2 rad/s α command filter, integral action in the
+  altitude converter; k_h = 0.15, k_hi = 0.016, k_V = 0.7, k_Vi = 0.035
+  and k_Q = 7 from the adverse vertices of the box and the worst-case
+  search (docs/ahv-study.md, "Holding the adverse vertices");
 * the δe command filter (100 rad/s, ζ = 0.5) is chosen for the margins
   at the elevator, measured with the frozen loops of :func:`ahv_margins`:
   it adds 19° of phase margin at the nominal point, and the campaigns
@@ -174,12 +179,13 @@ MARGIN_DESIGN = dict(
                        np.deg2rad(11.0))})
 
 
-#: The default of 0.2 (docs/ahv-study.md, "Holding the adverse
-#: vertices"): the speed step reads the measured δe in its elevator-drag
-#: entries, with k_h = 0.39, k_hi = 0.032, k_V = 2, k_Vi = 0.1, k_Q = 8
-#: and a 0.5 rad/s elevator low-pass; it met every settled-point margin
-#: target and left 43 of the 370 feasible ahv-vertices in sustained
-#: elevator limit cycles: :meth:`AHVSettings.coupled_throttle`.
+#: The default before the adverse-vertex redesign (docs/ahv-study.md,
+#: "Holding the adverse vertices"): the speed step reads the measured δe
+#: in its elevator-drag entries, with k_h = 0.39, k_hi = 0.032, k_V = 2,
+#: k_Vi = 0.1, k_Q = 8 and a 0.5 rad/s elevator low-pass; it met every
+#: settled-point margin target and left 43 of the 370 feasible
+#: ahv-vertices in sustained elevator limit cycles:
+#: :meth:`AHVSettings.coupled_throttle`.
 COUPLED_THROTTLE_DESIGN = dict(
     k_h=0.39, k_hi=0.032, k_V=2.0, k_Vi=0.1, k_Q=8.0, delta_e_lowpass=0.5,
     drag_reads="delta_e")
@@ -400,10 +406,10 @@ class AHVSettings:
 
     @classmethod
     def coupled_throttle(cls, **changes):
-        """The default of 0.2 (:data:`COUPLED_THROTTLE_DESIGN`: the speed
-        step's elevator drag at the measured δe, k_h = 0.39, k_hi = 0.032,
-        k_V = 2, k_Vi = 0.1, k_Q = 8, a 0.5 rad/s elevator low-pass), with
-        `changes` on top."""
+        """The default before the adverse-vertex redesign
+        (:data:`COUPLED_THROTTLE_DESIGN`: the speed step's elevator drag
+        at the measured δe, k_h = 0.39, k_hi = 0.032, k_V = 2, k_Vi = 0.1,
+        k_Q = 8, a 0.5 rad/s elevator low-pass), with `changes` on top."""
         return cls(**_design(COUPLED_THROTTLE_DESIGN, changes))
 
     @classmethod
@@ -990,8 +996,9 @@ def ahv_feasibility(params, settings=AHVSettings()):
         ``start``/``end``: ``{'alpha', 'delta_e' [rad], 'phi' [-],
         'acceleration' [ft/s²]}`` (None where the trim failed;
         acceleration: at full throttle, pitch-trimmed within the
-        authority, None where the level trim is outside it); ``authority``: ``{'delta_e':
-        (lower, upper) [rad], 'speed_short' [ft/s]}``, speed_short the
+        authority, None where the level trim is outside it);
+        ``authority``: ``{'delta_e': (lower, upper) [rad], 'speed_short'
+        [ft/s]}``, speed_short the
         fastest speed's shortfall below V_ref at the acceptance window
         (None where a trim failed);
         ``trims``: ``{'start': TrimResult, 'end': TrimResult}`` (None
