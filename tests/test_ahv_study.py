@@ -29,10 +29,11 @@ def test_compensated_errors_satisfy_43_51_56_62_along_trajectory(design):
     δe_lp (the default's ``drag_reads``). The α protection of the default
     design sits before the α filter, so its limit enters like a filter
     error (through ξ_γ) and leaves the lines unchanged. The default's
-    speed integral shifts the reference the speed step tracks (V_ref,i, with derivative V̇_ref passed): (43)
-    holds for x̄_V = V − V_ref,i − ξ_V with V̇_ref, and V̇_ref,i is checked
-    against its own equation. Derivatives come from the closed loop's own
-    right-hand side; tolerance: rounding.
+    speed integral shifts the reference the speed step tracks (V_ref,i,
+    with derivative V̇_ref passed): (43) holds for x̄_V = V − V_ref,i − ξ_V
+    with V̇_ref, and V̇_ref,i is checked against its own equation.
+    Derivatives come from the closed loop's own right-hand side;
+    tolerance: rounding.
     """
     base = study.AHVSettings() if design == "default" else \
         study.AHVSettings.previous()
