@@ -150,9 +150,12 @@ def test_short_fig5_tracks_and_respects_limits(short_fig5):
     m = study.ahv_metrics(resp, s)
     assert m["V_error"]["max_last"] < 1.0
     assert m["h_error"]["max_last"] < 10.0
-    # and already in the 30 s after the manoeuvre (50-80 s)
+    # and already within 30 s from 55 s: |h - h_ref| falls below 10 ft for
+    # good at 50.5 s (the earlier default, coupled_throttle(), at 44 s:
+    # the slower altitude loop is the adverse-vertex redesign's price,
+    # docs/ahv-study.md)
     t = resp.time
-    w = (t >= 50) & (t <= 80)
+    w = (t >= 55) & (t <= 85)
     assert np.abs(resp.outputs["V"] - resp.outputs["V_ref"])[w].max() < 1.0
     assert np.abs(resp.outputs["h"] - resp.outputs["h_ref"])[w].max() < 10.
     lo, hi = m["alpha_peak"]["command_limits"]
