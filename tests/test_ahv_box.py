@@ -358,3 +358,39 @@ def test_the_recovery_bound_does_not_depend_on_the_design():
     a = study.ahv_pitch_recovery(p, study.AHVSettings(), phi=lower)
     b = study.ahv_pitch_recovery(p, study.AHVSettings.paper(), phi=lower)
     assert a == b and a["arrested"]
+
+
+def test_engine_bound_lowers_the_throttle_to_what_the_elevator_trims():
+    """When full throttle needs more elevator than the authority leaves,
+    the engine bound takes the largest throttle whose pitch trim fits:
+    there the elevator sits at the limit, and the acceleration is that
+    trim's V̇, less than full throttle's."""
+    from iictrl.plants.ahv import ahv_flexible
+    from iictrl.plants.ahv_trim import trim, trim_at_throttle
+    base = calibrate_flexible()
+    body = ahv_flexible(base)
+    level = trim(body, 7846.4, 85000.0, params=base)
+    full = trim_at_throttle(body, 7846.4, 85000.0, 1.2, params=base)
+    de0, de1 = level.inputs["delta_e"], full.inputs["delta_e"]
+    assert de0 < de1
+    cap = 0.5 * (de0 + de1)
+    got = study._full_throttle_acceleration(body, base, level,
+                                            (-0.5, cap))
+    # the throttle whose trim puts the elevator at the cap, by hand
+    from scipy.optimize import brentq
+    phi_cap = brentq(lambda p: trim_at_throttle(
+        body, 7846.4, 85000.0, p, params=base).inputs["delta_e"] - cap,
+        level.inputs["phi"], 1.2, xtol=1e-10)
+    want = trim_at_throttle(body, 7846.4, 85000.0, phi_cap,
+                            params=base).acceleration
+    assert 0.0 < got < full.acceleration
+    # bisection to 1e-4 in φ, V̇ about linear in φ between the trims
+    slope = full.acceleration / (1.2 - level.inputs["phi"])
+    assert got == pytest.approx(want, abs=2.0 * slope * 1e-4)
+    assert got <= want
+    # the full-throttle value when the authority has room for it
+    assert study._full_throttle_acceleration(
+        body, base, level, (-0.5, 0.5)) == full.acceleration
+    # a level trim outside the authority: no usable throttle
+    assert study._full_throttle_acceleration(
+        body, base, level, (-0.5, 0.5 * de0)) is None
