@@ -208,12 +208,16 @@ def _actuator_filters():
 #: or converter integral, no α or throttle protection, and the φ and δe
 #: command filters are the actuators (no separate servo). The paper
 #: states no gains, filter or prefilter settings: those are the default
-#: design's (k_j, κ per loop, τ, the γ, α, Q filters, the prefilters), so
-#: that the two differ by the paper's structure alone. One deviation
+#: design's (κ per loop, τ, the γ, α, Q filters, the prefilters, k_γ,
+#: k_α), except k_h = 0.39, k_V = 2 and k_Q = 8, the earlier default's
+#: (`coupled_throttle`): the adverse-vertex redesign chose k_h, k_V and
+#: k_Q for the default's structure, and with them the paper's structure
+#: does worse (docs/ahv-study.md). One deviation
 #: stays: the σ-centre is the nominal θ, not the paper's 0; with 0
 #: (``sigma_centre='zero'``) the V step's ĝ leaks to its guard and the
 #: hard case stops at 67.3 s (docs/ahv-study.md): :meth:`AHVSettings.paper`.
 PAPER_DESIGN = dict(
+    k_h=0.39, k_V=2.0, k_Q=8.0,
     k_Vi=0.0, k_hi=0.0, delta_e_lowpass=math.inf, alpha_protection=None,
     throttle_protection=None, kappa={"V": 0.002, "gamma": 0.005,
                                      "Q": 0.005},
@@ -392,8 +396,9 @@ class AHVSettings:
         """The paper's design as written (:data:`PAPER_DESIGN`): the
         measured δe in φ_γ1, block-uniform r and one σ per loop, no added
         integrators or protections, the φ and δe command filters as the
-        actuators; the gains the paper does not state are the default's,
-        and the σ-centre stays the nominal θ. `changes` on top."""
+        actuators; the gains the paper does not state are the default's
+        (k_h, k_V, k_Q the earlier default's), and the σ-centre stays the
+        nominal θ. `changes` on top."""
         return cls(**_design(PAPER_DESIGN, {
             "filters": {**_filters(), **_actuator_filters()}, **changes}))
 
