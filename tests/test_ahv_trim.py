@@ -14,31 +14,6 @@ from iictrl.plants.ahv_params import AHVParameters, ETA0
 V0, H0 = 7846.4, 85000.0
 
 
-def _independent_rigid_trim(V, h):
-    """Level-flight trim of (36a–e) from ahv-data.md's formulas, by hand."""
-    qbar0 = 0.5 * 6.7429e-5 * 7846.4 ** 2
-    b = [-3.7693e5, -3.7225e4, 2.6814e4, -1.7277e4, 3.5542e4, -2.4216e3,
-         6.3785e3, -1.0090e2]
-    rho = 6.7429e-5 * np.exp(-(h - 85000.0) / 21358.8)
-    qb = 0.5 * rho * V ** 2
-
-    def eqs(z):
-        a, phi, de = z
-        L = qb * 17 * (4.6773 * a + 0.76224 * de - 0.018714)
-        D = qb * 17 * (5.8224 * a ** 2 - 0.045315 * a + 0.81993 * de ** 2
-                       + 2.7699e-4 * de + 0.010131)
-        # paper's dimensionless thrust, C_T = β/(q̄0 S)
-        T = qb / qbar0 * ((b[0] * phi + b[1]) * a ** 3
-                          + (b[2] * phi + b[3]) * a ** 2
-                          + (b[4] * phi + b[5]) * a + (b[6] * phi + b[7]))
-        M = 8.36 * T + qb * 17 * 17 * (6.2926 * a ** 2 + 2.1335 * a
-                                       + 0.18979 - 1.2897 * de)
-        return [(T * np.cos(a) - D) / 300,
-                (L + T * np.sin(a)) / (300 * V) - 32.17 / V, M / 5e5]
-
-    return so.fsolve(eqs, [0.02, 0.3, 0.2], xtol=1e-13)
-
-
 def _independent_rigid_forces(V, h, a, phi, de):
     """L, D, T, M of (36a–e) from ahv-data.md's formulas, by hand."""
     qbar0 = 0.5 * 6.7429e-5 * 7846.4 ** 2
@@ -49,12 +24,24 @@ def _independent_rigid_forces(V, h, a, phi, de):
     L = qb * 17 * (4.6773 * a + 0.76224 * de - 0.018714)
     D = qb * 17 * (5.8224 * a ** 2 - 0.045315 * a + 0.81993 * de ** 2
                    + 2.7699e-4 * de + 0.010131)
+    # paper's dimensionless thrust, C_T = β/(q̄0 S)
     T = qb / qbar0 * ((b[0] * phi + b[1]) * a ** 3
                       + (b[2] * phi + b[3]) * a ** 2
                       + (b[4] * phi + b[5]) * a + (b[6] * phi + b[7]))
     M = 8.36 * T + qb * 17 * 17 * (6.2926 * a ** 2 + 2.1335 * a
                                    + 0.18979 - 1.2897 * de)
     return L, D, T, M
+
+
+def _independent_rigid_trim(V, h):
+    """Level-flight trim of (36a–e) from ahv-data.md's formulas, by hand."""
+    def eqs(z):
+        a, phi, de = z
+        L, D, T, M = _independent_rigid_forces(V, h, a, phi, de)
+        return [(T * np.cos(a) - D) / 300,
+                (L + T * np.sin(a)) / (300 * V) - 32.17 / V, M / 5e5]
+
+    return so.fsolve(eqs, [0.02, 0.3, 0.2], xtol=1e-13)
 
 
 def test_trim_at_throttle_is_the_pitch_trim_at_a_held_throttle():
